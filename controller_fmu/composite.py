@@ -1,0 +1,621 @@
+"""Composite adaptive NN controller of Yao, Xie & Ye, sections 3.2-3.3 (eqs. (11)-(59)).
+
+Notation (reference model, section 3; n = number of joints, s0, s1 = hidden sizes)
+---------------------------------------------------------------------------------
+``q, q'``         link angles and rates, (n,)
+``qf, qf'``       motor angles and rates, (n,)
+``z = qf - q``    joint deflection (16), (n,)
+``e, r``          tracking error ``q_d - q`` (11) and filtered error ``e' + Lambda e`` (12)
+``x``             input of the rigid network (33): ``[q_d''; q_d'; q'; q; sgn(q'); 1]``, (5n+1,)
+``W0, V0``        output (s0, n, adapted) and input (5n+1, s0, fixed) weights of that network
+``tau0``          rigid ("slow", order gamma^0) control (35): ``W0^T sigma(V0^T x) + Kv r``
+``phi``           fictitious variable (50): ``phi' = tau0 - K_nom z``, ``phi(0) = 0``
+``y``             input of the corrective network (47): ``[tau0; q; q'; vec(W1); 1]``, (3n+s1 n+1,)
+``W1, V1``        output (s1, n) and input (3n+s1 n+1, s1) weights of that network
+``tau1``          corrective (order gamma^1) control (48): ``W1^T sigma(V1^T y) + Ku phi``
+``tau``           total torque (55): ``tau0 + gamma tau1 - Kf z'`` (``tauf = -Kf z'``, (14))
+``xi``            ``[r; phi]``, whose norm drives the e-modification of (56)-(57)
+``Kv, Ku, Kf``    diagonal feedback gains on r, phi and z'
+``Gamma0, Gamma1`` adaptation gains (``Gamma = Gamma I``, scalars)
+``k``             e-modification gain
+``gamma``         the singular-perturbation parameter ``1/sqrt(K)`` (5), weighting tau1
+``K_nom``         the controller's nominal joint stiffness, used in (50)
+
+``vec(W1)`` stacks the columns of ``W1`` (the n per-output weight vectors of
+length s1, one after the other). Network conventions (bias as the last input,
+no output bias, how V is drawn) are in :mod:`controller_fmu.nn`.
+
+Decisions of the reference model applied here: two input layers V0, V1
+("two input layers"); ``K_nom`` rather than the plant's K in (50) ("K in
+(50)"); default ``Lambda = diag(20, 20)`` ("Lambda"). Decisions of this
+module, where the specification is silent:
+
+* **xi at gamma = 0.** With gamma = 0 the fictitious variable acts neither on
+  the arm (55) nor in the Lyapunov function (60), whose phi terms are weighted
+  by gamma; ``xi`` then reduces to ``r`` and (56) becomes (36), so the
+  ``rigid`` preset is exactly Theorem 3.1's controller plus fast damping.
+  (phi is still integrated and reported.)
+* **Discretisation** (sampled-data controller, inputs and the sampled signals
+  held over ``[t, t + h]``): (50) has a right-hand side independent of phi,
+  so ``phi(t + h) = phi + h (tau0 - K_nom z)`` (Euler, exact for held
+  inputs). (56) and (57) are linear in W with constant coefficients once
+  ``sigma, r, phi, |xi|`` are held, so they are integrated exactly
+  (zero-order hold): ``W(t + h) = exp(-c h) W + (1 - exp(-c h))/c Gamma sigma v^T``
+  with ``c = k Gamma |xi|``. This differs from explicit Euler by O(h^2 c^2)
+  but keeps the e-modification's bound ``|W| <= max(|W(t)|, |sigma||v|/(k|xi|))``
+  for every ``|xi|``, where explicit Euler needs ``h k Gamma |xi| < 2`` (|xi| < 500
+  for W1 at 1 ms; phi alone exceeds that in a stalled transient).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Dict, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .nn import HiddenLayer, draw_first_layers, output_layer_update
+from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+
+Vec = Tuple[float, ...]
+
+STATE_FORMAT = "composite-nn-controller"
+STATE_VERSION = 1
+
+
+class ParameterError(ValueError):
+    """A controller parameter is out of range (the message names it)."""
+
+
+class StateError(ValueError):
+    """A saved state does not fit this controller."""
+
+
+class ControllerUsageError(RuntimeError):
+    """The controller was driven out of order (e.g. advance() before any input)."""
+
+
+# --------------------------------------------------------------------------- parameters
+_VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
+_SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
+
+
+@dataclass(frozen=True)
+class CompositeParams:
+    """Gains and settings of the composite controller (reference model, section 3).
+
+    Attributes
+    ----------
+    Lambda : (n,) tuple of float
+        Diagonal of Lambda in (12), > 0. Default diag(20, 20) (decision "Lambda").
+    Kv, Ku, Kf : (n,) tuple of float
+        Diagonals of the gains on r (35), phi (48) and z' (55), >= 0.
+    Gamma0, Gamma1 : float
+        Adaptation gains of (56) and (57), >= 0 (``Gamma = Gamma I``).
+    k : float
+        e-modification gain of (56)-(57), >= 0.
+    gamma : float
+        Weight of the corrective torque in (55), >= 0 (``1/sqrt(K)`` of (5)).
+    K_nom : (n,) tuple of float
+        Nominal stiffness used in (50), >= 0 (decision "K in (50)").
+    hidden0, hidden1 : int
+        Hidden sizes s0, s1, >= 1.
+    seed : int
+        Seed of the draw of V0 and V1, >= 0.
+    v_scale : float
+        V entries are uniform on ``[-v_scale, v_scale]``, > 0.
+    A : (n,) tuple of float
+        Reference amplitudes [rad].
+    omega : float
+        Reference angular frequency [rad/s].
+    reference : {"internal", "external"}
+        Where ``q_d, q_d', q_d''`` come from.
+    """
+
+    Lambda: Vec = (20.0, 20.0)
+    Kv: Vec = (50.0, 50.0)
+    Ku: Vec = (5.0, 5.0)
+    Kf: Vec = (3.0, 3.0)
+    Gamma0: float = 10.0
+    Gamma1: float = 20.0
+    k: float = 0.1
+    gamma: float = 0.1
+    K_nom: Vec = (100.0, 100.0)
+    hidden0: int = 10
+    hidden1: int = 10
+    seed: int = 0
+    v_scale: float = 1.0
+    A: Vec = DEFAULT_AMPLITUDE
+    omega: float = DEFAULT_OMEGA
+    reference: str = "internal"
+
+    #: Named variants; every one is the same law with some gains changed.
+    PRESETS = {
+        "composite": {},
+        "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping
+        "pd": {"gamma": 0.0, "Gamma0": 0.0},      # tau = Kv r - Kf z'
+        "lambda-literal": {"Lambda": (20.0, 1.0)},  # the paper's Lambda as printed
+    }
+
+    @property
+    def n(self) -> int:
+        """Number of joints (the length of Lambda)."""
+        return len(self.Lambda)
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "CompositeParams":
+        """Parameters of a named variant, optionally with further changes.
+
+        Parameters
+        ----------
+        name : {"composite", "rigid", "pd", "lambda-literal"}
+        **overrides
+            Field values applied after the preset's.
+        """
+        try:
+            changes = dict(cls.PRESETS[name])
+        except KeyError:
+            raise ParameterError(f"unknown preset {name!r}; known: {sorted(cls.PRESETS)}") from None
+        changes.update(overrides)
+        return cls().replace(**changes)
+
+    def replace(self, **changes) -> "CompositeParams":
+        """A copy with some fields changed (sequences become tuples of floats)."""
+        names = {f.name for f in fields(self)}
+        for key in changes:
+            if key not in names:
+                raise ParameterError(f"CompositeParams has no field {key!r}")
+        for key in _VECTOR_GAINS + ("A",):
+            if key in changes and not isinstance(changes[key], str):
+                try:
+                    changes[key] = tuple(float(v) for v in changes[key])
+                except TypeError:
+                    raise ParameterError(f"{key} = {changes[key]!r} must be a sequence of numbers") from None
+        return replace(self, **changes)
+
+    def to_dict(self) -> Dict[str, object]:
+        """Plain JSON-able dict (tuples as lists)."""
+        return {key: (list(v) if isinstance(v, tuple) else v) for key, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Dict[str, object]) -> "CompositeParams":
+        """Inverse of :meth:`to_dict`; validates."""
+        return cls().replace(**dict(data)).validate()
+
+    def problems(self) -> list:
+        """Everything out of range, as messages naming the field and value (empty if none)."""
+        found = []
+        n = len(self.Lambda) if isinstance(self.Lambda, tuple) else 0
+        if n < 1:
+            found.append(f"Lambda = {self.Lambda!r} must be a non-empty tuple")
+        for name in _VECTOR_GAINS + ("A",):
+            value = getattr(self, name)
+            if not isinstance(value, tuple) or len(value) != n:
+                found.append(f"{name} = {value!r} must be a tuple of {n} numbers")
+                continue
+            for i, v in enumerate(value):
+                label = f"{name}[{i + 1}]"
+                if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                    found.append(f"{label} = {v!r} is not a finite number")
+                elif name == "Lambda" and v <= 0.0:
+                    found.append(f"{label} = {v!r} must be > 0 (Lambda > 0 in (12))")
+                elif name != "A" and v < 0.0:
+                    found.append(f"{label} = {v!r} must be >= 0")
+        for name in _SCALAR_GAINS + ("v_scale", "omega"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                found.append(f"{name} = {v!r} is not a finite number")
+            elif name == "v_scale" and v <= 0.0:
+                found.append(f"{name} = {v!r} must be > 0")
+            elif name in _SCALAR_GAINS and v < 0.0:
+                found.append(f"{name} = {v!r} must be >= 0")
+        for name in ("hidden0", "hidden1", "seed"):
+            v = getattr(self, name)
+            least = 0 if name == "seed" else 1
+            if not isinstance(v, int) or isinstance(v, bool) or v < least:
+                found.append(f"{name} = {v!r} must be an integer >= {least}")
+        if self.reference not in ("internal", "external"):
+            found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
+        return found
+
+    def validate(self) -> "CompositeParams":
+        """Raise :class:`ParameterError` (a ValueError) naming every offending value; return self."""
+        found = self.problems()
+        if found:
+            raise ParameterError("invalid controller parameters: " + "; ".join(found))
+        return self
+
+
+# ---------------------------------------------------------------- the equations, one by one
+def sgn(v: float) -> float:
+    """``sgn`` of (33) with ``sgn(0) = 0``."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+def tracking_errors(qd: Sequence[float], dqd: Sequence[float], q: Sequence[float],
+                    dq: Sequence[float], Lambda: Sequence[float]) -> Tuple[Vec, Vec]:
+    """Tracking error (11) ``e = q_d - q`` and filtered error (12) ``r = e' + Lambda e``.
+
+    All arguments and both results have shape (n,).
+    """
+    e = tuple(a - b for a, b in zip(qd, q))
+    r = tuple((a - b) + lam * ei for a, b, lam, ei in zip(dqd, dq, Lambda, e))
+    return e, r
+
+
+def nn_input_x(ddqd: Sequence[float], dqd: Sequence[float], dq: Sequence[float],
+               q: Sequence[float]) -> Vec:
+    """Input of the rigid network (33): ``[q_d''; q_d'; q'; q; sgn(q'); 1]``, shape (5n+1,)."""
+    return (*ddqd, *dqd, *dq, *q, *(sgn(v) for v in dq), 1.0)
+
+
+def nn_input_y(tau0: Sequence[float], q: Sequence[float], dq: Sequence[float],
+               W1: np.ndarray) -> Vec:
+    """Input of the corrective network (47): ``[tau0; q; q'; vec(W1); 1]``, shape (3n+s1 n+1,).
+
+    ``W1`` has shape (s1, n); ``vec`` stacks its columns.
+    """
+    return (*tau0, *q, *np.asarray(W1).T.reshape(-1).tolist(), 1.0)
+
+
+def tau0_law(F0: Sequence[float], Kv: Sequence[float], r: Sequence[float]) -> Vec:
+    """Rigid control (35): ``tau0 = F0^ + Kv r`` with ``F0^ = W0^T sigma(V0^T x)`` (33), (n,)."""
+    return tuple(f + kv * ri for f, kv, ri in zip(F0, Kv, r))
+
+
+def phi_rate(tau0: Sequence[float], K_nom: Sequence[float], z: Sequence[float]) -> Vec:
+    """Fictitious-variable dynamics (50): ``phi' = tau0 - K_nom z``, (n,)."""
+    return tuple(t0 - kk * zi for t0, kk, zi in zip(tau0, K_nom, z))
+
+
+def tau1_law(F1: Sequence[float], Ku: Sequence[float], phi: Sequence[float]) -> Vec:
+    """Corrective control (48): ``tau1 = F1^ + Ku phi`` with ``F1^ = W1^T sigma(V1^T y)``, (n,)."""
+    return tuple(f + ku * p for f, ku, p in zip(F1, Ku, phi))
+
+
+def fast_damping(Kf: Sequence[float], dz: Sequence[float]) -> Vec:
+    """Fast control (14): ``tauf = Kf (q' - qf') = -Kf z'``, (n,)."""
+    return tuple(-kf * v for kf, v in zip(Kf, dz))
+
+
+def total_torque(tau0: Sequence[float], tau1: Sequence[float], gamma: float,
+                 tauf: Sequence[float]) -> Vec:
+    """Overall control (55): ``tau = tau0 + gamma tau1 + tauf``, (n,).
+
+    At ``gamma == 0`` the corrective term is left out rather than multiplied by
+    zero, so the rigid and PD presets are exactly their laws even if tau1 is
+    not finite.
+    """
+    if gamma == 0.0:
+        return tuple(a + c for a, c in zip(tau0, tauf))
+    return tuple(a + gamma * b + c for a, b, c in zip(tau0, tau1, tauf))
+
+
+def xi_norm(r: Sequence[float], phi: Sequence[float], gamma: float) -> float:
+    """``|xi|`` with ``xi = [r; phi]`` (Euclidean); ``|r|`` at gamma = 0 (module docstring)."""
+    s = 0.0
+    for v in r:
+        s += v * v
+    if gamma != 0.0:
+        for v in phi:
+            s += v * v
+    return math.sqrt(s)
+
+
+# ------------------------------------------------------------------------- the controller
+class CompositeNNController:
+    """Sampled-data composite NN controller, eqs. (11)-(59).
+
+    State: ``W0`` (s0, n), ``W1`` (s1, n), ``phi`` (n,) — all zero after
+    :meth:`reset` (Remark 2: it starts as the PD law) — and the fixed ``V0``
+    (5n+1, s0), ``V1`` (3n+s1 n+1, s1) drawn from ``params.seed``.
+
+    Use: at each communication point ``t`` call :meth:`output` with the inputs
+    at ``t`` (it returns tau), then :meth:`advance` with the step ``h``.
+
+    Parameters
+    ----------
+    params : CompositeParams, optional
+        Defaults to ``CompositeParams()``; validated.
+    """
+
+    def __init__(self, params: Optional[CompositeParams] = None) -> None:
+        self._configure(CompositeParams() if params is None else params)
+        self.reset()
+
+    # --------------------------------------------------------------- configuration
+    def _configure(self, params: CompositeParams, V0=None, V1=None) -> None:
+        params.validate()
+        self.params = params
+        n, s0, s1 = params.n, params.hidden0, params.hidden1
+        self.n = n
+        shapes = [(5 * n + 1, s0), (3 * n + s1 * n + 1, s1)]
+        if V0 is None or V1 is None:
+            V0, V1 = draw_first_layers(params.seed, shapes, params.v_scale)
+        for name, V, shape in (("V0", V0, shapes[0]), ("V1", V1, shapes[1])):
+            if np.shape(V) != shape:
+                raise StateError(f"{name} has shape {np.shape(V)}, expected {shape}")
+        self._layer0 = HiddenLayer(V0)
+        self._layer1 = HiddenLayer(V1)
+        self._x = np.zeros(shapes[0][0])
+        self._x[-1] = 1.0
+        self._y = np.zeros(shapes[1][0])
+        self._y[-1] = 1.0
+        self._W0T = np.zeros((n, s0))
+        # vec(W1) is a slice of y (47): W1^T's rows are W1's columns, so the
+        # weights live in the network input and y never has to be re-packed.
+        self._W1flat = self._y[3 * n:3 * n + s1 * n]
+        self._W1T = self._W1flat.reshape(n, s1)
+        self._W0flat = self._W0T.reshape(-1)
+        self._F = np.zeros(n)
+        self._scratch = np.zeros(n)
+        self._work0 = np.zeros((n, s0))
+        self._work1 = np.zeros((n, s1))
+        p = params
+        self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom = (
+            tuple(float(v) for v in getattr(p, name)) for name in _VECTOR_GAINS)
+        self._reference = SineReference(tuple(float(a) for a in p.A), float(p.omega))
+
+    def reset(self) -> None:
+        """Zero W0, W1 and phi (Remark 2) and forget the last sample and inputs."""
+        n = self.n
+        self._W0T.fill(0.0)
+        self._W1T.fill(0.0)
+        self._phi = [0.0] * n
+        self._layer0.sigma.fill(0.0)
+        self._layer1.sigma.fill(0.0)
+        zero = (0.0,) * n
+        self._time = 0.0
+        self._fresh = False      # whether the held sample belongs to the current time
+        self._inputs = None      # (q, dq, qf, dqf, qd, dqd, ddqd) of the last output()
+        self._sample = {"e": zero, "r": zero, "phi": zero, "tau0": zero, "tau1": zero,
+                        "tauf": zero, "tau": zero, "phi_rate": zero, "v1": zero, "xi": 0.0,
+                        "W0_norm": 0.0, "W1_norm": 0.0}
+
+    # ------------------------------------------------------------------- read-outs
+    @property
+    def V0(self) -> np.ndarray:
+        """Fixed input weights of the rigid network, (5n+1, s0), read-only."""
+        return self._layer0.V
+
+    @property
+    def V1(self) -> np.ndarray:
+        """Fixed input weights of the corrective network, (3n+s1 n+1, s1), read-only."""
+        return self._layer1.V
+
+    @property
+    def W0(self) -> np.ndarray:
+        """Copy of the rigid network's output weights, (s0, n)."""
+        return self._W0T.T.copy()
+
+    @property
+    def W1(self) -> np.ndarray:
+        """Copy of the corrective network's output weights, (s1, n)."""
+        return self._W1T.T.copy()
+
+    @property
+    def phi(self) -> Vec:
+        """Current fictitious variable (50), (n,)."""
+        return tuple(self._phi)
+
+    @property
+    def time(self) -> float:
+        """Time of the current state: the last sample's ``t``, or ``t + h`` after advance()."""
+        return self._time
+
+    @property
+    def tau(self) -> Vec:
+        """Torque of the last :meth:`output` call, (n,)."""
+        return self._sample["tau"]
+
+    @property
+    def diagnostics(self) -> Dict[str, object]:
+        """Quantities of the last sample: ``e, r, phi, tau0, tau1, tauf`` ((n,) tuples)
+        and the Frobenius norms ``W0_norm, W1_norm`` of the weights used for it."""
+        s = self._sample
+        return {"e": s["e"], "r": s["r"], "phi": s["phi"], "tau0": s["tau0"],
+                "tau1": s["tau1"], "tauf": s["tauf"],
+                "W0_norm": s["W0_norm"], "W1_norm": s["W1_norm"]}
+
+    # ------------------------------------------------------------------ the control law
+    def output(self, t: float, q: Sequence[float], dq: Sequence[float], qf: Sequence[float],
+               dqf: Sequence[float], qd: Optional[Sequence[float]] = None,
+               dqd: Optional[Sequence[float]] = None,
+               ddqd: Optional[Sequence[float]] = None) -> Vec:
+        """Control torque (55) at the communication point ``t`` from the inputs at ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+        q, dq, qf, dqf : (n,) sequence of float
+            Link angles, link rates, motor angles, motor rates.
+        qd, dqd, ddqd : (n,) sequence of float, optional
+            External reference and its derivatives; all three or none. When
+            none, the internal reference of section 2 is used (an error if
+            ``params.reference == "external"``).
+
+        Returns
+        -------
+        tau : (n,) tuple of float
+            Motor torque [N.m]. The sample is kept for :meth:`advance` and
+            :attr:`diagnostics`.
+        """
+        given = (qd is not None, dqd is not None, ddqd is not None)
+        if any(given) and not all(given):
+            raise TypeError("give all of qd, dqd, ddqd or none of them")
+        if not given[0] and self.params.reference == "external":
+            raise ControllerUsageError("reference = 'external' but qd, dqd, ddqd were not given")
+        ref = None if not given[0] else (tuple(qd), tuple(dqd), tuple(ddqd))
+        self._inputs = (tuple(q), tuple(dq), tuple(qf), tuple(dqf), ref)
+        return self._compute(float(t))
+
+    def _compute(self, t: float) -> Vec:
+        q, dq, qf, dqf, ref = self._inputs
+        qd, dqd, ddqd = self._reference.evaluate(t) if ref is None else ref
+        n = self.n
+        e, r = tracking_errors(qd, dqd, q, dq, self._Lambda)
+        # (33), (35): rigid network and rigid control
+        self._x[:-1] = nn_input_x(ddqd, dqd, dq, q)[:-1]
+        sigma0 = self._layer0.activate(self._x)
+        F0 = np.dot(self._W0T, sigma0, out=self._F).tolist()
+        tau0 = tau0_law(F0, self._Kv, r)
+        # (47), (48): corrective network; y[3n:-1] already holds vec(W1)
+        self._y[:3 * n] = (*tau0, *q, *dq)
+        sigma1 = self._layer1.activate(self._y)
+        F1 = np.dot(self._W1T, sigma1, out=self._F).tolist()
+        phi = tuple(self._phi)
+        tau1 = tau1_law(F1, self._Ku, phi)
+        # (14), (16), (55)
+        z = tuple(a - b for a, b in zip(qf, q))
+        dz = tuple(a - b for a, b in zip(dqf, dq))
+        tauf = fast_damping(self._Kf, dz)
+        gamma = self.params.gamma
+        tau = total_torque(tau0, tau1, gamma, tauf)
+        self._sample = {
+            "e": e, "r": r, "phi": phi, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
+            "phi_rate": phi_rate(tau0, self._K_nom, z),
+            "v1": tuple(a + b for a, b in zip(phi, r)),
+            "xi": xi_norm(r, phi, gamma),
+            "W0_norm": math.sqrt(np.dot(self._W0flat, self._W0flat)),
+            "W1_norm": math.sqrt(np.dot(self._W1flat, self._W1flat)),
+        }
+        self._time = t
+        self._fresh = True
+        return tau
+
+    def advance(self, h: float) -> None:
+        """Integrate W0 (56), W1 (57) and phi (50) over ``[t, t + h]``.
+
+        Uses the sample of the last :meth:`output` (inputs and sampled signals
+        held). Discretisation: ``phi += h (tau0 - K_nom z)`` and, for W, the
+        exact solution of the held linear law (module docstring, "Discretisation")::
+
+            c = k Gamma |xi|
+            W <- exp(-c h) W + (1 - exp(-c h)) / c * Gamma sigma v^T
+
+        with ``v = r`` for W0 and ``v = phi + r`` for W1. If no output() was
+        computed at the current time (two advances in a row), it is computed
+        first from the held inputs, as an FMU does when its inputs are not set.
+
+        Parameters
+        ----------
+        h : float
+            Step [s], finite and >= 0.
+        """
+        if not (math.isfinite(h) and h >= 0.0):
+            raise ValueError(f"step h = {h!r} must be finite and >= 0")
+        if not self._fresh:
+            if self._inputs is None:
+                raise ControllerUsageError("advance() before any output(): no inputs to hold")
+            self._compute(self._time)
+        s = self._sample
+        p = self.params
+        xi = s["xi"]
+        output_layer_update(self._W0T, self._layer0.sigma, s["r"], p.k * p.Gamma0 * xi,
+                            p.Gamma0, h, self._scratch, self._work0)
+        output_layer_update(self._W1T, self._layer1.sigma, s["v1"], p.k * p.Gamma1 * xi,
+                            p.Gamma1, h, self._scratch, self._work1)
+        self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
+        self._time = self._time + h
+        self._fresh = False
+
+    # ------------------------------------------------------------------ save / restore
+    def get_state(self) -> Dict[str, object]:
+        """Everything that determines the future outputs, as plain Python data.
+
+        Keys: ``format, version, params`` (dict), ``V0, V1, W0, W1`` (nested
+        lists, paper orientation), ``phi, time, fresh``, ``inputs`` (the held
+        inputs or None), ``sample`` (the held sampled signals, including
+        ``sigma0, sigma1``). Restoring it with :meth:`set_state` reproduces the
+        continuation bit for bit.
+        """
+        s = self._sample
+        inputs = None
+        if self._inputs is not None:
+            q, dq, qf, dqf, ref = self._inputs
+            inputs = {"q": list(q), "dq": list(dq), "qf": list(qf), "dqf": list(dqf),
+                      "ref": None if ref is None else [list(v) for v in ref]}
+        sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in s.items()}
+        sample["sigma0"] = self._layer0.sigma.tolist()
+        sample["sigma1"] = self._layer1.sigma.tolist()
+        return {
+            "format": STATE_FORMAT, "version": STATE_VERSION,
+            "params": self.params.to_dict(),
+            "V0": self.V0.tolist(), "V1": self.V1.tolist(),
+            "W0": self._W0T.T.tolist(), "W1": self._W1T.T.tolist(),
+            "phi": list(self._phi), "time": self._time, "fresh": self._fresh,
+            "inputs": inputs, "sample": sample,
+        }
+
+    def set_state(self, state: Dict[str, object]) -> None:
+        """Restore a state from :meth:`get_state` (parameters included).
+
+        Raises
+        ------
+        StateError
+            If the state is malformed or its arrays do not fit its parameters.
+        """
+        try:
+            if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
+                raise StateError(f"not a {STATE_FORMAT} state of version {STATE_VERSION}")
+            params = CompositeParams.from_dict(state["params"])
+            V0 = np.array(state["V0"], dtype=np.float64)
+            V1 = np.array(state["V1"], dtype=np.float64)
+            W0 = np.array(state["W0"], dtype=np.float64)
+            W1 = np.array(state["W1"], dtype=np.float64)
+            n, s0, s1 = params.n, params.hidden0, params.hidden1
+            for name, arr, shape in (("W0", W0, (s0, n)), ("W1", W1, (s1, n))):
+                if arr.shape != shape:
+                    raise StateError(f"{name} has shape {arr.shape}, expected {shape}")
+            phi = [float(v) for v in state["phi"]]
+            sample_in = state["sample"]
+            sigma0 = np.array(sample_in["sigma0"], dtype=np.float64)
+            sigma1 = np.array(sample_in["sigma1"], dtype=np.float64)
+            if len(phi) != n or sigma0.shape != (s0,) or sigma1.shape != (s1,):
+                raise StateError("phi, sigma0 or sigma1 has the wrong length")
+            sample = {}
+            for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1"):
+                sample[key] = tuple(float(v) for v in sample_in[key])
+                if len(sample[key]) != n:
+                    raise StateError(f"sample {key!r} has the wrong length")
+            for key in ("xi", "W0_norm", "W1_norm"):
+                sample[key] = float(sample_in[key])
+            inputs = state["inputs"]
+            if inputs is not None:
+                ref = inputs["ref"]
+                inputs = (tuple(float(v) for v in inputs["q"]), tuple(float(v) for v in inputs["dq"]),
+                          tuple(float(v) for v in inputs["qf"]), tuple(float(v) for v in inputs["dqf"]),
+                          None if ref is None else tuple(tuple(float(v) for v in a) for a in ref))
+            time, fresh = float(state["time"]), bool(state["fresh"])
+        except StateError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise StateError(f"malformed controller state: {exc!r}") from exc
+        self._configure(params, V0, V1)
+        self._W0T[...] = W0.T
+        self._W1T[...] = W1.T
+        self._phi = phi
+        self._layer0.sigma[...] = sigma0
+        self._layer1.sigma[...] = sigma1
+        self._sample = sample
+        self._inputs = inputs
+        self._time = time
+        self._fresh = fresh
+
+    def to_bytes(self) -> bytes:
+        """:meth:`get_state` as UTF-8 JSON; floats are written with ``repr``, so exact."""
+        return json.dumps(self.get_state(), sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+    def from_bytes(self, data: bytes) -> "CompositeNNController":
+        """Restore in place from :meth:`to_bytes` output; returns self.
+
+        ``CompositeNNController().from_bytes(data)`` builds a new controller.
+        """
+        try:
+            state = json.loads(bytes(data).decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise StateError(f"not a serialised controller state: {exc}") from exc
+        self.set_state(state)
+        return self

@@ -1,0 +1,333 @@
+"""Build the project's FMUs: pythonfmu packaging plus what it leaves out.
+
+One function, :func:`build_fmu`, makes every FMU of the project from an
+:class:`FmuSpec`. On top of ``pythonfmu.FmuBuilder`` it
+
+* bundles the model's packages under a private, content-hashed name, so two
+  FMUs (or two versions of one) never share a Python module in one process;
+* rewrites ``modelDescription.xml``: unit definitions, units, descriptions,
+  ranges, variabilities, a truthful ``ModelStructure`` (outputs with their
+  direct-feedthrough ``dependencies``, initial unknowns), capability flags
+  (state save/restore and serialisation, ``needsExecutionTool="false"``) and
+  a default experiment;
+* puts a small front binary (``cosim/native/fmu_proxy.c``) in front of
+  pythonfmu's linux64 binary, so the FMU runs in C hosts without Python and
+  rejects bad input with fmi2Error instead of fmi2Fatal.
+
+The front binary is compiled here with the system C compiler and re-opens the
+building Python's shared ``libpython`` at run time: a target machine needs
+that Python (same minor version), found on the loader's path, at the path it
+had here, or named by the environment variable ``FLEXCOSIM_LIBPYTHON``.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+from xml.etree import ElementTree as ET
+
+from . import __version__
+from .fmu_adapter import UNITS
+
+ROOT = Path(__file__).resolve().parent.parent
+PROXY_SOURCE = Path(__file__).resolve().parent / "native" / "fmu_proxy.c"
+
+
+class BuildError(RuntimeError):
+    """An FMU could not be built; the message says what is missing."""
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """What makes one FMU.
+
+    Attributes
+    ----------
+    model_identifier : str
+        FMI model identifier; also the adapter's class name.
+    module : str
+        Module holding the adapter class, e.g. ``"plant_fmu.fmu"``.
+    packages : tuple of str
+        Top-level packages of this project the FMU bundles (besides the
+        FMI glue ``cosim.fmu_adapter``).
+    stop_time, step_size : float
+        The default experiment written into the modelDescription.
+    """
+
+    model_identifier: str
+    module: str
+    packages: Tuple[str, ...]
+    stop_time: float = 10.0
+    step_size: float = 1e-3
+
+
+#: Every FMU of the project, in build order.
+FMUS: List[FmuSpec] = [
+    FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",)),
+]
+
+# The only modules of `cosim` an FMU needs: the rest (master, fmpy, numpy)
+# must not ride along into FMI hosts.
+_GLUE = ("__init__.py", "fmu_adapter.py")
+
+
+def register(spec: FmuSpec) -> None:
+    """Add an FMU to :data:`FMUS` (later issues' controllers call this)."""
+    if all(s.model_identifier != spec.model_identifier for s in FMUS):
+        FMUS.append(spec)
+
+
+def adapter_class(spec: FmuSpec):
+    """Import and return the adapter class of ``spec``."""
+    return getattr(importlib.import_module(spec.module), spec.model_identifier)
+
+
+# --------------------------------------------------------------------- bundle
+def _bundle_files(spec: FmuSpec) -> Dict[str, Path]:
+    files: Dict[str, Path] = {}
+    for pkg in spec.packages:
+        for src in sorted((ROOT / pkg).rglob("*.py")):
+            if "__pycache__" not in src.parts:
+                files[src.relative_to(ROOT).as_posix()] = src
+    for name in _GLUE:
+        files[f"cosim/{name}"] = ROOT / "cosim" / name
+    return files
+
+
+def _content_hash(files: Dict[str, Path]) -> str:
+    h = hashlib.sha256()
+    for rel, src in sorted(files.items()):
+        h.update(rel.encode())
+        h.update(src.read_bytes())
+    return h.hexdigest()[:10]
+
+
+_ENTRY = '''"""pythonfmu entry point of {mid} (written by `flexcosim build`).
+
+The model's packages live in the folder {bundle}/ beside this file. They are
+imported under their own names with any same-named modules of the host set
+aside, then kept in sys.modules under the private prefix "{bundle}." only, so
+that neither another FMU nor the host's own copy of this project can shadow
+them.
+"""
+import importlib
+import os
+import sys
+
+
+def _load():
+    bundle = os.path.join(os.path.dirname(os.path.abspath(__file__)), "{bundle}")
+    tops = {tops!r}
+    mine = lambda name: name.split(".")[0] in tops
+    saved = {{name: sys.modules.pop(name) for name in list(sys.modules) if mine(name)}}
+    sys.path.insert(0, bundle)
+    try:
+        return getattr(importlib.import_module("{module}"), "{mid}")
+    finally:
+        sys.path.remove(bundle)
+        for name in [name for name in sys.modules if mine(name)]:
+            sys.modules["{bundle}." + name] = sys.modules.pop(name)
+        sys.modules.update(saved)
+
+
+# pythonfmu finds the model as the class written "class X(Fmi2Slave):".
+Fmi2Slave = _load()
+
+
+class {mid}(Fmi2Slave):
+    pass
+'''
+
+
+# ------------------------------------------------------------- front binary
+def _libpython() -> Tuple[str, str]:
+    """Soname and full path of the running Python's shared library ('' if static)."""
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        return "", ""
+    soname = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    path = os.path.join(libdir, soname) if soname and libdir else ""
+    return soname, (path if os.path.exists(path) else "")
+
+
+def compile_proxy(out_dir: Path) -> Path:
+    """Compile the front binary for this Python into ``out_dir``; return its path."""
+    import fmpy  # its copy of the FMI 2.0 headers
+
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise BuildError("no C compiler found (install gcc, e.g. `apt-get install gcc`, or set CC)")
+    soname, path = _libpython()
+    headers = Path(fmpy.__file__).parent / "c-code"
+    out = Path(out_dir) / "fmu_proxy.so"
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", f"-I{headers}",
+           f'-DFLEXCOSIM_LIBPYTHON_SONAME="{soname}"', f'-DFLEXCOSIM_LIBPYTHON_PATH="{path}"',
+           str(PROXY_SOURCE), "-o", str(out), "-ldl", "-lpthread"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise BuildError(f"compiling {PROXY_SOURCE.name} failed:\n{done.stderr}")
+    return out
+
+
+# --------------------------------------------------------- modelDescription
+def _fmt(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def fix_model_description(xml: bytes, adapter, spec: FmuSpec) -> bytes:
+    """Complete pythonfmu's modelDescription with what the adapter declares.
+
+    Parameters
+    ----------
+    xml : bytes
+        The modelDescription pythonfmu wrote.
+    adapter : type
+        The :class:`~cosim.fmu_adapter.FmuAdapter` subclass; its ``VARIABLES``
+        are in value-reference order.
+    spec : FmuSpec
+    """
+    root = ET.fromstring(xml)
+    root.set("description", adapter.DESCRIPTION)
+    root.set("version", __version__)
+    root.set("generationTool", f"flexjoint-cosim {__version__} (pythonfmu)")
+    cs = root.find("CoSimulation")
+    for flag, value in (("needsExecutionTool", False), ("canHandleVariableCommunicationStepSize", True),
+                        ("canInterpolateInputs", False), ("canBeInstantiatedOnlyOncePerProcess", False),
+                        ("canGetAndSetFMUstate", True), ("canSerializeFMUstate", True),
+                        ("providesDirectionalDerivative", False), ("canNotUseMemoryManagementFunctions", True)):
+        cs.set(flag, _fmt(value))
+    cs.set("maxOutputDerivativeOrder", "0")
+
+    variables = list(adapter.VARIABLES)
+    used_units = sorted({v.unit for v in variables if v.unit})
+    unknown = [u for u in used_units if u not in UNITS]
+    if unknown:
+        raise BuildError(f"{spec.model_identifier}: units without a definition: {unknown}")
+    units = ET.Element("UnitDefinitions")
+    for name in used_units:
+        unit = ET.SubElement(units, "Unit", name=name)
+        ET.SubElement(unit, "BaseUnit", {k: str(e) for k, e in UNITS[name].items()})
+    root.insert(list(root).index(cs) + 1, units)
+
+    for old in root.findall("DefaultExperiment"):
+        root.remove(old)
+    model_vars = root.find("ModelVariables")
+    experiment = ET.Element("DefaultExperiment", startTime="0.0", stopTime=_fmt(spec.stop_time),
+                            stepSize=_fmt(spec.step_size))
+    root.insert(list(root).index(model_vars), experiment)
+
+    scalars = model_vars.findall("ScalarVariable")
+    if len(scalars) != len(variables):
+        raise BuildError(f"{spec.model_identifier}: modelDescription has {len(scalars)} variables, "
+                         f"the adapter declares {len(variables)}")
+    index_of = {}
+    for i, (sv, var) in enumerate(zip(scalars, variables), start=1):
+        if sv.get("name") != var.name:
+            raise BuildError(f"variable {i} is {sv.get('name')!r} in the modelDescription, {var.name!r} in the adapter")
+        index_of[var.name] = i
+        sv.set("description", var.description)
+        sv.set("variability", var.variability)
+        typed = sv.find(var.type)
+        if var.causality == "output":
+            sv.attrib.pop("initial", None)
+            typed.attrib.pop("start", None)
+        else:
+            typed.set("start", _fmt(var.start))
+        if var.unit:
+            typed.set("unit", var.unit)
+        if var.min is not None:
+            typed.set("min", _fmt(var.min))
+        if var.max is not None:
+            typed.set("max", _fmt(var.max))
+
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs = [v for v in variables if v.causality == "output"]
+    if outputs:
+        node = ET.SubElement(structure, "Outputs")
+        for var in outputs:
+            deps = " ".join(str(index_of[d]) for d in var.depends)
+            attrs = {"index": str(index_of[var.name]), "dependencies": deps}
+            if deps:
+                attrs["dependenciesKind"] = " ".join("dependent" for _ in var.depends)
+            ET.SubElement(node, "Unknown", attrs)
+        # At initialisation the outputs are computed from the parameters and
+        # inputs; no attribute = depends on all knowns, which is the truth.
+        init = ET.SubElement(structure, "InitialUnknowns")
+        for var in outputs:
+            ET.SubElement(init, "Unknown", index=str(index_of[var.name]))
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+# ----------------------------------------------------------------- building
+def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None) -> Path:
+    """Build one FMU into ``out_dir``; return the path of ``<model_identifier>.fmu``."""
+    from pythonfmu.builder import FmuBuilder
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    adapter = adapter_class(spec)
+    files = _bundle_files(spec)
+    bundle = f"fjc_{spec.model_identifier}_{_content_hash(files)}"
+    with tempfile.TemporaryDirectory(prefix="flexcosim_build_") as tmp:
+        tmp = Path(tmp)
+        if proxy is None:
+            proxy = compile_proxy(tmp)
+        stage = tmp / "stage"
+        for rel, src in files.items():
+            dst = stage / bundle / rel
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst)
+        script = stage / f"{bundle}.py"
+        tops = tuple(sorted({rel.split("/")[0] for rel in files}))
+        script.write_text(_ENTRY.format(mid=spec.model_identifier, bundle=bundle, tops=tops,
+                                        module=spec.module))
+        raw = FmuBuilder.build_FMU(script, dest=tmp / "raw", project_files=[stage / bundle])
+        sys.modules.pop(bundle, None)
+        sys.path[:] = [p for p in sys.path if p != str(stage)]
+        target = out_dir / f"{spec.model_identifier}.fmu"
+        core = f"binaries/linux64/{spec.model_identifier}.so"
+        with zipfile.ZipFile(raw) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
+            for item in src.infolist():
+                data = src.read(item)
+                if item.filename == "modelDescription.xml":
+                    data = fix_model_description(data, adapter, spec)
+                elif item.filename == core:
+                    dst.writestr(f"binaries/linux64/{spec.model_identifier}_pythonfmu.so", data)
+                    data = Path(proxy).read_bytes()
+                elif "__pycache__" in item.filename:
+                    continue
+                dst.writestr(item.filename, data)
+    return target
+
+
+def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None) -> List[Path]:
+    """Build every FMU of the project (or ``specs``) into ``out_dir``."""
+    _register_all()
+    specs = list(FMUS if specs is None else specs)
+    with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
+        proxy = compile_proxy(Path(tmp))
+        return [build_fmu(spec, out_dir, proxy) for spec in specs]
+
+
+def _register_all() -> None:
+    """Import the packages that declare further FMUs (they call :func:`register`)."""
+    for module in ("controller_fmu.fmu",):
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise

@@ -1,0 +1,405 @@
+"""The FMI side of every FMU of the project, written once.
+
+Each FMU is a thin subclass of :class:`FmuAdapter`: it declares its variables
+as a table of :class:`Variable` and implements four hooks (``build``,
+``compute_outputs``, ``advance``, ``model_state``/``restore_model_state``)
+on top of a plain-Python model. This class provides what pythonfmu leaves to
+each model and users trip over:
+
+* the FMI 2.0 call sequence is enforced (setup, initialization, stepping,
+  termination); a call out of order is rejected;
+* bad input never raises into pythonfmu (which would turn any exception into
+  fmi2Fatal): it is logged as an error naming the variable and value, the call
+  is not applied, and the FMU's front binary returns fmi2Error for that call;
+* ``doStep`` rejects a non-finite or non-positive step size with a precise
+  message, and a communication point that is not the FMU's current time;
+* FMU state save/restore covers everything (model state, inputs, parameters,
+  the call-sequence state, time), and serialisation is bit-exact;
+* outputs with direct feedthrough are computed lazily, from the inputs set at
+  the communication point, the first time they are read or stepped with.
+
+This module imports only the standard library and pythonfmu, because it runs
+inside FMI hosts whose Python has nothing else installed.
+"""
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Dict, List, Optional, Sequence
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+# Call-sequence states of FMI 2.0 Co-Simulation (section 4.2.4 of the standard).
+INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initializationMode", "stepComplete", "terminated"
+
+_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+
+
+class Variable:
+    """One scalar variable of an FMU.
+
+    Parameters
+    ----------
+    name : str
+        FMI structured name, e.g. ``"q[1]"``.
+    causality : {"parameter", "input", "output", "local"}
+    start : float, int, bool or str
+        Start value (also the value after fmi2Reset).
+    unit : str, optional
+        Unit name from :data:`UNITS` (Reals only).
+    description : str
+    variability : {"fixed", "tunable", "continuous", "discrete"}, optional
+        Defaults: ``fixed`` for parameters, ``continuous`` for Reals, else ``discrete``.
+    min, max : float, optional
+        Declared range; a value outside it is rejected.
+    strict_min : bool
+        ``min`` is exclusive (masses, stiffness, inertia must be > 0); the
+        modelDescription carries ``min`` and the check is strict.
+    depends : sequence of str or None
+        For outputs: names of the inputs with direct feedthrough; ``()`` for none.
+    type : {"Real", "Integer", "Boolean", "String"}
+    """
+
+    def __init__(self, name, causality, start, unit=None, description="", variability=None,
+                 min=None, max=None, strict_min=False, depends=(), type="Real"):
+        self.name, self.causality, self.start, self.unit = name, causality, start, unit
+        self.description, self.min, self.max, self.strict_min = description, min, max, strict_min
+        self.depends = tuple(depends)
+        self.type = type
+        if variability is None:
+            variability = "fixed" if causality == "parameter" else ("continuous" if type == "Real" else "discrete")
+        self.variability = variability
+
+    def check(self, value) -> Optional[str]:
+        """Why ``value`` is not acceptable for this variable, or None."""
+        if self.type == "Real":
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                return f"{self.name} = {value!r} is not a finite number"
+            if self.min is not None and (value <= self.min if self.strict_min else value < self.min):
+                return f"{self.name} = {value!r} must be {'>' if self.strict_min else '>='} {self.min!r}"
+            if self.max is not None and value > self.max:
+                return f"{self.name} = {value!r} must be <= {self.max!r}"
+        elif self.type == "Integer":
+            if self.min is not None and value < self.min:
+                return f"{self.name} = {value!r} must be >= {self.min!r}"
+            if self.max is not None and value > self.max:
+                return f"{self.name} = {value!r} must be <= {self.max!r}"
+        return None
+
+
+#: SI unit definitions used by the project's FMUs: name -> base-unit exponents.
+UNITS = {
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "m": {"m": 1},
+    "kg": {"kg": 1},
+    "m/s2": {"m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "N.m.s": {"kg": 1, "m": 2, "s": -1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "s/rad": {"s": 1, "rad": -1},
+    "1": {},
+}
+
+
+class AdapterError(ValueError):
+    """A call the FMU rejects; its message is what the host's log shows."""
+
+
+def _guarded(default=None):
+    """Run an FMI entry point so that no exception escapes into pythonfmu.
+
+    pythonfmu's binary turns any Python exception into fmi2Fatal; instead the
+    message is logged with fmi2Error status (the front binary then returns
+    fmi2Error) and the call returns ``default``, leaving the FMU unchanged.
+    """
+    def wrap(method):
+        name = method.__name__
+
+        def guarded(self, *args):
+            try:
+                return method(self, *args)
+            except AdapterError as exc:
+                self.log(f"{name}: {exc}", Fmi2Status.error)
+            except Exception as exc:  # a bug must still not take the host down
+                self.log(f"{name}: internal error {type(exc).__name__}: {exc}", Fmi2Status.error)
+            return default(self, *args) if callable(default) else default
+        guarded.__name__ = name
+        guarded.__doc__ = method.__doc__
+        return guarded
+    return wrap
+
+
+def _zeros_like(self, vrs, *rest):
+    return [0.0] * len(vrs)
+
+
+class FmuAdapter(Fmi2Slave):
+    """Base class of the project's FMUs (see the module docstring).
+
+    Subclasses set ``VARIABLES`` (a sequence of :class:`Variable`),
+    ``DESCRIPTION`` and implement the hooks below.
+    """
+
+    VARIABLES: Sequence[Variable] = ()
+    DESCRIPTION = ""
+    #: Largest mismatch [s], relative to max(1, |t|), accepted between the
+    #: communication point a master passes and the FMU's own time.
+    TIME_TOLERANCE = 1e-9
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.description = self.DESCRIPTION
+        self.author = "flexjoint-cosim"
+        self.license = "MIT"
+        self._vars = list(self.VARIABLES)
+        self._values: List[Any] = [v.start for v in self._vars]
+        self._index = {v.name: i for i, v in enumerate(self._vars)}
+        self._outputs = [i for i, v in enumerate(self._vars) if v.causality == "output"]
+        self._feedthrough = any(v.depends for v in self._vars if v.causality == "output")
+        for i, var in enumerate(self._vars):
+            cls = _TYPES[var.type]
+            self.register_variable(cls(
+                var.name,
+                causality=getattr(Fmi2Causality, var.causality),
+                variability=getattr(Fmi2Variability, var.variability),
+                description=var.description or None,
+                getter=(lambda i=i: self._values[i]),
+                setter=(lambda value, i=i: self._values.__setitem__(i, value)),
+            ), nested=False)
+        self._state = INSTANTIATED
+        self._time = 0.0
+        self._dirty = True
+
+    # -------------------------------------------------------------- hooks
+    def build(self) -> None:
+        """Create the model from the parameter values; raise ValueError if they are bad."""
+        raise NotImplementedError
+
+    def compute_outputs(self) -> None:
+        """Write the outputs for the current state and inputs into the value table."""
+        raise NotImplementedError
+
+    def advance(self, t: float, h: float) -> None:
+        """Advance the model over ``[t, t + h]`` with the inputs held."""
+        raise NotImplementedError
+
+    def model_state(self) -> Dict[str, Any]:
+        """A JSON-able snapshot of everything the model holds beyond the value table."""
+        raise NotImplementedError
+
+    def restore_model_state(self, state: Dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def on_tunable_change(self) -> None:
+        """Called when a tunable parameter changed while stepping."""
+
+    # ------------------------------------------------------------ helpers
+    def value(self, name: str):
+        return self._values[self._index[name]]
+
+    def values(self, *names: str) -> List[Any]:
+        return [self._values[self._index[n]] for n in names]
+
+    def set_values(self, items: Dict[str, Any]) -> None:
+        for name, value in items.items():
+            self._values[self._index[name]] = value
+
+    def _require(self, *states: str) -> None:
+        if self._state not in states:
+            raise AdapterError(f"not allowed in state {self._state} (allowed in: {', '.join(states)})")
+
+    def _fresh_outputs(self) -> None:
+        if self._dirty:
+            self.compute_outputs()
+            for i in self._outputs:
+                v = self._values[i]
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise AdapterError(f"output {self._vars[i].name} = {v!r} at t = {self._time!r}: "
+                                       "the model diverged")
+            self._dirty = False
+
+    # ------------------------------------------------------- FMI entry points
+    @_guarded()
+    def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
+                         tolerance: Optional[float] = None):
+        self._require(INSTANTIATED)
+        if not math.isfinite(start_time):
+            raise AdapterError(f"startTime = {start_time!r} is not finite")
+        self._time = float(start_time)
+
+    @_guarded()
+    def enter_initialization_mode(self):
+        self._require(INSTANTIATED)
+        self._state = INITIALIZATION
+
+    @_guarded()
+    def exit_initialization_mode(self):
+        self._require(INITIALIZATION)
+        try:
+            self.build()
+        except (ValueError, TypeError) as exc:
+            raise AdapterError(str(exc)) from None
+        self._dirty = True
+        self._fresh_outputs()
+        self._state = STEPPING
+
+    @_guarded(default=False)
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        self._require(STEPPING)
+        if not (isinstance(step_size, float) and math.isfinite(step_size) and step_size > 0.0):
+            raise AdapterError(f"communicationStepSize = {step_size!r} must be a finite number > 0")
+        if not math.isfinite(current_time) or abs(current_time - self._time) > \
+                self.TIME_TOLERANCE * max(1.0, abs(current_time)):
+            raise AdapterError(f"currentCommunicationPoint = {current_time!r} but the FMU is at "
+                               f"t = {self._time!r} (restore a saved FMU state to go back)")
+        self._fresh_outputs()
+        saved = self._snapshot()
+        try:
+            self.advance(current_time, step_size)
+            self._time = current_time + step_size
+            self._dirty = True
+            self._fresh_outputs()
+        except Exception:
+            self._restore(saved)  # a failed step leaves the FMU where it was
+            raise
+        return True
+
+    @_guarded()
+    def terminate(self):
+        self._require(STEPPING, INITIALIZATION)
+        self._state = TERMINATED
+
+    def _set(self, vrs, values, kind):
+        self._require(INSTANTIATED, INITIALIZATION, STEPPING)
+        checked = []
+        for vr, value in zip(vrs, values):
+            if not 0 <= vr < len(self._vars):
+                raise AdapterError(f"no variable with valueReference {vr}")
+            var = self._vars[vr]
+            if var.type != kind:
+                raise AdapterError(f"{var.name} (valueReference {vr}) is a {var.type}, not a {kind}")
+            if var.causality == "output" or var.causality == "local":
+                raise AdapterError(f"{var.name} is an {var.causality} and cannot be set")
+            if var.causality == "parameter" and var.variability == "fixed" and self._state == STEPPING:
+                raise AdapterError(f"{var.name} is a fixed parameter: set it before exitInitializationMode")
+            problem = var.check(value)
+            if problem:
+                raise AdapterError(problem)
+            checked.append((vr, value))
+        tunable_changed = False
+        for vr, value in checked:
+            self._values[vr] = value
+            tunable_changed |= self._vars[vr].causality == "parameter"
+        if checked:
+            self._dirty = True
+        if tunable_changed and self._state == STEPPING:
+            try:
+                self.on_tunable_change()
+            except ValueError as exc:
+                raise AdapterError(str(exc)) from None
+
+    def _get(self, vrs, kind):
+        out = []
+        for vr in vrs:
+            if not 0 <= vr < len(self._vars):
+                raise AdapterError(f"no variable with valueReference {vr}")
+            var = self._vars[vr]
+            if var.type != kind:
+                raise AdapterError(f"{var.name} (valueReference {vr}) is a {var.type}, not a {kind}")
+        if self._state == STEPPING and self._feedthrough:
+            self._fresh_outputs()
+        vals = self._values
+        return [vals[vr] for vr in vrs]
+
+    @_guarded(default=_zeros_like)
+    def get_real(self, vrs):
+        return self._get(vrs, "Real")
+
+    @_guarded(default=lambda self, vrs: [0] * len(vrs))
+    def get_integer(self, vrs):
+        return self._get(vrs, "Integer")
+
+    @_guarded(default=lambda self, vrs: [False] * len(vrs))
+    def get_boolean(self, vrs):
+        return self._get(vrs, "Boolean")
+
+    @_guarded(default=lambda self, vrs: [""] * len(vrs))
+    def get_string(self, vrs):
+        return self._get(vrs, "String")
+
+    @_guarded()
+    def set_real(self, vrs, values):
+        self._set(vrs, [float(v) for v in values], "Real")
+
+    @_guarded()
+    def set_integer(self, vrs, values):
+        self._set(vrs, [int(v) for v in values], "Integer")
+
+    @_guarded()
+    def set_boolean(self, vrs, values):
+        self._set(vrs, [bool(v) for v in values], "Boolean")
+
+    @_guarded()
+    def set_string(self, vrs, values):
+        self._set(vrs, [str(v) for v in values], "String")
+
+    # ------------------------------------------------------------- FMU state
+    def _snapshot(self) -> Dict[str, Any]:
+        return {
+            "values": list(self._values),
+            "state": self._state,
+            "time": self._time,
+            "dirty": self._dirty,
+            "model": self.model_state() if self._state in (STEPPING, TERMINATED) else None,
+        }
+
+    def _restore(self, snap: Dict[str, Any]) -> None:
+        values = list(snap["values"])
+        if len(values) != len(self._vars) or snap["state"] not in (INSTANTIATED, INITIALIZATION, STEPPING,
+                                                                     TERMINATED):
+            raise AdapterError("the FMU state does not belong to this model")
+        self._values = values
+        self._state = snap["state"]
+        self._time = float(snap["time"])
+        if snap["model"] is not None:
+            try:
+                self.build()
+            except ValueError as exc:
+                raise AdapterError(str(exc)) from None
+            self.restore_model_state(snap["model"])
+        self._dirty = bool(snap["dirty"])
+
+    @_guarded()
+    def _get_fmu_state(self):
+        # A deep copy through JSON: the host keeps this object while the model
+        # goes on mutating its own lists.
+        return json.loads(json.dumps({"fmu": type(self).__name__, **self._snapshot()}))
+
+    @_guarded()
+    def _set_fmu_state(self, state):
+        if not isinstance(state, dict) or state.get("fmu") != type(self).__name__:
+            raise AdapterError("the FMU state does not belong to this model")
+        self._restore(json.loads(json.dumps(state)))
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        # json writes floats with repr(), the shortest string that parses back
+        # to the same double, so serialisation is bit-exact.
+        return json.dumps(state, allow_nan=True).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        # Static (pythonfmu calls it on the class), so it cannot log: garbage
+        # becomes a marker that _set_fmu_state rejects with a message.
+        try:
+            return json.loads(bytes(data).decode("utf-8"))
+        except (ValueError, UnicodeDecodeError) as exc:
+            return {"fmu": None, "invalid": str(exc)}

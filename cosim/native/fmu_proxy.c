@@ -1,0 +1,447 @@
+/*
+ * FMI 2.0 front binary for pythonfmu FMUs.
+ *
+ * pythonfmu's own binary (shipped beside this one as <id>_pythonfmu.so) has
+ * two properties that hurt users of other FMI hosts:
+ *
+ *  1. it is not linked to libpython and expects the host process to provide
+ *     Python's symbols, in the global scope, before the interpreter starts
+ *     (otherwise extension modules such as `math` fail to import); a C host
+ *     without Python crashes on it, and unloading two such FMUs crashes too;
+ *  2. every Python exception becomes fmi2Fatal, so an FMU cannot reject a bad
+ *     input with fmi2Error and stay usable.
+ *
+ * This library is the FMU's binary as the host sees it. It makes Python's
+ * symbols global (re-opening the libpython the FMU was built with, with
+ * RTLD_GLOBAL | RTLD_NODELETE, unless the host already provides them), loads
+ * pythonfmu's binary privately, and forwards every FMI call. The Python side
+ * of our FMUs never raises; it logs an fmi2Error message instead, and this
+ * proxy turns a call during which an error was logged into an fmi2Error
+ * return. Error messages always reach the host's logger; other messages only
+ * when the host switched logging on.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <limits.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+#ifndef FLEXCOSIM_LIBPYTHON_SONAME
+#define FLEXCOSIM_LIBPYTHON_SONAME ""
+#endif
+#ifndef FLEXCOSIM_LIBPYTHON_PATH
+#define FLEXCOSIM_LIBPYTHON_PATH ""
+#endif
+
+#define EXPORT __attribute__((visibility("default")))
+
+/* ------------------------------------------------------------------ core */
+
+typedef struct {
+    fmi2InstantiateTYPE *instantiate;
+    fmi2FreeInstanceTYPE *freeInstance;
+    fmi2SetDebugLoggingTYPE *setDebugLogging;
+    fmi2SetupExperimentTYPE *setupExperiment;
+    fmi2EnterInitializationModeTYPE *enterInitializationMode;
+    fmi2ExitInitializationModeTYPE *exitInitializationMode;
+    fmi2TerminateTYPE *terminate;
+    fmi2ResetTYPE *reset;
+    fmi2GetRealTYPE *getReal;
+    fmi2GetIntegerTYPE *getInteger;
+    fmi2GetBooleanTYPE *getBoolean;
+    fmi2GetStringTYPE *getString;
+    fmi2SetRealTYPE *setReal;
+    fmi2SetIntegerTYPE *setInteger;
+    fmi2SetBooleanTYPE *setBoolean;
+    fmi2SetStringTYPE *setString;
+    fmi2GetFMUstateTYPE *getFMUstate;
+    fmi2SetFMUstateTYPE *setFMUstate;
+    fmi2FreeFMUstateTYPE *freeFMUstate;
+    fmi2SerializedFMUstateSizeTYPE *serializedFMUstateSize;
+    fmi2SerializeFMUstateTYPE *serializeFMUstate;
+    fmi2DeSerializeFMUstateTYPE *deSerializeFMUstate;
+    fmi2DoStepTYPE *doStep;
+    fmi2GetRealStatusTYPE *getRealStatus;
+} Core;
+
+static Core core;
+static char core_error[PATH_MAX + 512];
+static pthread_once_t core_once = PTHREAD_ONCE_INIT;
+static int core_ok = 0;
+
+static int python_is_global(void)
+{
+    return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
+}
+
+/* Make libpython's symbols global. The host may already have them (a Python
+ * process, or one that loaded libpython itself); otherwise try, in order, the
+ * library named by FLEXCOSIM_LIBPYTHON, the soname of the Python the FMU was
+ * built with (found on the loader's path), and that Python's own file. */
+static int make_python_global(void)
+{
+    if (python_is_global())
+        return 1;
+    const char *candidates[3] = {getenv("FLEXCOSIM_LIBPYTHON"), FLEXCOSIM_LIBPYTHON_SONAME,
+                                 FLEXCOSIM_LIBPYTHON_PATH};
+    for (int i = 0; i < 3; i++) {
+        if (candidates[i] == NULL || candidates[i][0] == '\0')
+            continue;
+        /* NODELETE: the interpreter must outlive every FMU that used it, and
+         * unloading it under a second FMU is what crashed hosts at exit. */
+        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL)
+            return 1;
+    }
+    snprintf(core_error, sizeof core_error,
+             "cannot load libpython: tried $FLEXCOSIM_LIBPYTHON, '%s' and '%s' (%s); "
+             "install that Python's shared library or point FLEXCOSIM_LIBPYTHON at it",
+             FLEXCOSIM_LIBPYTHON_SONAME, FLEXCOSIM_LIBPYTHON_PATH, dlerror());
+    return 0;
+}
+
+static void load_core(void)
+{
+    Dl_info info;
+    char path[PATH_MAX];
+    if (!make_python_global())
+        return;
+    if (dladdr((void *)&load_core, &info) == 0 || info.dli_fname == NULL) {
+        snprintf(core_error, sizeof core_error, "cannot find the FMU binary's own path");
+        return;
+    }
+    /* <dir>/<id>.so -> <dir>/<id>_pythonfmu.so */
+    size_t n = strlen(info.dli_fname);
+    if (n < 3 || n + 16 >= sizeof path || strcmp(info.dli_fname + n - 3, ".so") != 0) {
+        snprintf(core_error, sizeof core_error, "unexpected FMU binary name '%s'", info.dli_fname);
+        return;
+    }
+    memcpy(path, info.dli_fname, n - 3);
+    strcpy(path + n - 3, "_pythonfmu.so");
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+    if (h == NULL) {
+        snprintf(core_error, sizeof core_error, "cannot load '%s': %s", path, dlerror());
+        return;
+    }
+#define RESOLVE(field, name)                                                                    \
+    if ((core.field = (void *)dlsym(h, name)) == NULL) {                                        \
+        snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, name);         \
+        return;                                                                                 \
+    }
+    RESOLVE(instantiate, "fmi2Instantiate")
+    RESOLVE(freeInstance, "fmi2FreeInstance")
+    RESOLVE(setDebugLogging, "fmi2SetDebugLogging")
+    RESOLVE(setupExperiment, "fmi2SetupExperiment")
+    RESOLVE(enterInitializationMode, "fmi2EnterInitializationMode")
+    RESOLVE(exitInitializationMode, "fmi2ExitInitializationMode")
+    RESOLVE(terminate, "fmi2Terminate")
+    RESOLVE(reset, "fmi2Reset")
+    RESOLVE(getReal, "fmi2GetReal")
+    RESOLVE(getInteger, "fmi2GetInteger")
+    RESOLVE(getBoolean, "fmi2GetBoolean")
+    RESOLVE(getString, "fmi2GetString")
+    RESOLVE(setReal, "fmi2SetReal")
+    RESOLVE(setInteger, "fmi2SetInteger")
+    RESOLVE(setBoolean, "fmi2SetBoolean")
+    RESOLVE(setString, "fmi2SetString")
+    RESOLVE(getFMUstate, "fmi2GetFMUstate")
+    RESOLVE(setFMUstate, "fmi2SetFMUstate")
+    RESOLVE(freeFMUstate, "fmi2FreeFMUstate")
+    RESOLVE(serializedFMUstateSize, "fmi2SerializedFMUstateSize")
+    RESOLVE(serializeFMUstate, "fmi2SerializeFMUstate")
+    RESOLVE(deSerializeFMUstate, "fmi2DeSerializeFMUstate")
+    RESOLVE(doStep, "fmi2DoStep")
+    RESOLVE(getRealStatus, "fmi2GetRealStatus")
+#undef RESOLVE
+    core_ok = 1;
+}
+
+/* ------------------------------------------------------------- instances */
+
+typedef struct {
+    fmi2Component inner;
+    fmi2CallbackFunctions host;     /* what the host gave us */
+    fmi2CallbackFunctions for_core; /* what the core calls: our logger */
+    fmi2Boolean logging_on;
+    fmi2Status worst;               /* worst status logged during the current call */
+    char *instance_name;
+} Proxy;
+
+static void proxy_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
+                         fmi2String category, fmi2String message, ...)
+{
+    Proxy *p = (Proxy *)env;
+    if (status > p->worst)
+        p->worst = status;
+    if (p->host.logger != NULL && (p->logging_on || status >= fmi2Error))
+        /* The core passes finished text: never let a '%' in it be a format. */
+        p->host.logger(p->host.componentEnvironment, instance, status, category, "%s", message);
+}
+
+static void host_log(const fmi2CallbackFunctions *f, fmi2String instance, const char *message)
+{
+    if (f != NULL && f->logger != NULL)
+        f->logger(f->componentEnvironment, instance, fmi2Error, "logStatusError", "%s", message);
+}
+
+static fmi2Status finish(Proxy *p, fmi2Status status)
+{
+    if (status < fmi2Error && p->worst >= fmi2Error)
+        return fmi2Error;
+    return status;
+}
+
+EXPORT const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+EXPORT const char *fmi2GetVersion(void) { return fmi2Version; }
+
+EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                     fmi2String fmuResourceLocation,
+                                     const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                                     fmi2Boolean loggingOn)
+{
+    pthread_once(&core_once, load_core);
+    if (!core_ok) {
+        host_log(functions, instanceName, core_error);
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        host_log(functions, instanceName, "this FMU supports Co-Simulation only (fmuType must be fmi2CoSimulation)");
+        return NULL;
+    }
+    Proxy *p = calloc(1, sizeof *p);
+    if (p == NULL)
+        return NULL;
+    if (functions != NULL)
+        p->host = *functions;
+    p->for_core = p->host;
+    p->for_core.logger = proxy_logger;
+    p->for_core.componentEnvironment = p;
+    p->logging_on = loggingOn;
+    p->instance_name = strdup(instanceName != NULL ? instanceName : "");
+    /* Logging stays on inside so that error messages always reach us. */
+    p->inner = core.instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &p->for_core,
+                                visible, fmi2True);
+    if (p->inner == NULL) {
+        free(p->instance_name);
+        free(p);
+        return NULL;
+    }
+    return p;
+}
+
+EXPORT void fmi2FreeInstance(fmi2Component c)
+{
+    Proxy *p = (Proxy *)c;
+    if (p == NULL)
+        return;
+    core.freeInstance(p->inner);
+    free(p->instance_name);
+    free(p);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                                      const fmi2String categories[])
+{
+    (void)nCategories;
+    (void)categories;
+    Proxy *p = (Proxy *)c;
+    if (p == NULL)
+        return fmi2Error;
+    p->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+/* Forward a call whose first argument is the component. */
+#define FORWARD(call)                                                                           \
+    Proxy *p = (Proxy *)c;                                                                      \
+    if (p == NULL)                                                                              \
+        return fmi2Error;                                                                       \
+    p->worst = fmi2OK;                                                                          \
+    return finish(p, core.call);
+
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                                      fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    FORWARD(setupExperiment(p->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
+}
+
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD(enterInitializationMode(p->inner)) }
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD(exitInitializationMode(p->inner)) }
+EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(terminate(p->inner)) }
+EXPORT fmi2Status fmi2Reset(fmi2Component c) { FORWARD(reset(p->inner)) }
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    FORWARD(getReal(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+{
+    FORWARD(getInteger(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+{
+    FORWARD(getBoolean(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+{
+    FORWARD(getString(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    FORWARD(setReal(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 const fmi2Integer value[])
+{
+    FORWARD(setInteger(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                 const fmi2Boolean value[])
+{
+    FORWARD(setBoolean(p->inner, vr, nvr, value))
+}
+EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                const fmi2String value[])
+{
+    FORWARD(setString(p->inner, vr, nvr, value))
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) { FORWARD(getFMUstate(p->inner, state)) }
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
+{
+    Proxy *p = (Proxy *)c;
+    if (p == NULL)
+        return fmi2Error;
+    if (state == NULL) {
+        host_log(&p->host, p->instance_name, "fmi2SetFMUstate: the state is NULL");
+        return fmi2Error;
+    }
+    p->worst = fmi2OK;
+    return finish(p, core.setFMUstate(p->inner, state));
+}
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state)
+{
+    Proxy *p = (Proxy *)c;
+    if (p == NULL)
+        return fmi2Error;
+    if (state == NULL || *state == NULL)
+        return fmi2OK; /* freeing nothing is allowed */
+    p->worst = fmi2OK;
+    fmi2Status s = finish(p, core.freeFMUstate(p->inner, state));
+    *state = NULL;
+    return s;
+}
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size)
+{
+    Proxy *p = (Proxy *)c;
+    if (p == NULL || state == NULL)
+        return fmi2Error;
+    p->worst = fmi2OK;
+    return finish(p, core.serializedFMUstateSize(p->inner, state, size));
+}
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[],
+                                        size_t size)
+{
+    Proxy *p = (Proxy *)c;
+    if (p == NULL || state == NULL)
+        return fmi2Error;
+    p->worst = fmi2OK;
+    return finish(p, core.serializeFMUstate(p->inner, state, serializedState, size));
+}
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                                          fmi2FMUstate *state)
+{
+    FORWARD(deSerializeFMUstate(p->inner, serializedState, size, state))
+}
+
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                               size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                               size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[])
+{
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
+    Proxy *p = (Proxy *)c;
+    if (p != NULL)
+        host_log(&p->host, p->instance_name, "fmi2GetDirectionalDerivative is not provided (providesDirectionalDerivative=false)");
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                              const fmi2Integer order[], const fmi2Real value[])
+{
+    (void)vr; (void)nvr; (void)order; (void)value;
+    Proxy *p = (Proxy *)c;
+    if (p != NULL)
+        host_log(&p->host, p->instance_name, "fmi2SetRealInputDerivatives is not supported (canInterpolateInputs=false)");
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                               const fmi2Integer order[], fmi2Real value[])
+{
+    (void)vr; (void)nvr; (void)order; (void)value;
+    Proxy *p = (Proxy *)c;
+    if (p != NULL)
+        host_log(&p->host, p->instance_name, "fmi2GetRealOutputDerivatives is not supported (maxOutputDerivativeOrder=0)");
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                             fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    FORWARD(doStep(p->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
+}
+
+EXPORT fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    Proxy *p = (Proxy *)c;
+    if (p != NULL)
+        host_log(&p->host, p->instance_name, "fmi2CancelStep: doStep never runs asynchronously here");
+    return fmi2Error;
+}
+
+EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    (void)s;
+    Proxy *p = (Proxy *)c;
+    if (p == NULL || value == NULL)
+        return fmi2Error;
+    if (s == fmi2DoStepStatus) {
+        *value = fmi2OK;
+        return fmi2OK;
+    }
+    host_log(&p->host, p->instance_name, "fmi2GetStatus: only fmi2DoStepStatus is available");
+    return fmi2Discard;
+}
+
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    FORWARD(getRealStatus(p->inner, s, value))
+}
+
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    (void)s; (void)value;
+    (void)c;
+    return fmi2Discard;
+}
+
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    if (c == NULL || value == NULL)
+        return fmi2Error;
+    if (s == fmi2Terminated) {
+        *value = fmi2False;
+        return fmi2OK;
+    }
+    return fmi2Discard;
+}
+
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    (void)s; (void)value;
+    (void)c;
+    return fmi2Discard;
+}

@@ -1,0 +1,86 @@
+"""FMI adapter of the flexible-joint arm: the ``FlexibleJointRobot`` FMU.
+
+Ports and timing of the reference model, section 5: inputs ``tau[i]`` and
+``tau_load[i]`` are held over each communication step; outputs ``q``, ``dq``,
+``qf``, ``dqf`` depend on the state only (no direct feedthrough).
+"""
+from __future__ import annotations
+
+from cosim.fmu_adapter import FmuAdapter, Variable
+
+from .dynamics import ArmParameters
+from .model import DEFAULT_INTERNAL_STEP, FlexibleJointArm
+
+_DEFAULTS = ArmParameters()
+
+
+def _pair(name, start, unit, description, **kw):
+    return [Variable(f"{name}[{i}]", "parameter", float(start[i - 1]), unit,
+                     f"{description}, joint {i}", **kw) for i in (1, 2)]
+
+
+def _ports(name, causality, unit, description):
+    return [Variable(f"{name}[{i}]", causality, 0.0, unit, f"{description}, joint {i}") for i in (1, 2)]
+
+
+VARIABLES = (
+    _ports("tau", "input", "N.m", "Motor torque")
+    + _ports("tau_load", "input", "N.m", "Load disturbance T_L on the link")
+    + _ports("q", "output", "rad", "Link angle")
+    + _ports("dq", "output", "rad/s", "Link angular velocity")
+    + _ports("qf", "output", "rad", "Motor angle")
+    + _ports("dqf", "output", "rad/s", "Motor angular velocity")
+    + _pair("l", _DEFAULTS.l, "m", "Link length", min=0.0, strict_min=True)
+    + _pair("m", _DEFAULTS.m, "kg", "Link mass", min=0.0, strict_min=True)
+    + [Variable("g0", "parameter", _DEFAULTS.g0, "m/s2", "Gravitational acceleration", min=0.0)]
+    + _pair("K", _DEFAULTS.K, "N.m/rad", "Joint stiffness", min=0.0, strict_min=True)
+    + _pair("J", _DEFAULTS.J, "kg.m2", "Motor inertia", min=0.0, strict_min=True)
+    + _pair("B", _DEFAULTS.B, "N.m.s/rad", "Motor viscous damping", min=0.0)
+    + _pair("alpha0", _DEFAULTS.alpha0, "N.m", "Coulomb friction alpha0 of eq. (3)", min=0.0)
+    + _pair("alpha1", _DEFAULTS.alpha1, "N.m", "Static friction excess alpha1 of eq. (3)", min=0.0)
+    + _pair("beta1", _DEFAULTS.beta1, "s/rad", "Stribeck decay beta1 of eq. (3)", min=0.0)
+    + _pair("alpha2", _DEFAULTS.alpha2, "N.m", "High-speed friction alpha2 of eq. (3)", min=0.0)
+    + _pair("beta2", _DEFAULTS.beta2, "s/rad", "Rise rate beta2 of eq. (3)", min=0.0)
+    + _pair("q0", (0.0, 0.0), "rad", "Initial link angle")
+    + _pair("qf0", (0.0, 0.0), "rad", "Initial motor angle")
+    + [Variable("internal_step", "parameter", DEFAULT_INTERNAL_STEP, "s",
+                "Largest internal RK4 step; a communication step is split into equal sub-steps "
+                "no longer than this", min=0.0, strict_min=True)]
+)
+
+_PARAMETER_FIELDS = ("l", "m", "K", "J", "B", "alpha0", "alpha1", "beta1", "alpha2", "beta2")
+_OUTPUTS = ("q[1]", "q[2]", "dq[1]", "dq[2]", "qf[1]", "qf[2]", "dqf[1]", "dqf[2]")
+
+
+class FlexibleJointRobot(FmuAdapter):
+    """Two-link rigid-link flexible-joint arm of Yao, Xie & Ye, eqs. (1)-(3)."""
+
+    VARIABLES = VARIABLES
+    DESCRIPTION = ("Two-link rigid-link flexible-joint robot arm, eqs. (1)-(3) of Yao, Xie & Ye, with a "
+                   "located stick/slip friction model; inputs held over each communication step")
+
+    def build(self) -> None:
+        pairs = {f: tuple(self.values(f"{f}[1]", f"{f}[2]")) for f in _PARAMETER_FIELDS}
+        params = ArmParameters(g0=self.value("g0"), **pairs).validate()
+        self.arm = FlexibleJointArm(params, internal_step=self.value("internal_step"),
+                                    q0=self.values("q0[1]", "q0[2]"), qf0=self.values("qf0[1]", "qf0[2]"))
+        self.arm.time = self._time
+        index = self._index
+        self._in_vr = [index[n] for n in ("tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]")]
+        self._out_vr = [index[n] for n in _OUTPUTS]
+
+    def compute_outputs(self) -> None:
+        vals = self._values
+        for vr, x in zip(self._out_vr, self.arm.x):
+            vals[vr] = x
+
+    def advance(self, t: float, h: float) -> None:
+        vals = self._values
+        t1, t2, l1, l2 = (vals[vr] for vr in self._in_vr)
+        self.arm.step(t, h, (t1, t2), (l1, l2))
+
+    def model_state(self):
+        return self.arm.get_state()
+
+    def restore_model_state(self, state) -> None:
+        self.arm.set_state(state)

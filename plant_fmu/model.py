@@ -1,0 +1,358 @@
+"""State derivative and hybrid stick/slip integration of the flexible-joint arm.
+
+State ``x = [q1, q2, q1', q2', qf1, qf2, qf1', qf2']`` of eqs. (1)-(2)
+(see :mod:`plant_fmu.dynamics`).
+
+Friction treatment
+------------------
+Eq. (3) has ``sgn(q')``, a jump at q' = 0, and the paper's friction is
+large: its breakaway torque (36.1 and 39.0 N.m) exceeds the gravity torque of
+most postures, so the arm really sticks. A regularised sign (``tanh(v/eps)``)
+either creeps (a held arm slides at ``v ~ eps * load / breakaway``, 0.05 rad
+in 10 s for eps = 0.01 rad/s) or, for a small band, makes the ODE so stiff
+that a fixed-step explicit integrator needs microsecond steps. This module
+therefore integrates (3) as a set-valued law (Leine's "switch model"):
+
+* each frictional joint is in a mode ``+1`` or ``-1`` (sliding, friction
+  ``+-F_i(|v|)`` of (3)) or ``0`` (stuck, ``v_i = 0`` and ``a_i = 0``, with the
+  friction torque being whatever holds the joint, a Lagrange multiplier);
+* a sliding joint whose velocity reaches zero inside a step is located to
+  machine precision (Illinois regula falsi on the RK4 step length), its
+  velocity set to exactly zero and its mode re-decided;
+* a stuck joint breaks away when the torque needed to hold it exceeds
+  ``alpha0 + alpha1``; that instant is located the same way, and the joint
+  slides in the direction of the excess.
+
+Sliding friction opposes the velocity at every instant and a stuck joint does
+no work, so the model never injects energy; held joints stay exactly still;
+and because every switch is located, the scheme keeps RK4's convergence
+between switches (halving the step changes a 10 s stick-slip trajectory by
+far less than 1e-4 rad, see the tests).
+
+Integration is classical RK4 with a fixed internal step that never exceeds
+``internal_step``: a communication step ``H`` is split into
+``ceil(H / internal_step)`` equal sub-steps, so any ``H`` is accepted.
+"""
+from __future__ import annotations
+
+import math
+from math import cos, exp, sin
+from typing import Dict, List, Optional, Sequence, Tuple
+
+from .dynamics import ArmParameters, inertia_constants
+from .friction import breakaway, has_friction
+
+#: Default internal step [s]: see :class:`FlexibleJointArm`.
+DEFAULT_INTERNAL_STEP = 2.5e-4
+
+# Event location stops when the bracket on the step length is this small
+# relative to the step: far below anything the trajectory can resolve.
+_LOCATE_RTOL = 1e-13
+_LOCATE_MAXITER = 100
+
+
+class FlexibleJointArm:
+    """The two-link RLFJ arm as a stateful sampled-input plant.
+
+    Parameters
+    ----------
+    params : ArmParameters
+        Physical parameters (validated here).
+    internal_step : float
+        Largest RK4 step [s]. The default 2.5e-4 s resolves the fastest mode
+        of the default arm (motor on its spring, about 110 rad/s; 190 rad/s at
+        K = 300) with ``omega h <= 0.05``, where RK4's per-step error is below
+        1e-9 of the amplitude, at four sub-steps per 1 ms communication step.
+    q0, qf0 : (2,) sequence of float, optional
+        Initial link and motor angles [rad]; velocities start at zero.
+
+    Attributes
+    ----------
+    x : list of float, length 8
+        The state ``[q, q', qf, qf']``.
+    modes : list of int, length 2
+        Friction mode per joint: ``+1``/``-1`` sliding, ``0`` stuck.
+    time : float
+        Simulation time [s] of the state.
+    """
+
+    def __init__(self, params: ArmParameters = ArmParameters(), internal_step: float = DEFAULT_INTERNAL_STEP,
+                 q0: Sequence[float] = (0.0, 0.0), qf0: Optional[Sequence[float]] = None):
+        if not (math.isfinite(internal_step) and internal_step > 0.0):
+            raise ValueError(f"internal_step = {internal_step!r} must be a finite number > 0")
+        self.params = params.validate()
+        self.internal_step = float(internal_step)
+        self.q0 = (float(q0[0]), float(q0[1]))
+        self.qf0 = self.q0 if qf0 is None else (float(qf0[0]), float(qf0[1]))
+        a, b, c, d, e = inertia_constants(params)
+        p = params
+        # Unpacked once per derivative call: attribute look-ups would
+        # otherwise cost as much as the arithmetic.
+        self._const = (a, 0.5 * b, c, d, e, p.K[0], p.K[1], 1.0 / p.J[0], 1.0 / p.J[1],
+                       p.B[0], p.B[1],
+                       p.alpha0[0], p.alpha1[0], p.beta1[0], p.alpha2[0], p.beta2[0],
+                       p.alpha0[1], p.alpha1[1], p.beta1[1], p.alpha2[1], p.beta2[1])
+        self._frictional = (has_friction(params, 0), has_friction(params, 1))
+        self._breakaway = (breakaway(params, 0), breakaway(params, 1))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self, time: float = 0.0) -> None:
+        """Return to the initial state (at rest, at ``q0``, ``qf0``)."""
+        q1, q2 = self.q0
+        f1, f2 = self.qf0
+        self.x = [q1, q2, 0.0, 0.0, f1, f2, 0.0, 0.0]
+        self.time = float(time)
+        self.modes = [1, 1]
+        self._settle_modes((0.0, 0.0), (0.0, 0.0))
+
+    @property
+    def q(self) -> Tuple[float, float]:
+        return (self.x[0], self.x[1])
+
+    @property
+    def dq(self) -> Tuple[float, float]:
+        return (self.x[2], self.x[3])
+
+    @property
+    def qf(self) -> Tuple[float, float]:
+        return (self.x[4], self.x[5])
+
+    @property
+    def dqf(self) -> Tuple[float, float]:
+        return (self.x[6], self.x[7])
+
+    def get_state(self) -> Dict[str, object]:
+        """Everything that determines the future: state, modes, time."""
+        return {"x": list(self.x), "modes": list(self.modes), "time": self.time}
+
+    def set_state(self, state: Dict[str, object]) -> None:
+        x = [float(v) for v in state["x"]]
+        modes = [int(m) for m in state["modes"]]
+        if len(x) != 8 or len(modes) != 2 or any(m not in (-1, 0, 1) for m in modes):
+            raise ValueError(f"not a FlexibleJointArm state: {state!r}")
+        self.x, self.modes, self.time = x, modes, float(state["time"])
+
+    # ------------------------------------------------------------- dynamics
+    def derivative(self, x: Sequence[float], tau: Sequence[float], tau_load: Sequence[float],
+                   modes: Optional[Sequence[int]] = None) -> List[float]:
+        """``x'`` for the given friction modes (default: the current ones).
+
+        Parameters
+        ----------
+        x : (8,) sequence of float
+        tau, tau_load : (2,) sequence of float
+            Motor torque and load disturbance ``T_L`` [N.m].
+        modes : (2,) sequence of int, optional
+
+        Returns
+        -------
+        list of float, length 8
+        """
+        m = self.modes if modes is None else modes
+        return self._rates(x, tau[0], tau[1], tau_load[0], tau_load[1], m[0], m[1])[0]
+
+    def _rates(self, x, tau1, tau2, tl1, tl2, s1, s2):
+        """State derivative and the holding torques of stuck joints.
+
+        Returns ``(dx, hold1, hold2)``; ``hold_i`` is the friction torque that
+        keeps a stuck joint i still (0 for a sliding joint).
+        """
+        (a, hb, c, d, e, K1, K2, iJ1, iJ2, B1, B2,
+         f01, f11, b11, f21, b21, f02, f12, b12, f22, b22) = self._const
+        q1, q2, v1, v2, f1, f2, w1, w2 = x
+        c2 = cos(q2)
+        hs = hb * sin(q2)
+        m11 = a + 2.0 * hb * c2
+        m12 = c + hb * c2
+        g12 = e * cos(q1 + q2)
+        k1 = K1 * (f1 - q1)
+        k2 = K2 * (f2 - q2)
+        # K z - Vm q' - G - T_L: what drives the links before friction
+        r1 = k1 + hs * (v2 * v1 + (v1 + v2) * v2) - d * cos(q1) - g12 - tl1
+        r2 = k2 - hs * v1 * v1 - g12 - tl2
+        if s1 and f01 + f11 + f21:
+            sp = v1 if v1 >= 0.0 else -v1
+            r1 -= s1 * (f01 + f11 * exp(-b11 * sp) + f21 * (1.0 - exp(-b21 * sp)))
+        if s2 and f02 + f12 + f22:
+            sp = v2 if v2 >= 0.0 else -v2
+            r2 -= s2 * (f02 + f12 * exp(-b12 * sp) + f22 * (1.0 - exp(-b22 * sp)))
+        hold1 = hold2 = 0.0
+        if s1 and s2:
+            det = m11 * c - m12 * m12
+            acc1 = (c * r1 - m12 * r2) / det
+            acc2 = (m11 * r2 - m12 * r1) / det
+        elif s2:  # joint 1 stuck: solve the free joint, then what holds joint 1
+            acc1 = 0.0
+            acc2 = r2 / c
+            hold1 = r1 - m12 * acc2
+        elif s1:
+            acc2 = 0.0
+            acc1 = r1 / m11
+            hold2 = r2 - m12 * acc1
+        else:
+            acc1 = acc2 = 0.0
+            hold1, hold2 = r1, r2
+        dx = [v1, v2, acc1, acc2, w1, w2,
+              (tau1 - B1 * w1 - k1) * iJ1,
+              (tau2 - B2 * w2 - k2) * iJ2]
+        return dx, hold1, hold2
+
+    def _rk4(self, x, h, u, modes):
+        tau1, tau2, tl1, tl2 = u
+        s1, s2 = modes
+        rates = self._rates
+        k1 = rates(x, tau1, tau2, tl1, tl2, s1, s2)[0]
+        h2 = 0.5 * h
+        y = [x[i] + h2 * k1[i] for i in range(8)]
+        k2 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
+        y = [x[i] + h2 * k2[i] for i in range(8)]
+        k3 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
+        y = [x[i] + h * k3[i] for i in range(8)]
+        k4 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
+        h6 = h / 6.0
+        return [x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) for i in range(8)]
+
+    # ------------------------------------------------------------ switching
+    def _event_values(self, x, u, modes):
+        """Per joint, a function that turns negative when its mode must end.
+
+        Sliding: ``s_i v_i`` (the velocity reached zero). Stuck: breakaway minus
+        the holding torque's magnitude. Frictionless joints never switch.
+        """
+        out = [1.0, 1.0]
+        stuck = modes[0] == 0 or modes[1] == 0
+        holds = self._rates(x, *u, *modes)[1:] if stuck else (0.0, 0.0)
+        for i in (0, 1):
+            if not self._frictional[i]:
+                continue
+            if modes[i]:
+                out[i] = modes[i] * x[2 + i]
+            else:
+                out[i] = self._breakaway[i] - abs(holds[i])
+        return out
+
+    def _settle_modes(self, tau, tau_load) -> None:
+        """Choose modes consistent with the set-valued friction at the current state.
+
+        Joints at rest (and frictional) are candidates for sticking. A stuck
+        joint must need at most its breakaway torque; a joint released from
+        rest must accelerate in the direction its friction opposes. The first
+        consistent assignment, releasing as few joints as possible, wins.
+        """
+        x = self.x
+        u = (tau[0], tau[1], tau_load[0], tau_load[1])
+        at_rest = [self._frictional[i] and x[2 + i] == 0.0 for i in (0, 1)]
+        for i in (0, 1):
+            if self._frictional[i] and not at_rest[i]:
+                self.modes[i] = 1 if x[2 + i] > 0.0 else -1
+            elif not self._frictional[i]:
+                self.modes[i] = 1
+        candidates = [i for i in (0, 1) if at_rest[i]]
+        if not candidates:
+            return
+        trials = []
+        for released in ([], *([i] for i in candidates), candidates):
+            if len(released) == 2 and len(candidates) < 2:
+                continue
+            signs = [()]
+            for _ in released:
+                signs = [s + (d,) for s in signs for d in (1, -1)]
+            trials.extend((released, s) for s in signs)
+        for released, signs in trials:
+            modes = list(self.modes)
+            for i in candidates:
+                modes[i] = 0
+            for i, sgn in zip(released, signs):
+                modes[i] = sgn
+            dx, h1, h2 = self._rates(x, *u, *modes)
+            holds = (h1, h2)
+            ok = all(abs(holds[i]) <= self._breakaway[i] for i in candidates if modes[i] == 0)
+            ok = ok and all(modes[i] * dx[2 + i] > 0.0 for i in released)
+            if ok:
+                self.modes = modes
+                return
+        # Only on a knife edge (both joints exactly at breakaway) does nothing
+        # fit; holding is then the passive choice.
+        for i in candidates:
+            self.modes[i] = 0
+
+    def _locate(self, x0, h, u, modes, joint):
+        """Shortest step length in ``(0, h]`` at which ``joint``'s event fires."""
+        def g(t):
+            return self._event_values(self._rk4(x0, t, u, modes), u, modes)[joint]
+        lo, hi = 0.0, h
+        g_lo, g_hi = self._event_values(x0, u, modes)[joint], g(h)
+        side = 0
+        for _ in range(_LOCATE_MAXITER):
+            if hi - lo <= _LOCATE_RTOL * h:
+                break
+            if g_lo > g_hi:
+                t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
+                if not (lo < t < hi):
+                    t = 0.5 * (lo + hi)
+            else:
+                t = 0.5 * (lo + hi)
+            gt = g(t)
+            if gt > 0.0:
+                lo, g_lo = t, gt
+                if side == -1:
+                    g_hi *= 0.5
+                side = -1
+            else:
+                hi, g_hi = t, gt
+                if side == 1:
+                    g_lo *= 0.5
+                side = 1
+        return hi
+
+    # ------------------------------------------------------------ stepping
+    def advance(self, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
+        """Integrate over ``h`` seconds with the inputs held (sub-steps <= internal_step)."""
+        n = max(1, math.ceil(h / self.internal_step - 1e-9))
+        dt = h / n
+        u = (float(tau[0]), float(tau[1]), float(tau_load[0]), float(tau_load[1]))
+        can_switch = self._frictional[0] or self._frictional[1]
+        for _ in range(n):
+            if can_switch:
+                self._substep_with_events(dt, u)
+            else:
+                self.x = self._rk4(self.x, dt, u, self.modes)
+
+    def _substep_with_events(self, dt, u):
+        remaining = dt
+        # A step contains few switches; the bound only guards against a
+        # mode that flips back and forth on a knife edge without progress.
+        for _ in range(8):
+            modes = tuple(self.modes)
+            x1 = self._rk4(self.x, remaining, u, modes)
+            ends = self._event_values(x1, u, modes)
+            fired = [i for i in (0, 1) if ends[i] <= 0.0 and self._frictional[i]]
+            if not fired:
+                self.x = x1
+                return
+            times = {i: self._locate(self.x, remaining, u, modes, i) for i in fired}
+            joint = min(times, key=times.get)
+            t_event = times[joint]
+            self.x = self._rk4(self.x, t_event, u, modes)
+            if modes[joint]:
+                self.x[2 + joint] = 0.0
+                self.modes[joint] = 0
+            self._settle_modes(u[:2], u[2:])
+            if modes[joint] == 0 and self.modes[joint] == 0:
+                # A located breakaway the mode search did not confirm (round-off
+                # at the threshold): release in the direction of the holding torque.
+                hold = self._rates(self.x, *u, *self.modes)[1 + joint]
+                self.modes[joint] = 1 if hold > 0.0 else -1
+            remaining -= t_event
+            if remaining <= _LOCATE_RTOL * dt:
+                return
+        self.x = self._rk4(self.x, remaining, u, tuple(self.modes))
+
+    def step(self, t: float, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
+        """Advance one communication step ``[t, t + h]`` with inputs held.
+
+        ``time`` becomes ``t + h`` (the caller's clock, so no drift accumulates).
+        """
+        self.advance(h, tau, tau_load)
+        self.time = t + h
