@@ -30,11 +30,12 @@ Decisions of the reference model applied here: two input layers V0, V1
 (50)"); default ``Lambda = diag(20, 20)`` ("Lambda"). Decisions of this
 module, where the specification is silent:
 
-* **xi at gamma = 0.** With gamma = 0 the fictitious variable acts neither on
-  the arm (55) nor in the Lyapunov function (60), whose phi terms are weighted
-  by gamma; ``xi`` then reduces to ``r`` and (56) becomes (36), so the
-  ``rigid`` preset is exactly Theorem 3.1's controller plus fast damping.
-  (phi is still integrated and reported.)
+* **gamma = 0.** Then neither phi nor W1 acts on the arm (55), and their
+  terms in the Lyapunov function (60) are weighted by gamma and vanish. So
+  ``xi`` reduces to ``r`` ((56) becomes (36)) and W1 is not adapted ((57) is
+  dropped): the ``rigid`` preset is exactly Theorem 3.1's controller plus
+  fast damping, and ``pd`` exactly ``Kv r - Kf z'``. phi is still integrated
+  and reported, as the signal the corrective loop would act on.
 * **Discretisation** (sampled-data controller, inputs and the sampled signals
   held over ``[t, t + h]``): (50) has a right-hand side independent of phi,
   so ``phi(t + h) = phi + h (tau0 - K_nom z)`` (Euler, exact for held
@@ -495,7 +496,8 @@ class CompositeNNController:
             c = k Gamma |xi|
             W <- exp(-c h) W + (1 - exp(-c h)) / c * Gamma sigma v^T
 
-        with ``v = r`` for W0 and ``v = phi + r`` for W1. If no output() was
+        with ``v = r`` for W0 and ``v = phi + r`` for W1 (W1 is held at
+        gamma = 0, see the module docstring). If no output() was
         computed at the current time (two advances in a row), it is computed
         first from the held inputs, as an FMU does when its inputs are not set.
 
@@ -515,8 +517,9 @@ class CompositeNNController:
         xi = s["xi"]
         output_layer_update(self._W0T, self._layer0.sigma, s["r"], p.k * p.Gamma0 * xi,
                             p.Gamma0, h, self._scratch, self._work0)
-        output_layer_update(self._W1T, self._layer1.sigma, s["v1"], p.k * p.Gamma1 * xi,
-                            p.Gamma1, h, self._scratch, self._work1)
+        if p.gamma != 0.0:
+            output_layer_update(self._W1T, self._layer1.sigma, s["v1"], p.k * p.Gamma1 * xi,
+                                p.Gamma1, h, self._scratch, self._work1)
         self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
         self._time = self._time + h
         self._fresh = False

@@ -299,19 +299,49 @@ def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None) -> Path:
         sys.modules.pop(bundle, None)
         sys.path[:] = [p for p in sys.path if p != str(stage)]
         target = out_dir / f"{spec.model_identifier}.fmu"
-        core = f"binaries/linux64/{spec.model_identifier}.so"
-        with zipfile.ZipFile(raw) as src, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as dst:
-            for item in src.infolist():
-                data = src.read(item)
-                if item.filename == "modelDescription.xml":
-                    data = fix_model_description(data, adapter, spec)
-                elif item.filename == core:
-                    dst.writestr(f"binaries/linux64/{spec.model_identifier}_pythonfmu.so", data)
-                    data = Path(proxy).read_bytes()
-                elif "__pycache__" in item.filename:
-                    continue
-                dst.writestr(item.filename, data)
+        fix = lambda data: fix_model_description(data, adapter, spec)
+        _rewrite(raw, target, spec.model_identifier, Path(proxy).read_bytes(), fix)
     return target
+
+
+def _rewrite(src_fmu: Path, dst_fmu: Path, model_identifier: str, proxy: bytes,
+             fix: Optional[Callable[[bytes], bytes]] = None) -> None:
+    """Copy an FMU, putting ``proxy`` in front of its linux64 binary."""
+    core = f"binaries/linux64/{model_identifier}.so"
+    with zipfile.ZipFile(src_fmu) as src:
+        names = src.namelist()
+        if core not in names:
+            raise BuildError(f"{src_fmu} has no {core}: not a pythonfmu FMU for linux64")
+        if f"binaries/linux64/{model_identifier}_pythonfmu.so" in names:
+            raise BuildError(f"{src_fmu} already has a front binary")
+        items = [(item.filename, src.read(item)) for item in src.infolist()]
+    with zipfile.ZipFile(dst_fmu, "w", zipfile.ZIP_DEFLATED) as dst:
+        for name, data in items:
+            if name == "modelDescription.xml" and fix is not None:
+                data = fix(data)
+            elif name == core:
+                dst.writestr(f"binaries/linux64/{model_identifier}_pythonfmu.so", data)
+                data = proxy
+            elif "__pycache__" in name:
+                continue
+            dst.writestr(name, data)
+
+
+def attach_front_binary(fmu_path, proxy: Optional[Path] = None) -> None:
+    """Put the front binary in front of any pythonfmu FMU's linux64 binary, in place.
+
+    For FMUs built with plain pythonfmu: afterwards they run in C hosts
+    without Python (their Python code still turns exceptions into fmi2Fatal).
+    """
+    fmu_path = Path(fmu_path)
+    with zipfile.ZipFile(fmu_path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    model_identifier = root.find("CoSimulation").get("modelIdentifier")
+    with tempfile.TemporaryDirectory(prefix="flexcosim_front_") as tmp:
+        proxy = compile_proxy(Path(tmp)) if proxy is None else proxy
+        out = Path(tmp) / fmu_path.name
+        _rewrite(fmu_path, out, model_identifier, Path(proxy).read_bytes())
+        shutil.move(str(out), str(fmu_path))
 
 
 def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None) -> List[Path]:

@@ -304,8 +304,10 @@ class _Instance:
     ``"freed"``.
     """
 
-    def __init__(self, name: str, path: str | os.PathLike, callbacks):
+    def __init__(self, name: str, path: str | os.PathLike, callbacks,
+                 validate: bool = True, logging_on: bool = True):
         self.name = name
+        self.logging_on = logging_on
         self.path = Path(path)
         self.owned_dir: str | None = None
         self.slave: FMU2Slave | None = None
@@ -318,7 +320,7 @@ class _Instance:
             self.unzip_dir = extract(str(self.path))
             self.owned_dir = self.unzip_dir
         try:
-            self.md = read_model_description(self.unzip_dir)
+            self.md = read_model_description(self.unzip_dir, validate=validate)
             if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
                 raise UnsupportedFMUError(
                     f"instance '{name}': {self.path.name} is not an FMI 2.0 "
@@ -361,7 +363,7 @@ class _Instance:
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                                modelIdentifier=self.model_identifier,
                                instanceName=self.name)
-        self.slave.instantiate(callbacks=self._callbacks)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=self.logging_on)
         self.state = "instantiated"
 
     def function(self, name: str):
@@ -799,6 +801,14 @@ class Master:
         folders (the master is then closed). With False the folders are
         kept and the next :meth:`run` re-instantiates the FMUs, which suits
         parameter sweeps where some cases diverge.
+    validate : bool, default True
+        Validate each modelDescription.xml (fmpy's checks); some third-party
+        FMUs only load with False.
+    logging_on : bool, default True
+        ``loggingOn`` of ``fmi2Instantiate``. The messages go to the
+        ``logging`` logger of this module and the last ones of the failing
+        instance are quoted in :class:`CosimulationError` (pythonfmu only
+        reports the Python traceback of a failure when logging is on).
 
     Examples
     --------
@@ -807,7 +817,8 @@ class Master:
     ...     b = master.run(10.0, 1e-3, parameters={"plant.K[1]": 300.0})
     """
 
-    def __init__(self, system: System, close_on_error: bool = True):
+    def __init__(self, system: System, close_on_error: bool = True, validate: bool = True,
+                 logging_on: bool = True):
         self.system = system
         self.close_on_error = close_on_error
         self.instances: dict[str, _Instance] = {}
@@ -819,7 +830,8 @@ class Master:
             for name, path in system.components.items():
                 if not name or name.startswith(".") or name.endswith("."):
                     raise ValueError(f"invalid instance name {name!r}")
-                self.instances[name] = _Instance(name, path, self._callbacks)
+                self.instances[name] = _Instance(name, path, self._callbacks,
+                                                 validate=validate, logging_on=logging_on)
             # fail early on bad names rather than at the first run
             _validate_connections(self.instances, self.connections)
             self._resolve_parameters(system.parameters)
