@@ -257,7 +257,7 @@ def nn_input_y(tau0: Sequence[float], q: Sequence[float], dq: Sequence[float],
 
     ``W1`` has shape (s1, n); ``vec`` stacks its columns.
     """
-    return (*tau0, *q, *np.asarray(W1).T.reshape(-1).tolist(), 1.0)
+    return (*tau0, *q, *dq, *np.asarray(W1).T.reshape(-1).tolist(), 1.0)
 
 
 def tau0_law(F0: Sequence[float], Kv: Sequence[float], r: Sequence[float]) -> Vec:
@@ -328,15 +328,16 @@ class CompositeNNController:
     # --------------------------------------------------------------- configuration
     def _configure(self, params: CompositeParams, V0=None, V1=None) -> None:
         params.validate()
-        self.params = params
         n, s0, s1 = params.n, params.hidden0, params.hidden1
-        self.n = n
         shapes = [(5 * n + 1, s0), (3 * n + s1 * n + 1, s1)]
         if V0 is None or V1 is None:
             V0, V1 = draw_first_layers(params.seed, shapes, params.v_scale)
         for name, V, shape in (("V0", V0, shapes[0]), ("V1", V1, shapes[1])):
             if np.shape(V) != shape:
                 raise StateError(f"{name} has shape {np.shape(V)}, expected {shape}")
+        # checked first, so a rejected configuration leaves the controller as it was
+        self.params = params
+        self.n = n
         self._layer0 = HiddenLayer(V0)
         self._layer1 = HiddenLayer(V1)
         self._x = np.zeros(shapes[0][0])
