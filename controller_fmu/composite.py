@@ -170,7 +170,7 @@ class CompositeParams:
         for key in _VECTOR_GAINS + ("A",):
             if key in changes and not isinstance(changes[key], str):
                 try:
-                    changes[key] = tuple(float(v) for v in changes[key])
+                    changes[key] = tuple([float(v) for v in changes[key]])
                 except TypeError:
                     raise ParameterError(f"{key} = {changes[key]!r} must be a sequence of numbers") from None
         return replace(self, **changes)
@@ -240,8 +240,8 @@ def tracking_errors(qd: Sequence[float], dqd: Sequence[float], q: Sequence[float
 
     All arguments and both results have shape (n,).
     """
-    e = tuple(a - b for a, b in zip(qd, q))
-    r = tuple((a - b) + lam * ei for a, b, lam, ei in zip(dqd, dq, Lambda, e))
+    e = tuple([a - b for a, b in zip(qd, q)])
+    r = tuple([(a - b) + lam * ei for a, b, lam, ei in zip(dqd, dq, Lambda, e)])
     return e, r
 
 
@@ -262,22 +262,22 @@ def nn_input_y(tau0: Sequence[float], q: Sequence[float], dq: Sequence[float],
 
 def tau0_law(F0: Sequence[float], Kv: Sequence[float], r: Sequence[float]) -> Vec:
     """Rigid control (35): ``tau0 = F0^ + Kv r`` with ``F0^ = W0^T sigma(V0^T x)`` (33), (n,)."""
-    return tuple(f + kv * ri for f, kv, ri in zip(F0, Kv, r))
+    return tuple([f + kv * ri for f, kv, ri in zip(F0, Kv, r)])
 
 
 def phi_rate(tau0: Sequence[float], K_nom: Sequence[float], z: Sequence[float]) -> Vec:
     """Fictitious-variable dynamics (50): ``phi' = tau0 - K_nom z``, (n,)."""
-    return tuple(t0 - kk * zi for t0, kk, zi in zip(tau0, K_nom, z))
+    return tuple([t0 - kk * zi for t0, kk, zi in zip(tau0, K_nom, z)])
 
 
 def tau1_law(F1: Sequence[float], Ku: Sequence[float], phi: Sequence[float]) -> Vec:
     """Corrective control (48): ``tau1 = F1^ + Ku phi`` with ``F1^ = W1^T sigma(V1^T y)``, (n,)."""
-    return tuple(f + ku * p for f, ku, p in zip(F1, Ku, phi))
+    return tuple([f + ku * p for f, ku, p in zip(F1, Ku, phi)])
 
 
 def fast_damping(Kf: Sequence[float], dz: Sequence[float]) -> Vec:
     """Fast control (14): ``tauf = Kf (q' - qf') = -Kf z'``, (n,)."""
-    return tuple(-kf * v for kf, v in zip(Kf, dz))
+    return tuple([-kf * v for kf, v in zip(Kf, dz)])
 
 
 def total_torque(tau0: Sequence[float], tau1: Sequence[float], gamma: float,
@@ -289,8 +289,8 @@ def total_torque(tau0: Sequence[float], tau1: Sequence[float], gamma: float,
     not finite.
     """
     if gamma == 0.0:
-        return tuple(a + c for a, c in zip(tau0, tauf))
-    return tuple(a + gamma * b + c for a, b, c in zip(tau0, tau1, tauf))
+        return tuple([a + c for a, c in zip(tau0, tauf)])
+    return tuple([a + gamma * b + c for a, b, c in zip(tau0, tau1, tauf)])
 
 
 def xi_norm(r: Sequence[float], phi: Sequence[float], gamma: float) -> float:
@@ -356,8 +356,8 @@ class CompositeNNController:
         self._work1 = np.zeros((n, s1))
         p = params
         self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom = (
-            tuple(float(v) for v in getattr(p, name)) for name in _VECTOR_GAINS)
-        self._reference = SineReference(tuple(float(a) for a in p.A), float(p.omega))
+            tuple([float(v) for v in getattr(p, name)]) for name in _VECTOR_GAINS)
+        self._reference = SineReference(tuple([float(a) for a in p.A]), float(p.omega))
 
     def reset(self) -> None:
         """Zero W0, W1 and phi (Remark 2) and forget the last sample and inputs."""
@@ -470,15 +470,15 @@ class CompositeNNController:
         phi = tuple(self._phi)
         tau1 = tau1_law(F1, self._Ku, phi)
         # (14), (16), (55)
-        z = tuple(a - b for a, b in zip(qf, q))
-        dz = tuple(a - b for a, b in zip(dqf, dq))
+        z = tuple([a - b for a, b in zip(qf, q)])
+        dz = tuple([a - b for a, b in zip(dqf, dq)])
         tauf = fast_damping(self._Kf, dz)
         gamma = self.params.gamma
         tau = total_torque(tau0, tau1, gamma, tauf)
         self._sample = {
             "e": e, "r": r, "phi": phi, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
             "phi_rate": phi_rate(tau0, self._K_nom, z),
-            "v1": tuple(a + b for a, b in zip(phi, r)),
+            "v1": tuple([a + b for a, b in zip(phi, r)]),
             "xi": xi_norm(r, phi, gamma),
             "W0_norm": math.sqrt(np.dot(self._W0flat, self._W0flat)),
             "W1_norm": math.sqrt(np.dot(self._W1flat, self._W1flat)),
@@ -581,7 +581,7 @@ class CompositeNNController:
                 raise StateError("phi, sigma0 or sigma1 has the wrong length")
             sample = {}
             for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1"):
-                sample[key] = tuple(float(v) for v in sample_in[key])
+                sample[key] = tuple([float(v) for v in sample_in[key]])
                 if len(sample[key]) != n:
                     raise StateError(f"sample {key!r} has the wrong length")
             for key in ("xi", "W0_norm", "W1_norm"):
@@ -589,9 +589,9 @@ class CompositeNNController:
             inputs = state["inputs"]
             if inputs is not None:
                 ref = inputs["ref"]
-                inputs = (tuple(float(v) for v in inputs["q"]), tuple(float(v) for v in inputs["dq"]),
-                          tuple(float(v) for v in inputs["qf"]), tuple(float(v) for v in inputs["dqf"]),
-                          None if ref is None else tuple(tuple(float(v) for v in a) for a in ref))
+                inputs = (tuple([float(v) for v in inputs["q"]]), tuple([float(v) for v in inputs["dq"]]),
+                          tuple([float(v) for v in inputs["qf"]]), tuple([float(v) for v in inputs["dqf"]]),
+                          None if ref is None else tuple(tuple([float(v) for v in a]) for a in ref))
             time, fresh = float(state["time"]), bool(state["fresh"])
         except StateError:
             raise

@@ -43,12 +43,12 @@ class SineReference:
         s = math.sin(w * t)
         c = math.cos(w * t)
         w2 = w * w
-        return (tuple(a * s for a in self.A),
-                tuple(a * w * c for a in self.A),
-                tuple(-a * w2 * s for a in self.A))
+        return (tuple([a * s for a in self.A]),
+                tuple([a * w * c for a in self.A]),
+                tuple([-a * w2 * s for a in self.A]))
 
     def jerk(self, t: float) -> Vec:
         """Third derivative ``q_d''' = -A w^3 cos(w t)``."""
         w = self.omega
         c = math.cos(w * t)
-        return tuple(-a * w * w * w * c for a in self.A)
+        return tuple([-a * w * w * w * c for a in self.A])

@@ -73,17 +73,12 @@ class FmuSpec:
 #: Every FMU of the project, in build order.
 FMUS: List[FmuSpec] = [
     FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",)),
+    FmuSpec("CompositeNNController", "controller_fmu.fmu", ("controller_fmu",), stop_time=40.0),
 ]
 
 # The only modules of `cosim` an FMU needs: the rest (master, fmpy, numpy)
 # must not ride along into FMI hosts.
 _GLUE = ("__init__.py", "fmu_adapter.py")
-
-
-def register(spec: FmuSpec) -> None:
-    """Add an FMU to :data:`FMUS` (later issues' controllers call this)."""
-    if all(s.model_identifier != spec.model_identifier for s in FMUS):
-        FMUS.append(spec)
 
 
 def adapter_class(spec: FmuSpec):
@@ -346,18 +341,8 @@ def attach_front_binary(fmu_path, proxy: Optional[Path] = None) -> None:
 
 def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None) -> List[Path]:
     """Build every FMU of the project (or ``specs``) into ``out_dir``."""
-    _register_all()
     specs = list(FMUS if specs is None else specs)
     with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
         proxy = compile_proxy(Path(tmp))
         return [build_fmu(spec, out_dir, proxy) for spec in specs]
 
-
-def _register_all() -> None:
-    """Import the packages that declare further FMUs (they call :func:`register`)."""
-    for module in ("controller_fmu.fmu",):
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name != module:
-                raise

@@ -266,7 +266,10 @@ class FmuAdapter(Fmi2Slave):
             self.advance(current_time, step_size)
             self._time = current_time + step_size
             self._dirty = True
-            self._fresh_outputs()
+            # Feedthrough outputs wait for the inputs of the next communication
+            # point; computing them now from stale inputs would be wasted work.
+            if not self._feedthrough:
+                self._fresh_outputs()
         except Exception:
             self._restore(saved)  # a failed step leaves the FMU where it was
             raise

@@ -27,7 +27,8 @@ def hand_sigma(V, x):
         a = 0.0
         for i in range(len(x)):
             a += V[i][j] * x[i]
-        out.append(1.0 / (1.0 + math.exp(-a)))
+        # the two algebraically equal forms, each used where exp cannot overflow
+        out.append(1.0 / (1.0 + math.exp(-a)) if a >= 0.0 else math.exp(a) / (1.0 + math.exp(a)))
     return out
 
 

@@ -1,0 +1,151 @@
+"""FMI adapter of the composite NN controller: the ``CompositeNNController`` FMU.
+
+A sampled-data controller (reference model, section 5): the outputs at a
+communication point are computed from the inputs set at that point (declared
+in ModelStructure), and ``doStep`` advances W0, W1 and phi over the step with
+the discretisation of :meth:`controller_fmu.composite.CompositeNNController.advance`.
+The ``rigid`` and ``pd`` baselines are this FMU with ``gamma = 0`` (and
+``Gamma0 = 0``).
+"""
+from __future__ import annotations
+
+from cosim.fmu_adapter import FmuAdapter, Variable
+
+from . import composite
+from .composite import CompositeParams
+
+_D = CompositeParams()
+_JOINTS = (1, 2)
+_MEASURED = ("q", "dq", "qf", "dqf")
+_REFERENCE = ("qd", "dqd", "ddqd")
+
+
+def _inputs():
+    units = {"q": "rad", "dq": "rad/s", "qf": "rad", "dqf": "rad/s",
+             "qd": "rad", "dqd": "rad/s", "ddqd": "rad/s2"}
+    text = {"q": "Measured link angle", "dq": "Measured link rate", "qf": "Measured motor angle",
+            "dqf": "Measured motor rate", "qd": "External reference angle",
+            "dqd": "External reference rate", "ddqd": "External reference acceleration"}
+    return [Variable(f"{n}[{i}]", "input", 0.0, units[n], f"{text[n]}, joint {i}")
+            for n in _MEASURED + _REFERENCE for i in _JOINTS]
+
+
+def _deps(*names):
+    return tuple(f"{n}[{i}]" for n in names for i in _JOINTS)
+
+
+def _outputs():
+    # The NN inputs x (33) and y (47) take every joint's q, q' and reference,
+    # so tau0, tau1 and tau depend on all of them; tauf only on its own joint.
+    nn = _deps("q", "dq", "qd", "dqd", "ddqd")
+    out = []
+    for i in _JOINTS:
+        out += [Variable(f"tau[{i}]", "output", 0.0, "N.m", f"Motor torque command (55), joint {i}",
+                         depends=nn + _deps("qf", "dqf"))]
+    for i in _JOINTS:
+        out += [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
+                         depends=(f"q[{i}]", f"qd[{i}]"))]
+    for i in _JOINTS:
+        out += [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
+                         depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"))]
+    for i in _JOINTS:
+        out += [Variable(f"phi[{i}]", "output", 0.0, "N.m.s", f"Fictitious variable (50), joint {i}",
+                         depends=())]
+    for i in _JOINTS:
+        out += [Variable(f"tau0[{i}]", "output", 0.0, "N.m", f"Rigid control (35), joint {i}", depends=nn)]
+    for i in _JOINTS:
+        out += [Variable(f"tau1[{i}]", "output", 0.0, "N.m", f"Corrective control (48), joint {i}",
+                         depends=nn)]
+    for i in _JOINTS:
+        out += [Variable(f"tauf[{i}]", "output", 0.0, "N.m", f"Fast damping -Kf z' (14), joint {i}",
+                         depends=(f"dq[{i}]", f"dqf[{i}]"))]
+    out += [Variable("W0_norm", "output", 0.0, "1", "Frobenius norm of W0", depends=()),
+            Variable("W1_norm", "output", 0.0, "1", "Frobenius norm of W1", depends=())]
+    return out
+
+
+def _gain(name, unit, description, strict=False):
+    return [Variable(f"{name}[{i}]", "parameter", float(getattr(_D, name)[i - 1]), unit,
+                     f"{description}, joint {i}", min=0.0, strict_min=strict) for i in _JOINTS]
+
+
+VARIABLES = tuple(
+    _inputs() + _outputs()
+    + _gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
+    + _gain("Kv", "N.m.s/rad", "Kv: gain on r (35)")
+    + _gain("Ku", "1/s", "Ku: gain on phi (48)")
+    + _gain("Kf", "N.m.s/rad", "Kf: fast damping gain on z' (14)")
+    + _gain("K_nom", "N.m/rad", "Nominal joint stiffness used in (50)")
+    + [Variable("Gamma0", "parameter", _D.Gamma0, "1", "Adaptation gain of W0 (56)", min=0.0),
+       Variable("Gamma1", "parameter", _D.Gamma1, "1", "Adaptation gain of W1 (57)", min=0.0),
+       Variable("k", "parameter", _D.k, "1", "e-modification gain of (56)-(57)", min=0.0),
+       Variable("gamma", "parameter", _D.gamma, "1",
+                "Weight of the corrective torque tau1 in (55); 0 gives the rigid controller", min=0.0),
+       Variable("hidden0", "parameter", _D.hidden0, None, "Hidden units s0 of the rigid network",
+                min=1, type="Integer"),
+       Variable("hidden1", "parameter", _D.hidden1, None, "Hidden units s1 of the corrective network",
+                min=1, type="Integer"),
+       Variable("seed", "parameter", _D.seed, None, "Seed of the fixed first layers V0, V1",
+                min=0, type="Integer"),
+       Variable("v_scale", "parameter", _D.v_scale, "1", "V0, V1 entries uniform on [-v_scale, v_scale]",
+                min=0.0, strict_min=True)]
+    + [Variable(f"A[{i}]", "parameter", float(_D.A[i - 1]), "rad",
+                f"Amplitude of the internal reference q_d = A sin(omega t), joint {i}") for i in _JOINTS]
+    + [Variable("omega", "parameter", _D.omega, "1/s", "Frequency of the internal reference"),
+       Variable("external_reference", "parameter", False, None,
+                "false: internal reference A sin(omega t); true: use the inputs qd, dqd, ddqd",
+                type="Boolean")]
+)
+
+_VECTORS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
+_SCALARS = ("Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega")
+_PER_JOINT_OUT = ("e", "r", "phi", "tau0", "tau1", "tauf")
+
+
+class CompositeNNController(FmuAdapter):
+    """Composite adaptive NN controller of Yao, Xie & Ye, eqs. (11)-(59)."""
+
+    VARIABLES = VARIABLES
+    DESCRIPTION = ("Composite adaptive neural-network controller for flexible-joint robots "
+                   "(Yao, Xie & Ye): rigid NN tau0 (35), corrective NN tau1 (48), fast damping; "
+                   "weights tuned on-line from zero")
+
+    def parameters(self) -> CompositeParams:
+        fields = {name: tuple(self.values(f"{name}[1]", f"{name}[2]")) for name in _VECTORS}
+        fields.update({name: self.value(name) for name in _SCALARS})
+        fields["reference"] = "external" if self.value("external_reference") else "internal"
+        return CompositeParams(**fields).validate()
+
+    def build(self) -> None:
+        self.ctrl = composite.CompositeNNController(self.parameters())
+        index = self._index
+        self._in_vr = [[index[f"{n}[{i}]"] for i in _JOINTS] for n in _MEASURED + _REFERENCE]
+        self._tau_vr = [index[f"tau[{i}]"] for i in _JOINTS]
+        self._diag_vr = [(key, [index[f"{key}[{i}]"] for i in _JOINTS]) for key in _PER_JOINT_OUT]
+        self._norm_vr = (index["W0_norm"], index["W1_norm"])
+
+    def compute_outputs(self) -> None:
+        vals = self._values
+        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in pair] for pair in self._in_vr)
+        if self.ctrl.params.reference == "external":
+            tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
+        else:
+            tau = self.ctrl.output(self._time, q, dq, qf, dqf)
+        for vr, value in zip(self._tau_vr, tau):
+            vals[vr] = value
+        diag = self.ctrl.diagnostics
+        for key, vrs in self._diag_vr:
+            for vr, value in zip(vrs, diag[key]):
+                vals[vr] = value
+        vals[self._norm_vr[0]] = diag["W0_norm"]
+        vals[self._norm_vr[1]] = diag["W1_norm"]
+
+    def advance(self, t: float, h: float) -> None:
+        self.ctrl.advance(h)
+
+    def model_state(self):
+        return self.ctrl.get_state()
+
+    def restore_model_state(self, state) -> None:
+        self.ctrl.set_state(state)
+
