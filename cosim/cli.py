@@ -27,6 +27,49 @@ def _cmd_demo(args) -> int:
     return demo(out=Path(args.out), stop_time=args.stop_time, fmu_dir=Path(args.fmu_dir))
 
 
+def _cmd_run(args) -> int:
+    from .experiments import run_scenario
+
+    out = Path(args.out or f"results/{args.scenario}-{args.controller}")
+    run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
+                       args.master, out=out)
+    m = run.metrics
+    for i in (1, 2):
+        j = m[f"joint{i}"]
+        print(f"joint {i}: RMS |e| (t >= 5 s) {j['rms_e_settled']:.4f} rad, max {j['max_e_settled']:.4f} rad, "
+              f"peak |tau| {j['peak_tau']:.1f} N.m")
+    print(f"status: {m['status']}" + (f" at t = {m['diverged_at']:.3f} s ({m.get('cause', '')})"
+                                      if m["diverged_at"] is not None else ""))
+    print(f"results in {out}/")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from .experiments import report
+
+    report(Path(args.out), Path(args.fmu_dir), args.scenario, args.controller, args.stop_time,
+                  args.step, args.master)
+    print((Path(args.out) / "report.md").read_text())
+    return 0
+
+
+def _loop_options(p, scenario=True):
+    """Options shared by `run` (one scenario) and `report` (all, or repeated --scenario/--controller)."""
+    from .scenarios import CONTROLLERS, SCENARIOS, STEP, STOP_TIME
+
+    if scenario:
+        p.add_argument("scenario", choices=sorted(SCENARIOS))
+    if scenario:
+        p.add_argument("--controller", default="composite", choices=sorted(CONTROLLERS))
+    else:
+        p.add_argument("--controller", action="append", choices=sorted(CONTROLLERS),
+                       help="only these controllers (repeatable)")
+    p.add_argument("--stop-time", type=float, default=STOP_TIME, help="horizon [s] (default: %(default)s)")
+    p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
+    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="flexcosim", description=__doc__.splitlines()[0].strip())
     sub = parser.add_subparsers(dest="command", required=True)
@@ -40,6 +83,17 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the FMUs are built")
     p.add_argument("--stop-time", type=float, default=None, help="horizon [s]")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("run", help="co-simulate one scenario with one controller")
+    _loop_options(p)
+    p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("report", help="every scenario x controller: Markdown table and figures")
+    _loop_options(p, scenario=False)
+    p.add_argument("--scenario", action="append", help="only these scenarios (repeatable)")
+    p.add_argument("--out", default="results/report", help="output folder (default: %(default)s)")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 

@@ -1242,7 +1242,7 @@ def _to_result(rows: np.ndarray, columns: Sequence[tuple[str, str]]) -> np.ndarr
 def simulate(system: System, stop_time: float, step_size: float, start_time: float = 0.0,
              algorithm: str = GAUSS_SEIDEL, record_every: int = 1,
              outputs: Sequence[str] | None = None, progress: bool | None = None,
-             parameters: Mapping[str, Any] | None = None) -> np.ndarray:
+             parameters: Mapping[str, Any] | None = None, validate: bool = True) -> np.ndarray:
     """One-shot co-simulation: build a :class:`Master`, run once, clean up.
 
     Parameters
@@ -1255,13 +1255,15 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
     progress : bool, optional
     parameters : dict, optional
         Overrides of ``system.parameters``.
+    validate : bool, default True
+        Validate the model descriptions (see :class:`Master`).
 
     Returns
     -------
     numpy.ndarray
         Structured result array, see :meth:`Master.run`.
     """
-    with Master(system) as master:
+    with Master(system, validate=validate) as master:
         return master.run(stop_time, step_size, start_time, algorithm=algorithm,
                           parameters=parameters, record_every=record_every,
                           outputs=outputs, progress=progress)

@@ -137,7 +137,7 @@ def _xml_bytes(root: ET.Element) -> bytes:
 def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLike],
               connections: Iterable[Sequence] = (), parameters: Mapping[str, Any] | None = None,
               name: str = "System", start_time: float = 0.0, stop_time: float | None = None,
-              step_size: float | None = None) -> Path:
+              step_size: float | None = None, parameter_set: str = "default") -> Path:
     """Write an SSP 1.0 archive for a set of FMUs.
 
     Parameters
@@ -158,6 +158,11 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         ``ssd:DefaultExperiment`` (stop time omitted when None).
     step_size : float, optional
         Communication step, stored in an annotation of the experiment.
+    parameter_set : str, default "default"
+        Name of every instance's ``ssv:ParameterSet``. One common name lets
+        tools that select parameter sets by name apply all of them at once
+        (the Ecos CLI applies component bindings only when given
+        ``--parameterSet <name>``).
 
     Returns
     -------
@@ -172,7 +177,10 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         Two different FMU files share a model identifier.
     """
     path = Path(path)
-    models = {inst: read_model_description(str(fmu)) for inst, fmu in components.items()}
+    # names and types are all that is needed: do not reject FMUs that fmpy's
+    # stricter checks flag
+    models = {inst: read_model_description(str(fmu), validate=False)
+              for inst, fmu in components.items()}
     resources = _resource_names(components, models)
     conns = [c if isinstance(c, Connection) else Connection(*c) for c in connections]
     bound = _parameters_by_instance(parameters or {}, models)
@@ -221,7 +229,7 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
             zf.write(fmu, member)
         for inst, values in bound.items():
             if values:
-                zf.writestr(f"resources/{inst}.ssv", _parameter_set(inst, values))
+                zf.writestr(f"resources/{inst}.ssv", _parameter_set(parameter_set, values))
     return path
 
 
@@ -318,7 +326,7 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
 
     components: dict[str, str] = {}
     _collect_components(ssd.system, "", unzipdir, components)
-    connections = _resolve_connections(ssd.system, components)
+    connections = _resolve_connections(ssd.system, components, _read_transformations(path))
     parameters = _collect_parameters(ssd.system, "", path, components)
     system = System(components=components, connections=connections,
                     parameters=parameters, resources=keep)
@@ -348,7 +356,7 @@ def _collect_components(system, prefix: str, base: Path, out: dict[str, str]) ->
             _collect_components(element, _child_prefix(prefix, element.name), base, out)
 
 
-def _endpoints(system, prefix: str, kinds: dict) -> list:
+def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
     """Flatten connections of ``system`` (recursively) to qualified endpoints.
 
     Returns a list of ``(start, end, factor, offset)`` with endpoint names
@@ -363,7 +371,8 @@ def _endpoints(system, prefix: str, kinds: dict) -> list:
                 kinds[("component", f"{prefix}{element.name}.{con.name}")] = con.kind
         elif isinstance(element, fmpy_ssd.System):
             element_kind[element.name] = "system"
-            edges += _endpoints(element, _child_prefix(prefix, element.name), kinds)
+            edges += _endpoints(element, _child_prefix(prefix, element.name), kinds,
+                                transforms)
     for c in system.connections:
         ends = []
         for elem, conn in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
@@ -375,18 +384,17 @@ def _endpoints(system, prefix: str, kinds: dict) -> list:
                 ends.append(("component", f"{prefix}{elem}.{conn}"))
             else:
                 raise SSPError(f"connection refers to unknown element '{prefix}{elem}'")
-        t = getattr(c, "linearTransformation", None)
-        factor = float(t.factor) if t is not None else 1.0
-        offset = float(t.offset) if t is not None else 0.0
+        key = (prefix, c.startElement, c.startConnector, c.endElement, c.endConnector)
+        factor, offset = transforms.get(key, (1.0, 0.0))
         edges.append((ends[0], ends[1], factor, offset))
     return edges
 
 
-def _resolve_connections(root, instances: Iterable[str]) -> list[Connection]:
+def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) -> list[Connection]:
     """Component-to-component connections, traced through system connectors."""
     instances = list(instances)
     kinds: dict = {}
-    edges = _endpoints(root, "", kinds)
+    edges = _endpoints(root, "", kinds, transforms)
     driver: dict = {}
     for start, end, factor, offset in edges:
         # SSP connections run from start to end; tolerate reversed ones
@@ -476,6 +484,35 @@ def _typed(kind: str | None, literal: str | None) -> Any:
     if kind == "String":
         return literal
     raise SSPError(f"parameter type {kind!r} is not supported")
+
+
+def _read_transformations(path: Path) -> dict:
+    """Linear transformations of connections, keyed like :func:`_endpoints`.
+
+    fmpy's reader looks for them in the ssd namespace, where the schema does
+    not allow them (they are ``ssc:LinearTransformation``), so they are read
+    here from the XML.
+    """
+    with zipfile.ZipFile(path) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+    found: dict = {}
+
+    def walk(system: ET.Element, prefix: str) -> None:
+        for c in system.findall(f"{_q('ssd', 'Connections')}/{_q('ssd', 'Connection')}"):
+            t = c.find(_q("ssc", "LinearTransformation"))
+            if t is None:
+                t = c.find(_q("ssd", "LinearTransformation"))
+            if t is not None:
+                key = (prefix, c.get("startElement"), c.get("startConnector"),
+                       c.get("endElement"), c.get("endConnector"))
+                found[key] = (float(t.get("factor", 1.0)), float(t.get("offset", 0.0)))
+        for sub in system.findall(f"{_q('ssd', 'Elements')}/{_q('ssd', 'System')}"):
+            walk(sub, _child_prefix(prefix, sub.get("name")))
+
+    top = root.find(_q("ssd", "System"))
+    if top is not None:
+        walk(top, "")
+    return found
 
 
 def _read_experiment(path: Path) -> Experiment:

@@ -1,0 +1,210 @@
+"""The paper's experiments through our master and FMUs: runs, metrics, tables, figures.
+
+``run_scenario`` is one closed loop (``flexcosim run``); ``report`` runs every
+scenario x controller (``flexcosim report``) and writes a Markdown table and
+comparison figures. A run that diverges is reported with its time and cause,
+never raised.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, Iterable, List, Optional, Sequence
+
+import numpy as np
+
+from . import scenarios as sc
+from .metrics import DIVERGENCE_BOUND, tracking_metrics
+
+PLANT, CTRL = "plant", "ctrl"
+
+
+def loop_connections() -> List[tuple]:
+    """The closed loop of the reference model, section 5."""
+    conns = [(PLANT, f"{v}[{i}]", CTRL, f"{v}[{i}]") for v in ("q", "dq", "qf", "dqf") for i in (1, 2)]
+    conns += [(CTRL, f"tau[{i}]", PLANT, f"tau[{i}]") for i in (1, 2)]
+    return conns
+
+
+def loop_parameters(scenario: str, controller: str) -> Dict[str, object]:
+    """``{"instance.variable": value}`` of one scenario x controller."""
+    s = sc.scenario(scenario)
+    _, ctrl_params = sc.controller(controller)
+    params = {f"{PLANT}.{k}": v for k, v in s.plant.items()}
+    params.update({f"{CTRL}.{k}": v for k, v in {**ctrl_params, **s.controller}.items()})
+    return params
+
+
+def loop_system(scenario: str, controller: str, fmu_dir: Path):
+    """The :class:`~cosim.master.System` of one scenario x controller."""
+    from .master import System
+
+    model, _ = sc.controller(controller)
+    components = {PLANT: Path(fmu_dir) / "FlexibleJointRobot.fmu", CTRL: Path(fmu_dir) / f"{model}.fmu"}
+    for path in components.values():
+        if not path.exists():
+            raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {fmu_dir}` first")
+    return System(components=components, connections=loop_connections(),
+                  parameters=loop_parameters(scenario, controller))
+
+
+@dataclass
+class Run:
+    """Outcome of one closed-loop run."""
+
+    scenario: str
+    controller: str
+    result: np.ndarray
+    metrics: Dict[str, object]
+    wall_time: float
+    error: Optional[str] = None
+
+
+def _stop_on_divergence(row) -> Optional[str]:
+    for i in (1, 2):
+        q = row[f"{PLANT}.q[{i}]"]
+        if not math.isfinite(q) or abs(q) > DIVERGENCE_BOUND:
+            return f"|q[{i}]| = {abs(q):.3g} rad exceeds {DIVERGENCE_BOUND:g} rad"
+    return None
+
+
+def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
+                 stop_time: float = sc.STOP_TIME, step: float = sc.STEP, master: str = "gauss-seidel",
+                 out: Optional[Path] = None, progress: Optional[bool] = None) -> Run:
+    """Co-simulate one scenario x controller with our master.
+
+    A failing or diverging run returns its partial result, with ``metrics["status"]``
+    set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
+    """
+    from .master import CosimulationError, simulate
+
+    system = loop_system(scenario, controller, fmu_dir)
+    started = time.perf_counter()
+    error = None
+    try:
+        result = simulate(system, stop_time=stop_time, step_size=step, algorithm=master, progress=progress)
+    except CosimulationError as exc:
+        result, error = exc.result, str(exc)
+    wall = time.perf_counter() - started
+    if result is None or len(result) == 0:
+        raise RuntimeError(f"{scenario}/{controller}: no result: {error}")
+    metrics = tracking_metrics(result, PLANT, CTRL)
+    if error is not None:
+        metrics["status"] = "diverged"
+        metrics["diverged_at"] = float(result["time"][-1])
+        metrics["cause"] = error.splitlines()[0][:300]
+    metrics.update(scenario=scenario, controller=controller, master=master, step=step,
+                   wall_time_s=round(wall, 3))
+    run = Run(scenario, controller, result, metrics, wall, error)
+    if out is not None:
+        write_run(run, Path(out))
+    return run
+
+
+def write_run(run: Run, out: Path) -> None:
+    """``results.csv`` (fmpy-readable), ``metrics.json`` and the figures of one run."""
+    from .master import write_csv
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(run.result, out / "results.csv")
+    (out / "metrics.json").write_text(json.dumps(run.metrics, indent=2))
+    plot_runs([run], out / "tracking_error.png", f"{run.scenario}: tracking error q - q_d")
+    plot_torques([run], out / "torque.png", f"{run.scenario}: motor torque")
+
+
+# -------------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
+    """Tracking error ``q_i - q_di`` per joint (the paper's Figs. 2, 4-6), one line per run."""
+    from .metrics import reference
+
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for run in runs:
+        t = run.result["time"]
+        qd = reference(t)
+        for i, ax in enumerate(axes, start=1):
+            ax.plot(t, run.result[f"{PLANT}.q[{i}]"] - qd[:, i - 1], lw=0.9, label=run.controller)
+    for i, ax in enumerate(axes, start=1):
+        ax.set_ylabel(f"q{i} - q{i}d [rad]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_torques(runs: Sequence[Run], path: Path, title: str) -> None:
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for run in runs:
+        for i, ax in enumerate(axes, start=1):
+            ax.plot(run.result["time"], run.result[f"{CTRL}.tau[{i}]"], lw=0.8, label=run.controller)
+    for i, ax in enumerate(axes, start=1):
+        ax.set_ylabel(f"tau{i} [N.m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------- tables
+def _cell(x: float, fmt: str = "{:.4f}") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else fmt.format(x)
+
+
+def markdown_table(runs: Iterable[Run]) -> str:
+    """One row per run: RMS/max |e| over t >= 5 s per joint, peak |tau|, status."""
+    lines = ["| scenario | controller | RMS e1 | max e1 | RMS e2 | max e2 | peak tau1 | peak tau2 | status |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for run in runs:
+        m = run.metrics
+        j1, j2 = m["joint1"], m["joint2"]
+        status = m["status"] if m["diverged_at"] is None else f"{m['status']} at t = {m['diverged_at']:.3f} s"
+        lines.append(
+            f"| {run.scenario} | {run.controller} | {_cell(j1['rms_e_settled'])} | {_cell(j1['max_e_settled'])} "
+            f"| {_cell(j2['rms_e_settled'])} | {_cell(j2['max_e_settled'])} | {_cell(j1['peak_tau'], '{:.1f}')} "
+            f"| {_cell(j2['peak_tau'], '{:.1f}')} | {status} |")
+    return "\n".join(lines) + "\n"
+
+
+def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Sequence[str]] = None,
+           controllers: Optional[Sequence[str]] = None, stop_time: float = sc.STOP_TIME,
+           step: float = sc.STEP, master: str = "gauss-seidel") -> List[Run]:
+    """Every scenario x controller: ``report.md``, ``metrics.json`` and one comparison figure per scenario."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenarios = list(scenarios or sc.SCENARIOS)
+    controllers = list(controllers or sc.CONTROLLERS)
+    runs: List[Run] = []
+    pairs = [(s, c) for s in scenarios for c in controllers]
+    for s, c in tqdm(pairs, desc="report", unit="run"):
+        runs.append(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False))
+    for s in scenarios:
+        mine = [r for r in runs if r.scenario == s]
+        plot_runs(mine, out / f"{s}_tracking_error.png", f"{s} ({sc.scenario(s).figure}): q - q_d")
+        plot_torques(mine, out / f"{s}_torque.png", f"{s}: motor torque")
+    table = markdown_table(runs)
+    header = (f"Metrics over t >= 5 s of {stop_time:g} s runs at a {step * 1e3:g} ms communication step "
+              f"({master}); |e| in rad, |tau| in N.m.\n\n")
+    (out / "report.md").write_text(header + table)
+    (out / "metrics.json").write_text(json.dumps([r.metrics for r in runs], indent=2))
+    return runs
