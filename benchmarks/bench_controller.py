@@ -9,11 +9,15 @@ call costs about a microsecond whatever the size), too large for plain float
 loops to be free. Measured on the development machine (Python 3.11, numpy 2.4,
 best of 5 x 20000 samples, one core):
 
-    numpy (CompositeNNController)   ~ 27 us per output() + advance()
-    pure-Python float loops         ~ 45 us per output() + advance()
+                                    hidden 10 + 10    hidden 20 + 20
+    numpy (CompositeNNController)       ~ 24 us           ~ 44 us
+    pure-Python float loops             ~ 29 us           ~ 54 us
+    (per output() + advance(); the machine is noisy, +-3 us)
 
 so the controller uses numpy for the two networks and plain floats for the
-n = 2 vectors around them. Both variants compute the same law; the script
+n = 2 vectors around them (where numpy's per-call cost would dominate). The
+margin is small at the default size; numpy's advantage is that it keeps the
+hot path free of per-element Python work, and it allocates nothing per call. Both variants compute the same law; the script
 checks that they agree before timing them.
 """
 from __future__ import annotations

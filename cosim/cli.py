@@ -53,6 +53,32 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_ssp(args) -> int:
+    from .experiments import write_loop_ssp
+
+    path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir))
+    print(path)
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .master import simulate, write_csv
+    from .ssp import read_ssp
+
+    system, experiment = read_ssp(args.file)
+    stop = args.stop_time if args.stop_time is not None else experiment.stop_time
+    step = args.step if args.step is not None else experiment.step_size
+    if stop is None or step is None:
+        raise ValueError(f"{args.file} has no default stop time/step size: give --stop-time and --step")
+    start = experiment.start_time or 0.0
+    result = simulate(system, stop_time=stop, step_size=step, start_time=start, algorithm=args.master)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(result, out / "results.csv")
+    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {out / 'results.csv'}")
+    return 0
+
+
 def _loop_options(p, scenario=True):
     """Options shared by `run` (one scenario) and `report` (all, or repeated --scenario/--controller)."""
     from .scenarios import CONTROLLERS, SCENARIOS, STEP, STOP_TIME
@@ -94,6 +120,23 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", action="append", help="only these scenarios (repeatable)")
     p.add_argument("--out", default="results/report", help="output folder (default: %(default)s)")
     p.set_defaults(func=_cmd_report)
+
+    from .scenarios import CONTROLLERS, SCENARIOS
+
+    p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
+    p.add_argument("--controller", default="composite", choices=sorted(CONTROLLERS))
+    p.add_argument("--scenario", default="nominal", choices=sorted(SCENARIOS))
+    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
+    p.add_argument("--out", required=True, help="the .ssp file to write")
+    p.set_defaults(func=_cmd_ssp)
+
+    p = sub.add_parser("simulate", help="co-simulate any SSP 1.0 file with our master")
+    p.add_argument("file")
+    p.add_argument("--stop-time", type=float, default=None, help="default: the SSP's default experiment")
+    p.add_argument("--step", type=float, default=None, help="default: the SSP's default experiment")
+    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    p.add_argument("--out", default="results/simulate", help="output folder (default: %(default)s)")
+    p.set_defaults(func=_cmd_simulate)
     return parser
 
 

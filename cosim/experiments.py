@@ -51,6 +51,21 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path):
                   parameters=loop_parameters(scenario, controller))
 
 
+def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "composite",
+                   fmu_dir: Path = Path("build/fmus"), stop_time: float = sc.STOP_TIME,
+                   step: float = sc.STEP) -> Path:
+    """The closed loop of one scenario x controller as an SSP 1.0 archive (FMUs built if missing)."""
+    from .export import build_all
+    from .ssp import write_ssp
+
+    model, _ = sc.controller(controller)
+    if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in ("FlexibleJointRobot", model)):
+        build_all(fmu_dir)
+    system = loop_system(scenario, controller, fmu_dir)
+    return write_ssp(path, system.components, system.connections, system.parameters,
+                     name=f"{scenario}_{controller}", stop_time=stop_time, step_size=step)
+
+
 @dataclass
 class Run:
     """Outcome of one closed-loop run."""

@@ -265,7 +265,7 @@ def test_static_friction_holds_the_arm(q_hold, delta):
     The motor starts with its spring balancing gravity and then gets a torque
     ``G + delta``: the motor moves to a new equilibrium and friction must hold
     ``delta`` (plus the motor's damped overshoot, below twice ``delta``).
-    At (0.3, 0.2) and (-2, 1) gravity alone exceeds the breakaway torque of
+    At (0.3, 0.2) gravity alone (48.8 N.m) exceeds the breakaway torque of
     joint 1, so without the spring's help the arm would fall.
     """
     p = ArmParameters()
