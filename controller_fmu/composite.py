@@ -42,10 +42,13 @@ module, where the specification is silent:
   inputs). (56) and (57) are linear in W with constant coefficients once
   ``sigma, r, phi, |xi|`` are held, so they are integrated exactly
   (zero-order hold): ``W(t + h) = exp(-c h) W + (1 - exp(-c h))/c Gamma sigma v^T``
-  with ``c = k Gamma |xi|``. This differs from explicit Euler by O(h^2 c^2)
-  but keeps the e-modification's bound ``|W| <= max(|W(t)|, |sigma||v|/(k|xi|))``
-  for every ``|xi|``, where explicit Euler needs ``h k Gamma |xi| < 2`` (|xi| < 500
-  for W1 at 1 ms; phi alone exceeds that in a stalled transient).
+  with ``c = k Gamma |xi|``. Per step this differs from explicit Euler by
+  O((c h)^2), but each step is a convex combination of W and the held
+  equilibrium ``Gamma sigma v^T / c``, so the e-modification's bound
+  ``|W| <= max(|W(t)|, |sigma| |v| / (k |xi|))`` holds for every ``|xi|``.
+  Explicit Euler keeps it only while ``c h <= 1`` (|xi| <= 500 for W1 at
+  1 ms, with the default gains) and diverges for ``c h > 2``; phi alone
+  exceeds that when the arm stalls (see the frozen-plant test).
 """
 from __future__ import annotations
 
@@ -370,7 +373,7 @@ class CompositeNNController:
         zero = (0.0,) * n
         self._time = 0.0
         self._fresh = False      # whether the held sample belongs to the current time
-        self._inputs = None      # (q, dq, qf, dqf, qd, dqd, ddqd) of the last output()
+        self._inputs = None      # (q, dq, qf, dqf, external reference or None) of the last output()
         self._sample = {"e": zero, "r": zero, "phi": zero, "tau0": zero, "tau1": zero,
                         "tauf": zero, "tau": zero, "phi_rate": zero, "v1": zero, "xi": 0.0,
                         "W0_norm": 0.0, "W1_norm": 0.0}

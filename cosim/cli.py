@@ -47,10 +47,31 @@ def _cmd_run(args) -> int:
 def _cmd_report(args) -> int:
     from .experiments import report
 
+    from .export import build_all
+
+    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
+        build_all(args.fmu_dir)
     report(Path(args.out), Path(args.fmu_dir), args.scenario, args.controller, args.stop_time,
-                  args.step, args.master)
-    print((Path(args.out) / "report.md").read_text())
+           args.step, args.master)
+    table = (Path(args.out) / "report.md").read_text()
+    print(table)
+    if args.readme:
+        _replace_between_markers(Path(args.readme), table)
+        print(f"updated the results section of {args.readme}")
     return 0
+
+
+_BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
+
+
+def _replace_between_markers(path: Path, text: str) -> None:
+    """Put ``text`` between the report markers of ``path`` (so the table is never typed by hand)."""
+    content = path.read_text()
+    if _BEGIN not in content or _END not in content:
+        raise ValueError(f"{path} has no report markers ({_BEGIN} ... {_END})")
+    head, rest = content.split(_BEGIN, 1)
+    _, tail = rest.split(_END, 1)
+    path.write_text(f"{head}{_BEGIN}\n{text}{_END}{tail}")
 
 
 def _cmd_ssp(args) -> int:
@@ -119,6 +140,7 @@ def _parser() -> argparse.ArgumentParser:
     _loop_options(p, scenario=False)
     p.add_argument("--scenario", action="append", help="only these scenarios (repeatable)")
     p.add_argument("--out", default="results/report", help="output folder (default: %(default)s)")
+    p.add_argument("--readme", default=None, help="also write the table into this README's results section")
     p.set_defaults(func=_cmd_report)
 
     from .scenarios import CONTROLLERS, SCENARIOS

@@ -78,14 +78,6 @@ class Run:
     error: Optional[str] = None
 
 
-def _stop_on_divergence(row) -> Optional[str]:
-    for i in (1, 2):
-        q = row[f"{PLANT}.q[{i}]"]
-        if not math.isfinite(q) or abs(q) > DIVERGENCE_BOUND:
-            return f"|q[{i}]| = {abs(q):.3g} rad exceeds {DIVERGENCE_BOUND:g} rad"
-    return None
-
-
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
                  stop_time: float = sc.STOP_TIME, step: float = sc.STEP, master: str = "gauss-seidel",
                  out: Optional[Path] = None, progress: Optional[bool] = None) -> Run:

@@ -108,13 +108,13 @@ def _content_hash(files: Dict[str, Path]) -> str:
 
 _ENTRY = '''"""pythonfmu entry point of {mid} (written by `flexcosim build`).
 
-The model's packages live in the folder {bundle}/ beside this file. They are
-imported under their own names with any same-named modules of the host set
-aside, then kept in sys.modules under the private prefix "{bundle}." only, so
-that neither another FMU nor the host's own copy of this project can shadow
-them.
+The model's packages live in the folder {bundle}/ beside this file. Each is
+loaded from there explicitly (so no installed copy, import hook or other FMU
+can shadow it), under its own name while its modules import each other, and
+is then kept in sys.modules only under the private prefix "{bundle}.".
 """
 import importlib
+import importlib.util
 import os
 import sys
 
@@ -124,22 +124,27 @@ def _load():
     tops = {tops!r}
     mine = lambda name: name.split(".")[0] in tops
     saved = {{name: sys.modules.pop(name) for name in list(sys.modules) if mine(name)}}
-    sys.path.insert(0, bundle)
     try:
+        for top in tops:
+            init = os.path.join(bundle, top, "__init__.py")
+            spec = importlib.util.spec_from_file_location(
+                top, init, submodule_search_locations=[os.path.join(bundle, top)])
+            package = importlib.util.module_from_spec(spec)
+            sys.modules[top] = package
+            spec.loader.exec_module(package)
         return getattr(importlib.import_module("{module}"), "{mid}")
     finally:
-        sys.path.remove(bundle)
         for name in [name for name in sys.modules if mine(name)]:
             sys.modules["{bundle}." + name] = sys.modules.pop(name)
         sys.modules.update(saved)
 
 
-# pythonfmu finds the model as the class written "class X(Fmi2Slave):".
-Fmi2Slave = _load()
-
-
-class {mid}(Fmi2Slave):
-    pass
+# pythonfmu's class lookup runs this file again at every fmi2Instantiate, with
+# this module's dict as globals, and then releases one reference to that dict
+# that it never took: without one more reference per run the dict is freed by
+# the third instance in a process. The same re-run must not load the bundle again.
+sys.__dict__.setdefault("_flexcosim_entry_refs", []).append(globals())
+{mid} = globals().get("{mid}") or _load()
 '''
 
 

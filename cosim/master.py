@@ -60,6 +60,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import difflib
+import gc
 import logging
 import math
 import os
@@ -236,6 +237,9 @@ class System:
         ``{"instance.variable": value}``: parameters and start values applied
         before initialization; the Python type is converted to the FMI type
         of the variable (Real, Integer, Enumeration, Boolean, String).
+    resources : object, optional
+        Anything the component paths depend on (e.g. the temporary folder an
+        SSP archive was unpacked into); held only to keep it alive.
     """
 
     components: dict[str, str | os.PathLike]
@@ -399,11 +403,18 @@ class _Instance:
                 logger.debug("terminate of %s failed: %s", self.name, exc)
         try:
             if slave.component is not None and self.state != "loaded":
-                slave.freeInstance()
-            else:
-                slave.freeLibrary()
+                slave.fmi2FreeInstance(slave.component)
         except Exception as exc:
             logger.debug("freeInstance of %s failed: %s", self.name, exc)
+        # Python-based FMUs (pythonfmu) leave reference cycles (e.g. behind
+        # an exception raised in the model) that can point into their shared
+        # library; collect them while it is still mapped, or a later garbage
+        # collection crashes the process.
+        gc.collect()
+        try:
+            slave.freeLibrary()
+        except Exception as exc:
+            logger.debug("unloading the library of %s failed: %s", self.name, exc)
         self.state = "freed"
 
     def remove_files(self) -> None:

@@ -180,7 +180,7 @@ def test_output_matches_hand_computation():
     t = 2.3
     tau = ctrl.output(t, **INPUTS)
     p = ctrl.params
-    q, dq, qf, dqf = INPUTS["q"], INPUTS["dq"], INPUTS["qf"], INPUTS["dqf"]
+    q, dq, dqf = INPUTS["q"], INPUTS["dq"], INPUTS["dqf"]
     w = 0.1 * math.pi
     qd = [2 * math.sin(w * t), 3 * math.sin(w * t)]
     dqd = [2 * w * math.cos(w * t), 3 * w * math.cos(w * t)]
@@ -403,6 +403,8 @@ def test_state_round_trip_is_bit_exact():
         assert drive(restored, 200, t0=0.2 + H, seed=2) == first
         assert restored.to_bytes() == end_first
     assert ctrl.params.seed == 3 and ctrl.W0.shape == (10, 2)
+    ctrl.reset()                               # back to zero weights, as constructed
+    assert ctrl.to_bytes() == CompositeNNController(CompositeParams(seed=3)).to_bytes()
 
 
 def test_set_state_rejects_malformed_states():
