@@ -238,7 +238,5 @@ def test_plant_and_controller_fmus_run_in_one_process(plant_fmu, controller_fmu)
     in_child("_body_plant_and_controller_together", str(plant_fmu), str(controller_fmu))
 
 
-@pytest.mark.xfail(strict=True, reason="the third fmi2Instantiate of a project FMU in one process fails: "
-                                       "[ctor] findClass AttributeError(\"module has no attribute ''\")")
 def test_an_fmu_can_be_loaded_more_than_twice_per_process(controller_fmu):
     in_child("_body_load_three_times", str(controller_fmu))

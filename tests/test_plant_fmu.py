@@ -4,8 +4,6 @@ binary, module isolation between FMUs, and runs in a C host (``ecos``).
 """
 from __future__ import annotations
 
-import ctypes
-import gc
 import importlib.util
 import json
 import math
@@ -21,7 +19,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
+from fmpy.fmi1 import FMICallException, printLogMessage
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu
@@ -57,25 +55,9 @@ def _dispatch(env, instance, status, category, message):
     sink = _LOG_SINKS.get(env)
     if sink is not None:
         sink.append((status, message.decode("utf-8", "replace")))
-
-
-def _compensate_pythonfmu_refcount():
-    """Give back the reference pythonfmu's binary steals from each FMU entry module.
-
-    pythonfmu 0.7.0's ``findClass`` ``Py_DECREF``s the borrowed result of
-    ``PyModule_GetDict`` on every ``fmi2Instantiate``, so the entry module's
-    globals are freed after two instantiations and the third one crashes
-    (see ``test_many_instantiations_in_one_process``). This test process
-    instantiates the plant many times, so it adds back exactly the references
-    that went missing (none once the binary is fixed).
-    """
-    for name, module in list(sys.modules.items()):
-        if name.startswith("fjc_") and "." not in name:
-            globals_ = module.__dict__
-            owners = len(gc.get_referrers(globals_))
-            held = sys.getrefcount(globals_) - 2  # minus the call's argument and the local name
-            for _ in range(owners - held):
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals_))
+    else:
+        # fmpy's default callbacks share the proxy: print as fmpy itself would.
+        printLogMessage(env, instance, status, category, message)
 
 
 # One callback object for the whole process: fmpy's logger proxy keeps a raw
@@ -109,7 +91,6 @@ class Plant:
         self.slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         self.slave.instantiate(callbacks=self._callbacks(), loggingOn=False)
-        _compensate_pythonfmu_refcount()
         self.slave.setupExperiment(startTime=0.0)
 
     def _callbacks(self):
@@ -312,14 +293,12 @@ def _input_signal(steps):
     return np.array(rows, dtype=[("time", np.float64), ("tau[1]", np.float64), ("tau[2]", np.float64)])
 
 
-def test_simulate_fmu_matches_in_process_model(unzipdir):
+def test_simulate_fmu_matches_in_process_model(plant_fmu):
     steps = 3000
-    # The extracted folder, not the .fmu: fmpy would delete its own extraction
-    # afterwards, which later instances of this process trip over (see
-    # test_instance_after_first_extraction_is_removed).
-    result = simulate_fmu(str(unzipdir), stop_time=steps * H, step_size=H, output_interval=H,
+    # From the .fmu: fmpy extracts it to a folder of its own and deletes that
+    # afterwards, which later instances in this process must survive.
+    result = simulate_fmu(str(plant_fmu), stop_time=steps * H, step_size=H, output_interval=H,
                           input=_input_signal(steps), output=list(OUTPUTS))
-    _compensate_pythonfmu_refcount()
     ref = _reference(steps)
     t = result["time"]
     # Keep one row per grid point (fmpy may record an input edge twice).
@@ -659,7 +638,6 @@ def test_ecos_runs_the_plant(plant_fmu, unzipdir, tmp_path):
     data = read_ecos_csv(run.csv_paths[0])
     assert len(data) == 1001
     ref = simulate_fmu(str(unzipdir), stop_time=1.0, step_size=H, output_interval=H, output=["q[1]", "q[2]"])
-    _compensate_pythonfmu_refcount()
     assert len(ref) == 1001
     # The CSV carries six decimals.
     assert np.abs(data["instance::q[1]"] - ref["q[1]"]).max() <= 5e-7 + 1e-12
@@ -716,8 +694,10 @@ def test_ecos_runs_two_plants_from_an_ssp(plant_fmu, tmp_path):
     assert np.abs(ref_a[:, 0] - ref_b[:, 0]).max() > 1e-3
 
 
-# ------------------------------------------------- known defects (xfail)
-# Both scenarios run in a fresh interpreter: the first one crashes it.
+# ------------------------------------------- repeated loads in one process
+# Both scenarios run in a fresh interpreter: pythonfmu's class lookup runs the
+# FMU's entry script again at every fmi2Instantiate and releases a reference
+# to its globals that it never took; a regression crashes the interpreter.
 MANY_INSTANCES_DRIVER = '''
 import sys
 from fmpy import extract, read_model_description
@@ -765,7 +745,8 @@ shutil.rmtree(first)  # what fmpy.simulate_fmu does with its own extraction
 run(second, "b")
 files = [m.__file__ for n, m in sys.modules.items() if n.startswith("fjc_") and n.endswith(".plant_fmu.model")]
 print(files)
-assert files and all(f.startswith(second) for f in files), files
+# The bundled copy (from either extraction), never one found on sys.path.
+assert files and all(f.startswith((first, second)) for f in files), files
 print("done")
 '''
 
@@ -788,21 +769,18 @@ def _fresh_python(code, *args, cwd):
                           cwd=str(cwd), env=env, timeout=300)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pythonfmu 0.7.0's binary Py_DECREFs the borrowed dict of the FMU's entry module on every "
-    "fmi2Instantiate (findClass); the entry module written by cosim.export holds two references, so "
-    "its globals are freed after the second instantiation and the third crashes the host process"))
 def test_many_instantiations_in_one_process(plant_fmu, tmp_path):
+    """Four instances one after the other: the third used to fail and the process to crash."""
     done = _fresh_python(MANY_INSTANCES_DRIVER, plant_fmu, cwd=tmp_path)
     assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stdout + done.stderr[-2000:]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pythonfmu re-executes the entry script in the globals of the module imported first, so _load() "
-    "in cosim.export's entry uses that first extraction's __file__; once that folder is gone (as "
-    "after fmpy.simulate_fmu) later instances import plant_fmu from elsewhere on sys.path (the host's "
-    "own copy) or fail to instantiate"))
 def test_instance_after_first_extraction_is_removed(plant_fmu, tmp_path):
+    """A later instance still runs the bundled model when the first extraction is gone.
+
+    Otherwise the entry script, run again with the first copy's ``__file__``,
+    would load ``plant_fmu`` from the host's sys.path.
+    """
     done = _fresh_python(STALE_EXTRACTION_DRIVER, plant_fmu, tmp_path / "first", tmp_path / "second",
                          cwd=tmp_path)
     assert done.returncode == 0 and done.stdout.strip().endswith("done"), done.stdout + done.stderr[-2000:]
