@@ -205,16 +205,19 @@ def _reference(steps, torque=_torque, params=ArmParameters(), q0=(0.0, 0.0), tau
 
 @pytest.fixture(scope="module")
 def md(plant_fmu):
+    """The plant's parsed modelDescription."""
     return read_model_description(str(plant_fmu))
 
 
 @pytest.fixture(scope="module")
 def unzipdir(plant_fmu, tmp_path_factory):
+    """The plant FMU extracted once for this module (kept for the whole run)."""
     return extract(str(plant_fmu), unzipdir=str(tmp_path_factory.mktemp("plant_unzipped")))
 
 
 @pytest.fixture
 def plant(unzipdir, md):
+    """A fresh instance, set up at t = 0 and not yet initialised; freed afterwards."""
     p = Plant(unzipdir, md)
     yield p
     p.free()

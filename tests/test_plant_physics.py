@@ -377,8 +377,11 @@ def test_frictionless_arm_matches_solve_ivp():
     ys = np.array(ys)
     err = np.abs(x_arm[:, 0:2] - ys[:, 0:2]).max()
     assert err < 1e-6, err
-    # Moderate motion around the posture (well away from the chaotic large swings).
-    assert np.abs(x_arm[:, 0:2] - np.array(q_star)).max() < 1.5
+    # Moderate motion around the posture, away from the chaotic large swings:
+    # a tiny change of the start posture stays tiny over the 10 s.
+    assert np.abs(x_arm[:, 0:2] - np.array(q_star)).max() < 0.5
+    nudged = simulate(FlexibleJointArm(p, q0=(q_star[0] + 1e-8, q_star[1]), qf0=qf0), torque, n)
+    assert np.abs(nudged[:, 0:2] - x_arm[:, 0:2]).max() < 1e-7
 
 
 # --------------------------------------------------------------- parameters
