@@ -92,7 +92,8 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     started = time.perf_counter()
     error = None
     try:
-        result = simulate(system, stop_time=stop_time, step_size=step, algorithm=master, progress=progress)
+        result = simulate(system, stop_time=stop_time, step_size=step, algorithm=master, progress=progress,
+                          bounds={f"{PLANT}.q[{i}]": DIVERGENCE_BOUND for i in (1, 2)})
     except CosimulationError as exc:
         result, error = exc.result, str(exc)
     wall = time.perf_counter() - started

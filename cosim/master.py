@@ -88,6 +88,7 @@ __all__ = [
     "ConnectionSpecError",
     "CosimulationError",
     "CosimulationInterrupted",
+    "DivergenceError",
     "Master",
     "System",
     "UnknownVariableError",
@@ -147,6 +148,29 @@ class CosimulationError(RuntimeError):
         self.result = result
         self.time = time
         self.instance = instance
+
+
+class DivergenceError(CosimulationError):
+    """A recorded variable left its bound (or became NaN): the run was stopped early.
+
+    Attributes are those of :class:`CosimulationError`; ``result`` includes
+    the row that crossed the bound, ``variable`` and ``value`` name it.
+    """
+
+    def __init__(self, message: str, result: np.ndarray | None = None,
+                 time: float | None = None, variable: str | None = None,
+                 value: float | None = None):
+        super().__init__(message, result, time)
+        self.variable = variable
+        self.value = value
+
+
+class _Diverged(Exception):
+    """Internal: raised by the stepping loop when a bound check fails."""
+
+    def __init__(self, column: int, value: float, time: float):
+        super().__init__(column, value, time)
+        self.column, self.value, self.time = column, value, time
 
 
 class CosimulationInterrupted(KeyboardInterrupt):
@@ -953,7 +977,8 @@ class Master:
     def run(self, stop_time: float, step_size: float, start_time: float = 0.0, *,
             algorithm: str = GAUSS_SEIDEL, parameters: Mapping[str, Any] | None = None,
             record_every: int = 1, outputs: Sequence[str] | None = None,
-            progress: bool | None = None) -> np.ndarray:
+            progress: bool | None = None,
+            bounds: Mapping[str, float] | None = None) -> np.ndarray:
         """Co-simulate from ``start_time`` to ``stop_time`` with a fixed step.
 
         Parameters
@@ -978,6 +1003,11 @@ class Master:
             True: always show a tqdm bar; False: never; None: show one when
             stderr is a terminal and the run is expected to take more than a
             few seconds.
+        bounds : dict of str to float, optional
+            ``{"instance.variable": limit}``: stop the run as soon as a
+            recorded row has ``|value| > limit`` or a NaN there (checked at
+            every recorded row; the variables must be recorded), raising
+            :class:`DivergenceError` with the rows so far.
 
         Returns
         -------
@@ -1007,6 +1037,7 @@ class Master:
         if self._used:
             self.reset()
         plan = _build_plan(self.instances, self.connections, algorithm, outputs)
+        checks = _bound_checks(plan.columns, bounds)
         n_rows = -(-n_steps // record_every) + 1
         buffer = np.zeros((n_rows, 1 + len(plan.columns)))
         self._used = True
@@ -1014,7 +1045,14 @@ class Master:
         try:
             self._initialize(plan, grouped, start_time, stop_time, step_size)
             self._advance(plan, buffer, cursor, start_time, step_size, n_steps,
-                          record_every, stop_time, progress)
+                          record_every, stop_time, progress, checks)
+        except _Diverged as exc:
+            partial = _to_result(buffer[:cursor.rows], plan.columns)
+            name = plan.columns[exc.column - 1][0]
+            self._abandon(None)
+            raise DivergenceError(f"{name} = {exc.value:.6g} left its bound "
+                                  f"{dict(bounds)[name]:g} at t={exc.time:.6g}", partial,
+                                  exc.time, name, exc.value) from None
         except KeyboardInterrupt as exc:
             partial = _to_result(buffer[:cursor.rows], plan.columns)
             self._abandon(None, force_close=True)
@@ -1051,7 +1089,8 @@ class Master:
 
     @staticmethod
     def _advance(plan: _Plan, buffer: np.ndarray, cursor: "_Cursor", t0: float, h: float,
-                 n_steps: int, k: int, stop: float, progress: bool | None) -> None:
+                 n_steps: int, k: int, stop: float, progress: bool | None,
+                 checks: Sequence[tuple] = ()) -> None:
         """The stepping loop; every name it touches per step is a local."""
         pre, post, rec_ops, steps = plan.pre_ops, plan.post_ops, plan.record_ops, plan.step_ops
         copies = plan.record_copies
@@ -1077,6 +1116,10 @@ class Master:
                     for values, src, dst in copies:
                         line[dst] = values[src]
                     row += 1
+                    for col, limit in checks:
+                        # `not <=` is also true for NaN
+                        if not abs(line[col]) <= limit:
+                            raise _Diverged(col, float(line[col]), float(line[0]))
                     next_row = n + k if n + k < n_steps else n_steps
                 for func, comp, vrs, nvr, ptr, copy, tag in post:
                     if copy is not None:
@@ -1132,6 +1175,22 @@ class Master:
             inst.free(terminate=not fatal)
         # the next run re-instantiates from the kept folders
         self._used = True
+
+
+def _bound_checks(columns, bounds) -> list:
+    """``[(buffer column, limit)]`` for ``bounds``; every name must be recorded."""
+    if not bounds:
+        return []
+    index = {name: j for j, (name, _group) in enumerate(columns, start=1)}
+    checks = []
+    for name, limit in bounds.items():
+        if name not in index:
+            raise UnknownVariableError(f"bound on {name!r}, which is not a recorded variable")
+        limit = float(limit)
+        if not limit >= 0.0:
+            raise ValueError(f"bound {name} = {limit!r} must be >= 0")
+        checks.append((index[name], limit))
+    return checks
 
 
 class _SetupFailure(Exception):
@@ -1253,7 +1312,8 @@ def _to_result(rows: np.ndarray, columns: Sequence[tuple[str, str]]) -> np.ndarr
 def simulate(system: System, stop_time: float, step_size: float, start_time: float = 0.0,
              algorithm: str = GAUSS_SEIDEL, record_every: int = 1,
              outputs: Sequence[str] | None = None, progress: bool | None = None,
-             parameters: Mapping[str, Any] | None = None, validate: bool = True) -> np.ndarray:
+             parameters: Mapping[str, Any] | None = None, validate: bool = True,
+             bounds: Mapping[str, float] | None = None) -> np.ndarray:
     """One-shot co-simulation: build a :class:`Master`, run once, clean up.
 
     Parameters
@@ -1268,6 +1328,8 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
         Overrides of ``system.parameters``.
     validate : bool, default True
         Validate the model descriptions (see :class:`Master`).
+    bounds : dict, optional
+        Divergence bounds, see :meth:`Master.run`.
 
     Returns
     -------
@@ -1277,7 +1339,7 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
     with Master(system, validate=validate) as master:
         return master.run(stop_time, step_size, start_time, algorithm=algorithm,
                           parameters=parameters, record_every=record_every,
-                          outputs=outputs, progress=progress)
+                          outputs=outputs, progress=progress, bounds=bounds)
 
 
 def write_csv(result: np.ndarray, path: str | os.PathLike) -> None:

@@ -319,3 +319,21 @@ def test_keyboard_interrupt_keeps_partial_results_and_cleans_up(fmus, private_te
     assert partial["time"][-1] == pytest.approx(1.0)
     assert len(partial) == 11
     assert list(private_tempdir.iterdir()) == []
+
+
+def test_bound_stops_a_diverging_run_with_the_rows_so_far(fmus, private_tempdir):
+    # k < 0 makes the loop x' = -k x unstable: x = x0 (1 + h |k|)^n grows past 10
+    system = loop_system(fmus, k=-20.0)
+    with pytest.raises(master_mod.DivergenceError) as info:
+        simulate(system, stop_time=5.0, step_size=H, bounds={"int.y": 10.0})
+    err = info.value
+    result = err.result
+    assert err.variable == "int.y" and abs(err.value) > 10.0
+    assert abs(result["int.y"][-1]) > 10.0 and np.all(np.abs(result["int.y"][:-1]) <= 10.0)
+    assert err.time == result["time"][-1] < 5.0
+    assert list(private_tempdir.iterdir()) == []
+
+
+def test_bound_on_an_unrecorded_variable_is_reported(fmus):
+    with pytest.raises(UnknownVariableError, match="int.nope"):
+        simulate(loop_system(fmus), stop_time=0.1, step_size=H, bounds={"int.nope": 1.0})
