@@ -171,6 +171,7 @@ def compile_proxy(out_dir: Path) -> Path:
     out = Path(out_dir) / "fmu_proxy.so"
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", f"-I{headers}",
            f'-DFLEXCOSIM_LIBPYTHON_SONAME="{soname}"', f'-DFLEXCOSIM_LIBPYTHON_PATH="{path}"',
+           f'-DFLEXCOSIM_PYTHON_EXECUTABLE="{sys.executable}"',
            str(PROXY_SOURCE), "-o", str(out), "-ldl", "-lpthread"]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:

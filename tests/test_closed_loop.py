@@ -188,10 +188,9 @@ def test_jacobi_equals_ecos_cli(fmu_dir, loop_ssp, tmp_path):
     print(got)
 
 
-@pytest.mark.xfail(strict=True, reason="without this environment's site-packages the controller FMU "
-                   "cannot import numpy inside ecos (fmi2Fatal in its constructor); ecos still exits 0 "
-                   "and writes zeros for every controller variable")
 def test_jacobi_equals_ecos_cli_without_shared_python_path(fmu_dir, loop_ssp, tmp_path):
+    """No PYTHONPATH from this process: the front binary names the building Python as the
+    program, so the interpreter started inside ecos finds that environment's numpy."""
     in_child("_body_jacobi_vs_ecos_cli", str(fmu_dir), str(loop_ssp), 1.0, str(tmp_path / "ecos"),
              False, cwd=tmp_path)
 

@@ -27,6 +27,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
+#include <wchar.h>
 
 #include "fmi2Functions.h"
 
@@ -35,6 +37,9 @@
 #endif
 #ifndef FLEXCOSIM_LIBPYTHON_PATH
 #define FLEXCOSIM_LIBPYTHON_PATH ""
+#endif
+#ifndef FLEXCOSIM_PYTHON_EXECUTABLE
+#define FLEXCOSIM_PYTHON_EXECUTABLE ""
 #endif
 
 #define EXPORT __attribute__((visibility("default")))
@@ -78,28 +83,55 @@ static int python_is_global(void)
     return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
 }
 
+/* Before pythonfmu's binary starts the interpreter in a host without Python,
+ * name the Python that built the FMU as the program: its prefix (standard
+ * library, site-packages) and, for a virtual environment, its pyvenv.cfg then
+ * decide sys.path, so the packages the FMU was built with (numpy) are found.
+ * Without this the interpreter guesses from the host's executable and may
+ * pick another installation's standard library. FLEXCOSIM_PYTHON overrides. */
+static void name_the_program(void)
+{
+    const char *exe = getenv("FLEXCOSIM_PYTHON");
+    if (exe == NULL || exe[0] == '\0')
+        exe = FLEXCOSIM_PYTHON_EXECUTABLE;
+    if (exe[0] == '\0' || access(exe, X_OK) != 0)
+        return;
+    typedef wchar_t *(*decode_t)(const char *, size_t *);
+    typedef void (*set_name_t)(const wchar_t *);
+    decode_t decode = (decode_t)dlsym(RTLD_DEFAULT, "Py_DecodeLocale");
+    set_name_t set_name = (set_name_t)dlsym(RTLD_DEFAULT, "Py_SetProgramName");
+    if (decode == NULL || set_name == NULL)
+        return;
+    wchar_t *wide = decode(exe, NULL);
+    if (wide != NULL)
+        set_name(wide); /* kept for the interpreter's lifetime, as the API requires */
+}
+
 /* Make libpython's symbols global. The host may already have them (a Python
  * process, or one that loaded libpython itself); otherwise try, in order, the
- * library named by FLEXCOSIM_LIBPYTHON, the soname of the Python the FMU was
- * built with (found on the loader's path), and that Python's own file. */
+ * library named by FLEXCOSIM_LIBPYTHON, the file of the Python the FMU was
+ * built with, and that library's soname on the loader's path (which may be
+ * another installation of the same version). */
 static int make_python_global(void)
 {
     if (python_is_global())
         return 1;
-    const char *candidates[3] = {getenv("FLEXCOSIM_LIBPYTHON"), FLEXCOSIM_LIBPYTHON_SONAME,
-                                 FLEXCOSIM_LIBPYTHON_PATH};
+    const char *candidates[3] = {getenv("FLEXCOSIM_LIBPYTHON"), FLEXCOSIM_LIBPYTHON_PATH,
+                                 FLEXCOSIM_LIBPYTHON_SONAME};
     for (int i = 0; i < 3; i++) {
         if (candidates[i] == NULL || candidates[i][0] == '\0')
             continue;
         /* NODELETE: the interpreter must outlive every FMU that used it, and
          * unloading it under a second FMU is what crashed hosts at exit. */
-        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL)
+        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL) {
+            name_the_program();
             return 1;
+        }
     }
     snprintf(core_error, sizeof core_error,
              "cannot load libpython: tried $FLEXCOSIM_LIBPYTHON, '%s' and '%s' (%s); "
              "install that Python's shared library or point FLEXCOSIM_LIBPYTHON at it",
-             FLEXCOSIM_LIBPYTHON_SONAME, FLEXCOSIM_LIBPYTHON_PATH, dlerror());
+             FLEXCOSIM_LIBPYTHON_PATH, FLEXCOSIM_LIBPYTHON_SONAME, dlerror());
     return 0;
 }
 
