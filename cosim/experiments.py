@@ -133,43 +133,37 @@ def _plt():
     return plt
 
 
+def _plot_per_joint(runs: Sequence[Run], path: Path, title: str, signal, ylabel: str) -> None:
+    """One panel per joint, one line per run; ``signal(run, i)`` gives the y values."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for run in runs:
+        for i, ax in enumerate(axes, start=1):
+            ax.plot(run.result["time"], signal(run, i), lw=0.9, label=run.controller)
+    for i, ax in enumerate(axes, start=1):
+        ax.set_ylabel(ylabel.format(i=i))
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
     """Tracking error ``q_i - q_di`` per joint (the paper's Figs. 2, 4-6), one line per run."""
     from .metrics import reference
 
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    for run in runs:
-        t = run.result["time"]
-        qd = reference(t)
-        for i, ax in enumerate(axes, start=1):
-            ax.plot(t, run.result[f"{PLANT}.q[{i}]"] - qd[:, i - 1], lw=0.9, label=run.controller)
-    for i, ax in enumerate(axes, start=1):
-        ax.set_ylabel(f"q{i} - q{i}d [rad]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    def error(run, i):
+        return run.result[f"{PLANT}.q[{i}]"] - reference(run.result["time"])[:, i - 1]
+
+    _plot_per_joint(runs, path, title, error, "q{i} - q{i}d [rad]")
 
 
 def plot_torques(runs: Sequence[Run], path: Path, title: str) -> None:
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
-    for run in runs:
-        for i, ax in enumerate(axes, start=1):
-            ax.plot(run.result["time"], run.result[f"{CTRL}.tau[{i}]"], lw=0.8, label=run.controller)
-    for i, ax in enumerate(axes, start=1):
-        ax.set_ylabel(f"tau{i} [N.m]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    """Motor torque per joint, one line per run."""
+    _plot_per_joint(runs, path, title, lambda run, i: run.result[f"{CTRL}.tau[{i}]"], "tau{i} [N.m]")
 
 
 # --------------------------------------------------------------------- tables

@@ -30,9 +30,9 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, Iterable, List, Optional, Tuple
 from xml.etree import ElementTree as ET
 
 from . import __version__

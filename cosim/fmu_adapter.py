@@ -310,7 +310,6 @@ class FmuAdapter(Fmi2Slave):
                 raise AdapterError(str(exc)) from None
 
     def _get(self, vrs, kind):
-        out = []
         for vr in vrs:
             if not 0 <= vr < len(self._vars):
                 raise AdapterError(f"no variable with valueReference {vr}")

@@ -7,7 +7,7 @@ link angles and the reference, so every controller is judged the same way.
 from __future__ import annotations
 
 import math
-from typing import Dict, Optional, Sequence
+from typing import Dict, Sequence
 
 import numpy as np
 

@@ -1,10 +1,9 @@
 """The closed loop of plant and controller FMUs against in-process references and Ecos.
 
-Each FMU-loading body runs in a fresh interpreter (``in_child``): a project FMU
-can be instantiated only twice per process (see test_controller_fmu.py), and
-ecospy's in-process engine crashes the interpreter at exit (SIGSEGV after
-``terminate`` and ``with`` exit), so the bodies end with ``os._exit(0)`` once
-every assertion has passed.
+Each FMU-loading body runs in a fresh interpreter (``in_child``): ecospy's
+in-process engine crashes the interpreter at exit (SIGSEGV after ``terminate``
+and ``with`` exit), so the bodies end with ``os._exit(0)`` once every assertion
+has passed.
 
 Ecos alignment (found empirically, ecospy 0.7.2, h = 1 ms)
 ---------------------------------------------------------
@@ -24,12 +23,16 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+try:
+    from childproc import run_body
+except ImportError:  # collected as a package
+    from tests.childproc import run_body
 
 H = 1e-3
 SIGNALS = [f"{v}[{i}]" for v in ("q", "dq", "qf", "dqf") for i in (1, 2)]
@@ -37,13 +40,7 @@ SIGNALS = [f"{v}[{i}]" for v in ("q", "dq", "qf", "dqf") for i in (1, 2)]
 
 def in_child(body: str, *args, cwd=None, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; return what it printed last (JSON)."""
-    here = Path(__file__).resolve().parent
-    code = (f"import sys; sys.path.insert(0, {str(here)!r}); "
-            f"import {Path(__file__).stem} as m; m.{body}(*{args!r})")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
-    assert proc.returncode == 0, f"{body} exited with {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-4000:]}"
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return json.loads(run_body(__file__, body, *args, cwd=cwd, timeout=timeout).strip().splitlines()[-1])
 
 
 def _done(payload) -> None:

@@ -1,26 +1,27 @@
 """The CompositeNNController FMU seen from an FMI host (fmpy), not through its Python class.
 
 Every test that loads the FMU's binary runs its body in a fresh interpreter
-(``in_child``): in one process the project's FMUs can be loaded only twice,
-the third ``fmi2Instantiate`` fails with ``[ctor] findClass AttributeError("module
-has no attribute ''")`` (see ``test_an_fmu_can_be_loaded_more_than_twice_per_process``),
-and a pytest session loads them far more often than that.
+(``in_child``), so that a native fault fails that test only. pythonfmu 0.7.0
+used to lose its entry module after two loads per process;
+``test_an_fmu_can_be_loaded_more_than_twice_per_process`` guards the workaround.
 """
 from __future__ import annotations
 
 import contextlib
 import math
 import shutil
-import subprocess
-import sys
 import tempfile
-from pathlib import Path
 
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
+
+try:
+    from childproc import run_body
+except ImportError:  # collected as a package
+    from tests.childproc import run_body
 
 H = 1e-3
 JOINTS = (1, 2)
@@ -31,13 +32,7 @@ FMI2_ERROR = 3
 
 def in_child(body: str, *args, cwd=None, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; its assertion errors fail the test."""
-    here = Path(__file__).resolve().parent
-    code = (f"import sys; sys.path.insert(0, {str(here)!r}); "
-            f"import {Path(__file__).stem} as m; m.{body}(*{args!r})")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
-    assert proc.returncode == 0, f"{body} exited with {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-4000:]}"
-    return proc.stdout
+    return run_body(__file__, body, *args, cwd=cwd, timeout=timeout)
 
 
 @contextlib.contextmanager
