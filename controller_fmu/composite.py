@@ -611,6 +611,27 @@ class CompositeNNController:
         self._time = time
         self._fresh = fresh
 
+    def checkpoint(self) -> tuple:
+        """A cheap in-memory copy of the evolving state, for :meth:`rollback`.
+
+        Unlike :meth:`get_state` it is not JSON-able and does not cover the
+        parameters (a rollback keeps them); it is what a host needs to undo
+        one step.
+        """
+        # _sample and _inputs are replaced, never mutated, so references do
+        return (self._W0T.copy(), self._W1T.copy(), list(self._phi), self._layer0.sigma.copy(),
+                self._layer1.sigma.copy(), self._sample, self._inputs, self._time, self._fresh)
+
+    def rollback(self, checkpoint: tuple) -> None:
+        """Return to the state of a :meth:`checkpoint` of this configuration."""
+        W0T, W1T, phi, sigma0, sigma1, sample, inputs, t, fresh = checkpoint
+        self._W0T[...] = W0T
+        self._W1T[...] = W1T
+        self._phi = list(phi)
+        self._layer0.sigma[...] = sigma0
+        self._layer1.sigma[...] = sigma1
+        self._sample, self._inputs, self._time, self._fresh = sample, inputs, t, fresh
+
     def to_bytes(self) -> bytes:
         """:meth:`get_state` as UTF-8 JSON; floats are written with ``repr``, so exact."""
         return json.dumps(self.get_state(), sort_keys=True, separators=(",", ":")).encode("utf-8")

@@ -15,6 +15,9 @@ from . import composite
 from .composite import CompositeParams
 
 _D = CompositeParams()
+#: Largest hidden layer accepted: a bound so that a typo cannot exhaust the
+#: host's memory (W1 alone enters y, so y grows with s1 n).
+MAX_HIDDEN = 1000
 _JOINTS = (1, 2)
 _MEASURED = ("q", "dq", "qf", "dqf")
 _REFERENCE = ("qd", "dqd", "ddqd")
@@ -35,13 +38,16 @@ def _deps(*names):
 
 
 def _outputs():
-    # The NN inputs x (33) and y (47) take every joint's q, q' and reference,
-    # so tau0, tau1 and tau depend on all of them; tauf only on its own joint.
-    nn = _deps("q", "dq", "qd", "dqd", "ddqd")
+    # x (33) takes every joint's q, q', q_d', q_d'' (but not q_d), so tau0[i] sees
+    # q_d only through its own r[i]; y (47) takes both tau0, so tau1 and tau
+    # see the whole reference; z' enters tau[i] through its own joint only, and
+    # z itself only through phi, a state.
+    x_inputs = _deps("q", "dq", "dqd", "ddqd")
+    nn = x_inputs + _deps("qd")
     out = []
     for i in _JOINTS:
         out += [Variable(f"tau[{i}]", "output", 0.0, "N.m", f"Motor torque command (55), joint {i}",
-                         depends=nn + _deps("qf", "dqf"))]
+                         depends=nn + (f"dqf[{i}]",))]
     for i in _JOINTS:
         out += [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
                          depends=(f"q[{i}]", f"qd[{i}]"))]
@@ -52,7 +58,8 @@ def _outputs():
         out += [Variable(f"phi[{i}]", "output", 0.0, "N.m.s", f"Fictitious variable (50), joint {i}",
                          depends=())]
     for i in _JOINTS:
-        out += [Variable(f"tau0[{i}]", "output", 0.0, "N.m", f"Rigid control (35), joint {i}", depends=nn)]
+        out += [Variable(f"tau0[{i}]", "output", 0.0, "N.m", f"Rigid control (35), joint {i}",
+                         depends=x_inputs + (f"qd[{i}]",))]
     for i in _JOINTS:
         out += [Variable(f"tau1[{i}]", "output", 0.0, "N.m", f"Corrective control (48), joint {i}",
                          depends=nn)]
@@ -82,9 +89,9 @@ VARIABLES = tuple(
        Variable("gamma", "parameter", _D.gamma, "1",
                 "Weight of the corrective torque tau1 in (55); 0 gives the rigid controller", min=0.0),
        Variable("hidden0", "parameter", _D.hidden0, None, "Hidden units s0 of the rigid network",
-                min=1, type="Integer"),
+                min=1, max=MAX_HIDDEN, type="Integer"),
        Variable("hidden1", "parameter", _D.hidden1, None, "Hidden units s1 of the corrective network",
-                min=1, type="Integer"),
+                min=1, max=MAX_HIDDEN, type="Integer"),
        Variable("seed", "parameter", _D.seed, None, "Seed of the fixed first layers V0, V1",
                 min=0, type="Integer"),
        Variable("v_scale", "parameter", _D.v_scale, "1", "V0, V1 entries uniform on [-v_scale, v_scale]",
@@ -148,4 +155,12 @@ class CompositeNNController(FmuAdapter):
 
     def restore_model_state(self, state) -> None:
         self.ctrl.set_state(state)
+
+    # get_state() exports every weight as lists for JSON (~80 us): far too
+    # much for the copy taken before each doStep.
+    def step_checkpoint(self):
+        return self.ctrl.checkpoint()
+
+    def step_rollback(self, checkpoint) -> None:
+        self.ctrl.rollback(checkpoint)
 

@@ -64,14 +64,14 @@ def _cmd_report(args) -> int:
 _BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
 
 
-def _replace_between_markers(path: Path, text: str) -> None:
-    """Put ``text`` between the report markers of ``path`` (so the table is never typed by hand)."""
+def _replace_between_markers(path: Path, text: str, begin: str = _BEGIN, end: str = _END) -> None:
+    """Put ``text`` between the markers of ``path`` (so the table is never typed by hand)."""
     content = path.read_text()
-    if _BEGIN not in content or _END not in content:
-        raise ValueError(f"{path} has no report markers ({_BEGIN} ... {_END})")
-    head, rest = content.split(_BEGIN, 1)
-    _, tail = rest.split(_END, 1)
-    path.write_text(f"{head}{_BEGIN}\n{text}{_END}{tail}")
+    if begin not in content or end not in content:
+        raise ValueError(f"{path} has no markers ({begin} ... {end})")
+    head, rest = content.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(f"{head}{begin}\n{text}{end}{tail}")
 
 
 def _cmd_ssp(args) -> int:
@@ -98,6 +98,40 @@ def _cmd_simulate(args) -> int:
     write_csv(result, out / "results.csv")
     print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {out / 'results.csv'}")
     return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args)
+
+
+def _cmd_sweep(args) -> int:
+    from .export import build_all
+    from .sweep import format_summary, sweep
+
+    if args.workers is not None and args.workers < 0:
+        raise ValueError("--workers must be >= 0")
+    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
+        build_all(args.fmu_dir)
+    out = Path(args.out or f"results/sweep-{args.kind}")
+    info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
+                 controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
+                 step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
+                 progress=not args.no_progress, k_range=tuple(args.k_range))
+    print(format_summary(info))
+    print(f"table, figures and summary in {out}/")
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .check import check_fmus
+    from .export import FMUS
+
+    paths = args.fmu or [Path(args.fmu_dir) / f"{spec.model_identifier}.fmu" for spec in FMUS]
+    problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
+    # The exit status is the number of problems; a shell keeps only 8 bits of it.
+    return min(255, len(problems))
 
 
 def _loop_options(p, scenario=True):
@@ -159,6 +193,54 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     p.add_argument("--out", default="results/simulate", help="output folder (default: %(default)s)")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("bench", help="time a macro step: FMI floor, in-process loop, our master, Ecos")
+    p.add_argument("--fmu-dir", default=None,
+                   help="use the FMUs in this folder (built if missing); default: build them afresh")
+    p.add_argument("--stop-time", type=float, default=2.0, help="simulated seconds per repeat (default: %(default)s)")
+    p.add_argument("--repeats", type=int, default=5, help="repeats; medians are reported (default: %(default)s)")
+    p.add_argument("--memory-steps", type=int, default=10 ** 6,
+                   help="steps of the memory-flatness check, 0 to skip (default: %(default)s)")
+    p.add_argument("--accuracy-stop-time", type=float, default=40.0,
+                   help="horizon of the nominal tracking check [s] (default: %(default)s)")
+    p.add_argument("--no-ecos", action="store_true", help="skip the Ecos measurements")
+    p.add_argument("--json", default=None, help="write every figure to this JSON file")
+    p.add_argument("--markdown", default=None, help="write the Markdown table to this file")
+    p.add_argument("--readme", default=None, help="also write the table into this README's speed section")
+    p.set_defaults(func=_cmd_bench)
+
+    from .scenarios import STEP, STOP_TIME
+
+    p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo or stiffness map) on dask.distributed")
+    p.add_argument("kind", choices=["robustness", "stiffness"])
+    p.add_argument("--samples", type=int, default=None,
+                   help="Monte Carlo draws (default 20) or K values from 10 to 1000 N.m/rad (default 13)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="worker processes of a local cluster (default: one per CPU; 0: serial)")
+    where.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    p.add_argument("--controller", action="append", choices=sorted(CONTROLLERS),
+                   help="controllers to sweep (repeatable; default: composite, and pd for stiffness)")
+    p.add_argument("--inertia", action="append", type=float,
+                   help="motor inertia J [kg.m^2] crossed with K (repeatable; stiffness only)")
+    p.add_argument("--k-range", type=float, nargs=2, default=[10.0, 1000.0], metavar=("KMIN", "KMAX"),
+                   help="ends of the log-spaced K grid [N.m/rad] (default: 10 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws (default: %(default)s)")
+    p.add_argument("--stop-time", type=float, default=STOP_TIME, help="horizon [s] (default: %(default)s)")
+    p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
+    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
+    p.add_argument("--speedup", action="store_true",
+                   help="run the sweep on 1 worker first and report the speed-up of --workers")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--out", default=None, help="output folder (default: results/sweep-KIND)")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status = problems")
+    p.add_argument("fmu", nargs="*", help="FMU files (default: every FMU of the project in --fmu-dir)")
+    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are")
+    p.add_argument("--no-c-host", action="store_true", help="skip the run in the ecos C host")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds per FMU run (default: %(default)s)")
+    p.set_defaults(func=_cmd_check)
     return parser
 
 

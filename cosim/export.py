@@ -74,6 +74,7 @@ class FmuSpec:
 FMUS: List[FmuSpec] = [
     FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",)),
     FmuSpec("CompositeNNController", "controller_fmu.fmu", ("controller_fmu",), stop_time=40.0),
+    FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_fmu", ("controller_fmu",), stop_time=40.0),
 ]
 
 # The only modules of `cosim` an FMU needs: the rest (master, fmpy, numpy)
@@ -139,11 +140,15 @@ def _load():
         sys.modules.update(saved)
 
 
-# pythonfmu's class lookup runs this file again at every fmi2Instantiate, with
-# this module's dict as globals, and then releases one reference to that dict
-# that it never took: without one more reference per run the dict is freed by
-# the third instance in a process. The same re-run must not load the bundle again.
-sys.__dict__.setdefault("_flexcosim_entry_refs", []).append(globals())
+# pythonfmu's class lookup runs this file again at every fmi2Instantiate (then
+# with globals() our module's dict and locals() a dict of its own) and releases
+# one reference to the module dict that it never took. Each such run therefore
+# takes one reference that nothing owns: an owned one (say, in a list) would be
+# released again when the interpreter shuts down, after pythonfmu had already
+# spent it, and free the dict twice. The re-run must not load the bundle again.
+if locals() is not globals():
+    import ctypes
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
 {mid} = globals().get("{mid}") or _load()
 '''
 
@@ -172,6 +177,9 @@ def compile_proxy(out_dir: Path) -> Path:
     cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", f"-I{headers}",
            f'-DFLEXCOSIM_LIBPYTHON_SONAME="{soname}"', f'-DFLEXCOSIM_LIBPYTHON_PATH="{path}"',
            f'-DFLEXCOSIM_PYTHON_EXECUTABLE="{sys.executable}"',
+           # nodelete: some hosts (Ecos) unload and reload an FMU's binary while its
+           # instances live; the instance count and the core's table must survive that.
+           "-Wl,-z,nodelete",
            str(PROXY_SOURCE), "-o", str(out), "-ldl", "-lpthread"]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
@@ -350,5 +358,10 @@ def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None) -
     specs = list(FMUS if specs is None else specs)
     with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
         proxy = compile_proxy(Path(tmp))
-        return [build_fmu(spec, out_dir, proxy) for spec in specs]
+        paths = [build_fmu(spec, out_dir, proxy) for spec in specs]
+    from .crosscheck import write_crosscheck  # the FMI cross-check files beside each FMU
+
+    for spec, path in zip(specs, paths):
+        write_crosscheck(spec, path)
+    return paths
 

@@ -153,6 +153,11 @@ class FmuAdapter(Fmi2Slave):
     #: Largest mismatch [s], relative to max(1, |t|), accepted between the
     #: communication point a master passes and the FMU's own time.
     TIME_TOLERANCE = 1e-9
+    #: Largest communication step [s] accepted. A model's work grows with the
+    #: step (the plant takes h / internal_step RK4 sub-steps), so without a
+    #: bound a step of 1e6 s held the host for hours and 1e300 s for ever;
+    #: a larger step is refused with fmi2Error like any other bad step size.
+    MAX_STEP_SIZE = 100.0
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -164,6 +169,15 @@ class FmuAdapter(Fmi2Slave):
         self._index = {v.name: i for i, v in enumerate(self._vars)}
         self._outputs = [i for i, v in enumerate(self._vars) if v.causality == "output"]
         self._feedthrough = any(v.depends for v in self._vars if v.causality == "output")
+        # Per type: the value references a get may read and those a set may
+        # write with no check beyond finiteness (inputs without a range), so
+        # the per-step calls skip the per-variable checks below.
+        self._gettable = {kind: frozenset(i for i, v in enumerate(self._vars) if v.type == kind)
+                          for kind in _TYPES}
+        self._plain_inputs = {kind: frozenset(i for i, v in enumerate(self._vars)
+                                              if v.type == kind and v.causality == "input"
+                                              and v.min is None and v.max is None)
+                              for kind in _TYPES}
         for i, var in enumerate(self._vars):
             cls = _TYPES[var.type]
             self.register_variable(cls(
@@ -177,6 +191,9 @@ class FmuAdapter(Fmi2Slave):
         self._state = INSTANTIATED
         self._time = 0.0
         self._dirty = True
+        # Whether build() has made the model. fmi2Terminate is accepted in
+        # initialization mode, so TERMINATED does not imply a model exists.
+        self._built = False
 
     # -------------------------------------------------------------- hooks
     def build(self) -> None:
@@ -200,6 +217,22 @@ class FmuAdapter(Fmi2Slave):
 
     def on_tunable_change(self) -> None:
         """Called when a tunable parameter changed while stepping."""
+
+    def step_checkpoint(self) -> Any:
+        """What a failed ``doStep`` is rolled back to (default: :meth:`model_state`).
+
+        Taken before every step, so a model whose exported state is costly
+        (lists for JSON) overrides this pair with a cheap in-memory copy.
+        """
+        return self.model_state()
+
+    def step_rollback(self, checkpoint: Any) -> None:
+        """Return the model to ``checkpoint`` (default: rebuild, then restore)."""
+        try:
+            self.build()
+        except ValueError as exc:
+            raise AdapterError(str(exc)) from None
+        self.restore_model_state(checkpoint)
 
     # ------------------------------------------------------------ helpers
     def value(self, name: str):
@@ -247,6 +280,7 @@ class FmuAdapter(Fmi2Slave):
             self.build()
         except (ValueError, TypeError) as exc:
             raise AdapterError(str(exc)) from None
+        self._built = True
         self._dirty = True
         self._fresh_outputs()
         self._state = STEPPING
@@ -256,12 +290,15 @@ class FmuAdapter(Fmi2Slave):
         self._require(STEPPING)
         if not (isinstance(step_size, float) and math.isfinite(step_size) and step_size > 0.0):
             raise AdapterError(f"communicationStepSize = {step_size!r} must be a finite number > 0")
+        if step_size > self.MAX_STEP_SIZE:
+            raise AdapterError(f"communicationStepSize = {step_size!r} exceeds the largest step this FMU "
+                               f"accepts ({self.MAX_STEP_SIZE!r} s)")
         if not math.isfinite(current_time) or abs(current_time - self._time) > \
                 self.TIME_TOLERANCE * max(1.0, abs(current_time)):
             raise AdapterError(f"currentCommunicationPoint = {current_time!r} but the FMU is at "
                                f"t = {self._time!r} (restore a saved FMU state to go back)")
         self._fresh_outputs()
-        saved = self._snapshot()
+        saved = (list(self._values), self._time, self._dirty, self.step_checkpoint())
         try:
             self.advance(current_time, step_size)
             self._time = current_time + step_size
@@ -271,7 +308,9 @@ class FmuAdapter(Fmi2Slave):
             if not self._feedthrough:
                 self._fresh_outputs()
         except Exception:
-            self._restore(saved)  # a failed step leaves the FMU where it was
+            # a failed step leaves the FMU where it was
+            self._values, self._time, self._dirty = saved[0], saved[1], saved[2]
+            self.step_rollback(saved[3])
             raise
         return True
 
@@ -282,6 +321,13 @@ class FmuAdapter(Fmi2Slave):
 
     def _set(self, vrs, values, kind):
         self._require(INSTANTIATED, INITIALIZATION, STEPPING)
+        if self._plain_inputs[kind].issuperset(vrs) and (kind != "Real" or all(map(math.isfinite, values))):
+            vals = self._values
+            for vr, value in zip(vrs, values):
+                vals[vr] = value
+            if len(vrs) and len(values):
+                self._dirty = True
+            return
         checked = []
         for vr, value in zip(vrs, values):
             if not 0 <= vr < len(self._vars):
@@ -310,7 +356,7 @@ class FmuAdapter(Fmi2Slave):
                 raise AdapterError(str(exc)) from None
 
     def _get(self, vrs, kind):
-        for vr in vrs:
+        for vr in (() if self._gettable[kind].issuperset(vrs) else vrs):
             if not 0 <= vr < len(self._vars):
                 raise AdapterError(f"no variable with valueReference {vr}")
             var = self._vars[vr]
@@ -360,7 +406,7 @@ class FmuAdapter(Fmi2Slave):
             "state": self._state,
             "time": self._time,
             "dirty": self._dirty,
-            "model": self.model_state() if self._state in (STEPPING, TERMINATED) else None,
+            "model": self.model_state() if self._state in (STEPPING, TERMINATED) and self._built else None,
         }
 
     def _restore(self, snap: Dict[str, Any]) -> None:
@@ -377,6 +423,7 @@ class FmuAdapter(Fmi2Slave):
             except ValueError as exc:
                 raise AdapterError(str(exc)) from None
             self.restore_model_state(snap["model"])
+        self._built = snap["model"] is not None
         self._dirty = bool(snap["dirty"])
 
     @_guarded()

@@ -48,10 +48,19 @@ SCENARIOS: Dict[str, Scenario] = {s.name: s for s in (
 #: Controllers and the FMU parameters that make them from one code base:
 #: gamma = 0 is Theorem 3.1's rigid NN controller plus fast damping, and
 #: gamma = 0 with Gamma0 = 0 the PD + fast damping law the NN starts from.
+#: ``aim`` is the adaptive integral manifold baseline from zero estimates (as
+#: the NN starts from zero weights); ``aim-true`` starts it from the nominal
+#: plant's parameters, and keeps those in every scenario: what the method
+#: does with perfect prior knowledge of the nominal arm.
 CONTROLLERS: Dict[str, Tuple[str, Dict[str, float]]] = {
     "composite": ("CompositeNNController", {}),
     "rigid": ("CompositeNNController", {"gamma": 0.0}),
     "pd": ("CompositeNNController", {"gamma": 0.0, "Gamma0": 0.0}),
+    "aim": ("AdaptiveManifoldController", {}),
+    "aim-true": ("AdaptiveManifoldController", {
+        "theta0[1]": 5.41, "theta0[2]": 4.6, "theta0[3]": 2.3, "theta0[4]": 30.38, "theta0[5]": 22.54,
+        "theta0[6]": 0.01, "theta0[7]": 0.1, "theta0[8]": 0.1, "theta0[9]": 35.9, "theta0[10]": 38.95,
+        "theta0[11]": 0.0, "theta0[12]": 0.0}),
 }
 
 

@@ -45,7 +45,8 @@ VARIABLES = (
     + _pair("qf0", (0.0, 0.0), "rad", "Initial motor angle")
     + [Variable("internal_step", "parameter", DEFAULT_INTERNAL_STEP, "s",
                 "Largest internal RK4 step; a communication step is split into equal sub-steps "
-                "no longer than this", min=0.0, strict_min=True)]
+                "no longer than this; at least 1 us, so that a step cannot take forever",
+                min=1e-6)]
 )
 
 _PARAMETER_FIELDS = ("l", "m", "K", "J", "B", "alpha0", "alpha1", "beta1", "alpha2", "beta2")

@@ -94,6 +94,7 @@ class FlexibleJointArm:
                        p.alpha0[1], p.alpha1[1], p.beta1[1], p.alpha2[1], p.beta2[1])
         self._frictional = (has_friction(params, 0), has_friction(params, 1))
         self._breakaway = (breakaway(params, 0), breakaway(params, 1))
+        self._field_key = self._field_fn = None
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -198,20 +199,76 @@ class FlexibleJointArm:
               (tau2 - B2 * w2 - k2) * iJ2]
         return dx, hold1, hold2
 
-    def _rk4(self, x, h, u, modes):
+    def _field(self, u, modes):
+        """``x' = f(x)`` for held inputs and modes, as a closure on scalars.
+
+        The same arithmetic as :meth:`_rates` (so results are bit-identical),
+        with everything that is constant over a sub-step bound once: the RK4
+        stages then cost one call on eight floats each instead of a method
+        call, a 21-constant unpack and list building.
+        """
+        key = (u, modes)
+        if key == self._field_key:
+            return self._field_fn
+        (a, hb, c, d, e, K1, K2, iJ1, iJ2, B1, B2,
+         f01, f11, b11, f21, b21, f02, f12, b12, f22, b22) = self._const
         tau1, tau2, tl1, tl2 = u
         s1, s2 = modes
-        rates = self._rates
-        k1 = rates(x, tau1, tau2, tl1, tl2, s1, s2)[0]
+        fr1 = bool(s1 and f01 + f11 + f21)
+        fr2 = bool(s2 and f02 + f12 + f22)
+        both, only2, only1 = bool(s1 and s2), bool(s2 and not s1), bool(s1 and not s2)
+
+        def f(q1, q2, v1, v2, x1, x2, w1, w2):
+            c2 = cos(q2)
+            hs = hb * sin(q2)
+            m11 = a + 2.0 * hb * c2
+            m12 = c + hb * c2
+            g12 = e * cos(q1 + q2)
+            k1 = K1 * (x1 - q1)
+            k2 = K2 * (x2 - q2)
+            r1 = k1 + hs * (v2 * v1 + (v1 + v2) * v2) - d * cos(q1) - g12 - tl1
+            r2 = k2 - hs * v1 * v1 - g12 - tl2
+            if fr1:
+                sp = v1 if v1 >= 0.0 else -v1
+                r1 -= s1 * (f01 + f11 * exp(-b11 * sp) + f21 * (1.0 - exp(-b21 * sp)))
+            if fr2:
+                sp = v2 if v2 >= 0.0 else -v2
+                r2 -= s2 * (f02 + f12 * exp(-b12 * sp) + f22 * (1.0 - exp(-b22 * sp)))
+            if both:
+                det = m11 * c - m12 * m12
+                acc1 = (c * r1 - m12 * r2) / det
+                acc2 = (m11 * r2 - m12 * r1) / det
+            elif only2:
+                acc1 = 0.0
+                acc2 = r2 / c
+            elif only1:
+                acc2 = 0.0
+                acc1 = r1 / m11
+            else:
+                acc1 = acc2 = 0.0
+            return (v1, v2, acc1, acc2, w1, w2,
+                    (tau1 - B1 * w1 - k1) * iJ1,
+                    (tau2 - B2 * w2 - k2) * iJ2)
+
+        self._field_key, self._field_fn = key, f
+        return f
+
+    def _rk4(self, x, h, u, modes):
+        f = self._field(u, tuple(modes))
+        x0, x1, x2, x3, x4, x5, x6, x7 = x
         h2 = 0.5 * h
-        y = [x[i] + h2 * k1[i] for i in range(8)]
-        k2 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
-        y = [x[i] + h2 * k2[i] for i in range(8)]
-        k3 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
-        y = [x[i] + h * k3[i] for i in range(8)]
-        k4 = rates(y, tau1, tau2, tl1, tl2, s1, s2)[0]
+        a0, a1, a2, a3, a4, a5, a6, a7 = f(x0, x1, x2, x3, x4, x5, x6, x7)
+        b0, b1, b2, b3, b4, b5, b6, b7 = f(x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3,
+                                           x4 + h2 * a4, x5 + h2 * a5, x6 + h2 * a6, x7 + h2 * a7)
+        c0, c1, c2, c3, c4, c5, c6, c7 = f(x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3,
+                                           x4 + h2 * b4, x5 + h2 * b5, x6 + h2 * b6, x7 + h2 * b7)
+        d0, d1, d2, d3, d4, d5, d6, d7 = f(x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3,
+                                           x4 + h * c4, x5 + h * c5, x6 + h * c6, x7 + h * c7)
         h6 = h / 6.0
-        return [x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) for i in range(8)]
+        return [x0 + h6 * (a0 + 2.0 * (b0 + c0) + d0), x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
+                x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2), x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3),
+                x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4), x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5),
+                x6 + h6 * (a6 + 2.0 * (b6 + c6) + d6), x7 + h6 * (a7 + 2.0 * (b7 + c7) + d7)]
 
     # ------------------------------------------------------------ switching
     def _event_values(self, x, u, modes):

@@ -106,8 +106,10 @@ def test_fmpy_validation_is_clean(controller_fmu):
 def test_model_structure_declares_direct_feedthrough(controller_md):
     deps = {u.variable.name: {d.name for d in u.dependencies} for u in controller_md.outputs}
     for i in JOINTS:
-        # tau is computed from the measurements set at the same point (sampled-data controller)
-        assert set(MEASURED) <= deps[f"tau[{i}]"], deps[f"tau[{i}]"]
+        # tau is computed from the measurements set at the same point (sampled-data
+        # controller): both joints' q and q' through the networks, its own motor rate
+        # through the fast damping; the motor angles only through phi, a state
+        assert deps[f"tau[{i}]"] & set(MEASURED) == {"q[1]", "q[2]", "dq[1]", "dq[2]", f"dqf[{i}]"}
         # phi and the weight norms are states advanced by doStep: no feedthrough
         assert deps[f"phi[{i}]"] == set()
     assert deps["W0_norm"] == set() and deps["W1_norm"] == set()

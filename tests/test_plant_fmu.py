@@ -267,7 +267,8 @@ def test_model_description_declarations(plant_fmu):
         for i in (1, 2):
             real = by_name[f"{name}[{i}]"].find("Real")
             assert real.get("min") is not None and float(real.get("min")) == 0.0, (name, i)
-    assert float(by_name["internal_step"].find("Real").get("min")) == 0.0
+    # a floor, so that no value can make a step last for ever
+    assert float(by_name["internal_step"].find("Real").get("min")) == 1e-6
     defaults = ArmParameters()
     assert float(by_name["m[2]"].find("Real").get("start")) == defaults.m[1]
     assert float(by_name["K[1]"].find("Real").get("start")) == defaults.K[0]

@@ -13,8 +13,9 @@
  *
  * This library is the FMU's binary as the host sees it. It makes Python's
  * symbols global (re-opening the libpython the FMU was built with, with
- * RTLD_GLOBAL | RTLD_NODELETE, unless the host already provides them), loads
- * pythonfmu's binary privately, and forwards every FMI call. The Python side
+ * RTLD_GLOBAL | RTLD_NODELETE, unless the host already provides them), starts
+ * the interpreter itself where none runs, loads pythonfmu's binary privately
+ * while instances exist, and forwards every FMI call. The Python side
  * of our FMUs never raises; it logs an fmi2Error message instead, and this
  * proxy turns a call during which an error was logged into an fmi2Error
  * return. Error messages always reach the host's logger; other messages only
@@ -44,6 +45,8 @@
 
 #define EXPORT __attribute__((visibility("default")))
 
+typedef void PyThreadStateLike; /* only ever held, never looked into */
+
 /* ------------------------------------------------------------------ core */
 
 typedef struct {
@@ -71,12 +74,25 @@ typedef struct {
     fmi2DeSerializeFMUstateTYPE *deSerializeFMUstate;
     fmi2DoStepTYPE *doStep;
     fmi2GetRealStatusTYPE *getRealStatus;
+    void (*finalize)(void);
 } Core;
 
 static Core core;
 static char core_error[PATH_MAX + 512];
-static pthread_once_t core_once = PTHREAD_ONCE_INIT;
-static int core_ok = 0;
+/* pythonfmu's binary keeps its interpreter guard in a global shared_ptr that
+ * two things release at process exit: the C++ exit handler of the global and
+ * the library's finaliser (finalizePythonInterpreter). The handler runs first
+ * and leaves the pointer behind, so the finaliser drops a freed control block
+ * a second time: heap corruption at exit, in every process that loaded such
+ * an FMU (dlclose cannot unload the library earlier: it has STB_GNU_UNIQUE
+ * symbols). Calling the finaliser when the last instance is freed empties the
+ * global, after which both exit-time releases do nothing. */
+static pthread_mutex_t core_lock = PTHREAD_MUTEX_INITIALIZER;
+static void *core_handle = NULL;
+static int core_users = 0;
+/* The interpreter this library started in a host without Python; never
+ * finalised, so no FMU can pull it away from another. */
+static PyThreadStateLike *own_thread_state = NULL;
 
 static int python_is_global(void)
 {
@@ -107,6 +123,33 @@ static void name_the_program(void)
         set_name(wide); /* kept for the interpreter's lifetime, as the API requires */
 }
 
+/* Start the interpreter here, in a host that has Python's symbols but no
+ * running interpreter (a C host, once libpython is loaded). pythonfmu's binary
+ * would otherwise start it and own it: it finalises the interpreter when that
+ * binary is unloaded, under any other FMU still using it. Started here it is
+ * never finalised, so every pythonfmu binary can be unloaded safely. */
+static int start_python(void)
+{
+    typedef int (*is_init_t)(void);
+    typedef void (*init_ex_t)(int);
+    typedef PyThreadStateLike *(*save_t)(void);
+    is_init_t is_initialized = (is_init_t)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    init_ex_t initialize_ex = (init_ex_t)dlsym(RTLD_DEFAULT, "Py_InitializeEx");
+    save_t save_thread = (save_t)dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
+    if (is_initialized == NULL || initialize_ex == NULL || save_thread == NULL) {
+        snprintf(core_error, sizeof core_error, "libpython lacks Py_IsInitialized/Py_InitializeEx/PyEval_SaveThread");
+        return 0;
+    }
+    if (is_initialized())
+        return 1;
+    name_the_program();
+    initialize_ex(0); /* 0: leave the host's signal handlers alone */
+    /* Release the GIL: pythonfmu takes it per call (PyGILState_Ensure), from
+     * whichever thread the host calls on. */
+    own_thread_state = save_thread();
+    return 1;
+}
+
 /* Make libpython's symbols global. The host may already have them (a Python
  * process, or one that loaded libpython itself); otherwise try, in order, the
  * library named by FLEXCOSIM_LIBPYTHON, the file of the Python the FMU was
@@ -123,10 +166,8 @@ static int make_python_global(void)
             continue;
         /* NODELETE: the interpreter must outlive every FMU that used it, and
          * unloading it under a second FMU is what crashed hosts at exit. */
-        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL) {
-            name_the_program();
+        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL)
             return 1;
-        }
     }
     snprintf(core_error, sizeof core_error,
              "cannot load libpython: tried $FLEXCOSIM_LIBPYTHON, '%s' and '%s' (%s); "
@@ -135,33 +176,35 @@ static int make_python_global(void)
     return 0;
 }
 
-static void load_core(void)
+/* Load pythonfmu's binary; 1 on success, else 0 with core_error set. */
+static int load_core(void)
 {
     Dl_info info;
     char path[PATH_MAX];
-    if (!make_python_global())
-        return;
+    if (!make_python_global() || !start_python())
+        return 0;
     if (dladdr((void *)&load_core, &info) == 0 || info.dli_fname == NULL) {
         snprintf(core_error, sizeof core_error, "cannot find the FMU binary's own path");
-        return;
+        return 0;
     }
     /* <dir>/<id>.so -> <dir>/<id>_pythonfmu.so */
     size_t n = strlen(info.dli_fname);
     if (n < 3 || n + 16 >= sizeof path || strcmp(info.dli_fname + n - 3, ".so") != 0) {
         snprintf(core_error, sizeof core_error, "unexpected FMU binary name '%s'", info.dli_fname);
-        return;
+        return 0;
     }
     memcpy(path, info.dli_fname, n - 3);
     strcpy(path + n - 3, "_pythonfmu.so");
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (h == NULL) {
         snprintf(core_error, sizeof core_error, "cannot load '%s': %s", path, dlerror());
-        return;
+        return 0;
     }
 #define RESOLVE(field, name)                                                                    \
     if ((core.field = (void *)dlsym(h, name)) == NULL) {                                        \
         snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, name);         \
-        return;                                                                                 \
+        dlclose(h);                                                                             \
+        return 0;                                                                               \
     }
     RESOLVE(instantiate, "fmi2Instantiate")
     RESOLVE(freeInstance, "fmi2FreeInstance")
@@ -188,7 +231,32 @@ static void load_core(void)
     RESOLVE(doStep, "fmi2DoStep")
     RESOLVE(getRealStatus, "fmi2GetRealStatus")
 #undef RESOLVE
-    core_ok = 1;
+    core.finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter"); /* optional */
+    core_handle = h;
+    return 1;
+}
+
+static int acquire_core(void)
+{
+    pthread_mutex_lock(&core_lock);
+    int ok = core_users > 0 || load_core();
+    if (ok)
+        core_users++;
+    pthread_mutex_unlock(&core_lock);
+    return ok;
+}
+
+static void release_core(void)
+{
+    pthread_mutex_lock(&core_lock);
+    if (core_users > 0 && --core_users == 0) {
+        if (core.finalize != NULL)
+            core.finalize();
+        dlclose(core_handle);
+        core_handle = NULL;
+        memset(&core, 0, sizeof core);
+    }
+    pthread_mutex_unlock(&core_lock);
 }
 
 /* ------------------------------------------------------------- instances */
@@ -234,18 +302,19 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
                                      const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                      fmi2Boolean loggingOn)
 {
-    pthread_once(&core_once, load_core);
-    if (!core_ok) {
-        host_log(functions, instanceName, core_error);
-        return NULL;
-    }
     if (fmuType != fmi2CoSimulation) {
         host_log(functions, instanceName, "this FMU supports Co-Simulation only (fmuType must be fmi2CoSimulation)");
         return NULL;
     }
-    Proxy *p = calloc(1, sizeof *p);
-    if (p == NULL)
+    if (!acquire_core()) {
+        host_log(functions, instanceName, core_error);
         return NULL;
+    }
+    Proxy *p = calloc(1, sizeof *p);
+    if (p == NULL) {
+        release_core();
+        return NULL;
+    }
     if (functions != NULL)
         p->host = *functions;
     p->for_core = p->host;
@@ -259,6 +328,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     if (p->inner == NULL) {
         free(p->instance_name);
         free(p);
+        release_core();
         return NULL;
     }
     return p;
@@ -267,11 +337,12 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
 EXPORT void fmi2FreeInstance(fmi2Component c)
 {
     Proxy *p = (Proxy *)c;
-    if (p == NULL)
+    if (p == NULL || core.freeInstance == NULL)
         return;
     core.freeInstance(p->inner);
     free(p->instance_name);
     free(p);
+    release_core();
 }
 
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,

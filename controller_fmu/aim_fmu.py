@@ -1,0 +1,136 @@
+"""FMI adapter of the AIM baseline: the ``AdaptiveManifoldController`` FMU.
+
+Same ports and timing as the ``CompositeNNController`` FMU (reference model,
+section 5): a sampled-data controller whose outputs at a communication point
+are computed from the inputs set at that point (declared in ModelStructure),
+and whose ``doStep`` adapts the estimates and moves the h0' filter over the
+step, as :meth:`controller_fmu.aim.AdaptiveManifoldController.advance` does.
+"""
+from __future__ import annotations
+
+from cosim.fmu_adapter import FmuAdapter, Variable
+
+# The law class has the same name as the adapter below, so it is reached
+# only through its module.
+from . import aim
+from .fmu import _JOINTS, _MEASURED, _REFERENCE, _deps, _inputs
+
+_D = aim.AdaptiveManifoldParams()
+_THETA = range(1, aim.N_PARAMETERS + 1)
+
+
+def _outputs():
+    # The regressor's rows mix both joints' q, q', v and a, so tau0 (and h0,
+    # tau1 and tau built on it) depend on every link and reference input;
+    # qf enters no output (only qf' through the fast damping).
+    rigid = _deps("q", "dq", "qd", "dqd", "ddqd")
+    out = []
+    for i in _JOINTS:
+        out += [Variable(f"tau[{i}]", "output", 0.0, "N.m",
+                         f"Motor torque command tau0 + gamma tau1 - Kf z', joint {i}",
+                         depends=rigid + (f"dqf[{i}]",))]
+    for i in _JOINTS:
+        out += [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
+                         depends=(f"q[{i}]", f"qd[{i}]"))]
+    for i in _JOINTS:
+        out += [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
+                         depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"))]
+    for i in _JOINTS:
+        out += [Variable(f"tau0[{i}]", "output", 0.0, "N.m",
+                         f"Slotine-Li slow control Y theta^ + Kv r, joint {i}", depends=rigid)]
+    for i in _JOINTS:
+        out += [Variable(f"tau1[{i}]", "output", 0.0, "N.m",
+                         f"Manifold correction, gamma tau1 = Kf K_nom^-1 h0', joint {i}", depends=rigid)]
+    for i in _JOINTS:
+        out += [Variable(f"tauf[{i}]", "output", 0.0, "N.m", f"Fast damping -Kf z' (14), joint {i}",
+                         depends=(f"dq[{i}]", f"dqf[{i}]"))]
+    out += [Variable("theta_norm", "output", 0.0, "1", "Euclidean norm of the estimates theta^",
+                     depends=())]
+    out += [Variable(f"theta[{k}]", "output", 0.0, aim.PARAMETER_UNITS[k - 1],
+                     f"Estimate of {aim.PARAMETER_NAMES[k - 1]}", depends=()) for k in _THETA]
+    return out
+
+
+def _gain(name, unit, description, strict=False):
+    return [Variable(f"{name}[{i}]", "parameter", float(getattr(_D, name)[i - 1]), unit,
+                     f"{description}, joint {i}", min=0.0, strict_min=strict) for i in _JOINTS]
+
+
+VARIABLES = tuple(
+    _inputs() + _outputs()
+    + _gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
+    + _gain("Kv", "N.m.s/rad", "Kv: gain on r in tau0")
+    + _gain("Kf", "N.m.s/rad", "Kf: fast damping gain on z' (14) and of the manifold correction")
+    + _gain("K_nom", "N.m/rad", "Nominal joint stiffness of the manifold correction", strict=True)
+    + [Variable("gamma", "parameter", _D.gamma, "1",
+                "Singular-perturbation parameter (5); 0 drops the manifold correction", min=0.0),
+       Variable("Gamma_theta", "parameter", _D.Gamma_theta, "1",
+                "Adaptation gain of theta^' = Gamma_theta Y^T r", min=0.0),
+       Variable("theta_bound", "parameter", _D.theta_bound, "1",
+                "Radius of the projection ball |theta^| <= theta_bound", min=0.0, strict_min=True),
+       Variable("h0_filter", "parameter", _D.h0_filter, "s",
+                "Time constant of the filtered backward difference giving h0'", min=0.0)]
+    + [Variable(f"theta0[{k}]", "parameter", float(_D.theta0[k - 1]), aim.PARAMETER_UNITS[k - 1],
+                f"Initial estimate of {aim.PARAMETER_NAMES[k - 1]}") for k in _THETA]
+    + [Variable(f"A[{i}]", "parameter", float(_D.A[i - 1]), "rad",
+                f"Amplitude of the internal reference q_d = A sin(omega t), joint {i}") for i in _JOINTS]
+    + [Variable("omega", "parameter", _D.omega, "1/s", "Frequency of the internal reference"),
+       Variable("external_reference", "parameter", False, None,
+                "false: internal reference A sin(omega t); true: use the inputs qd, dqd, ddqd",
+                type="Boolean")]
+)
+
+_VECTORS = ("Lambda", "Kv", "Kf", "K_nom", "A")
+_SCALARS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
+_PER_JOINT_OUT = ("e", "r", "tau0", "tau1", "tauf")
+
+
+class AdaptiveManifoldController(FmuAdapter):
+    """Adaptive integral manifold baseline (reference model, section 4)."""
+
+    VARIABLES = VARIABLES
+    DESCRIPTION = ("Adaptive integral manifold controller for flexible-joint robots (baseline of "
+                   "Yao, Xie & Ye): Slotine-Li adaptive rigid control with a projected parameter "
+                   "update, first-order manifold correction, fast damping")
+
+    def parameters(self) -> aim.AdaptiveManifoldParams:
+        fields = {name: tuple(self.values(f"{name}[1]", f"{name}[2]")) for name in _VECTORS}
+        fields.update({name: self.value(name) for name in _SCALARS})
+        fields["theta0"] = tuple(self.values(*(f"theta0[{k}]" for k in _THETA)))
+        fields["reference"] = "external" if self.value("external_reference") else "internal"
+        return aim.AdaptiveManifoldParams(**fields).validate()
+
+    def build(self) -> None:
+        self.ctrl = aim.AdaptiveManifoldController(self.parameters())
+        index = self._index
+        self._in_vr = [[index[f"{n}[{i}]"] for i in _JOINTS] for n in _MEASURED + _REFERENCE]
+        self._tau_vr = [index[f"tau[{i}]"] for i in _JOINTS]
+        self._diag_vr = [(key, [index[f"{key}[{i}]"] for i in _JOINTS]) for key in _PER_JOINT_OUT]
+        self._norm_vr = index["theta_norm"]
+        self._theta_vr = [index[f"theta[{k}]"] for k in _THETA]
+
+    def compute_outputs(self) -> None:
+        vals = self._values
+        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in row] for row in self._in_vr)
+        if self.ctrl.params.reference == "external":
+            tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
+        else:
+            tau = self.ctrl.output(self._time, q, dq, qf, dqf)
+        for vr, value in zip(self._tau_vr, tau):
+            vals[vr] = value
+        diag = self.ctrl.diagnostics
+        for key, vrs in self._diag_vr:
+            for vr, value in zip(vrs, diag[key]):
+                vals[vr] = value
+        vals[self._norm_vr] = diag["theta_norm"]
+        for vr, value in zip(self._theta_vr, diag["theta"]):
+            vals[vr] = value
+
+    def advance(self, t: float, h: float) -> None:
+        self.ctrl.advance(h)
+
+    def model_state(self):
+        return self.ctrl.get_state()
+
+    def restore_model_state(self, state) -> None:
+        self.ctrl.set_state(state)

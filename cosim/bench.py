@@ -1,0 +1,557 @@
+"""``flexcosim bench``: what one 1 ms macro step of the nominal loop costs, and against what.
+
+Measured in one run, as medians over interleaved repeats:
+
+1. ``floor``: two trivial pythonfmu FMUs with exactly the ports (names,
+   causalities, declared dependencies) of the plant and controller FMUs,
+   stepped by our master (Gauss-Seidel). Their ``doStep`` does nothing and
+   their getters read a list, so this is what any Python-hosted master pays
+   per macro step for pythonfmu's C++/Python call path alone;
+2. ``inprocess``: :func:`cosim.loop.run_inprocess` on the plant and controller
+   objects, no FMI;
+3. ``gauss_seidel`` and 4. ``jacobi``: our master on the nominal SSP file;
+5. ``ecos``: the Ecos engine of the ecospy wheel on the same SSP file, in
+   process (``EcosSimulation``, in a child process because ecospy crashes the
+   interpreter at exit) and through the ``ecos`` program.
+
+Times are per macro step with the fixed cost of a run (reset, setup,
+initialisation; process start and FMU loading for the ``ecos`` program)
+removed: our runs subtract a zero-step run, the ``ecos`` program the
+difference of a short and a long run. Every run records every step, except
+Ecos in process (no writer attached), which favours Ecos.
+
+The bench also checks that accuracy is what it was: the plant against a
+tight reference (friction off, ``solve_ivp`` DOP853 at rtol 1e-10, inputs held
+per step as in the FMU) and the tracking metrics of the nominal run through
+our master (with a digest of its result, so "bit-identical" can be checked),
+and that memory stays flat over a long run with recording decimation.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import zipfile
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+from xml.etree import ElementTree as ET
+
+H = 1e-3
+PLANT_ID, CTRL_ID = "FlexibleJointRobot", "CompositeNNController"
+# Model identifiers (and so module names) of the floor FMUs: pythonfmu imports
+# a model's script as a top-level module, so they must not clash with others.
+_FLOOR_IDS = {PLANT_ID: "FlexBenchFloorPlant", CTRL_ID: "FlexBenchFloorCtrl"}
+BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+
+KEYS = ("floor_us", "inprocess_us", "gauss_seidel_us", "jacobi_us", "ecos_us", "ecos_cli_us")
+
+
+# ----------------------------------------------------------------- floor FMUs
+_FLOOR_SCRIPT = '''\
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+INPUTS = {inputs!r}
+OUTPUTS = {outputs!r}
+
+
+class {cls}(Fmi2Slave):
+    """Ports only: getters and setters on a list, a doStep that does nothing."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        values = self._values = [0.0] * (len(INPUTS) + len(OUTPUTS))
+        for i, name in enumerate(INPUTS):
+            self.register_variable(Real(name, causality=Fmi2Causality.input,
+                                        getter=lambda i=i: values[i],
+                                        setter=lambda v, i=i: values.__setitem__(i, v)),
+                                   nested=False)
+        for j, name in enumerate(OUTPUTS, start=len(INPUTS)):
+            self.register_variable(Real(name, causality=Fmi2Causality.output,
+                                        getter=lambda j=j: values[j]), nested=False)
+
+    def do_step(self, current_time, step_size):
+        return True
+'''
+
+
+def _ports(fmu: Path):
+    """Input names, output names and ``{output: [inputs it depends on]}`` of an FMU."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu))
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    deps = {}
+    for unknown in md.outputs:
+        if unknown.dependencies is not None:
+            deps[unknown.variable.name] = [v.name for v in unknown.dependencies if v.causality == "input"]
+    return inputs, outputs, deps
+
+
+def _declare_dependencies(fmu: Path, deps: Dict[str, List[str]]) -> None:
+    """Write the real FMU's ``dependencies`` into a floor FMU (pythonfmu declares none)."""
+    with zipfile.ZipFile(fmu) as zf:
+        members = {info.filename: zf.read(info.filename) for info in zf.infolist()}
+    root = ET.fromstring(members["modelDescription.xml"])
+    index = {v.get("name"): str(k) for k, v in enumerate(root.iter("ScalarVariable"), start=1)}
+    for unknown in root.find("ModelStructure/Outputs"):
+        name = next(n for n, k in index.items() if k == unknown.get("index"))
+        if name in deps:
+            unknown.set("dependencies", " ".join(index[i] for i in deps[name]))
+    members["modelDescription.xml"] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+
+
+def build_floor_fmus(fmu_dir: Path, workdir: Path) -> Dict[str, Path]:
+    """Trivial pythonfmu FMUs with the ports of the plant and controller FMUs.
+
+    Built in a child process: building imports the model script, which must
+    stay out of the process that later loads the FMU.
+    """
+    src = Path(workdir) / "floor_src"
+    dest = Path(workdir) / "floor_fmus"
+    src.mkdir(parents=True, exist_ok=True)
+    dest.mkdir(parents=True, exist_ok=True)
+    scripts, deps = [], {}
+    for real, cls in _FLOOR_IDS.items():
+        inputs, outputs, deps[cls] = _ports(Path(fmu_dir) / f"{real}.fmu")
+        script = src / f"{cls}.py"
+        script.write_text(_FLOOR_SCRIPT.format(cls=cls, inputs=inputs, outputs=outputs))
+        scripts.append(script)
+    driver = ("import sys\nfrom pythonfmu import FmuBuilder\n"
+              "for s in sys.argv[2:]:\n    FmuBuilder.build_FMU(s, dest=sys.argv[1])\n")
+    subprocess.run([sys.executable, "-c", driver, str(dest), *map(str, scripts)],
+                   check=True, capture_output=True, cwd=str(dest))
+    out = {}
+    for real, cls in _FLOOR_IDS.items():
+        fmu = dest / f"{cls}.fmu"
+        _declare_dependencies(fmu, deps[cls])
+        out[real] = fmu
+    return out
+
+
+# ------------------------------------------------------------------ measuring
+class _MasterCase:
+    """A master kept open over the repeats, so FMUs are loaded once."""
+
+    def __init__(self, system, algorithm: str, record_every: int = 1):
+        from .master import Master
+
+        self.master = Master(system)
+        self.algorithm = algorithm
+        self.record_every = record_every
+
+    def run(self, steps: int):
+        return self.master.run(steps * H, H, algorithm=self.algorithm, record_every=self.record_every,
+                               progress=False)
+
+    def close(self) -> None:
+        self.master.close()
+
+
+class _InprocessCase:
+    def __init__(self):
+        from controller_fmu.composite import CompositeNNController, CompositeParams
+        from plant_fmu.dynamics import ArmParameters
+        from plant_fmu.model import FlexibleJointArm
+
+        self.plant = FlexibleJointArm(ArmParameters())
+        self.ctrl = CompositeNNController(CompositeParams())
+
+    def run(self, steps: int):
+        from .loop import run_inprocess
+
+        self.plant.reset()
+        self.ctrl.reset()
+        return run_inprocess(self.plant, self.ctrl, steps * H, H)
+
+    def close(self) -> None:
+        pass
+
+
+def _per_step_us(case, steps: int) -> float:
+    """Seconds per step of one run, less the run's fixed cost (a zero-step run)."""
+    started = time.perf_counter()
+    case.run(0)
+    fixed = time.perf_counter() - started
+    started = time.perf_counter()
+    case.run(steps)
+    total = time.perf_counter() - started
+    return max(total - fixed, 1e-9) / steps * 1e6
+
+
+def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int) -> Dict[str, List[float]]:
+    """Floor, in-process loop, Gauss-Seidel and Jacobi, interleaved repeat by repeat."""
+    from .experiments import CTRL, PLANT, loop_connections
+    from .master import System
+    from .ssp import read_ssp
+
+    system, _ = read_ssp(ssp)
+    floor_system = System(components={PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
+                          connections=loop_connections())
+    cases = {
+        "floor": _MasterCase(floor_system, "gauss-seidel"),
+        "inprocess": _InprocessCase(),
+        "gauss_seidel": _MasterCase(system, "gauss-seidel"),
+        "jacobi": _MasterCase(system, "jacobi"),
+    }
+    times: Dict[str, List[float]] = {name: [] for name in cases}
+    try:
+        for case in cases.values():  # warm-up: imports, first-call costs
+            case.run(min(steps, 50))
+        for _ in range(repeats):
+            for name, case in cases.items():
+                times[name].append(_per_step_us(case, steps))
+    finally:
+        for case in cases.values():
+            case.close()
+    return times
+
+
+def _ecospy_child(ssp: str, steps: int, repeats: int, parameter_set: Optional[str] = "default") -> None:
+    """Body of the child process timing ``EcosSimulation.step``; prints JSON and exits hard."""
+    from ecospy import EcosSimulation
+
+    out = []
+    with EcosSimulation(ssp_path=ssp, step_size=H) as sim:
+        sim.init(parameter_set=parameter_set)
+        sim.step(min(steps, 50))
+        for _ in range(repeats):
+            started = time.perf_counter()
+            sim.step(steps)
+            out.append((time.perf_counter() - started) / steps * 1e6)
+        sim.terminate()
+        print(json.dumps({"us": out}), flush=True)
+    # ecospy's native library crashes the interpreter when it is torn down
+    os._exit(0)
+
+
+def measure_ecospy(ssp: Path, steps: int, repeats: int, workdir: Path,
+                   parameter_set: Optional[str] = "default") -> List[float]:
+    code = (f"from cosim.bench import _ecospy_child; "
+            f"_ecospy_child({str(ssp)!r}, {steps!r}, {repeats!r}, {parameter_set!r})")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(workdir),
+                          timeout=600)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+    if not lines:
+        raise RuntimeError(f"ecospy child failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return json.loads(lines[-1])["us"]
+
+
+def measure_ecos_cli(ssp: Path, steps: int, repeats: int, workdir: Path,
+                     extra: Sequence[str] = ()) -> List[float]:
+    """Per-step time of ``ecos simulate`` from a short and a long run (startup cancels)."""
+    from .ecos import MIN_STEPS, run_ecos_cli
+
+    short = max(MIN_STEPS, 20)
+    out = []
+
+    def timed(n):
+        started = time.perf_counter()
+        run_ecos_cli(ssp, H, n * H, workdir / "ecos", ("--parameterSet", "default", *extra),
+                     timeout=600, check=True)
+        return time.perf_counter() - started
+
+    for _ in range(repeats):
+        t_short = timed(short)
+        t_long = timed(short + steps)
+        out.append(max(t_long - t_short, 1e-9) / steps * 1e6)
+    return out
+
+
+# -------------------------------------------------------------------- memory
+def _rss_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2 ** 20
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process [MB] (Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def memory_check(floor: Dict[str, Path], steps: int, record_every: int = 1000) -> Dict[str, float]:
+    """RSS sampled while the floor FMUs run ``steps`` steps with decimated recording.
+
+    Preallocated result buffers mean the resident size must not grow with the
+    number of steps; the figure is the growth between the first and the last
+    tenth of the samples.
+    """
+    from .experiments import CTRL, PLANT, loop_connections
+    from .master import System
+
+    system = System(components={PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
+                    connections=loop_connections())
+    case = _MasterCase(system, "gauss-seidel", record_every)
+    samples: List[float] = []
+    done = threading.Event()
+
+    def sample():
+        while not done.wait(0.1):
+            samples.append(_rss_mb())
+
+    try:
+        case.run(min(steps, 1000))
+        sampler = threading.Thread(target=sample, daemon=True)
+        started = time.perf_counter()
+        sampler.start()
+        result = case.run(steps)
+        done.set()
+        sampler.join()
+        wall = time.perf_counter() - started
+    finally:
+        case.close()
+    k = max(1, len(samples) // 10)
+    first = statistics.median(samples[:k]) if samples else _rss_mb()
+    last = statistics.median(samples[-k:]) if samples else _rss_mb()
+    return {"steps": steps, "record_every": record_every, "rows": int(len(result)),
+            "rss_start_mb": round(first, 2), "rss_end_mb": round(last, 2),
+            "rss_growth_mb": round(last - first, 2), "wall_s": round(wall, 2)}
+
+
+# ------------------------------------------------------------------- accuracy
+def plant_reference_error(stop_time: float = 2.0) -> Dict[str, float]:
+    """Largest error of the plant model against ``solve_ivp`` with friction off.
+
+    The torque is a smooth signal sampled and held per 1 ms step, as a master
+    delivers it; the reference integrates each step with the same held torque.
+    Its right-hand side is written from :mod:`plant_fmu.dynamics` (M, Vm, G, K z),
+    independently of the model's own.
+    """
+    import numpy as np
+    from scipy.integrate import solve_ivp
+
+    from plant_fmu import dynamics as dyn
+    from plant_fmu.model import FlexibleJointArm
+
+    p = dyn.ArmParameters().replace(alpha0=(0.0, 0.0), alpha1=(0.0, 0.0), alpha2=(0.0, 0.0))
+    arm = FlexibleJointArm(p)
+
+    def torque(t):
+        return (45.0 + 25.0 * math.sin(2.0 * t), 20.0 * math.sin(3.0 * t))
+
+    def rhs(_t, x, tau):
+        q, dq, qf, dqf = x[0:2], x[2:4], x[4:6], x[6:8]
+        M = np.array(dyn.mass_matrix(p, q))
+        Vm = np.array(dyn.coriolis(p, q, dq))
+        kz = np.array(dyn.spring_torque(p, q, qf))
+        ddq = np.linalg.solve(M, kz - Vm @ dq - np.array(dyn.gravity(p, q)))
+        ddqf = (np.asarray(tau) - np.asarray(p.B) * dqf - kz) / np.asarray(p.J)
+        return np.concatenate([dq, ddq, dqf, ddqf])
+
+    n = int(round(stop_time / H))
+    x = np.array(arm.x, dtype=float)
+    worst = {"q": 0.0, "dq": 0.0, "qf": 0.0, "dqf": 0.0}
+    for k in range(n):
+        t = k * H
+        tau = torque(t)
+        arm.step(t, H, tau)
+        x = solve_ivp(rhs, (t, t + H), x, method="DOP853", rtol=1e-10, atol=1e-12, args=(tau,)).y[:, -1]
+        got = arm.x
+        for j, key in enumerate(("q", "dq", "qf", "dqf")):
+            err = max(abs(got[2 * j] - x[2 * j]), abs(got[2 * j + 1] - x[2 * j + 1]))
+            worst[key] = max(worst[key], err)
+    return {f"max_err_{key}": float(v) for key, v in worst.items()} | {"horizon_s": stop_time}
+
+
+def tracking_check(fmu_dir: Path, stop_time: float) -> Dict[str, object]:
+    """Nominal composite run through our master: metrics and a digest of the result."""
+    from .experiments import run_scenario
+
+    run = run_scenario("nominal", "composite", Path(fmu_dir), stop_time=stop_time, progress=False)
+    m = run.metrics
+    digest = hashlib.sha256(run.result.tobytes()).hexdigest()[:16]
+    out = {"stop_time": stop_time, "status": m["status"], "result_sha256": digest}
+    for i in (1, 2):
+        j = m[f"joint{i}"]
+        for key in ("rms_e", "max_e", "rms_e_settled", "max_e_settled", "peak_tau"):
+            out[f"{key}{i}"] = j[key]
+    return out
+
+
+# -------------------------------------------------------------------- report
+def _median(values: Sequence[float]) -> float:
+    return float(statistics.median(values))
+
+
+def markdown(res: Dict[str, object]) -> str:
+    """The table the README includes."""
+    rows = [("bare FMI floor: two trivial pythonfmu FMUs, our master", "floor_us"),
+            ("in-process loop: plant and controller objects, no FMI", "inprocess_us"),
+            ("our master, Gauss-Seidel", "gauss_seidel_us"),
+            ("our master, Jacobi", "jacobi_us"),
+            ("Ecos in process (ecospy), the floor's trivial FMUs", "ecos_floor_us"),
+            ("Ecos in process (ecospy)", "ecos_us"),
+            ("Ecos, `ecos` program", "ecos_cli_us"),
+            ("Ecos, `ecos` program with `--noParallel`", "ecos_cli_noparallel_us")]
+    lines = [f"Nominal scenario, {H * 1e3:g} ms communication step, {res['stop_time']:g} s per repeat, "
+             f"median of {res['repeats']} repeats, measured together in one run on "
+             f"{os.cpu_count()} cores (`flexcosim bench`).", "",
+             "| loop | us per macro step | real-time factor |", "|---|---:|---:|"]
+    for label, key in rows:
+        value = res.get(key)
+        if value is None:
+            continue
+        lines.append(f"| {label} | {value:.1f} | {H * 1e6 / value:.1f} |")
+    lines += ["",
+              f"Ratios: Gauss-Seidel / floor = {res['ratio_gs_floor']:.2f}, "
+              f"Gauss-Seidel / in-process = {res['ratio_gs_inprocess']:.2f}, "
+              f"Gauss-Seidel / Ecos = {res['ratio_gs_ecos']:.2f}. "
+              f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
+    mem = res.get("memory")
+    if mem:
+        lines.append(f"Memory over {mem['steps']:,} steps (recording every {mem['record_every']}th): "
+                     f"RSS {mem['rss_start_mb']:.1f} -> {mem['rss_end_mb']:.1f} MB.")
+    return "\n".join(lines) + "\n"
+
+
+def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: int = 5,
+              memory_steps: int = 10 ** 6, accuracy_stop_time: float = 40.0,
+              plant_check_time: float = 2.0, ecos: bool = True, cli_repeats: int = 3,
+              workdir: Optional[Path] = None, log=print) -> Dict[str, object]:
+    """Run every measurement; return the figures (see the module docstring).
+
+    Parameters
+    ----------
+    fmu_dir : path, optional
+        Where the project's FMUs are (built there if missing); default: built
+        from the current code into a temporary folder.
+    stop_time : float
+        Simulated seconds per timed run.
+    repeats, cli_repeats : int
+        Repeats of the in-process measurements and of the ``ecos`` program.
+    memory_steps : int
+        Steps of the memory check (0 to skip).
+    accuracy_stop_time, plant_check_time : float
+        Horizons of the tracking run and of the plant's reference check.
+    ecos : bool
+        Also measure Ecos.
+    """
+    from .experiments import write_loop_ssp
+    from .export import build_all
+
+    steps = int(round(stop_time / H))
+    own_tmp = None
+    if workdir is None:
+        own_tmp = tempfile.TemporaryDirectory(prefix="flexcosim-bench-")
+        workdir = Path(own_tmp.name)
+    workdir = Path(workdir)
+    try:
+        if fmu_dir is None:
+            # FMUs bundle the model code: build them from the code being timed
+            fmu_dir = workdir / "fmus"
+            build_all(fmu_dir)
+        fmu_dir = Path(fmu_dir)
+        if not all((fmu_dir / f"{m}.fmu").exists() for m in (PLANT_ID, CTRL_ID)):
+            log(f"building the FMUs into {fmu_dir}")
+            build_all(fmu_dir)
+        ssp = write_loop_ssp(workdir / "nominal.ssp", "nominal", "composite", fmu_dir,
+                             stop_time=stop_time, step=H)
+        floor = build_floor_fmus(fmu_dir, workdir)
+        log(f"timing floor, in-process, Gauss-Seidel, Jacobi: {repeats} x {steps} steps")
+        times = measure_ours(ssp, floor, steps, repeats)
+        res: Dict[str, object] = {f"{k}_us": _median(v) for k, v in times.items()}
+        res["samples_us"] = {k: [round(x, 2) for x in v] for k, v in times.items()}
+        if ecos:
+            log("timing Ecos in process (ecospy)")
+            v = measure_ecospy(ssp, steps, repeats, workdir)
+            res["ecos_us"] = _median(v)
+            res["samples_us"]["ecos"] = [round(x, 2) for x in v]
+            # Ecos's own cost per step: the same engine on the floor FMUs
+            from .experiments import CTRL, PLANT, loop_connections
+            from .ssp import write_ssp
+
+            floor_ssp = write_ssp(workdir / "floor.ssp", {PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
+                                  loop_connections(), name="floor", stop_time=stop_time, step_size=H)
+            v = measure_ecospy(floor_ssp, steps, repeats, workdir, None)
+            res["ecos_floor_us"] = _median(v)
+            res["samples_us"]["ecos_floor"] = [round(x, 2) for x in v]
+            log("timing the ecos program")
+            v = measure_ecos_cli(ssp, steps, cli_repeats, workdir)
+            res["ecos_cli_us"] = _median(v)
+            res["samples_us"]["ecos_cli"] = [round(x, 2) for x in v]
+            v = measure_ecos_cli(ssp, steps, cli_repeats, workdir, ("--noParallel",))
+            res["ecos_cli_noparallel_us"] = _median(v)
+            res["samples_us"]["ecos_cli_noparallel"] = [round(x, 2) for x in v]
+        else:
+            res["ecos_us"] = res["ecos_cli_us"] = float("nan")
+        gs = res["gauss_seidel_us"]
+        # Cases timed within one repeat share the machine's load of the
+        # moment: the median of per-repeat ratios is steadier than a ratio
+        # of medians on a busy machine.
+        res["ratio_gs_floor"] = _median([g / f for g, f in zip(times["gauss_seidel"], times["floor"])])
+        res["ratio_gs_inprocess"] = _median([g / f for g, f in zip(times["gauss_seidel"],
+                                                                   times["inprocess"])])
+        res["ratio_gs_ecos"] = gs / res["ecos_us"]
+        res["rtf"] = {k[:-3]: H * 1e6 / res[k] for k in KEYS if res[k] == res[k]}
+        res["peak_rss_mb"] = peak_rss_mb()
+        if memory_steps:
+            log(f"memory check: {memory_steps} steps of the floor FMUs")
+            res["memory"] = memory_check(floor, memory_steps)
+        log("accuracy: plant against solve_ivp (friction off), nominal tracking metrics")
+        res["plant_error"] = plant_reference_error(plant_check_time)
+        res["tracking"] = tracking_check(fmu_dir, accuracy_stop_time)
+        res.update(stop_time=stop_time, repeats=repeats, step=H, cores=os.cpu_count())
+        res["peak_rss_mb"] = max(res["peak_rss_mb"], peak_rss_mb())
+        return res
+    finally:
+        if own_tmp is not None:
+            own_tmp.cleanup()
+
+
+def print_report(res: Dict[str, object], out=None) -> None:
+    out = out or sys.stdout
+    w = out.write
+    w(f"{'loop':<24}{'us/step':>10}{'RTF':>8}\n")
+    for key in KEYS + ("ecos_floor_us", "ecos_cli_noparallel_us"):
+        v = res.get(key)
+        if v is None or v != v:
+            continue
+        w(f"{key[:-3]:<24}{v:>10.1f}{H * 1e6 / v:>8.2f}\n")
+    w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 3)\n")
+    w(f"ratio GS/inprocess {res['ratio_gs_inprocess']:.2f}  (target <= 1.2)\n")
+    w(f"ratio GS/ecos      {res['ratio_gs_ecos']:.2f}  (target <= 0.25)\n")
+    w(f"peak RSS           {res['peak_rss_mb']:.1f} MB\n")
+    if "memory" in res:
+        m = res["memory"]
+        w(f"memory: {m['steps']} steps, every {m['record_every']}th recorded ({m['rows']} rows): "
+          f"RSS {m['rss_start_mb']} -> {m['rss_end_mb']} MB ({m['rss_growth_mb']:+} MB), {m['wall_s']} s\n")
+    pe = res["plant_error"]
+    w(f"plant vs solve_ivp ({pe['horizon_s']:g} s, friction off): "
+      + ", ".join(f"{k[8:]} {v:.2e}" for k, v in pe.items() if k.startswith("max_err")) + "\n")
+    tr = res["tracking"]
+    w(f"nominal tracking ({tr['stop_time']:g} s, {tr['status']}): "
+      f"RMS e (t>=5 s) {tr['rms_e_settled1']!r}, {tr['rms_e_settled2']!r}; "
+      f"max e {tr['max_e1']!r}, {tr['max_e2']!r}; result digest {tr['result_sha256']}\n")
+
+
+def main(args) -> int:
+    """Entry of ``flexcosim bench`` (``args`` from the command-line parser)."""
+    res = run_bench(None if args.fmu_dir is None else Path(args.fmu_dir), stop_time=args.stop_time, repeats=args.repeats,
+                    memory_steps=args.memory_steps, accuracy_stop_time=args.accuracy_stop_time,
+                    ecos=not args.no_ecos, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    print_report(res)
+    table = markdown(res)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=2))
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(table)
+    if args.readme:
+        from .cli import _replace_between_markers
+
+        _replace_between_markers(Path(args.readme), table, BEGIN, END)
+        print(f"updated the speed section of {args.readme}")
+    return 0

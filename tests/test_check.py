@@ -1,0 +1,135 @@
+"""``flexcosim check``: the project's FMUs pass, and the checks catch what they claim to on third-party FMUs."""
+from __future__ import annotations
+
+import io
+
+import pytest
+
+from cosim.check import CHECKS, FAILED, NOT_RUN, OK, SKIPPED, check_fmu, check_fmus, read_info
+from cosim.cli import main
+from cosim.export import FMUS
+
+import tinyfmus
+
+#: A pythonfmu model that kills its host process at its third step.
+SUICIDE = """\
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0.0
+        self.y = 0.0
+        self.register_variable(Real("u", causality=IN))
+        self.register_variable(Real("y", causality=OUT))
+
+    def do_step(self, current_time, step_size):
+        if current_time > 2.5e-3:
+            import os, signal
+            os.kill(os.getpid(), signal.SIGKILL)
+        self.y = self.u
+        return True
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Third-party (plain pythonfmu) FMUs: an integrator, a gain and one that kills its host."""
+    work = tmp_path_factory.mktemp("third_party")
+    src = work / "src"
+    src.mkdir()
+    scripts = [tinyfmus.write_script(src, "CheckIntegrator", tinyfmus.INTEGRATOR),
+               tinyfmus.write_script(src, "CheckGain", tinyfmus.GAIN),
+               tinyfmus.write_script(src, "CheckSuicide", SUICIDE)]
+    fmus = dict(zip(("integrator", "gain", "suicide"), tinyfmus.build_fmus(scripts, work / "fmus")))
+    return fmus
+
+
+def test_every_project_fmu_passes_every_check(fmu_dir):
+    paths = [fmu_dir / f"{s.model_identifier}.fmu" for s in FMUS]
+    out = io.StringIO()
+    problems = check_fmus(paths, out=out)
+    table = out.getvalue()
+    print(table)
+    header = table.splitlines()[0]
+    assert all(s.model_identifier in header for s in FMUS)
+    assert all(any(line.startswith(c) for line in table.splitlines()) for c in CHECKS)
+    assert [str(p) for p in problems] == []
+
+
+def test_plant_outcomes_are_all_ok_including_the_c_host(plant_fmu):
+    outcomes = {}
+    assert check_fmu(plant_fmu, outcomes=outcomes) == []
+    ran = {name: o.status for name, o in outcomes.items()}
+    if outcomes["c-host"].status == SKIPPED:
+        pytest.skip(f"no C host here: {outcomes['c-host'].note}")
+    assert ran == {name: OK for name in CHECKS}
+
+
+def test_cli_exit_status_is_the_number_of_problems(fmu_dir, capsys):
+    code = main(["check", "--no-c-host", str(fmu_dir / "FlexibleJointRobot.fmu"),
+                 str(fmu_dir / "CompositeNNController.fmu")])
+    out = capsys.readouterr().out
+    n = sum(1 for line in out.splitlines() if line.startswith("problem: "))
+    assert code == n == 0
+    assert "0 problems in 2 FMUs" in out
+    assert "note: FlexibleJointRobot: c-host skipped: switched off" in out
+
+
+def test_third_party_gain_with_a_false_model_structure(tiny):
+    # pythonfmu writes no dependencies ("depends on everything"): true for y = -k u.
+    outcomes = {}
+    problems = check_fmu(tiny["gain"], c_host=False, outcomes=outcomes)
+    assert outcomes["dependencies"].status == OK
+    # ... and no units at all.
+    assert outcomes["units"].status == FAILED
+    assert {p.message for p in problems if p.check == "units"} == {"Real k has no unit", "Real u has no unit",
+                                                                    "Real y has no unit"}
+    # Declaring y independent of u is a lie the check must catch.
+    tinyfmus.set_dependencies(tiny["gain"], {"y": []})
+    problems = check_fmu(tiny["gain"], c_host=False)
+    deps = [p.message for p in problems if p.check == "dependencies"]
+    assert deps == ["y changes when u change at a communication point, "
+                    "but ModelStructure does not declare it dependent on them"]
+
+
+def test_third_party_integrator_over_declared_and_without_a_c_host_binary_of_ours(tiny):
+    tinyfmus.set_dependencies(tiny["integrator"], {"y": ["u"]})
+    outcomes = {}
+    problems = check_fmu(tiny["integrator"], outcomes=outcomes)
+    messages = {(p.check, p.message.split(",")[0]) for p in problems}
+    assert ("dependencies", "y is declared dependent on u") in messages
+    # Plain pythonfmu FMUs do not declare FMU state support: skipped, not failed.
+    for name in ("state", "serialize"):
+        assert outcomes[name].status == SKIPPED and "FMUstate" in outcomes[name].note, outcomes[name]
+    assert outcomes["reset"].status == OK, outcomes["reset"]
+    # Ecos crashes on a plain pythonfmu binary (it needs the host's Python): a problem, not a crash here.
+    if outcomes["c-host"].status == SKIPPED:
+        pytest.skip(f"no C host here: {outcomes['c-host'].note}")
+    assert outcomes["c-host"].status == FAILED
+    assert outcomes["c-host"].problems[0].startswith("ecos exited with")
+
+
+def test_an_fmu_that_kills_its_host_is_reported(tiny):
+    outcomes = {}
+    problems = check_fmu(tiny["suicide"], c_host=False, outcomes=outcomes)
+    assert outcomes["dependencies"].status == FAILED
+    assert "died with signal 9 during this check" in outcomes["dependencies"].problems[0]
+    assert all(outcomes[name].status == NOT_RUN for name in ("state", "serialize", "reset"))
+    assert any(p.check == "dependencies" for p in problems)
+
+
+def test_not_an_fmu(tmp_path):
+    bad = tmp_path / "Broken.fmu"
+    bad.write_bytes(b"not a zip")
+    outcomes = {}
+    problems = check_fmu(bad, outcomes=outcomes)
+    assert outcomes["validate"].status == FAILED and outcomes["units"].status == FAILED
+    assert all(outcomes[name].status == NOT_RUN for name in ("dependencies", "state", "serialize", "reset"))
+    assert problems and all(p.fmu == "Broken.fmu" for p in problems)
+
+
+def test_read_info_of_the_plant(plant_fmu):
+    info = read_info(plant_fmu)
+    assert info.model_identifier == "FlexibleJointRobot"
+    assert [v.name for v in info.inputs] == ["tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]"]
+    assert all(info.dependencies[v.name] == [] for v in info.outputs)
+    assert info.step_size == 1e-3 and info.can_get_set_state and info.can_serialize
