@@ -16,9 +16,9 @@ import importlib
 _LAZY = {
     "CompositeParams": "composite",
     "CompositeNNController": "composite",
-    "ParameterError": "composite",
-    "StateError": "composite",
-    "ControllerUsageError": "composite",
+    "ParameterError": "params",
+    "StateError": "params",
+    "ControllerUsageError": "params",
     "SineReference": "reference",
 }
 

@@ -96,9 +96,10 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
 
+from .params import ControllerParams, ControllerUsageError, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 
 Vec = Tuple[float, ...]
@@ -113,18 +114,6 @@ PARAMETER_NAMES = ("a+J1", "b", "c", "d", "e", "J2", "B1", "B2", "fc1", "fc2", "
 PARAMETER_UNITS = ("kg.m2", "kg.m2", "kg.m2", "N.m", "N.m", "kg.m2", "N.m.s/rad", "N.m.s/rad",
                    "N.m", "N.m", "N.m.s/rad", "N.m.s/rad")
 N_PARAMETERS = len(PARAMETER_NAMES)
-
-
-class ParameterError(ValueError):
-    """A controller parameter is out of range (the message names it)."""
-
-
-class StateError(ValueError):
-    """A saved state does not fit this controller."""
-
-
-class ControllerUsageError(RuntimeError):
-    """The controller was driven out of order (e.g. advance() before any input)."""
 
 
 # ------------------------------------------------------------------ the rigid model
@@ -239,7 +228,7 @@ def _is_number(v) -> bool:
 
 
 @dataclass(frozen=True)
-class AdaptiveManifoldParams:
+class AdaptiveManifoldParams(ControllerParams):
     """Gains and settings of the AIM controller (reference model, section 4).
 
     Attributes
@@ -287,43 +276,12 @@ class AdaptiveManifoldParams:
         "aim-true": {"theta0": NOMINAL_THETA},
         "aim-rigid": {"gamma": 0.0},
     }
+    SEQUENCES = _VECTOR_GAINS + ("A", "theta0")
+    LABEL = "AIM controller"
 
     @property
     def n(self) -> int:
         return N_JOINTS
-
-    @classmethod
-    def preset(cls, name: str, **overrides) -> "AdaptiveManifoldParams":
-        """Parameters of a named variant (:attr:`PRESETS`), optionally with further changes."""
-        try:
-            changes = dict(cls.PRESETS[name])
-        except KeyError:
-            raise ParameterError(f"unknown preset {name!r}; known: {sorted(cls.PRESETS)}") from None
-        changes.update(overrides)
-        return cls().replace(**changes)
-
-    def replace(self, **changes) -> "AdaptiveManifoldParams":
-        """A copy with some fields changed (sequences become tuples of floats)."""
-        names = {f.name for f in fields(self)}
-        for key in changes:
-            if key not in names:
-                raise ParameterError(f"AdaptiveManifoldParams has no field {key!r}")
-        for key in _VECTOR_GAINS + ("A", "theta0"):
-            if key in changes and not isinstance(changes[key], str):
-                try:
-                    changes[key] = tuple([float(v) for v in changes[key]])
-                except (TypeError, ValueError):
-                    raise ParameterError(f"{key} = {changes[key]!r} must be a sequence of numbers") from None
-        return replace(self, **changes)
-
-    def to_dict(self) -> Dict[str, object]:
-        """Plain JSON-able dict (tuples as lists)."""
-        return {key: (list(v) if isinstance(v, tuple) else v) for key, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: Dict[str, object]) -> "AdaptiveManifoldParams":
-        """Inverse of :meth:`to_dict`; validates."""
-        return cls().replace(**dict(data)).validate()
 
     def problems(self) -> list:
         """Everything out of range, as messages naming the field and value (empty if none)."""
@@ -359,14 +317,6 @@ class AdaptiveManifoldParams:
         if self.reference not in ("internal", "external"):
             found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
         return found
-
-    def validate(self) -> "AdaptiveManifoldParams":
-        """Raise :class:`ParameterError` (a ValueError) naming every offending value; return self."""
-        found = self.problems()
-        if found:
-            raise ParameterError("invalid AIM controller parameters: " + "; ".join(found))
-        return self
-
 
 # ------------------------------------------------------------------- the controller
 _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad", "theta")

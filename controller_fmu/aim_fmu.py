@@ -13,7 +13,7 @@ from cosim.fmu_adapter import FmuAdapter, Variable
 # The law class has the same name as the adapter below, so it is reached
 # only through its module.
 from . import aim
-from .fmu import _JOINTS, _MEASURED, _REFERENCE, _deps, _inputs
+from .fmu import _JOINTS, _MEASURED, _REFERENCE, _deps, _inputs, gain_variables
 
 _D = aim.AdaptiveManifoldParams()
 _THETA = range(1, aim.N_PARAMETERS + 1)
@@ -52,8 +52,7 @@ def _outputs():
 
 
 def _gain(name, unit, description, strict=False):
-    return [Variable(f"{name}[{i}]", "parameter", float(getattr(_D, name)[i - 1]), unit,
-                     f"{description}, joint {i}", min=0.0, strict_min=strict) for i in _JOINTS]
+    return gain_variables(_D, name, unit, description, strict)
 
 
 VARIABLES = tuple(

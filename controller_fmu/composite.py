@@ -54,12 +54,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
 from .nn import HiddenLayer, draw_first_layers, output_layer_update
+from .params import ControllerParams, ControllerUsageError, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 
 Vec = Tuple[float, ...]
@@ -68,25 +69,13 @@ STATE_FORMAT = "composite-nn-controller"
 STATE_VERSION = 1
 
 
-class ParameterError(ValueError):
-    """A controller parameter is out of range (the message names it)."""
-
-
-class StateError(ValueError):
-    """A saved state does not fit this controller."""
-
-
-class ControllerUsageError(RuntimeError):
-    """The controller was driven out of order (e.g. advance() before any input)."""
-
-
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
 
 
 @dataclass(frozen=True)
-class CompositeParams:
+class CompositeParams(ControllerParams):
     """Gains and settings of the composite controller (reference model, section 3).
 
     Attributes
@@ -141,51 +130,13 @@ class CompositeParams:
         "pd": {"gamma": 0.0, "Gamma0": 0.0},      # tau = Kv r - Kf z'
         "lambda-literal": {"Lambda": (20.0, 1.0)},  # the paper's Lambda as printed
     }
+    SEQUENCES = _VECTOR_GAINS + ("A",)
+    LABEL = "composite controller"
 
     @property
     def n(self) -> int:
         """Number of joints (the length of Lambda)."""
         return len(self.Lambda)
-
-    @classmethod
-    def preset(cls, name: str, **overrides) -> "CompositeParams":
-        """Parameters of a named variant, optionally with further changes.
-
-        Parameters
-        ----------
-        name : {"composite", "rigid", "pd", "lambda-literal"}
-        **overrides
-            Field values applied after the preset's.
-        """
-        try:
-            changes = dict(cls.PRESETS[name])
-        except KeyError:
-            raise ParameterError(f"unknown preset {name!r}; known: {sorted(cls.PRESETS)}") from None
-        changes.update(overrides)
-        return cls().replace(**changes)
-
-    def replace(self, **changes) -> "CompositeParams":
-        """A copy with some fields changed (sequences become tuples of floats)."""
-        names = {f.name for f in fields(self)}
-        for key in changes:
-            if key not in names:
-                raise ParameterError(f"CompositeParams has no field {key!r}")
-        for key in _VECTOR_GAINS + ("A",):
-            if key in changes and not isinstance(changes[key], str):
-                try:
-                    changes[key] = tuple([float(v) for v in changes[key]])
-                except TypeError:
-                    raise ParameterError(f"{key} = {changes[key]!r} must be a sequence of numbers") from None
-        return replace(self, **changes)
-
-    def to_dict(self) -> Dict[str, object]:
-        """Plain JSON-able dict (tuples as lists)."""
-        return {key: (list(v) if isinstance(v, tuple) else v) for key, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: Dict[str, object]) -> "CompositeParams":
-        """Inverse of :meth:`to_dict`; validates."""
-        return cls().replace(**dict(data)).validate()
 
     def problems(self) -> list:
         """Everything out of range, as messages naming the field and value (empty if none)."""
@@ -222,14 +173,6 @@ class CompositeParams:
         if self.reference not in ("internal", "external"):
             found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
         return found
-
-    def validate(self) -> "CompositeParams":
-        """Raise :class:`ParameterError` (a ValueError) naming every offending value; return self."""
-        found = self.problems()
-        if found:
-            raise ParameterError("invalid controller parameters: " + "; ".join(found))
-        return self
-
 
 # ---------------------------------------------------------------- the equations, one by one
 def sgn(v: float) -> float:

@@ -71,9 +71,14 @@ def _outputs():
     return out
 
 
-def _gain(name, unit, description, strict=False):
-    return [Variable(f"{name}[{i}]", "parameter", float(getattr(_D, name)[i - 1]), unit,
+def gain_variables(defaults, name, unit, description, strict=False):
+    """The per-joint parameters ``name[1]``, ``name[2]`` (>= 0, or > 0 if ``strict``) of a gain."""
+    return [Variable(f"{name}[{i}]", "parameter", float(getattr(defaults, name)[i - 1]), unit,
                      f"{description}, joint {i}", min=0.0, strict_min=strict) for i in _JOINTS]
+
+
+def _gain(name, unit, description, strict=False):
+    return gain_variables(_D, name, unit, description, strict)
 
 
 VARIABLES = tuple(

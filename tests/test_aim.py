@@ -6,23 +6,26 @@ only twice.
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import random
-import shutil
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+try:
+    from childproc import run_body
+    from fmihelpers import slaves
+except ImportError:  # collected as a package
+    from tests.childproc import run_body
+    from tests.fmihelpers import slaves
+
 from controller_fmu import aim
 from controller_fmu.aim import (NOMINAL_THETA, AdaptiveManifoldController, AdaptiveManifoldParams,
-                                ControllerUsageError, ParameterError, StateError, arm_theta,
-                                filtered_difference, project, regressor, times, transpose_times)
+                                arm_theta, filtered_difference, project, regressor, times,
+                                transpose_times)
+from controller_fmu.params import ControllerUsageError, ParameterError, StateError
 from cosim.loop import run_inprocess
 from plant_fmu.dynamics import ArmParameters, coriolis, gravity, inertia_constants, mass_matrix
 from plant_fmu.model import FlexibleJointArm
@@ -369,47 +372,7 @@ def test_estimates_stay_bounded_over_40_s_on_the_nominal_loop():
 # ------------------------------------------------------------------ the FMU
 def in_child(body: str, *args, cwd=None, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; its assertion errors fail the test."""
-    here = Path(__file__).resolve().parent
-    code = (f"import sys; sys.path.insert(0, {str(here)!r}); "
-            f"import {Path(__file__).stem} as m; m.{body}(*{args!r})")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout)
-    assert proc.returncode == 0, f"{body} exited with {proc.returncode}:\n{proc.stdout}\n{proc.stderr[-4000:]}"
-    return proc.stdout
-
-
-@contextlib.contextmanager
-def slaves(fmu, *names, parameters=None, initialize=True):
-    """Fresh, initialised instances of ``fmu`` (one extraction each), freed on exit."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(fmu)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    made, folders = [], []
-    try:
-        for name in names:
-            folders.append(extract(fmu, unzipdir=tempfile.mkdtemp(prefix="fmu")))
-            slave = FMU2Slave(guid=md.guid, unzipDirectory=folders[-1],
-                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-            slave.vr = vr
-            slave.instantiate()
-            made.append(slave)
-            if initialize:
-                slave.setupExperiment(startTime=0.0)
-                slave.enterInitializationMode()
-                for key, value in (parameters or {}).items():
-                    slave.setReal([vr[key]], [value])
-                slave.exitInitializationMode()
-        yield made
-    finally:
-        for slave in made:
-            with contextlib.suppress(FMICallException):
-                slave.terminate()
-            slave.freeInstance()
-        for folder in folders:
-            shutil.rmtree(folder, ignore_errors=True)
+    return run_body(__file__, body, *args, cwd=cwd, timeout=timeout)
 
 
 OUTPUTS = ["tau[1]", "tau[2]", "e[1]", "r[2]", "tau0[1]", "tau1[1]", "tau1[2]", "tauf[2]", "theta_norm",

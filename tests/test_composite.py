@@ -8,10 +8,10 @@ import random
 import numpy as np
 import pytest
 
-from controller_fmu.composite import (CompositeNNController, CompositeParams, ControllerUsageError,
-                                      ParameterError, StateError, fast_damping, nn_input_x,
+from controller_fmu.composite import (CompositeNNController, CompositeParams, fast_damping, nn_input_x,
                                       nn_input_y, phi_rate, tau0_law, tau1_law, total_torque,
                                       tracking_errors, xi_norm)
+from controller_fmu.params import ControllerUsageError, ParameterError, StateError
 from controller_fmu.nn import HiddenLayer, draw_first_layers, emod_gains, sigmoid
 from controller_fmu.reference import SineReference
 from cosim.loop import run_inprocess

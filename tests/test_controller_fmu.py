@@ -7,21 +7,19 @@ used to lose its entry module after two loads per process;
 """
 from __future__ import annotations
 
-import contextlib
 import math
-import shutil
-import tempfile
 
 import pytest
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 try:
     from childproc import run_body
+    from fmihelpers import slaves
 except ImportError:  # collected as a package
     from tests.childproc import run_body
+    from tests.fmihelpers import slaves
 
 H = 1e-3
 JOINTS = (1, 2)
@@ -33,36 +31,6 @@ FMI2_ERROR = 3
 def in_child(body: str, *args, cwd=None, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; its assertion errors fail the test."""
     return run_body(__file__, body, *args, cwd=cwd, timeout=timeout)
-
-
-@contextlib.contextmanager
-def slaves(fmu, *names, parameters=None, initialize=True):
-    """Fresh, initialised instances of ``fmu`` (one extraction each), freed on exit."""
-    md = read_model_description(fmu)
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    made, folders = [], []
-    try:
-        for name in names:
-            folders.append(extract(fmu, unzipdir=tempfile.mkdtemp(prefix="fmu")))
-            slave = FMU2Slave(guid=md.guid, unzipDirectory=folders[-1],
-                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-            slave.vr = vr
-            slave.instantiate()
-            made.append(slave)
-            if initialize:
-                slave.setupExperiment(startTime=0.0)
-                slave.enterInitializationMode()
-                for key, value in (parameters or {}).items():
-                    slave.setReal([vr[key]], [value])
-                slave.exitInitializationMode()
-        yield made
-    finally:
-        for slave in made:
-            with contextlib.suppress(FMICallException):
-                slave.terminate()
-            slave.freeInstance()
-        for folder in folders:
-            shutil.rmtree(folder, ignore_errors=True)
 
 
 def drive(slave, t):
