@@ -1,0 +1,863 @@
+"""Parameter sweeps of the closed loop, serially or on dask.distributed.
+
+A sweep is a list of :class:`Sample` (a controller and plant parameter
+values). Each sample is one co-simulation through our master and our FMUs,
+run by :func:`run_sample`, a pure function of the sample: the same sample
+gives the same metrics row wherever and however often it runs. That is what
+makes the distributed sweep safe: when a worker process dies, the scheduler
+runs its tasks again elsewhere, and the result of a sample is kept once,
+keyed by its id.
+
+Two kinds of sweep (``flexcosim sweep KIND``):
+
+``robustness``
+    Monte Carlo over the link lengths and masses, each uniform within
+    +-20 % of its nominal value (reference model, section 1), seeded.
+``stiffness``
+    Joint stiffness K (both joints) log-spaced from 10 to 1000 N.m/rad,
+    optionally crossed with a grid of motor inertias J, for each controller:
+    a stability map of where tracking stays bounded.
+
+Every worker process extracts the FMUs once and keeps one
+:class:`~cosim.master.Master` per controller (and thread), re-used by all its
+tasks. A run that leaves the divergence bound (or turns NaN) stops early and
+is recorded as ``diverged`` with its time; it never breaks the sweep.
+"""
+from __future__ import annotations
+
+import atexit
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from . import scenarios as sc
+from .metrics import DIVERGENCE_BOUND, tracking_metrics
+
+#: Nominal plant values of the swept parameters (reference model, section 1).
+NOMINAL: Dict[str, float] = {"l[1]": 1.0, "l[2]": 1.0, "m[1]": 0.8, "m[2]": 2.3,
+                             "K[1]": 100.0, "K[2]": 100.0, "J[1]": 0.01, "J[2]": 0.01}
+#: Relative half-width of the Monte Carlo distribution (the paper's ~20 % change).
+SPREAD = 0.2
+#: Parameters drawn by the robustness sweep.
+ROBUSTNESS_PARAMETERS = ("l[1]", "l[2]", "m[1]", "m[2]")
+#: Range of the stiffness sweep [N.m/rad].
+K_RANGE = (10.0, 1000.0)
+KINDS = ("robustness", "stiffness")
+#: Controllers swept when none is given.
+DEFAULT_CONTROLLERS = {"robustness": ("composite",), "stiffness": ("composite", "pd")}
+#: Samples when none is given.
+DEFAULT_SAMPLES = {"robustness": 20, "stiffness": 13}
+#: Per-joint metrics of :func:`cosim.metrics.tracking_metrics`, in table order.
+METRICS = ("rms_e", "max_e", "rms_e_settled", "max_e_settled", "rms_tau", "peak_tau")
+
+_PLANT_FMU = "FlexibleJointRobot.fmu"
+
+
+# ----------------------------------------------------------------- samples
+@dataclass(frozen=True)
+class Sample:
+    """One task of a sweep.
+
+    Attributes
+    ----------
+    id : int
+        Unique within the sweep; the row of the table.
+    kind : str
+        ``"robustness"`` or ``"stiffness"``.
+    controller : str
+        A name of :data:`cosim.scenarios.CONTROLLERS`.
+    values : dict
+        The sampled quantities as table columns, e.g. ``{"K": 30.0, "J": 0.01}``.
+    plant : dict
+        Plant FMU parameters they translate to, e.g. ``{"K[1]": 30.0, "K[2]": 30.0}``.
+    """
+
+    id: int
+    kind: str
+    controller: str
+    values: Dict[str, float]
+    plant: Dict[str, float]
+
+
+def robustness_samples(n: int, seed: int = 0, controllers: Sequence[str] = DEFAULT_CONTROLLERS["robustness"],
+                       spread: float = SPREAD) -> List[Sample]:
+    """Monte Carlo samples of link lengths and masses.
+
+    Parameters
+    ----------
+    n : int
+        Number of parameter draws.
+    seed : int, default 0
+        Seed of ``numpy.random.default_rng``.
+    controllers : sequence of str
+        Every draw is run with each controller (common random numbers, so
+        controllers are compared on the same plants).
+    spread : float, default 0.2
+        Each parameter is uniform on ``nominal * [1 - spread, 1 + spread]``.
+
+    Returns
+    -------
+    list of Sample
+        Ids ``0 .. n * len(controllers) - 1``, controller-major; the column
+        ``draw`` pairs the runs of one plant.
+    """
+    if n < 1:
+        raise ValueError(f"the number of samples must be >= 1, got {n}")
+    rng = np.random.default_rng(seed)
+    nominal = np.array([NOMINAL[p] for p in ROBUSTNESS_PARAMETERS])
+    # one draw per plant, shared by all controllers: drawing per controller
+    # would make the comparison noisier for no benefit
+    draws = nominal * rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(nominal)))
+    samples = []
+    for controller in _check_controllers(controllers):
+        for j, row in enumerate(draws):
+            values = {"draw": j, **{p: float(v) for p, v in zip(ROBUSTNESS_PARAMETERS, row)}}
+            plant = {p: float(v) for p, v in zip(ROBUSTNESS_PARAMETERS, row)}
+            samples.append(Sample(len(samples), "robustness", controller, values, plant))
+    return samples
+
+
+def stiffness_samples(n: int = DEFAULT_SAMPLES["stiffness"],
+                      controllers: Sequence[str] = DEFAULT_CONTROLLERS["stiffness"],
+                      inertias: Optional[Sequence[float]] = None,
+                      k_values: Optional[Sequence[float]] = None,
+                      k_range: Tuple[float, float] = K_RANGE) -> List[Sample]:
+    """Grid of joint stiffness (and motor inertia) for each controller.
+
+    Parameters
+    ----------
+    n : int
+        Number of K values, log-spaced over ``k_range`` (ignored with ``k_values``).
+    controllers : sequence of str
+    inertias : sequence of float, optional
+        Motor inertias J [kg.m^2] crossed with K (default: the nominal J only).
+    k_values : sequence of float, optional
+        Explicit K values [N.m/rad] instead of the log-spaced grid.
+    k_range : (float, float)
+        Ends of the log-spaced grid.
+
+    Returns
+    -------
+    list of Sample
+        Ordered controller, then J, then K; K and J apply to both joints.
+    """
+    if k_values is None:
+        if n < 1:
+            raise ValueError(f"the number of samples must be >= 1, got {n}")
+        k_values = np.logspace(math.log10(k_range[0]), math.log10(k_range[1]), n)
+    inertias = [NOMINAL["J[1]"]] if not inertias else list(inertias)
+    samples = []
+    for controller in _check_controllers(controllers):
+        for J in inertias:
+            for K in k_values:
+                K, J = float(K), float(J)
+                samples.append(Sample(len(samples), "stiffness", controller, {"K": K, "J": J},
+                                      {"K[1]": K, "K[2]": K, "J[1]": J, "J[2]": J}))
+    return samples
+
+
+def make_samples(kind: str, n: Optional[int] = None, seed: int = 0,
+                 controllers: Optional[Sequence[str]] = None,
+                 inertias: Optional[Sequence[float]] = None,
+                 k_range: Tuple[float, float] = K_RANGE) -> List[Sample]:
+    """The samples of a sweep ``kind`` with the command line's defaults."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown sweep kind {kind!r}; choose from {', '.join(KINDS)}")
+    n = DEFAULT_SAMPLES[kind] if n is None else n
+    controllers = list(controllers or DEFAULT_CONTROLLERS[kind])
+    if kind == "robustness":
+        if inertias:
+            raise ValueError("--inertia only applies to the stiffness sweep")
+        return robustness_samples(n, seed, controllers)
+    if not 0.0 < k_range[0] <= k_range[1]:
+        raise ValueError(f"the K range must satisfy 0 < K_min <= K_max, got {tuple(k_range)}")
+    return stiffness_samples(n, controllers, inertias, k_range=k_range)
+
+
+def _check_controllers(controllers: Sequence[str]) -> List[str]:
+    for c in controllers:
+        sc.controller(c)  # raises with the list of known names
+    if len(set(controllers)) != len(controllers):
+        raise ValueError(f"controllers repeated: {list(controllers)}")
+    return list(controllers)
+
+
+# --------------------------------------------------- per-process FMU cache
+# Per worker process: extracted FMU folders and one Master per
+# (FMU files, controller, thread). Masters are not thread-safe, hence the
+# thread in the key; a worker normally runs one task at a time anyway.
+_FOLDERS: Dict[tuple, str] = {}
+_MASTERS: Dict[tuple, object] = {}
+_LOCK = threading.Lock()
+
+
+def _stamp(path: Path) -> tuple:
+    """Identity of an FMU file: a rebuilt FMU gets a fresh extraction."""
+    st = path.stat()
+    return str(path.resolve()), st.st_mtime_ns, st.st_size
+
+
+def _scratch() -> Optional[str]:
+    """The dask worker's own scratch folder, or None outside a worker.
+
+    The worker deletes that folder when it closes, and the next worker on the
+    machine purges those of killed workers, so extracted FMUs never pile up.
+    """
+    try:
+        from distributed import get_worker
+
+        return get_worker().local_directory
+    except (ImportError, ValueError):
+        return None
+
+
+def _extracted(path: Path) -> str:
+    from fmpy import extract
+
+    key = _stamp(path)
+    with _LOCK:
+        folder = _FOLDERS.get(key)
+        if folder is None:
+            folder = extract(str(path), unzipdir=tempfile.mkdtemp(prefix="flexcosim_sweep_", dir=_scratch()))
+            _FOLDERS[key] = folder
+    return folder
+
+
+def _master(fmu_dir: Path, controller: str):
+    """The cached Master of ``controller`` in this process and thread."""
+    from .experiments import CTRL, PLANT, loop_system
+    from .master import Master, System
+
+    model, _ = sc.controller(controller)
+    files = {PLANT: Path(fmu_dir) / _PLANT_FMU, CTRL: Path(fmu_dir) / f"{model}.fmu"}
+    for path in files.values():
+        if not path.exists():
+            raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {fmu_dir}` first")
+    key = (tuple(_stamp(p) for p in files.values()), controller, threading.get_ident())
+    master = _MASTERS.get(key)
+    if master is None:
+        template = loop_system("nominal", controller, fmu_dir)
+        components = {name: _extracted(path) for name, path in files.items()}
+        system = System(components=components, connections=template.connections,
+                        parameters=template.parameters)
+        # keep the folders after a diverged run: the next sample re-instantiates
+        master = Master(system, close_on_error=False)
+        _MASTERS[key] = master
+    return key, master
+
+
+def cache_info() -> Dict[str, int]:
+    """Sizes of this process's cache: ``{"folders": ..., "masters": ...}``."""
+    return {"folders": len(_FOLDERS), "masters": len(_MASTERS)}
+
+
+def release_cache() -> int:
+    """Close this process's cached masters and delete its extracted FMUs.
+
+    Returns
+    -------
+    int
+        Number of masters closed.
+    """
+    with _LOCK:
+        masters, folders = list(_MASTERS.values()), list(_FOLDERS.values())
+        _MASTERS.clear()
+        _FOLDERS.clear()
+    for master in masters:
+        try:
+            master.close()
+        except Exception:  # a broken instance must not keep the folders alive
+            pass
+    for folder in folders:
+        shutil.rmtree(folder, ignore_errors=True)
+    return len(masters)
+
+
+atexit.register(release_cache)
+
+
+# -------------------------------------------------------------------- task
+def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: float = sc.STEP,
+               bound: float = DIVERGENCE_BOUND) -> Dict[str, object]:
+    """Co-simulate one sample and return its row of the table.
+
+    Parameters
+    ----------
+    sample : Sample
+    fmu_dir : path-like
+        Folder holding the built FMUs (seen by the process running the task).
+    stop_time, step : float
+        Horizon and communication step [s].
+    bound : float
+        |q| [rad] beyond which the run is stopped as diverged.
+
+    Returns
+    -------
+    dict
+        ``sample``, ``kind``, ``controller``, the sampled values, ``status``
+        (``ok``, ``diverged`` or ``failed``), ``diverged_at`` (time [s] or
+        None), ``cause``, ``stop_time`` (last time reached) and the metrics of
+        the reference model, section 6, per joint as ``<metric>_<joint>``
+        (over the run up to a divergence).
+    """
+    from .experiments import CTRL, PLANT
+    from .master import CosimulationError, DivergenceError
+
+    key, master = _master(Path(fmu_dir), sample.controller)
+    # every swept plant parameter is set on every run, so a sample never
+    # depends on which samples the same master ran before it
+    overrides = {f"{PLANT}.{k}": v for k, v in {**NOMINAL, **sample.plant}.items()}
+    bounds = {f"{PLANT}.q[{i}]": bound for i in (1, 2)}
+    status, at, cause = "ok", None, ""
+    try:
+        result = master.run(stop_time, step, parameters=overrides, bounds=bounds, progress=False)
+    except DivergenceError as exc:
+        result, status, at = exc.result, "diverged", float(exc.time)
+        cause = str(exc).splitlines()[0][:300]
+    except CosimulationError as exc:
+        result, status = exc.result, "failed"
+        at = None if exc.time is None else float(exc.time)
+        cause = str(exc).splitlines()[0][:300]
+    except BaseException:
+        # an interrupted or broken master is not reused by the retry
+        _MASTERS.pop(key, None)
+        master.close()
+        raise
+    row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
+                              **sample.values, "status": status, "diverged_at": at, "cause": cause}
+    if result is None or len(result) == 0:
+        row["stop_time"] = 0.0
+        row.update({f"{m}_{i}": float("nan") for i in (1, 2) for m in METRICS})
+        return row
+    metrics = tracking_metrics(result, PLANT, CTRL)
+    row["stop_time"] = metrics["stop_time"]
+    for i in (1, 2):
+        joint = metrics[f"joint{i}"]
+        row.update({f"{m}_{i}": joint[m] for m in METRICS})
+    return row
+
+
+def _timed_task(sample: Sample, fmu_dir: str, stop_time: float, step: float,
+                bound: float) -> Tuple[Dict[str, object], float, int]:
+    """``(row, seconds, pid)``: timing kept out of the row so tables compare exactly."""
+    started = time.perf_counter()
+    row = run_sample(sample, fmu_dir, stop_time, step, bound)
+    return row, time.perf_counter() - started, os.getpid()
+
+
+def _lost_row(sample: Sample, error: BaseException) -> Dict[str, object]:
+    """Row of a sample whose task could not run (e.g. it kept killing workers)."""
+    row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
+                              **sample.values, "status": "error", "diverged_at": None,
+                              "cause": f"{type(error).__name__}: {error}"[:300], "stop_time": 0.0}
+    row.update({f"{m}_{i}": float("nan") for i in (1, 2) for m in METRICS})
+    return row
+
+
+# ------------------------------------------------------------------- sweep
+@dataclass
+class SweepResult:
+    """Outcome of :func:`run_sweep`.
+
+    Attributes
+    ----------
+    rows : list of dict
+        One row per sample, ordered by sample id.
+    wall_time : float
+        From the first task submitted to the last result [s] (cluster
+        start-up excluded).
+    task_times : dict
+        Sample id -> seconds of its (last) task.
+    workers : int
+        Worker processes (0: serial in this process).
+    startup_time : float
+        Seconds to start the cluster and connect to it.
+    pids : dict
+        Sample id -> process that produced its row (-1 if none did).
+    """
+
+    rows: List[Dict[str, object]]
+    wall_time: float
+    task_times: Dict[int, float] = field(default_factory=dict)
+    workers: int = 0
+    startup_time: float = 0.0
+    pids: Dict[int, int] = field(default_factory=dict)
+
+    @property
+    def busy_time(self) -> float:
+        """Sum of the task times [s]."""
+        return float(sum(self.task_times.values()))
+
+
+def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = sc.STOP_TIME,
+              step: float = sc.STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
+              client=None, bound: float = DIVERGENCE_BOUND, progress: bool = True,
+              retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None
+              ) -> SweepResult:
+    """Run every sample, serially or on dask.distributed.
+
+    Parameters
+    ----------
+    samples : sequence of Sample
+        Ids must be unique.
+    fmu_dir : path-like
+        Folder of the built FMUs; workers must see it at the same path.
+    stop_time, step : float
+        Horizon and communication step [s].
+    workers : int, optional
+        0 runs in this process (the reference for determinism); otherwise the
+        size of a new LocalCluster of single-threaded worker processes
+        (default: the number of CPUs).
+    scheduler : str, optional
+        Address of an existing dask scheduler to use instead.
+    client : distributed.Client, optional
+        An existing client to use (neither started nor closed here).
+    bound : float
+        Divergence bound on |q| [rad].
+    progress : bool, default True
+        tqdm bar over tasks.
+    retries : int, default 2
+        Re-runs of a task that raised. Tasks lost with a dying worker are
+        re-run by the scheduler regardless (up to its ``allowed-failures``).
+    callback : callable, optional
+        Called with each row as it arrives.
+
+    Returns
+    -------
+    SweepResult
+    """
+    samples = list(samples)
+    ids = [s.id for s in samples]
+    if len(set(ids)) != len(ids):
+        raise ValueError("sample ids must be unique")
+    fmu_dir = str(Path(fmu_dir).resolve())
+    # a missing FMU would fail every task on the workers: say so once, here
+    needed = [_PLANT_FMU] + [f"{sc.controller(c)[0]}.fmu" for c in dict.fromkeys(s.controller for s in samples)]
+    for name in needed:
+        if not (Path(fmu_dir) / name).exists():
+            raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")
+    if workers == 0 and scheduler is None and client is None:
+        return _run_serial(samples, fmu_dir, stop_time, step, bound, progress, callback)
+
+    from distributed import Client, LocalCluster
+
+    started = time.perf_counter()
+    cluster = own = None
+    if client is None:
+        if scheduler is not None:
+            own = client = Client(scheduler)
+        else:
+            n = workers if workers is not None else (os.cpu_count() or 1)
+            # one thread per process: the FMUs run Python under the GIL, so
+            # only processes give parallel co-simulations
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            own = client = Client(cluster)
+    startup = time.perf_counter() - started
+    try:
+        result = _run_distributed(client, samples, fmu_dir, stop_time, step, bound, progress,
+                                  retries, callback)
+        result.startup_time = startup
+        return result
+    finally:
+        if cluster is not None:
+            try:  # tidy the workers' extracted FMUs before they go
+                client.run(release_cache)
+            except Exception:
+                pass
+        if own is not None:
+            own.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _bar(total: int, progress: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", disable=not progress, dynamic_ncols=True)
+
+
+def _run_serial(samples, fmu_dir, stop_time, step, bound, progress, callback) -> SweepResult:
+    rows, times, pids = {}, {}, {}
+    started = time.perf_counter()
+    try:
+        with _bar(len(samples), progress, "sweep (serial)") as bar:
+            for s in samples:
+                row, seconds, pid = _timed_task(s, fmu_dir, stop_time, step, bound)
+                rows[s.id], times[s.id], pids[s.id] = row, seconds, pid
+                bar.update()
+                if callback is not None:
+                    callback(row)
+    finally:
+        release_cache()
+    return SweepResult([rows[s.id] for s in samples], time.perf_counter() - started, times, 0, 0.0, pids)
+
+
+def _run_distributed(client, samples, fmu_dir, stop_time, step, bound, progress, retries,
+                     callback) -> SweepResult:
+    from distributed import as_completed
+
+    by_key = {}
+    token = uuid.uuid4().hex[:10]
+    workers = len(client.scheduler_info().get("workers", {}))
+    started = time.perf_counter()
+    futures = []
+    for s in samples:
+        # explicit, unique keys: a re-submitted sweep never picks up stale
+        # results, and a key names its sample in the dashboard and logs
+        fut = client.submit(_timed_task, s, fmu_dir, stop_time, step, bound, key=f"flexcosim-sweep-{token}-{s.id}",
+                            retries=retries, pure=False)
+        by_key[fut.key] = s
+        futures.append(fut)
+    rows, times, pids = {}, {}, {}
+    with _bar(len(samples), progress, f"sweep ({workers} workers)") as bar:
+        for fut in as_completed(futures):
+            s = by_key[fut.key]
+            try:
+                row, seconds, pid = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost sample is recorded, never fatal
+                row, seconds, pid = _lost_row(s, exc), float("nan"), -1
+            if s.id in rows:
+                continue  # one result per sample, whatever the scheduler did
+            rows[s.id], times[s.id], pids[s.id] = row, seconds, pid
+            bar.update()
+            if callback is not None:
+                callback(row)
+    wall = time.perf_counter() - started
+    missing = [s.id for s in samples if s.id not in rows]
+    if missing:
+        raise RuntimeError(f"samples without a result: {missing}")
+    return SweepResult([rows[s.id] for s in samples], wall, times, workers, 0.0, pids)
+
+
+# ------------------------------------------------------------------ tables
+def columns(rows: Sequence[Mapping[str, object]]) -> List[str]:
+    """Column names in first-seen order."""
+    names: List[str] = []
+    for row in rows:
+        names.extend(k for k in row if k not in names)
+    return names
+
+
+def _csv_cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)  # shortest exact round trip
+    return str(value)
+
+
+def write_table(rows: Sequence[Mapping[str, object]], out: Path, name: str = "sweep") -> List[Path]:
+    """``<name>.csv`` always, ``<name>.parquet`` too when pyarrow is installed.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = columns(rows)
+    path = out / f"{name}.csv"
+    with open(path, "w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(names)
+        for row in rows:
+            writer.writerow([_csv_cell(row.get(c)) for c in names])
+    written = [path]
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return written
+    table = pa.table({c: [row.get(c) for row in rows] for c in names})
+    pq.write_table(table, out / f"{name}.parquet")
+    written.append(out / f"{name}.parquet")
+    return written
+
+
+def same_rows(a: Sequence[Mapping[str, object]], b: Sequence[Mapping[str, object]]) -> bool:
+    """Whether two tables are equal value for value (NaN equal to NaN)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if x.keys() != y.keys():
+            return False
+        for k in x:
+            u, v = x[k], y[k]
+            if isinstance(u, float) and isinstance(v, float) and math.isnan(u) and math.isnan(v):
+                continue
+            if u != v:
+                return False
+    return True
+
+
+# ---------------------------------------------------------------- analysis
+def stability_boundary(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
+    """Where tracking stays bounded along K, per controller and motor inertia.
+
+    Returns
+    -------
+    list of dict
+        ``controller``, ``J``, ``stable_from`` (smallest K from which every
+        larger K of the grid is ``ok``, or None), ``unstable_below`` (the
+        largest K below it that is not ``ok``, or None) and ``stable`` (the
+        ``ok`` K values).
+    """
+    groups: Dict[tuple, list] = {}
+    for row in rows:
+        if row.get("kind") == "stiffness":
+            groups.setdefault((row["controller"], row["J"]), []).append(row)
+    out = []
+    for (controller, J), mine in groups.items():
+        mine = sorted(mine, key=lambda r: r["K"])
+        stable_from = unstable_below = None
+        for row in reversed(mine):
+            if row["status"] != "ok":
+                unstable_below = row["K"]
+                break
+            stable_from = row["K"]
+        out.append({"controller": controller, "J": J, "stable_from": stable_from,
+                    "unstable_below": unstable_below,
+                    "stable": [r["K"] for r in mine if r["status"] == "ok"]})
+    return out
+
+
+def spread(rows: Sequence[Mapping[str, object]], metric: str = "rms_e_settled") -> List[Dict[str, object]]:
+    """Mean, std, min and max of a metric per controller and joint over the ``ok`` samples."""
+    out = []
+    for controller in dict.fromkeys(r["controller"] for r in rows):
+        mine = [r for r in rows if r["controller"] == controller]
+        ok = [r for r in mine if r["status"] == "ok"]
+        for i in (1, 2):
+            x = np.array([r[f"{metric}_{i}"] for r in ok], dtype=float)
+            stats = dict(mean=float(x.mean()), std=float(x.std(ddof=1)) if x.size > 1 else float("nan"),
+                         min=float(x.min()), max=float(x.max())) if x.size else \
+                dict(mean=float("nan"), std=float("nan"), min=float("nan"), max=float("nan"))
+            out.append({"controller": controller, "joint": i, "metric": metric, "n_ok": len(ok),
+                        "n": len(mine), **stats})
+    return out
+
+
+# ----------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
+    """RMS |e| over t >= 5 s against K per controller (and J); x where the run diverged."""
+    plt = _plt()
+    out = Path(out)
+    groups: Dict[tuple, list] = {}
+    for row in rows:
+        groups.setdefault((row["controller"], row["J"]), []).append(row)
+    several_j = len({j for _, j in groups}) > 1
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    for n, ((controller, J), mine) in enumerate(groups.items()):
+        mine = sorted(mine, key=lambda r: r["K"])
+        label = f"{controller}, J = {J:g}" if several_j else controller
+        color = f"C{n % 10}"
+        for i, ax in enumerate(axes, start=1):
+            # a horizon shorter than the settling time leaves NaN errors
+            ok = [r for r in mine if r["status"] == "ok" and np.isfinite(r[f"rms_e_settled_{i}"])]
+            bad = [r for r in mine if r["status"] != "ok"]
+            ax.plot([r["K"] for r in ok], [r[f"rms_e_settled_{i}"] for r in ok], "o-", color=color,
+                    ms=4, lw=1, label=label)
+            if bad:
+                # diverged runs have no settled error worth a y value: mark
+                # them along the top edge instead, one row per line so that
+                # controllers diverging at the same K stay visible
+                ax.plot([r["K"] for r in bad], [0.97 - 0.04 * n] * len(bad), "x", color=color, ms=7,
+                        transform=ax.get_xaxis_transform())
+    for i, ax in enumerate(axes, start=1):
+        ax.set_xscale("log")
+        if any(np.isfinite(r[f"rms_e_settled_{i}"]) and r[f"rms_e_settled_{i}"] > 0 and r["status"] == "ok"
+               for r in rows):
+            ax.set_yscale("log")
+        ax.set_xlabel("K [N.m/rad]")
+        ax.set_ylabel(f"RMS |e{i}|, t >= 5 s [rad]")
+        ax.grid(alpha=0.3, which="both")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8, loc="lower left")
+    fig.suptitle("Stiffness sweep: tracking error (x: diverged)")
+    fig.tight_layout()
+    paths = [out / "rms_vs_K.png"]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    if several_j:
+        controllers = list(dict.fromkeys(c for c, _ in groups))
+        fig, axes = plt.subplots(1, len(controllers), figsize=(5 * len(controllers), 4), squeeze=False)
+        for ax, controller in zip(axes[0], controllers):
+            mine = [r for r in rows if r["controller"] == controller]
+            for status, marker, color in (("ok", "o", "C2"), (None, "x", "C3")):
+                sel = [r for r in mine if (r["status"] == "ok") == (status == "ok")]
+                ax.scatter([r["K"] for r in sel], [r["J"] for r in sel], marker=marker, c=color,
+                           label="bounded" if status else "diverged")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("K [N.m/rad]")
+            ax.set_ylabel("J [kg.m^2]")
+            ax.set_title(controller)
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        paths.append(out / "stability_map.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def plot_robustness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
+    """Histograms of the Monte Carlo metrics (bounded runs) per joint and controller."""
+    plt = _plt()
+    shown = (("rms_e_settled", "RMS |e|, t >= 5 s [rad]"), ("max_e_settled", "max |e|, t >= 5 s [rad]"),
+             ("peak_tau", "peak |tau| [N.m]"))
+    fig, axes = plt.subplots(2, len(shown), figsize=(12, 6))
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    for i in (1, 2):
+        for ax, (metric, label) in zip(axes[i - 1], shown):
+            for controller in controllers:
+                x = [r[f"{metric}_{i}"] for r in rows if r["controller"] == controller and r["status"] == "ok"
+                     and np.isfinite(r[f"{metric}_{i}"])]
+                if x:
+                    ax.hist(x, bins=min(15, max(3, len(x) // 2)), alpha=0.6, label=controller)
+            ax.set_xlabel(f"joint {i}: {label}")
+            ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("samples")
+    axes[1][0].set_ylabel("samples")
+    if axes[0][0].get_legend_handles_labels()[0]:
+        axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"Monte Carlo over l, m within +-{SPREAD:.0%} of nominal")
+    fig.tight_layout()
+    path = Path(out) / "histograms.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [path]
+
+
+# ----------------------------------------------------------------- summary
+def summary(kind: str, result: SweepResult, stop_time: float, step: float) -> Dict[str, object]:
+    """Counts, timing and the kind's figures of merit, JSON-ready."""
+    rows = result.rows
+    counts: Dict[str, int] = {}
+    for r in rows:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    out: Dict[str, object] = {
+        "kind": kind, "samples": len(rows), "status": counts, "stop_time": stop_time, "step": step,
+        "workers": result.workers, "wall_time_s": round(result.wall_time, 3),
+        "busy_time_s": round(result.busy_time, 3), "startup_time_s": round(result.startup_time, 3),
+    }
+    if kind == "stiffness":
+        out["stability"] = stability_boundary(rows)
+    else:
+        out["spread"] = spread(rows)
+    return out
+
+
+def format_summary(info: Mapping[str, object]) -> str:
+    """Human-readable lines of :func:`summary`."""
+    lines = [f"{info['kind']}: {info['samples']} samples, "
+             + ", ".join(f"{n} {s}" for s, n in info["status"].items())
+             + f" ({info['stop_time']:g} s at {info['step'] * 1e3:g} ms)"]
+    where = "serial" if info["workers"] == 0 else f"{info['workers']} workers"
+    lines.append(f"wall time {info['wall_time_s']:.1f} s on {where} (cluster start-up "
+                 f"{info['startup_time_s']:.1f} s excluded); sum of task times {info['busy_time_s']:.1f} s")
+    if info["workers"] > 0 and info["wall_time_s"] > 0:
+        # unlike a ratio of two wall times, this is immune to the machine
+        # getting faster or slower between two sweeps
+        lines.append(f"parallel efficiency {info['busy_time_s'] / (info['workers'] * info['wall_time_s']):.0%} "
+                     f"(sum of task times / (workers x wall time))")
+    for b in info.get("stability", []):
+        if b["stable_from"] is None:
+            text = "diverges over the whole grid"
+        elif b["unstable_below"] is None:
+            text = f"bounded over the whole grid (K >= {b['stable_from']:.4g})"
+        else:
+            text = (f"bounded for K >= {b['stable_from']:.4g} N.m/rad, diverges at K = "
+                    f"{b['unstable_below']:.4g}")
+        lines.append(f"  {b['controller']}, J = {b['J']:g}: {text}")
+    for s in info.get("spread", []):
+        lines.append(f"  {s['controller']} joint {s['joint']}: RMS |e| (t >= 5 s) mean {s['mean']:.4g}, "
+                     f"std {s['std']:.3g}, min {s['min']:.4g}, max {s['max']:.4g} rad "
+                     f"({s['n_ok']}/{s['n']} bounded)")
+    for s in info.get("speedup", []):
+        lines.append(f"  speed-up {s['workers']} vs 1 worker: {s['speedup']:.2f}x "
+                     f"({s['wall_time_1_s']:.1f} s -> {s['wall_time_s']:.1f} s; {s['cpus']} CPUs, load "
+                     f"average {s['load_average']:.2f} before; tables "
+                     f"{'identical' if s['same_table'] else 'DIFFERENT'})")
+    return "\n".join(lines)
+
+
+def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
+          controllers: Optional[Sequence[str]] = None, inertias: Optional[Sequence[float]] = None,
+          stop_time: float = sc.STOP_TIME, step: float = sc.STEP, workers: Optional[int] = None,
+          scheduler: Optional[str] = None, speedup: bool = False, progress: bool = True,
+          k_range: Tuple[float, float] = K_RANGE) -> Dict[str, object]:
+    """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
+
+    Parameters
+    ----------
+    kind : {"robustness", "stiffness"}
+    out : path-like
+        Output folder.
+    fmu_dir : path-like
+        Folder of the built FMUs.
+    samples, seed, controllers, inertias, k_range
+        See :func:`make_samples`.
+    stop_time, step : float
+    workers, scheduler
+        See :func:`run_sweep`.
+    speedup : bool, default False
+        First run the same sweep on one worker, then on ``workers`` (which
+        must be > 1), record both wall times and check the tables agree.
+    progress : bool
+
+    Returns
+    -------
+    dict
+        The summary (also written to ``summary.json``).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    todo = make_samples(kind, samples, seed, controllers, inertias, k_range)
+    speed = []
+    if speedup:
+        if scheduler is not None or workers == 0 or workers == 1:
+            raise ValueError("the speed-up comparison needs a local cluster of 2 or more workers")
+        # other load on the machine skews the comparison: record it
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        single = run_sweep(todo, fmu_dir, stop_time, step, workers=1, progress=progress)
+    result = run_sweep(todo, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler, progress=progress)
+    if speedup:
+        speed.append({"workers": result.workers, "wall_time_1_s": round(single.wall_time, 3),
+                      "busy_time_1_s": round(single.busy_time, 3), "busy_time_s": round(result.busy_time, 3),
+                      "wall_time_s": round(result.wall_time, 3),
+                      "speedup": single.wall_time / result.wall_time,
+                      "same_table": same_rows(single.rows, result.rows), "load_average": load,
+                      "cpus": os.cpu_count()})
+    files = write_table(result.rows, out)
+    if kind == "stiffness":
+        files += plot_stiffness(result.rows, out)
+    else:
+        files += plot_robustness(result.rows, out)
+    info = summary(kind, result, stop_time, step)
+    if speed:
+        info["speedup"] = speed
+    info["files"] = [p.name for p in files]
+    (out / "summary.json").write_text(json.dumps(info, indent=2))
+    return info
