@@ -138,11 +138,20 @@ def _plot_per_joint(runs: Sequence[Run], path: Path, title: str, signal, ylabel:
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for run in runs:
+        diverged = run.metrics.get("diverged_at")
+        label = run.controller if diverged is None else f"{run.controller} (diverged at {diverged:.1f} s)"
         for i, ax in enumerate(axes, start=1):
-            ax.plot(run.result["time"], signal(run, i), lw=0.9, label=run.controller)
+            line, = ax.plot(run.result["time"], signal(run, i), lw=0.9, label=label)
+            if diverged is not None:
+                ax.axvline(diverged, color=line.get_color(), ls="--", lw=0.8)
+    bounded = [run for run in runs if run.metrics.get("diverged_at") is None]
     for i, ax in enumerate(axes, start=1):
         ax.set_ylabel(ylabel.format(i=i))
         ax.grid(alpha=0.3)
+        if bounded and len(bounded) < len(runs):
+            # a diverged run would flatten the others to a line: scale to the bounded ones
+            top = max(float(np.max(np.abs(signal(run, i)))) for run in bounded)
+            ax.set_ylim(-1.2 * top, 1.2 * top)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title)
