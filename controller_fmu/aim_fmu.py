@@ -8,12 +8,12 @@ step, as :meth:`controller_fmu.aim.AdaptiveManifoldController.advance` does.
 """
 from __future__ import annotations
 
-from cosim.fmu_adapter import FmuAdapter, Variable
+from cosim.fmu_adapter import Variable
 
 # The law class has the same name as the adapter below, so it is reached
 # only through its module.
 from . import aim
-from .fmu import _JOINTS, _MEASURED, _REFERENCE, _deps, _inputs, gain_variables
+from .fmu import _JOINTS, ControllerAdapter, _deps, _inputs, gain_variables
 
 _D = aim.AdaptiveManifoldParams()
 _THETA = range(1, aim.N_PARAMETERS + 1)
@@ -79,57 +79,15 @@ VARIABLES = tuple(
                 type="Boolean")]
 )
 
-_VECTORS = ("Lambda", "Kv", "Kf", "K_nom", "A")
-_SCALARS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
-_PER_JOINT_OUT = ("e", "r", "tau0", "tau1", "tauf")
-
-
-class AdaptiveManifoldController(FmuAdapter):
+class AdaptiveManifoldController(ControllerAdapter):
     """Adaptive integral manifold baseline (reference model, section 4)."""
 
     VARIABLES = VARIABLES
     DESCRIPTION = ("Adaptive integral manifold controller for flexible-joint robots (baseline of "
                    "Yao, Xie & Ye): Slotine-Li adaptive rigid control with a projected parameter "
                    "update, first-order manifold correction, fast damping")
-
-    def parameters(self) -> aim.AdaptiveManifoldParams:
-        fields = {name: tuple(self.values(f"{name}[1]", f"{name}[2]")) for name in _VECTORS}
-        fields.update({name: self.value(name) for name in _SCALARS})
-        fields["theta0"] = tuple(self.values(*(f"theta0[{k}]" for k in _THETA)))
-        fields["reference"] = "external" if self.value("external_reference") else "internal"
-        return aim.AdaptiveManifoldParams(**fields).validate()
-
-    def build(self) -> None:
-        self.ctrl = aim.AdaptiveManifoldController(self.parameters())
-        index = self._index
-        self._in_vr = [[index[f"{n}[{i}]"] for i in _JOINTS] for n in _MEASURED + _REFERENCE]
-        self._tau_vr = [index[f"tau[{i}]"] for i in _JOINTS]
-        self._diag_vr = [(key, [index[f"{key}[{i}]"] for i in _JOINTS]) for key in _PER_JOINT_OUT]
-        self._norm_vr = index["theta_norm"]
-        self._theta_vr = [index[f"theta[{k}]"] for k in _THETA]
-
-    def compute_outputs(self) -> None:
-        vals = self._values
-        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in row] for row in self._in_vr)
-        if self.ctrl.params.reference == "external":
-            tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
-        else:
-            tau = self.ctrl.output(self._time, q, dq, qf, dqf)
-        for vr, value in zip(self._tau_vr, tau):
-            vals[vr] = value
-        diag = self.ctrl.diagnostics
-        for key, vrs in self._diag_vr:
-            for vr, value in zip(vrs, diag[key]):
-                vals[vr] = value
-        vals[self._norm_vr] = diag["theta_norm"]
-        for vr, value in zip(self._theta_vr, diag["theta"]):
-            vals[vr] = value
-
-    def advance(self, t: float, h: float) -> None:
-        self.ctrl.advance(h)
-
-    def model_state(self):
-        return self.ctrl.get_state()
-
-    def restore_model_state(self, state) -> None:
-        self.ctrl.set_state(state)
+    LAW = aim.AdaptiveManifoldController
+    PARAMS = aim.AdaptiveManifoldParams
+    JOINT_PARAMETERS = ("Lambda", "Kv", "Kf", "K_nom", "A")
+    SCALAR_PARAMETERS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
+    LONG_PARAMETERS = {"theta0": aim.N_PARAMETERS}

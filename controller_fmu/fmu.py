@@ -9,6 +9,8 @@ The ``rigid`` and ``pd`` baselines are this FMU with ``gamma = 0`` (and
 """
 from __future__ import annotations
 
+from typing import Dict, Tuple
+
 from cosim.fmu_adapter import FmuAdapter, Variable
 
 from . import composite
@@ -109,48 +111,62 @@ VARIABLES = tuple(
                 type="Boolean")]
 )
 
-_VECTORS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
-_SCALARS = ("Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega")
-_PER_JOINT_OUT = ("e", "r", "phi", "tau0", "tau1", "tauf")
+class ControllerAdapter(FmuAdapter):
+    """FMI adapter of a sampled-data controller law (shared by every controller FMU).
 
+    The law is a class with ``output(t, q, dq, qf, dqf[, qd, dqd, ddqd]) -> tau``,
+    ``advance(h)``, ``diagnostics`` (a dict), ``get_state()``/``set_state()``
+    and, optionally, a cheap ``checkpoint()``/``rollback()`` pair. A subclass
+    names the law, its parameter class and which FMU parameters fill which
+    field; outputs are filled from ``tau`` and the diagnostics by name
+    (``key`` for a scalar, ``key[i]`` for entry i of a sequence).
 
-class CompositeNNController(FmuAdapter):
-    """Composite adaptive NN controller of Yao, Xie & Ye, eqs. (11)-(59)."""
+    Attributes
+    ----------
+    LAW, PARAMS : type
+    JOINT_PARAMETERS : tuple of str
+        Fields given per joint, as FMU parameters ``name[1]``, ``name[2]``.
+    SCALAR_PARAMETERS : tuple of str
+    LONG_PARAMETERS : dict of str to int
+        Fields given as ``name[1..count]`` (e.g. 12 initial estimates).
+    """
 
-    VARIABLES = VARIABLES
-    DESCRIPTION = ("Composite adaptive neural-network controller for flexible-joint robots "
-                   "(Yao, Xie & Ye): rigid NN tau0 (35), corrective NN tau1 (48), fast damping; "
-                   "weights tuned on-line from zero")
+    LAW: type = None
+    PARAMS: type = None
+    JOINT_PARAMETERS: Tuple[str, ...] = ()
+    SCALAR_PARAMETERS: Tuple[str, ...] = ()
+    LONG_PARAMETERS: Dict[str, int] = {}
 
-    def parameters(self) -> CompositeParams:
-        fields = {name: tuple(self.values(f"{name}[1]", f"{name}[2]")) for name in _VECTORS}
-        fields.update({name: self.value(name) for name in _SCALARS})
+    def parameters(self):
+        fields = {name: tuple(self.values(f"{name}[1]", f"{name}[2]")) for name in self.JOINT_PARAMETERS}
+        fields.update({name: self.value(name) for name in self.SCALAR_PARAMETERS})
+        for name, count in self.LONG_PARAMETERS.items():
+            fields[name] = tuple(self.values(*(f"{name}[{k}]" for k in range(1, count + 1))))
         fields["reference"] = "external" if self.value("external_reference") else "internal"
-        return CompositeParams(**fields).validate()
+        return self.PARAMS(**fields).validate()
 
     def build(self) -> None:
-        self.ctrl = composite.CompositeNNController(self.parameters())
+        self.ctrl = self.LAW(self.parameters())
         index = self._index
         self._in_vr = [[index[f"{n}[{i}]"] for i in _JOINTS] for n in _MEASURED + _REFERENCE]
-        self._tau_vr = [index[f"tau[{i}]"] for i in _JOINTS]
-        self._diag_vr = [(key, [index[f"{key}[{i}]"] for i in _JOINTS]) for key in _PER_JOINT_OUT]
-        self._norm_vr = (index["W0_norm"], index["W1_norm"])
+        # (value reference, signal, entry or None) for every output
+        self._out_plan = []
+        for vr in self._outputs:
+            name = self._vars[vr].name
+            key, _, rest = name.partition("[")
+            self._out_plan.append((vr, key, int(rest[:-1]) - 1 if rest else None))
 
     def compute_outputs(self) -> None:
         vals = self._values
-        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in pair] for pair in self._in_vr)
+        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in row] for row in self._in_vr)
         if self.ctrl.params.reference == "external":
             tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
         else:
             tau = self.ctrl.output(self._time, q, dq, qf, dqf)
-        for vr, value in zip(self._tau_vr, tau):
-            vals[vr] = value
-        diag = self.ctrl.diagnostics
-        for key, vrs in self._diag_vr:
-            for vr, value in zip(vrs, diag[key]):
-                vals[vr] = value
-        vals[self._norm_vr[0]] = diag["W0_norm"]
-        vals[self._norm_vr[1]] = diag["W1_norm"]
+        signals = self.ctrl.diagnostics
+        signals["tau"] = tau
+        for vr, key, entry in self._out_plan:
+            vals[vr] = signals[key] if entry is None else signals[key][entry]
 
     def advance(self, t: float, h: float) -> None:
         self.ctrl.advance(h)
@@ -161,11 +177,27 @@ class CompositeNNController(FmuAdapter):
     def restore_model_state(self, state) -> None:
         self.ctrl.set_state(state)
 
-    # get_state() exports every weight as lists for JSON (~80 us): far too
-    # much for the copy taken before each doStep.
+    # get_state() exports every weight as lists for JSON (~80 us for the NN):
+    # too much for the copy taken before each doStep, where a law offers a cheaper one.
     def step_checkpoint(self):
-        return self.ctrl.checkpoint()
+        checkpoint = getattr(self.ctrl, "checkpoint", None)
+        return checkpoint() if checkpoint is not None else super().step_checkpoint()
 
     def step_rollback(self, checkpoint) -> None:
-        self.ctrl.rollback(checkpoint)
+        if getattr(self.ctrl, "rollback", None) is not None:
+            self.ctrl.rollback(checkpoint)
+        else:
+            super().step_rollback(checkpoint)
 
+
+class CompositeNNController(ControllerAdapter):
+    """Composite adaptive NN controller of Yao, Xie & Ye, eqs. (11)-(59)."""
+
+    VARIABLES = VARIABLES
+    DESCRIPTION = ("Composite adaptive neural-network controller for flexible-joint robots "
+                   "(Yao, Xie & Ye): rigid NN tau0 (35), corrective NN tau1 (48), fast damping; "
+                   "weights tuned on-line from zero")
+    LAW = composite.CompositeNNController
+    PARAMS = CompositeParams
+    JOINT_PARAMETERS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
+    SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega")
