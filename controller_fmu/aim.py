@@ -99,7 +99,7 @@ import math
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
 
-from .params import ControllerParams, ControllerUsageError, StateError
+from .params import ControllerParams, ControllerUsageError, StateError, held_inputs
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 
 Vec = Tuple[float, ...]
@@ -420,13 +420,7 @@ class AdaptiveManifoldController:
             :attr:`diagnostics`; calling again at the same ``t`` with other
             inputs replaces it (the h0' filter only moves in advance()).
         """
-        given = (qd is not None, dqd is not None, ddqd is not None)
-        if any(given) and not all(given):
-            raise TypeError("give all of qd, dqd, ddqd or none of them")
-        if not given[0] and self.params.reference == "external":
-            raise ControllerUsageError("reference = 'external' but qd, dqd, ddqd were not given")
-        ref = None if not given[0] else (tuple(qd), tuple(dqd), tuple(ddqd))
-        self._inputs = (tuple(q), tuple(dq), tuple(qf), tuple(dqf), ref)
+        self._inputs = held_inputs(self.params, q, dq, qf, dqf, qd, dqd, ddqd)
         return self._compute(float(t))
 
     def _compute(self, t: float) -> Vec:

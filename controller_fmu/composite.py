@@ -60,7 +60,7 @@ from typing import Dict, Optional, Sequence, Tuple
 import numpy as np
 
 from .nn import HiddenLayer, draw_first_layers, output_layer_update
-from .params import ControllerParams, ControllerUsageError, StateError
+from .params import ControllerParams, ControllerUsageError, StateError, held_inputs
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 
 Vec = Tuple[float, ...]
@@ -390,13 +390,7 @@ class CompositeNNController:
             Motor torque [N.m]. The sample is kept for :meth:`advance` and
             :attr:`diagnostics`.
         """
-        given = (qd is not None, dqd is not None, ddqd is not None)
-        if any(given) and not all(given):
-            raise TypeError("give all of qd, dqd, ddqd or none of them")
-        if not given[0] and self.params.reference == "external":
-            raise ControllerUsageError("reference = 'external' but qd, dqd, ddqd were not given")
-        ref = None if not given[0] else (tuple(qd), tuple(dqd), tuple(ddqd))
-        self._inputs = (tuple(q), tuple(dq), tuple(qf), tuple(dqf), ref)
+        self._inputs = held_inputs(self.params, q, dq, qf, dqf, qd, dqd, ddqd)
         return self._compute(float(t))
 
     def _compute(self, t: float) -> Vec:

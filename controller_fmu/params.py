@@ -74,3 +74,19 @@ class ControllerParams:
         if found:
             raise ParameterError(f"invalid {self.LABEL} parameters: " + "; ".join(found))
         return self
+
+
+def held_inputs(params, q, dq, qf, dqf, qd=None, dqd=None, ddqd=None) -> tuple:
+    """The inputs of one sample, as a controller holds them over the step.
+
+    ``(q, dq, qf, dqf, ref)`` as tuples, ``ref`` = ``(qd, dqd, ddqd)`` or None
+    for the internal reference. The external reference comes all three or not
+    at all, and is required when ``params.reference == "external"``.
+    """
+    given = (qd is not None, dqd is not None, ddqd is not None)
+    if any(given) and not all(given):
+        raise TypeError("give all of qd, dqd, ddqd or none of them")
+    if not given[0] and params.reference == "external":
+        raise ControllerUsageError("reference = 'external' but qd, dqd, ddqd were not given")
+    ref = None if not given[0] else (tuple(qd), tuple(dqd), tuple(ddqd))
+    return (tuple(q), tuple(dq), tuple(qf), tuple(dqf), ref)
