@@ -42,3 +42,42 @@ def slaves(fmu, *names, parameters=None, initialize=True):
             slave.freeInstance()
         for folder in folders:
             shutil.rmtree(folder, ignore_errors=True)
+
+
+FMI2_ERROR = 3
+
+
+def assert_fmi_error(call):
+    """``call()`` must fail with fmi2Error (3): rejected, not fatal."""
+    import pytest
+
+    with pytest.raises(FMICallException) as info:
+        call()
+    assert info.value.status == FMI2_ERROR
+
+
+def check_serialized_state_moves_between_instances(fmu, run, before=40, after=25):
+    """A state serialised from one instance continues bit-identically in another.
+
+    ``run(slave, t0, n) -> (rows, t)`` drives ``n`` steps and returns what was read.
+    """
+    with slaves(fmu, "a", "b") as (a, b):
+        _, t = run(a, 0.0, before)
+        state = a.getFMUstate()
+        blob = a.serializeFMUstate(state)
+        a.freeFMUstate(state)
+        expected, _ = run(a, t, after)
+        restored = b.deSerializeFMUstate(blob)
+        b.setFMUstate(restored)
+        b.freeFMUstate(restored)
+        got, _ = run(b, t, after)
+    assert got == expected
+
+
+def check_nan_input_is_rejected_and_harmless(fmu, run, name, steps=10):
+    """NaN on input ``name`` is an fmi2Error, and the instance then runs as one never given it."""
+    with slaves(fmu, "ref", "bad") as (ref, bad):
+        reference, _ = run(ref, 0.0, steps)
+        assert_fmi_error(lambda: bad.setReal([bad.vr[name]], [float("nan")]))
+        got, _ = run(bad, 0.0, steps)
+    assert got == reference

@@ -16,10 +16,12 @@ import pytest
 
 try:
     from childproc import run_body
-    from fmihelpers import slaves
+    from fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+                            check_serialized_state_moves_between_instances, slaves)
 except ImportError:  # collected as a package
     from tests.childproc import run_body
-    from tests.fmihelpers import slaves
+    from tests.fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+                                  check_serialized_state_moves_between_instances, slaves)
 
 from controller_fmu import aim
 from controller_fmu.aim import (NOMINAL_THETA, AdaptiveManifoldController, AdaptiveManifoldParams,
@@ -34,7 +36,6 @@ H = 1e-3
 JOINTS = (1, 2)
 MEASURED = [f"{v}[{i}]" for v in ("q", "dq", "qf", "dqf") for i in JOINTS]
 REFERENCE = [f"{v}[{i}]" for v in ("qd", "dqd", "ddqd") for i in JOINTS]
-FMI2_ERROR = 3
 INPUTS = dict(q=(0.3, -0.7), dq=(0.4, -0.2), qf=(0.31, -0.68), dqf=(0.5, -0.1))
 
 
@@ -394,14 +395,6 @@ def fmu_run(slave, t0, n):
     return rows, t
 
 
-def assert_fmi_error(call):
-    from fmpy.fmi1 import FMICallException
-
-    with pytest.raises(FMICallException) as info:
-        call()
-    assert info.value.status == FMI2_ERROR
-
-
 def _body_save_restore(fmu):
     with slaves(fmu, "ctrl", parameters={"Gamma_theta": 5.0}) as (slave,):
         _, t = fmu_run(slave, 0.0, 50)
@@ -416,25 +409,11 @@ def _body_save_restore(fmu):
 
 
 def _body_serialize(fmu):
-    with slaves(fmu, "a", "b") as (a, b):
-        _, t = fmu_run(a, 0.0, 40)
-        state = a.getFMUstate()
-        blob = a.serializeFMUstate(state)
-        a.freeFMUstate(state)
-        expected, _ = fmu_run(a, t, 25)
-        restored = b.deSerializeFMUstate(blob)
-        b.setFMUstate(restored)
-        b.freeFMUstate(restored)
-        got, _ = fmu_run(b, t, 25)
-    assert got == expected
+    check_serialized_state_moves_between_instances(fmu, fmu_run)
 
 
 def _body_nan_input(fmu):
-    with slaves(fmu, "ref", "bad") as (ref, bad):
-        reference, _ = fmu_run(ref, 0.0, 10)
-        assert_fmi_error(lambda: bad.setReal([bad.vr["dq[2]"]], [float("nan")]))
-        got, _ = fmu_run(bad, 0.0, 10)
-    assert got == reference
+    check_nan_input_is_rejected_and_harmless(fmu, fmu_run, "dq[2]")
 
 
 def _body_bad_parameter(fmu, name, value):

@@ -11,21 +11,21 @@ import math
 
 import pytest
 from fmpy import read_model_description
-from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 try:
     from childproc import run_body
-    from fmihelpers import slaves
+    from fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+                            check_serialized_state_moves_between_instances, slaves)
 except ImportError:  # collected as a package
     from tests.childproc import run_body
-    from tests.fmihelpers import slaves
+    from tests.fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+                                  check_serialized_state_moves_between_instances, slaves)
 
 H = 1e-3
 JOINTS = (1, 2)
 MEASURED = [f"{v}[{i}]" for v in ("q", "dq", "qf", "dqf") for i in JOINTS]
 OUTPUTS = ["tau[1]", "tau[2]", "phi[1]", "phi[2]", "W0_norm", "W1_norm", "e[1]", "r[2]", "tau1[1]"]
-FMI2_ERROR = 3
 
 
 def in_child(body: str, *args, cwd=None, timeout=300):
@@ -49,12 +49,6 @@ def run(slave, t0, n):
         slave.doStep(currentCommunicationPoint=t, communicationStepSize=H)
         t += H
     return rows, t
-
-
-def assert_fmi_error(call):
-    with pytest.raises(FMICallException) as info:
-        call()
-    assert info.value.status == FMI2_ERROR
 
 
 @pytest.fixture(scope="session")
@@ -112,26 +106,11 @@ def _body_save_restore(fmu):
 
 
 def _body_serialize(fmu):
-    with slaves(fmu, "a", "b") as (a, b):
-        _, t = run(a, 0.0, 40)
-        state = a.getFMUstate()
-        blob = a.serializeFMUstate(state)
-        a.freeFMUstate(state)
-        expected, _ = run(a, t, 25)
-        restored = b.deSerializeFMUstate(blob)
-        b.setFMUstate(restored)
-        b.freeFMUstate(restored)
-        got, _ = run(b, t, 25)
-    assert got == expected
+    check_serialized_state_moves_between_instances(fmu, run)
 
 
 def _body_nan_input(fmu):
-    with slaves(fmu, "ref", "bad") as (ref, bad):
-        reference, _ = run(ref, 0.0, 10)
-        assert_fmi_error(lambda: bad.setReal([bad.vr["q[1]"]], [float("nan")]))
-        got, _ = run(bad, 0.0, 10)
-    assert got == reference
-
+    check_nan_input_is_rejected_and_harmless(fmu, run, "q[1]")
 
 def _body_zero_step(fmu):
     with slaves(fmu, "ref", "bad") as (ref, bad):
