@@ -154,7 +154,7 @@ class FmuAdapter(Fmi2Slave):
     #: communication point a master passes and the FMU's own time.
     TIME_TOLERANCE = 1e-9
     #: Largest communication step [s] accepted. A model's work grows with the
-    #: step (the plant takes h / internal_step RK4 sub-steps), so without a
+    #: step (the plant takes h / internal_step Runge-Kutta sub-steps), so without a
     #: bound a step of 1e6 s held the host for hours and 1e300 s for ever;
     #: a larger step is refused with fmi2Error like any other bad step size.
     MAX_STEP_SIZE = 100.0

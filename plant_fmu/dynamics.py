@@ -162,3 +162,50 @@ def total_energy(p: ArmParameters, q, dq, qf, dqf) -> float:
     motor = 0.5 * (p.J[0] * dqf[0] ** 2 + p.J[1] * dqf[1] ** 2)
     spring = 0.5 * (p.K[0] * (q[0] - qf[0]) ** 2 + p.K[1] * (q[1] - qf[1]) ** 2)
     return kinetic + motor + potential_energy(p, q) + spring
+
+
+def lightest_link_inertia(p: ArmParameters) -> float:
+    """``min_q lambda_min(M(q))`` [kg.m^2], over postures one degree apart in q2.
+
+    ``M`` depends on q2 only, through ``cos q2``.
+    """
+    a, b, c, _, _ = inertia_constants(p)
+    lightest = math.inf
+    for k in range(181):
+        c2 = math.cos(math.pi * k / 180.0)
+        m11, m12 = a + b * c2, c + 0.5 * b * c2
+        lightest = min(lightest, 0.5 * (m11 + c) - math.hypot(0.5 * (m11 - c), m12))
+    return lightest
+
+
+def fastest_frequency(p: ArmParameters) -> float:
+    """Estimate of the arm's fastest natural frequency [rad/s].
+
+    The fastest mode is a motor swinging on its joint spring against the link
+    side; per joint it is that of a two-mass oscillator::
+
+        omega_i^2 = K_i / J_i + (K_i + d + 2 e) / min_q lambda_min(M(q))
+
+    with the link side given its lightest inertia (:func:`lightest_link_inertia`)
+    and gravity's largest stiffness ``d + 2 e`` (the norm bound of dG/dq)
+    added to the spring's. It slightly overestimates the highest frequency of
+    the arm linearised about any posture, the safe side for choosing an
+    integration step: 106 rad/s against 103 for the defaults, 180 against 179
+    at K = 300.
+    """
+    _, _, _, d, e = inertia_constants(p)
+    lightest = lightest_link_inertia(p)
+    return max(math.sqrt(p.K[i] / p.J[i] + (p.K[i] + d + 2.0 * e) / lightest) for i in (0, 1))
+
+
+def coriolis_rate_gain(p: ArmParameters) -> float:
+    """``b / min_q lambda_min(M)`` [1/rad]: how the arm's fastest rate grows with link speed.
+
+    The Coriolis/centripetal torque ``Vm(q, q') q'`` is quadratic in q'; its
+    Jacobian in q', scaled by ``M^-1``, has a norm of at most
+    ``b (|q1'| + |q2'|) / lambda_min(M)``. Fast motion (or a diverging loop)
+    makes this rate exceed the spring frequency, and the integrator's step
+    must follow it.
+    """
+    _, b, _, _, _ = inertia_constants(p)
+    return b / lightest_link_inertia(p)

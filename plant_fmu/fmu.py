@@ -44,8 +44,9 @@ VARIABLES = (
     + _pair("q0", (0.0, 0.0), "rad", "Initial link angle")
     + _pair("qf0", (0.0, 0.0), "rad", "Initial motor angle")
     + [Variable("internal_step", "parameter", DEFAULT_INTERNAL_STEP, "s",
-                "Largest internal RK4 step; a communication step is split into equal sub-steps "
-                "no longer than this; at least 1 us, so that a step cannot take forever",
+                "Largest internal step of the 6th-order Runge-Kutta method; a communication step is "
+                "split into equal sub-steps no longer than this nor than 0.12 / (fastest natural "
+                "frequency); at least 1 us, so that a step cannot take forever",
                 min=1e-6)]
 )
 

@@ -17,7 +17,7 @@ therefore integrates (3) as a set-valued law (Leine's "switch model"):
   ``+-F_i(|v|)`` of (3)) or ``0`` (stuck, ``v_i = 0`` and ``a_i = 0``, with the
   friction torque being whatever holds the joint, a Lagrange multiplier);
 * a sliding joint whose velocity reaches zero inside a step is located to
-  machine precision (Illinois regula falsi on the RK4 step length), its
+  machine precision (Illinois regula falsi on the step length), its
   velocity set to exactly zero and its mode re-decided;
 * a stuck joint breaks away when the torque needed to hold it exceeds
   ``alpha0 + alpha1``; that instant is located the same way, and the joint
@@ -25,13 +25,25 @@ therefore integrates (3) as a set-valued law (Leine's "switch model"):
 
 Sliding friction opposes the velocity at every instant and a stuck joint does
 no work, so the model never injects energy; held joints stay exactly still;
-and because every switch is located, the scheme keeps RK4's convergence
+and because every switch is located, the scheme keeps the integrator's order
 between switches (halving the step changes a 10 s stick-slip trajectory by
 far less than 1e-4 rad, see the tests).
 
-Integration is classical RK4 with a fixed internal step that never exceeds
-``internal_step``: a communication step ``H`` is split into
-``ceil(H / internal_step)`` equal sub-steps, so any ``H`` is accepted.
+Integration
+-----------
+Butcher's seven-stage sixth-order Runge-Kutta method with fixed sub-steps: a
+communication step ``H`` is split into ``ceil(H / h_max)`` equal sub-steps,
+so any ``H`` is accepted, with ``h_max`` the smallest of ``internal_step``,
+``MAX_OMEGA_H / omega`` (``omega`` from
+:func:`plant_fmu.dynamics.fastest_frequency`) and, when the links move fast,
+``MAX_OMEGA_H / rate`` with the Coriolis rate ``rate`` of
+:func:`plant_fmu.dynamics.coriolis_rate_gain` at the step's initial speed.
+On an oscillator of frequency omega the method's per-step error is
+``6.6e-4 (omega h)^7``, 2.4e-10 at the bound, so the arm's fastest mode (the
+motor on its spring) is resolved as well at any stiffness. With the defaults
+and link speeds below 3.5 rad/s a 1 ms step is one sub-step: seven
+derivative evaluations, against sixteen for the four RK4 sub-steps used
+before, with a trajectory error about five times smaller.
 """
 from __future__ import annotations
 
@@ -39,11 +51,17 @@ import math
 from math import cos, exp, sin
 from typing import Dict, List, Optional, Sequence, Tuple
 
-from .dynamics import ArmParameters, inertia_constants
+from .dynamics import ArmParameters, coriolis_rate_gain, fastest_frequency, inertia_constants
 from .friction import breakaway, has_friction
 
-#: Default internal step [s]: see :class:`FlexibleJointArm`.
-DEFAULT_INTERNAL_STEP = 2.5e-4
+#: Default bound on the sub-step [s]: see :class:`FlexibleJointArm`.
+DEFAULT_INTERNAL_STEP = 1e-3
+#: Largest ``omega h`` of a sub-step, with ``omega`` the fastest natural
+#: frequency of the arm (module docstring, "Integration").
+MAX_OMEGA_H = 0.12
+#: The frequency bound never takes a sub-step below this [s] (the FMU's
+#: minimum ``internal_step``): an absurd stiffness must not make a step endless.
+MIN_SUBSTEP = 1e-6
 
 # Event location stops when the bracket on the step length is this small
 # relative to the step: far below anything the trajectory can resolve.
@@ -59,10 +77,11 @@ class FlexibleJointArm:
     params : ArmParameters
         Physical parameters (validated here).
     internal_step : float
-        Largest RK4 step [s]. The default 2.5e-4 s resolves the fastest mode
-        of the default arm (motor on its spring, about 110 rad/s; 190 rad/s at
-        K = 300) with ``omega h <= 0.05``, where RK4's per-step error is below
-        1e-9 of the amplitude, at four sub-steps per 1 ms communication step.
+        Largest sub-step [s] (module docstring, "Integration"); sub-steps are
+        also kept below ``MAX_OMEGA_H / omega``, which for the default arm
+        (omega = 106 rad/s) is 1.14 ms and at K = 300 (180 rad/s) 0.67 ms.
+        The default 1 ms leaves the choice to that bound at 1 ms
+        communication steps and keeps it at longer ones.
     q0, qf0 : (2,) sequence of float, optional
         Initial link and motor angles [rad]; velocities start at zero.
 
@@ -82,6 +101,8 @@ class FlexibleJointArm:
             raise ValueError(f"internal_step = {internal_step!r} must be a finite number > 0")
         self.params = params.validate()
         self.internal_step = float(internal_step)
+        self.max_substep = min(self.internal_step, max(MAX_OMEGA_H / fastest_frequency(self.params), MIN_SUBSTEP))
+        self._speed_gain = coriolis_rate_gain(self.params)
         self.q0 = (float(q0[0]), float(q0[1]))
         self.qf0 = self.q0 if qf0 is None else (float(qf0[0]), float(qf0[1]))
         a, b, c, d, e = inertia_constants(params)
@@ -203,7 +224,7 @@ class FlexibleJointArm:
         """``x' = f(x)`` for held inputs and modes, as a closure on scalars.
 
         The same arithmetic as :meth:`_rates` (so results are bit-identical),
-        with everything that is constant over a sub-step bound once: the RK4
+        with everything that is constant over a sub-step bound once: the Runge-Kutta
         stages then cost one call on eight floats each instead of a method
         call, a 21-constant unpack and list building.
         """
@@ -253,22 +274,87 @@ class FlexibleJointArm:
         self._field_key, self._field_fn = key, f
         return f
 
-    def _rk4(self, x, h, u, modes):
+    def _rk6(self, x, h, u, modes):
+        """One step of Butcher's seven-stage sixth-order Runge-Kutta method.
+
+        Tableau (Butcher, *Numerical Methods for Ordinary Differential
+        Equations*, the method with ``c = (0, 1/3, 2/3, 1/3, 1/2, 1/2, 1)``)::
+
+            1/3 | 1/3
+            2/3 | 0      2/3
+            1/3 | 1/12   1/3    -1/12
+            1/2 | -1/16  9/8    -3/16  -3/8
+            1/2 | 0      9/8    -3/8   -3/4   1/2
+            1   | 9/44   -9/11  63/44  18/11  0    -16/11
+                  11/120 0      27/40  27/40  -4/15 -4/15 11/120
+
+        Unrolled on the eight state scalars: at this size a loop or a list
+        per stage costs more than the arithmetic.
+        """
         f = self._field(u, tuple(modes))
         x0, x1, x2, x3, x4, x5, x6, x7 = x
-        h2 = 0.5 * h
+        h3, h23, h12, mh12 = h / 3.0, 2.0 * h / 3.0, h / 12.0, -h / 12.0
+        a51, a52, a53, a54 = -h / 16.0, 9.0 * h / 8.0, -3.0 * h / 16.0, -3.0 * h / 8.0
+        a62, a63, a64, a65 = 9.0 * h / 8.0, -3.0 * h / 8.0, -3.0 * h / 4.0, 0.5 * h
+        a71, a72, a73, a74, a76 = (9.0 * h / 44.0, -9.0 * h / 11.0, 63.0 * h / 44.0, 18.0 * h / 11.0,
+                                   -16.0 * h / 11.0)
+        w1, w3, w5 = 11.0 * h / 120.0, 27.0 * h / 40.0, -4.0 * h / 15.0
         a0, a1, a2, a3, a4, a5, a6, a7 = f(x0, x1, x2, x3, x4, x5, x6, x7)
-        b0, b1, b2, b3, b4, b5, b6, b7 = f(x0 + h2 * a0, x1 + h2 * a1, x2 + h2 * a2, x3 + h2 * a3,
-                                           x4 + h2 * a4, x5 + h2 * a5, x6 + h2 * a6, x7 + h2 * a7)
-        c0, c1, c2, c3, c4, c5, c6, c7 = f(x0 + h2 * b0, x1 + h2 * b1, x2 + h2 * b2, x3 + h2 * b3,
-                                           x4 + h2 * b4, x5 + h2 * b5, x6 + h2 * b6, x7 + h2 * b7)
-        d0, d1, d2, d3, d4, d5, d6, d7 = f(x0 + h * c0, x1 + h * c1, x2 + h * c2, x3 + h * c3,
-                                           x4 + h * c4, x5 + h * c5, x6 + h * c6, x7 + h * c7)
-        h6 = h / 6.0
-        return [x0 + h6 * (a0 + 2.0 * (b0 + c0) + d0), x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1),
-                x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2), x3 + h6 * (a3 + 2.0 * (b3 + c3) + d3),
-                x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4), x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5),
-                x6 + h6 * (a6 + 2.0 * (b6 + c6) + d6), x7 + h6 * (a7 + 2.0 * (b7 + c7) + d7)]
+        b0, b1, b2, b3, b4, b5, b6, b7 = f(
+            x0 + h3 * a0, x1 + h3 * a1,
+            x2 + h3 * a2, x3 + h3 * a3,
+            x4 + h3 * a4, x5 + h3 * a5,
+            x6 + h3 * a6, x7 + h3 * a7)
+        c0, c1, c2, c3, c4, c5, c6, c7 = f(
+            x0 + h23 * b0, x1 + h23 * b1,
+            x2 + h23 * b2, x3 + h23 * b3,
+            x4 + h23 * b4, x5 + h23 * b5,
+            x6 + h23 * b6, x7 + h23 * b7)
+        d0, d1, d2, d3, d4, d5, d6, d7 = f(
+            x0 + h12 * a0 + h3 * b0 + mh12 * c0,
+            x1 + h12 * a1 + h3 * b1 + mh12 * c1,
+            x2 + h12 * a2 + h3 * b2 + mh12 * c2,
+            x3 + h12 * a3 + h3 * b3 + mh12 * c3,
+            x4 + h12 * a4 + h3 * b4 + mh12 * c4,
+            x5 + h12 * a5 + h3 * b5 + mh12 * c5,
+            x6 + h12 * a6 + h3 * b6 + mh12 * c6,
+            x7 + h12 * a7 + h3 * b7 + mh12 * c7)
+        e0, e1, e2, e3, e4, e5, e6, e7 = f(
+            x0 + a51 * a0 + a52 * b0 + a53 * c0 + a54 * d0,
+            x1 + a51 * a1 + a52 * b1 + a53 * c1 + a54 * d1,
+            x2 + a51 * a2 + a52 * b2 + a53 * c2 + a54 * d2,
+            x3 + a51 * a3 + a52 * b3 + a53 * c3 + a54 * d3,
+            x4 + a51 * a4 + a52 * b4 + a53 * c4 + a54 * d4,
+            x5 + a51 * a5 + a52 * b5 + a53 * c5 + a54 * d5,
+            x6 + a51 * a6 + a52 * b6 + a53 * c6 + a54 * d6,
+            x7 + a51 * a7 + a52 * b7 + a53 * c7 + a54 * d7)
+        g0, g1, g2, g3, g4, g5, g6, g7 = f(
+            x0 + a62 * b0 + a63 * c0 + a64 * d0 + a65 * e0,
+            x1 + a62 * b1 + a63 * c1 + a64 * d1 + a65 * e1,
+            x2 + a62 * b2 + a63 * c2 + a64 * d2 + a65 * e2,
+            x3 + a62 * b3 + a63 * c3 + a64 * d3 + a65 * e3,
+            x4 + a62 * b4 + a63 * c4 + a64 * d4 + a65 * e4,
+            x5 + a62 * b5 + a63 * c5 + a64 * d5 + a65 * e5,
+            x6 + a62 * b6 + a63 * c6 + a64 * d6 + a65 * e6,
+            x7 + a62 * b7 + a63 * c7 + a64 * d7 + a65 * e7)
+        k0, k1, k2, k3, k4, k5, k6, k7 = f(
+            x0 + a71 * a0 + a72 * b0 + a73 * c0 + a74 * d0 + a76 * g0,
+            x1 + a71 * a1 + a72 * b1 + a73 * c1 + a74 * d1 + a76 * g1,
+            x2 + a71 * a2 + a72 * b2 + a73 * c2 + a74 * d2 + a76 * g2,
+            x3 + a71 * a3 + a72 * b3 + a73 * c3 + a74 * d3 + a76 * g3,
+            x4 + a71 * a4 + a72 * b4 + a73 * c4 + a74 * d4 + a76 * g4,
+            x5 + a71 * a5 + a72 * b5 + a73 * c5 + a74 * d5 + a76 * g5,
+            x6 + a71 * a6 + a72 * b6 + a73 * c6 + a74 * d6 + a76 * g6,
+            x7 + a71 * a7 + a72 * b7 + a73 * c7 + a74 * d7 + a76 * g7)
+        return [
+            x0 + w1 * (a0 + k0) + w3 * (c0 + d0) + w5 * (e0 + g0),
+            x1 + w1 * (a1 + k1) + w3 * (c1 + d1) + w5 * (e1 + g1),
+            x2 + w1 * (a2 + k2) + w3 * (c2 + d2) + w5 * (e2 + g2),
+            x3 + w1 * (a3 + k3) + w3 * (c3 + d3) + w5 * (e3 + g3),
+            x4 + w1 * (a4 + k4) + w3 * (c4 + d4) + w5 * (e4 + g4),
+            x5 + w1 * (a5 + k5) + w3 * (c5 + d5) + w5 * (e5 + g5),
+            x6 + w1 * (a6 + k6) + w3 * (c6 + d6) + w5 * (e6 + g6),
+            x7 + w1 * (a7 + k7) + w3 * (c7 + d7) + w5 * (e7 + g7)]
 
     # ------------------------------------------------------------ switching
     def _event_values(self, x, u, modes):
@@ -337,7 +423,7 @@ class FlexibleJointArm:
     def _locate(self, x0, h, u, modes, joint):
         """Shortest step length in ``(0, h]`` at which ``joint``'s event fires."""
         def g(t):
-            return self._event_values(self._rk4(x0, t, u, modes), u, modes)[joint]
+            return self._event_values(self._rk6(x0, t, u, modes), u, modes)[joint]
         lo, hi = 0.0, h
         g_lo, g_hi = self._event_values(x0, u, modes)[joint], g(h)
         side = 0
@@ -365,8 +451,14 @@ class FlexibleJointArm:
 
     # ------------------------------------------------------------ stepping
     def advance(self, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
-        """Integrate over ``h`` seconds with the inputs held (sub-steps <= internal_step)."""
-        n = max(1, math.ceil(h / self.internal_step - 1e-9))
+        """Integrate over ``h`` seconds with the inputs held (module docstring, "Integration")."""
+        bound = self.max_substep
+        # the Coriolis rate grows with link speed (a diverging loop must
+        # meet its bound, not NaN from an integrator that went unstable)
+        rate = self._speed_gain * (abs(self.x[2]) + abs(self.x[3]))
+        if rate * bound > MAX_OMEGA_H:
+            bound = max(MAX_OMEGA_H / rate, MIN_SUBSTEP)
+        n = max(1, math.ceil(h / bound - 1e-9))
         dt = h / n
         u = (float(tau[0]), float(tau[1]), float(tau_load[0]), float(tau_load[1]))
         can_switch = self._frictional[0] or self._frictional[1]
@@ -374,7 +466,7 @@ class FlexibleJointArm:
             if can_switch:
                 self._substep_with_events(dt, u)
             else:
-                self.x = self._rk4(self.x, dt, u, self.modes)
+                self.x = self._rk6(self.x, dt, u, self.modes)
 
     def _substep_with_events(self, dt, u):
         remaining = dt
@@ -382,7 +474,7 @@ class FlexibleJointArm:
         # mode that flips back and forth on a knife edge without progress.
         for _ in range(8):
             modes = tuple(self.modes)
-            x1 = self._rk4(self.x, remaining, u, modes)
+            x1 = self._rk6(self.x, remaining, u, modes)
             ends = self._event_values(x1, u, modes)
             fired = [i for i in (0, 1) if ends[i] <= 0.0 and self._frictional[i]]
             if not fired:
@@ -391,7 +483,7 @@ class FlexibleJointArm:
             times = {i: self._locate(self.x, remaining, u, modes, i) for i in fired}
             joint = min(times, key=times.get)
             t_event = times[joint]
-            self.x = self._rk4(self.x, t_event, u, modes)
+            self.x = self._rk6(self.x, t_event, u, modes)
             if modes[joint]:
                 self.x[2 + joint] = 0.0
                 self.modes[joint] = 0
@@ -404,7 +496,7 @@ class FlexibleJointArm:
             remaining -= t_event
             if remaining <= _LOCATE_RTOL * dt:
                 return
-        self.x = self._rk4(self.x, remaining, u, tuple(self.modes))
+        self.x = self._rk6(self.x, remaining, u, tuple(self.modes))
 
     def step(self, t: float, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
         """Advance one communication step ``[t, t + h]`` with inputs held.
