@@ -16,15 +16,21 @@ each model and users trip over:
 * FMU state save/restore covers everything (model state, inputs, parameters,
   the call-sequence state, time), and serialisation is bit-exact;
 * outputs with direct feedthrough are computed lazily, from the inputs set at
-  the communication point, the first time they are read or stepped with.
+  the communication point, the first time they are read or stepped with;
+* inside the project's front binary, the Real values are shared with it (the
+  "value window" of ``fmu_proxy.c``), so that setting plain inputs and
+  getting up-to-date outputs while stepping cost no call into Python.
 
 This module imports only the standard library and pythonfmu, because it runs
 inside FMI hosts whose Python has nothing else installed.
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import math
+import os
+import sys
 from typing import Any, Dict, List, Optional, Sequence
 
 from pythonfmu import Fmi2Slave
@@ -113,6 +119,81 @@ class AdapterError(ValueError):
     """A call the FMU rejects; its message is what the host's log shows."""
 
 
+# The value window shared with the front binary (cosim/native/fmu_proxy.c):
+# control words and per-variable flags, as the C side numbers them.
+_WIN_ON, _WIN_INPUTS_PENDING, _WIN_OUTPUTS_VALID = 0, 1, 2
+_FAST_SET, _FAST_GET = 1, 2
+
+
+def _runs(indices: Sequence[int]) -> List[tuple]:
+    """Maximal ``(start, stop)`` ranges of consecutive sorted indices."""
+    runs: List[list] = []
+    for i in sorted(indices):
+        if runs and runs[-1][1] == i:
+            runs[-1][1] = i + 1
+        else:
+            runs.append([i, i + 1])
+    return [tuple(r) for r in runs]
+
+
+class _Window:
+    """The Real inputs and outputs this instance shares with its front binary.
+
+    While ``control[ON]`` is set (the FMU is stepping), the front binary
+    serves fmi2SetReal of plain inputs with finite values by writing
+    ``values`` and raising ``control[INPUTS_PENDING]``, and fmi2GetReal of
+    outputs from ``values`` while ``control[OUTPUTS_VALID]`` is set. The
+    adapter takes pending inputs in before every call it handles and, after
+    it, publishes its inputs and up-to-date outputs, so both sides always
+    agree. The memory belongs to this object; the front binary forgets it
+    before the object can go (fmi2Reset, fmi2FreeInstance).
+    """
+
+    def __init__(self, adapter: "FmuAdapter"):
+        n = len(adapter._vars)
+        real_outputs = [vr for vr in adapter._outputs if adapter._vars[vr].type == "Real"]
+        flags = [0] * n
+        for vr in adapter._plain_inputs["Real"]:
+            flags[vr] |= _FAST_SET
+        for vr in real_outputs:
+            flags[vr] |= _FAST_GET
+        self.values = (ctypes.c_double * n)()
+        self.flags = (ctypes.c_ubyte * n)(*flags)
+        self.control = (ctypes.c_int * 3)()
+        self.input_runs = _runs(adapter._plain_inputs["Real"])
+        self.output_runs = _runs(real_outputs)
+
+    @classmethod
+    def attach(cls, adapter: "FmuAdapter") -> Optional["_Window"]:
+        """Share a new window with the front binary; None if there is none.
+
+        Only works during the front binary's fmi2Instantiate or fmi2Reset of
+        this instance (it knows which instance is calling); everywhere else
+        (the FMU class used directly, another host binary) the adapter works
+        as before, every call in Python.
+        """
+        resources = adapter.resources
+        if not resources or not sys.platform.startswith("linux"):
+            return None
+        library = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64",
+                               type(adapter).__name__ + ".so")
+        if not os.path.isfile(library):
+            return None
+        try:
+            # NOLOAD: only the binary that is calling us, never a fresh load
+            # of a file that merely sits there
+            attach = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW).flexcosim_window_attach
+        except (OSError, AttributeError):
+            return None
+        attach.restype = ctypes.c_int
+        attach.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+        window = cls(adapter)
+        if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
+                      ctypes.addressof(window.control), len(window.values), int(adapter._feedthrough)):
+            return None
+        return window
+
+
 def _guarded(default=None):
     """Run an FMI entry point so that no exception escapes into pythonfmu.
 
@@ -124,12 +205,18 @@ def _guarded(default=None):
         name = method.__name__
 
         def guarded(self, *args):
+            window = self._window
             try:
+                if window is not None and window.control[_WIN_INPUTS_PENDING]:
+                    self._take_window_inputs()
                 return method(self, *args)
             except AdapterError as exc:
                 self.log(f"{name}: {exc}", Fmi2Status.error)
             except Exception as exc:  # a bug must still not take the host down
                 self.log(f"{name}: internal error {type(exc).__name__}: {exc}", Fmi2Status.error)
+            finally:
+                if window is not None:
+                    self._publish_window()
             return default(self, *args) if callable(default) else default
         guarded.__name__ = name
         guarded.__doc__ = method.__doc__
@@ -194,6 +281,9 @@ class FmuAdapter(Fmi2Slave):
         # Whether build() has made the model. fmi2Terminate is accepted in
         # initialization mode, so TERMINATED does not imply a model exists.
         self._built = False
+        self._window = None
+        self._window = _Window.attach(self)
+        self._inputs_changed = True
 
     # -------------------------------------------------------------- hooks
     def build(self) -> None:
@@ -244,6 +334,37 @@ class FmuAdapter(Fmi2Slave):
     def set_values(self, items: Dict[str, Any]) -> None:
         for name, value in items.items():
             self._values[self._index[name]] = value
+        self._inputs_changed = True
+
+    def _take_window_inputs(self) -> None:
+        """Take in the inputs the front binary set in the window."""
+        window = self._window
+        window.control[_WIN_INPUTS_PENDING] = 0
+        vals, shared = self._values, window.values
+        for a, b in window.input_runs:
+            vals[a:b] = shared[a:b]
+        self._dirty = True
+
+    def _publish_window(self) -> None:
+        """After a call: show the front binary the inputs and, if up to date, the outputs."""
+        window = self._window
+        control = window.control
+        stepping = self._state == STEPPING
+        valid = stepping and not (self._dirty and self._feedthrough)
+        try:
+            vals, shared = self._values, window.values
+            if self._inputs_changed:
+                for a, b in window.input_runs:
+                    shared[a:b] = vals[a:b]
+                self._inputs_changed = False
+            if valid:
+                for a, b in window.output_runs:
+                    shared[a:b] = vals[a:b]
+        except (TypeError, ValueError):  # a value that is not a number: let Python serve it
+            stepping = valid = False
+            self._inputs_changed = True
+        control[_WIN_OUTPUTS_VALID] = valid
+        control[_WIN_ON] = stepping
 
     def _require(self, *states: str) -> None:
         if self._state not in states:
@@ -310,6 +431,7 @@ class FmuAdapter(Fmi2Slave):
         except Exception:
             # a failed step leaves the FMU where it was
             self._values, self._time, self._dirty = saved[0], saved[1], saved[2]
+            self._inputs_changed = True
             self.step_rollback(saved[3])
             raise
         return True
@@ -326,7 +448,7 @@ class FmuAdapter(Fmi2Slave):
             for vr, value in zip(vrs, values):
                 vals[vr] = value
             if len(vrs) and len(values):
-                self._dirty = True
+                self._dirty = self._inputs_changed = True
             return
         checked = []
         for vr, value in zip(vrs, values):
@@ -348,7 +470,7 @@ class FmuAdapter(Fmi2Slave):
             self._values[vr] = value
             tunable_changed |= self._vars[vr].causality == "parameter"
         if checked:
-            self._dirty = True
+            self._dirty = self._inputs_changed = True
         if tunable_changed and self._state == STEPPING:
             try:
                 self.on_tunable_change()
@@ -415,6 +537,7 @@ class FmuAdapter(Fmi2Slave):
                                                                      TERMINATED):
             raise AdapterError("the FMU state does not belong to this model")
         self._values = values
+        self._inputs_changed = True
         self._state = snap["state"]
         self._time = float(snap["time"])
         if snap["model"] is not None:

@@ -20,10 +20,22 @@
  * proxy turns a call during which an error was logged into an fmi2Error
  * return. Error messages always reach the host's logger; other messages only
  * when the host switched logging on.
+ *
+ * Value window. Entering Python costs about as much per FMI call as a small
+ * model's work (pythonfmu takes the GIL, builds lists, calls a method and
+ * drains its log queue every time), and a co-simulation step is mostly
+ * fmi2SetReal/fmi2GetReal calls. So the Python side of our FMUs shares a
+ * table of Real values with this library (flexcosim_window_attach): while
+ * the FMU is stepping, setting plain inputs (no range to check) to finite
+ * values and getting outputs that are up to date are served here, without
+ * Python. Anything else (a NaN, a parameter, an output that needs computing,
+ * any other state) takes the full path, so behaviour and messages are the
+ * same either way.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -261,14 +273,76 @@ static void release_core(void)
 
 /* ------------------------------------------------------------- instances */
 
+/* The table the Python side shares (indices are value references). */
+enum { WINDOW_ON, WINDOW_INPUTS_PENDING, WINDOW_OUTPUTS_VALID };
+enum { FAST_SET = 1, FAST_GET = 2 };
+typedef struct {
+    double *values;              /* NULL: no window, every call goes to Python */
+    const unsigned char *flags;  /* FAST_SET: plain Real input; FAST_GET: Real output */
+    int *control;                /* WINDOW_ON: stepping; the other two as named */
+    size_t n;
+    int feedthrough;             /* setting an input makes the outputs stale */
+} Window;
+
 typedef struct {
     fmi2Component inner;
+    Window window;
     fmi2CallbackFunctions host;     /* what the host gave us */
     fmi2CallbackFunctions for_core; /* what the core calls: our logger */
     fmi2Boolean logging_on;
     fmi2Status worst;               /* worst status logged during the current call */
     char *instance_name;
 } Proxy;
+
+/* The instance whose call into the core is running on this thread: the one a
+ * Python-side flexcosim_window_attach() belongs to. */
+static __thread Proxy *calling = NULL;
+
+/* Called by the Python side of an instance, while the proxy forwards a call
+ * of that instance (its construction in fmi2Instantiate or fmi2Reset). The
+ * memory stays owned by the Python object; the proxy forgets it before that
+ * object can go (fmi2Reset, fmi2FreeInstance). Returns 1 if attached. */
+EXPORT int flexcosim_window_attach(double *values, const unsigned char *flags, int *control, size_t n,
+                                   int feedthrough)
+{
+    if (calling == NULL || values == NULL || flags == NULL || control == NULL)
+        return 0;
+    Window w = {values, flags, control, n, feedthrough};
+    calling->window = w;
+    return 1;
+}
+
+static int fast_set_real(Proxy *p, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    const Window *w = &p->window;
+    if (w->values == NULL || !w->control[WINDOW_ON] || (nvr > 0 && (vr == NULL || value == NULL)))
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= w->n || !(w->flags[vr[i]] & FAST_SET) || !isfinite(value[i]))
+            return 0;
+    for (size_t i = 0; i < nvr; i++)
+        w->values[vr[i]] = value[i];
+    if (nvr > 0) {
+        w->control[WINDOW_INPUTS_PENDING] = 1;
+        if (w->feedthrough)
+            w->control[WINDOW_OUTPUTS_VALID] = 0;
+    }
+    return 1;
+}
+
+static int fast_get_real(Proxy *p, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    const Window *w = &p->window;
+    if (w->values == NULL || !w->control[WINDOW_ON] || !w->control[WINDOW_OUTPUTS_VALID]
+        || (nvr > 0 && (vr == NULL || value == NULL)))
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= w->n || !(w->flags[vr[i]] & FAST_GET))
+            return 0;
+    for (size_t i = 0; i < nvr; i++)
+        value[i] = w->values[vr[i]];
+    return 1;
+}
 
 static void proxy_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                          fmi2String category, fmi2String message, ...)
@@ -323,8 +397,11 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     p->logging_on = loggingOn;
     p->instance_name = strdup(instanceName != NULL ? instanceName : "");
     /* Logging stays on inside so that error messages always reach us. */
+    Proxy *outer = calling;
+    calling = p;
     p->inner = core.instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &p->for_core,
                                 visible, fmi2True);
+    calling = outer;
     if (p->inner == NULL) {
         free(p->instance_name);
         free(p);
@@ -339,6 +416,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     Proxy *p = (Proxy *)c;
     if (p == NULL || core.freeInstance == NULL)
         return;
+    memset(&p->window, 0, sizeof p->window); /* its memory goes with the Python object */
     core.freeInstance(p->inner);
     free(p->instance_name);
     free(p);
@@ -363,7 +441,11 @@ EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, si
     if (p == NULL)                                                                              \
         return fmi2Error;                                                                       \
     p->worst = fmi2OK;                                                                          \
-    return finish(p, core.call);
+    Proxy *outer = calling;                                                                     \
+    calling = p;                                                                                \
+    fmi2Status status = core.call;                                                              \
+    calling = outer;                                                                            \
+    return finish(p, status);
 
 EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                       fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
@@ -374,10 +456,19 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefi
 EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD(enterInitializationMode(p->inner)) }
 EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD(exitInitializationMode(p->inner)) }
 EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(terminate(p->inner)) }
-EXPORT fmi2Status fmi2Reset(fmi2Component c) { FORWARD(reset(p->inner)) }
+EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    /* pythonfmu replaces the Python object, and with it the window's memory;
+     * the new object attaches its own */
+    if (c != NULL)
+        memset(&((Proxy *)c)->window, 0, sizeof(Window));
+    FORWARD(reset(p->inner))
+}
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
+    if (c != NULL && fast_get_real((Proxy *)c, vr, nvr, value))
+        return fmi2OK;
     FORWARD(getReal(p->inner, vr, nvr, value))
 }
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
@@ -394,6 +485,8 @@ EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], 
 }
 EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
+    if (c != NULL && fast_set_real((Proxy *)c, vr, nvr, value))
+        return fmi2OK;
     FORWARD(setReal(p->inner, vr, nvr, value))
 }
 EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
