@@ -148,25 +148,46 @@ class ControllerAdapter(FmuAdapter):
     def build(self) -> None:
         self.ctrl = self.LAW(self.parameters())
         index = self._index
-        self._in_vr = [[index[f"{n}[{i}]"] for i in _JOINTS] for n in _MEASURED + _REFERENCE]
-        # (value reference, signal, entry or None) for every output
-        self._out_plan = []
+        # each input signal's joints are consecutive value references (see _inputs)
+        self._in_slices = []
+        for n in _MEASURED + _REFERENCE:
+            first, last = index[f"{n}[1]"], index[f"{n}[{len(_JOINTS)}]"]
+            if last - first != len(_JOINTS) - 1:
+                raise RuntimeError(f"the inputs {n}[i] are not consecutive")
+            self._in_slices.append((first, last + 1))
+        # outputs, grouped by signal in value-reference order: (signal, scalar?)
+        self._out_groups = []
+        expected = self._outputs[0]
         for vr in self._outputs:
-            name = self._vars[vr].name
-            key, _, rest = name.partition("[")
-            self._out_plan.append((vr, key, int(rest[:-1]) - 1 if rest else None))
+            if vr != expected:
+                raise RuntimeError("the outputs are not consecutive")
+            expected += 1
+            key, _, rest = self._vars[vr].name.partition("[")
+            if not rest:
+                self._out_groups.append((key, True))
+            elif rest == "1]":
+                self._out_groups.append((key, False))
+        self._out_range = (self._outputs[0], self._outputs[-1] + 1)
 
     def compute_outputs(self) -> None:
         vals = self._values
-        q, dq, qf, dqf, qd, dqd, ddqd = ([vals[vr] for vr in row] for row in self._in_vr)
+        q, dq, qf, dqf, qd, dqd, ddqd = (vals[a:b] for a, b in self._in_slices)
         if self.ctrl.params.reference == "external":
             tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
         else:
             tau = self.ctrl.output(self._time, q, dq, qf, dqf)
         signals = self.ctrl.diagnostics
         signals["tau"] = tau
-        for vr, key, entry in self._out_plan:
-            vals[vr] = signals[key] if entry is None else signals[key][entry]
+        flat = []
+        for key, scalar in self._out_groups:
+            if scalar:
+                flat.append(signals[key])
+            else:
+                flat.extend(signals[key])
+        a, b = self._out_range
+        if len(flat) != b - a:  # a slice assignment must never resize the table
+            raise RuntimeError(f"{len(flat)} output values for {b - a} outputs")
+        vals[a:b] = flat
 
     def advance(self, t: float, h: float) -> None:
         self.ctrl.advance(h)

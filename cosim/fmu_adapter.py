@@ -255,6 +255,7 @@ class FmuAdapter(Fmi2Slave):
         self._values: List[Any] = [v.start for v in self._vars]
         self._index = {v.name: i for i, v in enumerate(self._vars)}
         self._outputs = [i for i, v in enumerate(self._vars) if v.causality == "output"]
+        self._real_output_runs = _runs([i for i in self._outputs if self._vars[i].type == "Real"])
         self._feedthrough = any(v.depends for v in self._vars if v.causality == "output")
         # Per type: the value references a get may read and those a set may
         # write with no check beyond finiteness (inputs without a range), so
@@ -343,7 +344,7 @@ class FmuAdapter(Fmi2Slave):
         vals, shared = self._values, window.values
         for a, b in window.input_runs:
             vals[a:b] = shared[a:b]
-        self._dirty = True
+        self._dirty = self._dirty or self._feedthrough
 
     def _publish_window(self) -> None:
         """After a call: show the front binary the inputs and, if up to date, the outputs."""
@@ -373,11 +374,22 @@ class FmuAdapter(Fmi2Slave):
     def _fresh_outputs(self) -> None:
         if self._dirty:
             self.compute_outputs()
-            for i in self._outputs:
-                v = self._values[i]
-                if isinstance(v, float) and not math.isfinite(v):
-                    raise AdapterError(f"output {self._vars[i].name} = {v!r} at t = {self._time!r}: "
-                                       "the model diverged")
+            vals = self._values
+            try:
+                # NaN and Inf survive a sum, so one test covers every output;
+                # only a suspect sum (or a finite overflow) is looked into
+                total = 0.0
+                for a, b in self._real_output_runs:
+                    total += sum(vals[a:b])
+                suspect = not math.isfinite(total)
+            except TypeError:
+                suspect = True
+            if suspect:
+                for i in self._outputs:
+                    v = vals[i]
+                    if isinstance(v, float) and not math.isfinite(v):
+                        raise AdapterError(f"output {self._vars[i].name} = {v!r} at t = {self._time!r}: "
+                                           "the model diverged")
             self._dirty = False
 
     # ------------------------------------------------------- FMI entry points
@@ -448,7 +460,9 @@ class FmuAdapter(Fmi2Slave):
             for vr, value in zip(vrs, values):
                 vals[vr] = value
             if len(vrs) and len(values):
-                self._dirty = self._inputs_changed = True
+                self._inputs_changed = True
+                # outputs without feedthrough depend on the state only
+                self._dirty = self._dirty or self._feedthrough
             return
         checked = []
         for vr, value in zip(vrs, values):
