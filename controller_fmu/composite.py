@@ -297,7 +297,7 @@ class CompositeNNController:
         self._W1T = self._W1flat.reshape(n, s1)
         self._W0flat = self._W0T.reshape(-1)
         self._F = np.zeros(n)
-        self._scratch = np.zeros(n)
+        self._scratch = np.zeros((n, 1))
         self._work0 = np.zeros((n, s0))
         self._work1 = np.zeros((n, s1))
         p = params
@@ -401,12 +401,12 @@ class CompositeNNController:
         # (33), (35): rigid network and rigid control
         self._x[:-1] = nn_input_x(ddqd, dqd, dq, q)[:-1]
         sigma0 = self._layer0.activate(self._x)
-        F0 = np.dot(self._W0T, sigma0, out=self._F).tolist()
+        F0 = np.dot(self._W0T, sigma0, self._F).tolist()
         tau0 = tau0_law(F0, self._Kv, r)
         # (47), (48): corrective network; y[3n:-1] already holds vec(W1)
         self._y[:3 * n] = (*tau0, *q, *dq)
         sigma1 = self._layer1.activate(self._y)
-        F1 = np.dot(self._W1T, sigma1, out=self._F).tolist()
+        F1 = np.dot(self._W1T, sigma1, self._F).tolist()
         phi = tuple(self._phi)
         tau1 = tau1_law(F1, self._Ku, phi)
         # (14), (16), (55)

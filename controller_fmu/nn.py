@@ -127,10 +127,10 @@ class HiddenLayer:
             The internal buffer :attr:`sigma` (no allocation).
         """
         out = self.sigma
-        np.dot(self._half_VT, x, out=out)
-        np.tanh(out, out=out)
-        np.multiply(out, 0.5, out=out)
-        np.add(out, 0.5, out=out)
+        np.dot(self._half_VT, x, out)
+        np.tanh(out, out)
+        np.multiply(out, 0.5, out)
+        np.add(out, 0.5, out)
         return out
 
 
@@ -177,13 +177,16 @@ def output_layer_update(WT: np.ndarray, sigma: np.ndarray, v: Sequence[float], r
         Adaptation gain (``Gamma = Gamma I``).
     h : float
         Step [s].
-    scratch, work : ndarray, shapes (n,) and (n, s)
-        Work buffers (so the hot path allocates nothing).
+    scratch, work : ndarray, shapes (n, 1) and (n, s)
+        Work buffers (so the hot path allocates nothing); ``scratch`` is a
+        column, so that ``scratch * sigma`` broadcasts to the outer product.
     """
     decay, gain = emod_gains(rate, h)
     g = gain * Gamma
     for i in range(len(v)):
-        scratch[i] = g * v[i]
-    np.multiply(WT, decay, out=WT)
-    np.multiply.outer(scratch, sigma, out=work)
-    np.add(WT, work, out=WT)
+        scratch[i, 0] = g * v[i]
+    # positional out= and a broadcast product: at these sizes keyword
+    # parsing and ufunc.outer cost more than the arithmetic
+    np.multiply(WT, decay, WT)
+    np.multiply(scratch, sigma, work)
+    np.add(WT, work, WT)
