@@ -14,6 +14,11 @@ Measured in one run, as medians over interleaved repeats:
    process (``EcosSimulation``, in a child process because ecospy crashes the
    interpreter at exit) and through the ``ecos`` program.
 
+Ecos in process is timed once after each of our repeats (on the real and on
+the floor FMUs), and every ratio is the median of per-repeat ratios: on a
+shared machine the speed of the moment varies by tens of percent within a
+minute, far more than the differences being measured.
+
 Times are per macro step with the fixed cost of a run (reset, setup,
 initialisation; process start and FMU loading for the ``ecos`` program)
 removed: our runs subtract a zero-step run, the ``ecos`` program the
@@ -190,8 +195,14 @@ def _per_step_us(case, steps: int) -> float:
     return max(total - fixed, 1e-9) / steps * 1e6
 
 
-def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int) -> Dict[str, List[float]]:
-    """Floor, in-process loop, Gauss-Seidel and Jacobi, interleaved repeat by repeat."""
+def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
+                 between=None) -> Dict[str, List[float]]:
+    """Floor, in-process loop, Gauss-Seidel and Jacobi, interleaved repeat by repeat.
+
+    ``between(times)``, if given, runs after each repeat (the Ecos timings, so
+    that every repeat sees the machine's load of the same moment) and may add
+    its own entries to ``times``.
+    """
     from .experiments import CTRL, PLANT, loop_connections
     from .master import System
     from .ssp import read_ssp
@@ -212,6 +223,8 @@ def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int) ->
         for _ in range(repeats):
             for name, case in cases.items():
                 times[name].append(_per_step_us(case, steps))
+            if between is not None:
+                between(times)
     finally:
         for case in cases.values():
             case.close()
@@ -459,24 +472,26 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         ssp = write_loop_ssp(workdir / "nominal.ssp", "nominal", "composite", fmu_dir,
                              stop_time=stop_time, step=H)
         floor = build_floor_fmus(fmu_dir, workdir)
-        log(f"timing floor, in-process, Gauss-Seidel, Jacobi: {repeats} x {steps} steps")
-        times = measure_ours(ssp, floor, steps, repeats)
-        res: Dict[str, object] = {f"{k}_us": _median(v) for k, v in times.items()}
-        res["samples_us"] = {k: [round(x, 2) for x in v] for k, v in times.items()}
+        between = None
         if ecos:
-            log("timing Ecos in process (ecospy)")
-            v = measure_ecospy(ssp, steps, repeats, workdir)
-            res["ecos_us"] = _median(v)
-            res["samples_us"]["ecos"] = [round(x, 2) for x in v]
-            # Ecos's own cost per step: the same engine on the floor FMUs
             from .experiments import CTRL, PLANT, loop_connections
             from .ssp import write_ssp
 
+            # Ecos's own cost per step: the same engine on the floor FMUs
             floor_ssp = write_ssp(workdir / "floor.ssp", {PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
                                   loop_connections(), name="floor", stop_time=stop_time, step_size=H)
-            v = measure_ecospy(floor_ssp, steps, repeats, workdir, None)
-            res["ecos_floor_us"] = _median(v)
-            res["samples_us"]["ecos_floor"] = [round(x, 2) for x in v]
+
+            def between(times):
+                # one Ecos repeat (a child process each) after each of ours
+                times.setdefault("ecos", []).extend(measure_ecospy(ssp, steps, 1, workdir))
+                times.setdefault("ecos_floor", []).extend(measure_ecospy(floor_ssp, steps, 1, workdir, None))
+
+        log(f"timing floor, in-process, Gauss-Seidel, Jacobi{', Ecos in process' if ecos else ''}: "
+            f"{repeats} x {steps} steps, interleaved")
+        times = measure_ours(ssp, floor, steps, repeats, between)
+        res: Dict[str, object] = {f"{k}_us": _median(v) for k, v in times.items()}
+        res["samples_us"] = {k: [round(x, 2) for x in v] for k, v in times.items()}
+        if ecos:
             log("timing the ecos program")
             v = measure_ecos_cli(ssp, steps, cli_repeats, workdir)
             res["ecos_cli_us"] = _median(v)
@@ -493,7 +508,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         res["ratio_gs_floor"] = _median([g / f for g, f in zip(times["gauss_seidel"], times["floor"])])
         res["ratio_gs_inprocess"] = _median([g / f for g, f in zip(times["gauss_seidel"],
                                                                    times["inprocess"])])
-        res["ratio_gs_ecos"] = gs / res["ecos_us"]
+        res["ratio_gs_ecos"] = (_median([g / e for g, e in zip(times["gauss_seidel"], times["ecos"])])
+                                if ecos else gs / res["ecos_us"])
         res["rtf"] = {k[:-3]: H * 1e6 / res[k] for k in KEYS if res[k] == res[k]}
         res["peak_rss_mb"] = peak_rss_mb()
         if memory_steps:
