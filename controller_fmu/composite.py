@@ -194,7 +194,7 @@ def tracking_errors(qd: Sequence[float], dqd: Sequence[float], q: Sequence[float
 def nn_input_x(ddqd: Sequence[float], dqd: Sequence[float], dq: Sequence[float],
                q: Sequence[float]) -> Vec:
     """Input of the rigid network (33): ``[q_d''; q_d'; q'; q; sgn(q'); 1]``, shape (5n+1,)."""
-    return (*ddqd, *dqd, *dq, *q, *(sgn(v) for v in dq), 1.0)
+    return (*ddqd, *dqd, *dq, *q, *map(sgn, dq), 1.0)
 
 
 def nn_input_y(tau0: Sequence[float], q: Sequence[float], dq: Sequence[float],
@@ -399,7 +399,7 @@ class CompositeNNController:
         n = self.n
         e, r = tracking_errors(qd, dqd, q, dq, self._Lambda)
         # (33), (35): rigid network and rigid control
-        self._x[:-1] = nn_input_x(ddqd, dqd, dq, q)[:-1]
+        self._x[:] = nn_input_x(ddqd, dqd, dq, q)
         sigma0 = self._layer0.activate(self._x)
         F0 = np.dot(self._W0T, sigma0, self._F).tolist()
         tau0 = tau0_law(F0, self._Kv, r)
@@ -555,18 +555,21 @@ class CompositeNNController:
         parameters (a rollback keeps them); it is what a host needs to undo
         one step.
         """
-        # _sample and _inputs are replaced, never mutated, so references do
-        return (self._W0T.copy(), self._W1T.copy(), list(self._phi), self._layer0.sigma.copy(),
-                self._layer1.sigma.copy(), self._sample, self._inputs, self._time, self._fresh)
+        # _sample and _inputs are replaced, never mutated, so references do;
+        # the activations change only when advance() has to sample first
+        sigmas = None if self._fresh else (self._layer0.sigma.copy(), self._layer1.sigma.copy())
+        return (self._W0T.copy(), self._W1T.copy(), list(self._phi), sigmas,
+                self._sample, self._inputs, self._time, self._fresh)
 
     def rollback(self, checkpoint: tuple) -> None:
         """Return to the state of a :meth:`checkpoint` of this configuration."""
-        W0T, W1T, phi, sigma0, sigma1, sample, inputs, t, fresh = checkpoint
+        W0T, W1T, phi, sigmas, sample, inputs, t, fresh = checkpoint
         self._W0T[...] = W0T
         self._W1T[...] = W1T
         self._phi = list(phi)
-        self._layer0.sigma[...] = sigma0
-        self._layer1.sigma[...] = sigma1
+        if sigmas is not None:
+            self._layer0.sigma[...] = sigmas[0]
+            self._layer1.sigma[...] = sigmas[1]
         self._sample, self._inputs, self._time, self._fresh = sample, inputs, t, fresh
 
     def to_bytes(self) -> bytes:

@@ -30,6 +30,7 @@ import ctypes
 import json
 import math
 import os
+import struct
 import sys
 from typing import Any, Dict, List, Optional, Sequence
 
@@ -160,8 +161,11 @@ class _Window:
         self.values = (ctypes.c_double * n)()
         self.flags = (ctypes.c_ubyte * n)(*flags)
         self.control = (ctypes.c_int * 3)()
-        self.input_runs = _runs(adapter._plain_inputs["Real"])
-        self.output_runs = _runs(real_outputs)
+        # (byte offset, packer) per run of consecutive value references:
+        # struct moves a run in one call, ctypes slices convert item by item
+        self.input_runs = [(8 * a, struct.Struct(f"={b - a}d"), a, b)
+                           for a, b in _runs(adapter._plain_inputs["Real"])]
+        self.output_runs = [(8 * a, struct.Struct(f"={b - a}d"), a, b) for a, b in _runs(real_outputs)]
 
     @classmethod
     def attach(cls, adapter: "FmuAdapter") -> Optional["_Window"]:
@@ -342,8 +346,8 @@ class FmuAdapter(Fmi2Slave):
         window = self._window
         window.control[_WIN_INPUTS_PENDING] = 0
         vals, shared = self._values, window.values
-        for a, b in window.input_runs:
-            vals[a:b] = shared[a:b]
+        for offset, packer, a, b in window.input_runs:
+            vals[a:b] = packer.unpack_from(shared, offset)
         self._dirty = self._dirty or self._feedthrough
 
     def _publish_window(self) -> None:
@@ -355,13 +359,13 @@ class FmuAdapter(Fmi2Slave):
         try:
             vals, shared = self._values, window.values
             if self._inputs_changed:
-                for a, b in window.input_runs:
-                    shared[a:b] = vals[a:b]
+                for offset, packer, a, b in window.input_runs:
+                    packer.pack_into(shared, offset, *vals[a:b])
                 self._inputs_changed = False
             if valid:
-                for a, b in window.output_runs:
-                    shared[a:b] = vals[a:b]
-        except (TypeError, ValueError):  # a value that is not a number: let Python serve it
+                for offset, packer, a, b in window.output_runs:
+                    packer.pack_into(shared, offset, *vals[a:b])
+        except (TypeError, ValueError, struct.error):  # not a number: let Python serve it
             stepping = valid = False
             self._inputs_changed = True
         control[_WIN_OUTPUTS_VALID] = valid

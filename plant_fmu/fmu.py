@@ -68,18 +68,25 @@ class FlexibleJointRobot(FmuAdapter):
                                     q0=self.values("q0[1]", "q0[2]"), qf0=self.values("qf0[1]", "qf0[2]"))
         self.arm.time = self._time
         index = self._index
-        self._in_vr = [index[n] for n in ("tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]")]
+        self._in_vr = tuple(index[n] for n in ("tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]"))
         self._out_vr = [index[n] for n in _OUTPUTS]
+        # the outputs are the state in order: one slice when they are consecutive
+        first = self._out_vr[0]
+        self._out_slice = (first, first + 8) if self._out_vr == list(range(first, first + 8)) else None
 
     def compute_outputs(self) -> None:
         vals = self._values
-        for vr, x in zip(self._out_vr, self.arm.x):
-            vals[vr] = x
+        if self._out_slice is not None:
+            a, b = self._out_slice
+            vals[a:b] = self.arm.x
+        else:
+            for vr, x in zip(self._out_vr, self.arm.x):
+                vals[vr] = x
 
     def advance(self, t: float, h: float) -> None:
         vals = self._values
-        t1, t2, l1, l2 = (vals[vr] for vr in self._in_vr)
-        self.arm.step(t, h, (t1, t2), (l1, l2))
+        i1, i2, i3, i4 = self._in_vr
+        self.arm.step(t, h, (vals[i1], vals[i2]), (vals[i3], vals[i4]))
 
     def model_state(self):
         return self.arm.get_state()

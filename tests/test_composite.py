@@ -522,3 +522,21 @@ def test_nominal_closed_loop_tracks_and_composite_beats_pd(nominal_runs):
         assert np.max(rec["ctrl.W1_norm"]) <= math.sqrt(20) / 0.1
     for j in (1, 2):
         assert rms["composite", j] < rms["pd", j], rms
+
+
+@pytest.mark.parametrize("sampled", [True, False])
+def test_rollback_undoes_an_advance_exactly(sampled):
+    # sampled: output() at the current time first (as the FMU does), so
+    # advance() only moves the weights; else advance() samples by itself
+    ctrl = CompositeNNController()
+    for k in range(30):
+        ctrl.output(k * 1e-3, (0.1, -0.2), (0.3, 0.0), (0.1, -0.1), (0.2, 0.1))
+        ctrl.advance(1e-3)
+    if sampled:
+        ctrl.output(ctrl.time, (0.2, -0.1), (0.1, 0.1), (0.2, -0.2), (0.0, 0.3))
+    before = ctrl.to_bytes()
+    mark = ctrl.checkpoint()
+    ctrl.advance(1e-3)
+    assert ctrl.to_bytes() != before
+    ctrl.rollback(mark)
+    assert ctrl.to_bytes() == before
