@@ -417,10 +417,17 @@ def markdown(res: Dict[str, object]) -> str:
         if value is None:
             continue
         lines.append(f"| {label} | {value:.1f} | {H * 1e6 / value:.1f} |")
+    ranges = res.get("ratio_ranges", {})
+
+    def ratio(key):
+        lo_hi = ranges.get(key)
+        spread = f" ({lo_hi[0]:.2f}-{lo_hi[1]:.2f} over the repeats)" if lo_hi else ""
+        return f"{res['ratio_' + key]:.2f}{spread}"
+
     lines += ["",
-              f"Ratios: Gauss-Seidel / floor = {res['ratio_gs_floor']:.2f}, "
-              f"Gauss-Seidel / in-process = {res['ratio_gs_inprocess']:.2f}, "
-              f"Gauss-Seidel / Ecos = {res['ratio_gs_ecos']:.2f}. "
+              f"Ratios, medians of per-repeat ratios: Gauss-Seidel / floor = {ratio('gs_floor')} "
+              f"(target <= 3), Gauss-Seidel / in-process = {ratio('gs_inprocess')} (target <= 1.2), "
+              f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos')} (target <= 0.25). "
               f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
     mem = res.get("memory")
     if mem:
@@ -505,11 +512,15 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         # Cases timed within one repeat share the machine's load of the
         # moment: the median of per-repeat ratios is steadier than a ratio
         # of medians on a busy machine.
-        res["ratio_gs_floor"] = _median([g / f for g, f in zip(times["gauss_seidel"], times["floor"])])
-        res["ratio_gs_inprocess"] = _median([g / f for g, f in zip(times["gauss_seidel"],
-                                                                   times["inprocess"])])
-        res["ratio_gs_ecos"] = (_median([g / e for g, e in zip(times["gauss_seidel"], times["ecos"])])
-                                if ecos else gs / res["ecos_us"])
+        per_repeat = {"gs_floor": [g / f for g, f in zip(times["gauss_seidel"], times["floor"])],
+                      "gs_inprocess": [g / i for g, i in zip(times["gauss_seidel"], times["inprocess"])]}
+        if ecos:
+            per_repeat["gs_ecos"] = [g / e for g, e in zip(times["gauss_seidel"], times["ecos"])]
+        for key, values in per_repeat.items():
+            res[f"ratio_{key}"] = _median(values)
+        if not ecos:
+            res["ratio_gs_ecos"] = gs / res["ecos_us"]
+        res["ratio_ranges"] = {key: [round(min(v), 2), round(max(v), 2)] for key, v in per_repeat.items()}
         res["rtf"] = {k[:-3]: H * 1e6 / res[k] for k in KEYS if res[k] == res[k]}
         res["peak_rss_mb"] = peak_rss_mb()
         if memory_steps:
