@@ -419,15 +419,15 @@ def markdown(res: Dict[str, object]) -> str:
         lines.append(f"| {label} | {value:.1f} | {H * 1e6 / value:.1f} |")
     ranges = res.get("ratio_ranges", {})
 
-    def ratio(key):
+    def ratio(key, target):
         lo_hi = ranges.get(key)
-        spread = f" ({lo_hi[0]:.2f}-{lo_hi[1]:.2f} over the repeats)" if lo_hi else ""
-        return f"{res['ratio_' + key]:.2f}{spread}"
+        spread = f"repeats {lo_hi[0]:.2f}-{lo_hi[1]:.2f}; " if lo_hi else ""
+        return f"{res['ratio_' + key]:.2f} ({spread}target <= {target})"
 
     lines += ["",
-              f"Ratios, medians of per-repeat ratios: Gauss-Seidel / floor = {ratio('gs_floor')} "
-              f"(target <= 3), Gauss-Seidel / in-process = {ratio('gs_inprocess')} (target <= 1.2), "
-              f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos')} (target <= 0.25). "
+              f"Ratios, medians of per-repeat ratios: Gauss-Seidel / floor = {ratio('gs_floor', 3)}, "
+              f"Gauss-Seidel / in-process = {ratio('gs_inprocess', 1.2)}, "
+              f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos', 0.25)}. "
               f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
     mem = res.get("memory")
     if mem:

@@ -195,3 +195,27 @@ def test_jacobi_equals_ecos_cli_without_shared_python_path(fmu_dir, loop_ssp, tm
 def test_soft_scenario_returns_a_run_without_raising(fmu_dir):
     got = in_child("_body_soft", str(fmu_dir), 10.0)
     print(got)
+
+
+def test_a_diverging_loop_diverges_when_the_converged_integration_says():
+    # K = 30 with the rigid controller blows up; the instant the run leaves
+    # |q| <= 100 must not be an artefact of the integrator: the default step
+    # agrees with one ten times finer. (RK4 at 0.25 ms, used before, said
+    # 4.94 s where the converged answer is 3.59 s: the Coriolis rate of the
+    # fast links outran its fixed step.)
+    import dataclasses
+
+    from controller_fmu.composite import CompositeNNController, CompositeParams
+    from cosim.loop import run_inprocess
+    from plant_fmu.dynamics import ArmParameters
+    from plant_fmu.model import FlexibleJointArm
+
+    plant = ArmParameters(K=(30.0, 30.0))
+    times = []
+    for internal_step in (1e-3, 1e-4):
+        ctrl = CompositeNNController(dataclasses.replace(CompositeParams(), gamma=0.0))
+        run = run_inprocess(FlexibleJointArm(plant, internal_step=internal_step), ctrl, 6.0, H)
+        assert run.divergence is not None
+        times.append(run.divergence.time)
+    assert times[0] == pytest.approx(times[1], abs=2e-3)
+    assert 3.0 < times[0] < 4.0
