@@ -417,3 +417,22 @@ def test_every_problem_is_reported_and_defaults_are_valid():
 def test_bad_internal_step_rejected(h):
     with pytest.raises(ValueError, match="internal_step"):
         FlexibleJointArm(ArmParameters(), internal_step=h)
+
+
+def test_integrator_is_sixth_order():
+    # over a fixed 4 ms from a moving state (friction off, so the field is
+    # smooth), halving the sub-step must cut the error by about 2^6 = 64
+    p = ArmParameters(alpha0=(0.0, 0.0), alpha1=(0.0, 0.0), alpha2=(0.0, 0.0))
+    arm = FlexibleJointArm(p)
+    x0 = [0.3, -0.5, 1.2, -0.8, 0.35, -0.45, 3.0, -2.0]
+    u = (20.0, -10.0, 0.0, 0.0)
+
+    def integrate(n):
+        x = list(x0)
+        for _ in range(n):
+            x = arm._rk6(x, 4e-3 / n, u, (1, 1))
+        return x
+
+    ref = integrate(256)
+    errors = [max(abs(a - b) for a, b in zip(integrate(n), ref)) for n in (1, 2, 4)]
+    assert errors[0] / errors[1] > 40 and errors[1] / errors[2] > 40, errors
