@@ -94,18 +94,16 @@ Decisions of this module, where the reference model is silent:
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
 
-from .params import ControllerParams, ControllerUsageError, StateError, held_inputs
+from .params import ControllerParams, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
 
-STATE_FORMAT = "adaptive-manifold-controller"
-STATE_VERSION = 1
 
 N_JOINTS = 2
 #: Names of the entries of theta, in order.
@@ -322,12 +320,16 @@ class AdaptiveManifoldParams(ControllerParams):
 _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad", "theta")
 
 
-class AdaptiveManifoldController:
+class AdaptiveManifoldController(SampledController):
     """Sampled-data AIM controller (reference model, section 4; paper eqs. (6), (11)-(16), (27)-(29)).
 
     State: the estimates ``theta^`` (12,), starting at ``params.theta0``,
     and the filter of h0' (the last sample's ``h0`` and ``h0'``, and the step
     since then).
+
+    :meth:`output` returns ``tau0 + gamma tau1 - Kf z'``; the measured motor
+    angles ``qf`` are not used (module docstring). Sampling again at the same
+    ``t`` replaces the sample: the h0' filter only moves in :meth:`advance`.
 
     Use: at each communication point ``t`` call :meth:`output` with the inputs
     at ``t`` (it returns tau), then :meth:`advance` with the step ``h``.
@@ -337,6 +339,9 @@ class AdaptiveManifoldController:
     params : AdaptiveManifoldParams, optional
         Defaults to ``AdaptiveManifoldParams()``; validated.
     """
+
+    STATE_FORMAT = "adaptive-manifold-controller"
+    STATE_VERSION = 1
 
     def __init__(self, params: Optional[AdaptiveManifoldParams] = None) -> None:
         self._configure(AdaptiveManifoldParams() if params is None else params)
@@ -377,16 +382,6 @@ class AdaptiveManifoldController:
         return self._theta
 
     @property
-    def time(self) -> float:
-        """Time of the current state: the last sample's ``t``, or ``t + h`` after advance()."""
-        return self._time
-
-    @property
-    def tau(self) -> Vec:
-        """Torque of the last :meth:`output` call, (2,)."""
-        return self._sample["tau"]
-
-    @property
     def diagnostics(self) -> Dict[str, object]:
         """Quantities of the last sample: ``e, r, tau0, tau1, tauf`` ((2,) tuples),
         ``theta_norm`` (Euclidean norm of the estimates used) and ``theta`` (12,)."""
@@ -395,34 +390,6 @@ class AdaptiveManifoldController:
                 "theta_norm": s["theta_norm"], "theta": s["theta"]}
 
     # ----------------------------------------------------------------- the control law
-    def output(self, t: float, q: Sequence[float], dq: Sequence[float], qf: Sequence[float],
-               dqf: Sequence[float], qd: Optional[Sequence[float]] = None,
-               dqd: Optional[Sequence[float]] = None,
-               ddqd: Optional[Sequence[float]] = None) -> Vec:
-        """Control torque ``tau0 + gamma tau1 - Kf z'`` at the communication point ``t``.
-
-        Parameters
-        ----------
-        t : float
-            Time [s].
-        q, dq, qf, dqf : (2,) sequence of float
-            Link angles, link rates, motor angles (unused, see the module
-            docstring), motor rates.
-        qd, dqd, ddqd : (2,) sequence of float, optional
-            External reference and its derivatives; all three or none. When
-            none, the internal reference is used (an error if
-            ``params.reference == "external"``).
-
-        Returns
-        -------
-        tau : (2,) tuple of float
-            Motor torque [N.m]. The sample is kept for :meth:`advance` and
-            :attr:`diagnostics`; calling again at the same ``t`` with other
-            inputs replaces it (the h0' filter only moves in advance()).
-        """
-        self._inputs = held_inputs(self.params, q, dq, qf, dqf, qd, dqd, ddqd)
-        return self._compute(float(t))
-
     def _compute(self, t: float) -> Vec:
         q, dq, qf, dqf, ref = self._inputs
         qd, dqd, ddqd = self._reference.evaluate(t) if ref is None else ref
@@ -479,13 +446,7 @@ class AdaptiveManifoldController:
         h : float
             Step [s], finite and >= 0.
         """
-        if not (math.isfinite(h) and h >= 0.0):
-            raise ValueError(f"step h = {h!r} must be finite and >= 0")
-        if not self._fresh:
-            if self._inputs is None:
-                raise ControllerUsageError("advance() before any output(): no inputs to hold")
-            self._compute(self._time)
-        s = self._sample
+        s = self._sample_to_advance(h)
         k = h * self.params.Gamma_theta
         moved = tuple([th + k * g for th, g in zip(self._theta, s["grad"])])
         self._theta = project(moved, self.params.theta_bound)
@@ -504,19 +465,13 @@ class AdaptiveManifoldController:
         held inputs or None) and ``sample``. Restoring it with :meth:`set_state`
         reproduces the continuation bit for bit.
         """
-        inputs = None
-        if self._inputs is not None:
-            q, dq, qf, dqf, ref = self._inputs
-            inputs = {"q": list(q), "dq": list(dq), "qf": list(qf), "dqf": list(dqf),
-                      "ref": None if ref is None else [list(v) for v in ref]}
         sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in self._sample.items()}
         return {
-            "format": STATE_FORMAT, "version": STATE_VERSION,
-            "params": self.params.to_dict(),
+            **self._state_header(),
             "theta": list(self._theta),
             "h0_last": None if self._h0_last is None else list(self._h0_last),
             "dh0_last": list(self._dh0_last), "dt": self._dt,
-            "time": self._time, "fresh": self._fresh, "inputs": inputs, "sample": sample,
+            "time": self._time, "fresh": self._fresh, "sample": sample,
         }
 
     def set_state(self, state: Dict[str, object]) -> None:
@@ -527,16 +482,10 @@ class AdaptiveManifoldController:
         StateError
             If the state is malformed or its vectors have the wrong lengths.
         """
-        def vec(values, size, name):
-            out = tuple([float(x) for x in values])
-            if len(out) != size:
-                raise StateError(f"{name} has length {len(out)}, expected {size}")
-            return out
-
+        vec = float_vector
         n, p = N_JOINTS, N_PARAMETERS
         try:
-            if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
-                raise StateError(f"not a {STATE_FORMAT} state of version {STATE_VERSION}")
+            self._check_format(state)
             params = AdaptiveManifoldParams.from_dict(state["params"])
             theta = vec(state["theta"], p, "theta")
             h0_last = None if state["h0_last"] is None else vec(state["h0_last"], n, "h0_last")
@@ -547,12 +496,7 @@ class AdaptiveManifoldController:
             for key in _SAMPLE_VECTORS:
                 sample[key] = vec(sample_in[key], p if key in ("grad", "theta") else n, f"sample {key!r}")
             sample["theta_norm"] = float(sample_in["theta_norm"])
-            inputs = state["inputs"]
-            if inputs is not None:
-                ref = inputs["ref"]
-                inputs = (vec(inputs["q"], n, "q"), vec(inputs["dq"], n, "dq"), vec(inputs["qf"], n, "qf"),
-                          vec(inputs["dqf"], n, "dqf"),
-                          None if ref is None else tuple(vec(x, n, "ref") for x in ref))
+            inputs = self._read_inputs(state, n)
             time, fresh = float(state["time"]), bool(state["fresh"])
         except StateError:
             raise
@@ -567,16 +511,3 @@ class AdaptiveManifoldController:
         self._inputs = inputs
         self._time = time
         self._fresh = fresh
-
-    def to_bytes(self) -> bytes:
-        """:meth:`get_state` as UTF-8 JSON; floats are written with ``repr``, so exact."""
-        return json.dumps(self.get_state(), sort_keys=True, separators=(",", ":")).encode("utf-8")
-
-    def from_bytes(self, data: bytes) -> "AdaptiveManifoldController":
-        """Restore in place from :meth:`to_bytes` output; returns self."""
-        try:
-            state = json.loads(bytes(data).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise StateError(f"not a serialised controller state: {exc}") from exc
-        self.set_state(state)
-        return self

@@ -52,7 +52,6 @@ module, where the specification is silent:
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
@@ -60,13 +59,11 @@ from typing import Dict, Optional, Sequence, Tuple
 import numpy as np
 
 from .nn import HiddenLayer, draw_first_layers, output_layer_update
-from .params import ControllerParams, ControllerUsageError, StateError, held_inputs
+from .params import ControllerParams, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
-
-STATE_FORMAT = "composite-nn-controller"
-STATE_VERSION = 1
 
 
 # --------------------------------------------------------------------------- parameters
@@ -251,8 +248,11 @@ def xi_norm(r: Sequence[float], phi: Sequence[float], gamma: float) -> float:
 
 
 # ------------------------------------------------------------------------- the controller
-class CompositeNNController:
+class CompositeNNController(SampledController):
     """Sampled-data composite NN controller, eqs. (11)-(59).
+
+    :meth:`output` returns the torque (55); the internal reference is that of
+    section 2.
 
     State: ``W0`` (s0, n), ``W1`` (s1, n), ``phi`` (n,) — all zero after
     :meth:`reset` (Remark 2: it starts as the PD law) — and the fixed ``V0``
@@ -266,6 +266,9 @@ class CompositeNNController:
     params : CompositeParams, optional
         Defaults to ``CompositeParams()``; validated.
     """
+
+    STATE_FORMAT = "composite-nn-controller"
+    STATE_VERSION = 1
 
     def __init__(self, params: Optional[CompositeParams] = None) -> None:
         self._configure(CompositeParams() if params is None else params)
@@ -348,16 +351,6 @@ class CompositeNNController:
         return tuple(self._phi)
 
     @property
-    def time(self) -> float:
-        """Time of the current state: the last sample's ``t``, or ``t + h`` after advance()."""
-        return self._time
-
-    @property
-    def tau(self) -> Vec:
-        """Torque of the last :meth:`output` call, (n,)."""
-        return self._sample["tau"]
-
-    @property
     def diagnostics(self) -> Dict[str, object]:
         """Quantities of the last sample: ``e, r, phi, tau0, tau1, tauf`` ((n,) tuples)
         and the Frobenius norms ``W0_norm, W1_norm`` of the weights used for it."""
@@ -367,32 +360,6 @@ class CompositeNNController:
                 "W0_norm": s["W0_norm"], "W1_norm": s["W1_norm"]}
 
     # ------------------------------------------------------------------ the control law
-    def output(self, t: float, q: Sequence[float], dq: Sequence[float], qf: Sequence[float],
-               dqf: Sequence[float], qd: Optional[Sequence[float]] = None,
-               dqd: Optional[Sequence[float]] = None,
-               ddqd: Optional[Sequence[float]] = None) -> Vec:
-        """Control torque (55) at the communication point ``t`` from the inputs at ``t``.
-
-        Parameters
-        ----------
-        t : float
-            Time [s].
-        q, dq, qf, dqf : (n,) sequence of float
-            Link angles, link rates, motor angles, motor rates.
-        qd, dqd, ddqd : (n,) sequence of float, optional
-            External reference and its derivatives; all three or none. When
-            none, the internal reference of section 2 is used (an error if
-            ``params.reference == "external"``).
-
-        Returns
-        -------
-        tau : (n,) tuple of float
-            Motor torque [N.m]. The sample is kept for :meth:`advance` and
-            :attr:`diagnostics`.
-        """
-        self._inputs = held_inputs(self.params, q, dq, qf, dqf, qd, dqd, ddqd)
-        return self._compute(float(t))
-
     def _compute(self, t: float) -> Vec:
         q, dq, qf, dqf, ref = self._inputs
         qd, dqd, ddqd = self._reference.evaluate(t) if ref is None else ref
@@ -447,13 +414,7 @@ class CompositeNNController:
         h : float
             Step [s], finite and >= 0.
         """
-        if not (math.isfinite(h) and h >= 0.0):
-            raise ValueError(f"step h = {h!r} must be finite and >= 0")
-        if not self._fresh:
-            if self._inputs is None:
-                raise ControllerUsageError("advance() before any output(): no inputs to hold")
-            self._compute(self._time)
-        s = self._sample
+        s = self._sample_to_advance(h)
         p = self.params
         xi = s["xi"]
         output_layer_update(self._W0T, self._layer0.sigma, s["r"], p.k * p.Gamma0 * xi,
@@ -475,22 +436,14 @@ class CompositeNNController:
         ``sigma0, sigma1``). Restoring it with :meth:`set_state` reproduces the
         continuation bit for bit.
         """
-        s = self._sample
-        inputs = None
-        if self._inputs is not None:
-            q, dq, qf, dqf, ref = self._inputs
-            inputs = {"q": list(q), "dq": list(dq), "qf": list(qf), "dqf": list(dqf),
-                      "ref": None if ref is None else [list(v) for v in ref]}
-        sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in s.items()}
+        sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in self._sample.items()}
         sample["sigma0"] = self._layer0.sigma.tolist()
         sample["sigma1"] = self._layer1.sigma.tolist()
         return {
-            "format": STATE_FORMAT, "version": STATE_VERSION,
-            "params": self.params.to_dict(),
+            **self._state_header(),
             "V0": self.V0.tolist(), "V1": self.V1.tolist(),
             "W0": self._W0T.T.tolist(), "W1": self._W1T.T.tolist(),
-            "phi": list(self._phi), "time": self._time, "fresh": self._fresh,
-            "inputs": inputs, "sample": sample,
+            "phi": list(self._phi), "time": self._time, "fresh": self._fresh, "sample": sample,
         }
 
     def set_state(self, state: Dict[str, object]) -> None:
@@ -502,8 +455,7 @@ class CompositeNNController:
             If the state is malformed or its arrays do not fit its parameters.
         """
         try:
-            if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
-                raise StateError(f"not a {STATE_FORMAT} state of version {STATE_VERSION}")
+            self._check_format(state)
             params = CompositeParams.from_dict(state["params"])
             V0 = np.array(state["V0"], dtype=np.float64)
             V1 = np.array(state["V1"], dtype=np.float64)
@@ -519,19 +471,11 @@ class CompositeNNController:
             sigma1 = np.array(sample_in["sigma1"], dtype=np.float64)
             if len(phi) != n or sigma0.shape != (s0,) or sigma1.shape != (s1,):
                 raise StateError("phi, sigma0 or sigma1 has the wrong length")
-            sample = {}
-            for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1"):
-                sample[key] = tuple([float(v) for v in sample_in[key]])
-                if len(sample[key]) != n:
-                    raise StateError(f"sample {key!r} has the wrong length")
+            sample = {key: float_vector(sample_in[key], n, f"sample {key!r}")
+                      for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1")}
             for key in ("xi", "W0_norm", "W1_norm"):
                 sample[key] = float(sample_in[key])
-            inputs = state["inputs"]
-            if inputs is not None:
-                ref = inputs["ref"]
-                inputs = (tuple([float(v) for v in inputs["q"]]), tuple([float(v) for v in inputs["dq"]]),
-                          tuple([float(v) for v in inputs["qf"]]), tuple([float(v) for v in inputs["dqf"]]),
-                          None if ref is None else tuple(tuple([float(v) for v in a]) for a in ref))
+            inputs = self._read_inputs(state, n)
             time, fresh = float(state["time"]), bool(state["fresh"])
         except StateError:
             raise
@@ -571,19 +515,3 @@ class CompositeNNController:
             self._layer0.sigma[...] = sigmas[0]
             self._layer1.sigma[...] = sigmas[1]
         self._sample, self._inputs, self._time, self._fresh = sample, inputs, t, fresh
-
-    def to_bytes(self) -> bytes:
-        """:meth:`get_state` as UTF-8 JSON; floats are written with ``repr``, so exact."""
-        return json.dumps(self.get_state(), sort_keys=True, separators=(",", ":")).encode("utf-8")
-
-    def from_bytes(self, data: bytes) -> "CompositeNNController":
-        """Restore in place from :meth:`to_bytes` output; returns self.
-
-        ``CompositeNNController().from_bytes(data)`` builds a new controller.
-        """
-        try:
-            state = json.loads(bytes(data).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise StateError(f"not a serialised controller state: {exc}") from exc
-        self.set_state(state)
-        return self
