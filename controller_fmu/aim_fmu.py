@@ -13,7 +13,8 @@ from cosim.fmu_adapter import Variable
 # The law class has the same name as the adapter below, so it is reached
 # only through its module.
 from . import aim
-from .fmu import _JOINTS, ControllerAdapter, _deps, _inputs, gain_variables
+from .fmu import (_JOINTS, ControllerAdapter, _deps, _inputs, error_outputs, gain_variables,
+                  reference_variables)
 
 _D = aim.AdaptiveManifoldParams()
 _THETA = range(1, aim.N_PARAMETERS + 1)
@@ -29,12 +30,7 @@ def _outputs():
         out += [Variable(f"tau[{i}]", "output", 0.0, "N.m",
                          f"Motor torque command tau0 + gamma tau1 - Kf z', joint {i}",
                          depends=rigid + (f"dqf[{i}]",))]
-    for i in _JOINTS:
-        out += [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
-                         depends=(f"q[{i}]", f"qd[{i}]"))]
-    for i in _JOINTS:
-        out += [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
-                         depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"))]
+    out += error_outputs()
     for i in _JOINTS:
         out += [Variable(f"tau0[{i}]", "output", 0.0, "N.m",
                          f"Slotine-Li slow control Y theta^ + Kv r, joint {i}", depends=rigid)]
@@ -71,12 +67,7 @@ VARIABLES = tuple(
                 "Time constant of the filtered backward difference giving h0'", min=0.0)]
     + [Variable(f"theta0[{k}]", "parameter", float(_D.theta0[k - 1]), aim.PARAMETER_UNITS[k - 1],
                 f"Initial estimate of {aim.PARAMETER_NAMES[k - 1]}") for k in _THETA]
-    + [Variable(f"A[{i}]", "parameter", float(_D.A[i - 1]), "rad",
-                f"Amplitude of the internal reference q_d = A sin(omega t), joint {i}") for i in _JOINTS]
-    + [Variable("omega", "parameter", _D.omega, "1/s", "Frequency of the internal reference"),
-       Variable("external_reference", "parameter", False, None,
-                "false: internal reference A sin(omega t); true: use the inputs qd, dqd, ddqd",
-                type="Boolean")]
+    + reference_variables(_D)
 )
 
 class AdaptiveManifoldController(ControllerAdapter):

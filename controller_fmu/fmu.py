@@ -39,6 +39,24 @@ def _deps(*names):
     return tuple(f"{n}[{i}]" for n in names for i in _JOINTS)
 
 
+def error_outputs():
+    """The outputs ``e[i]`` (11) and ``r[i]`` (12), which every controller FMU has."""
+    out = [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
+                    depends=(f"q[{i}]", f"qd[{i}]")) for i in _JOINTS]
+    return out + [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
+                           depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]")) for i in _JOINTS]
+
+
+def reference_variables(defaults):
+    """The internal reference's parameters ``A[i]``, ``omega`` and the ``external_reference`` switch."""
+    return ([Variable(f"A[{i}]", "parameter", float(defaults.A[i - 1]), "rad",
+                      f"Amplitude of the internal reference q_d = A sin(omega t), joint {i}") for i in _JOINTS]
+            + [Variable("omega", "parameter", defaults.omega, "1/s", "Frequency of the internal reference"),
+               Variable("external_reference", "parameter", False, None,
+                        "false: internal reference A sin(omega t); true: use the inputs qd, dqd, ddqd",
+                        type="Boolean")])
+
+
 def _outputs():
     # x (33) takes every joint's q, q', q_d', q_d'' (but not q_d), so tau0[i] sees
     # q_d only through its own r[i]; y (47) takes both tau0, so tau1 and tau
@@ -50,12 +68,7 @@ def _outputs():
     for i in _JOINTS:
         out += [Variable(f"tau[{i}]", "output", 0.0, "N.m", f"Motor torque command (55), joint {i}",
                          depends=nn + (f"dqf[{i}]",))]
-    for i in _JOINTS:
-        out += [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
-                         depends=(f"q[{i}]", f"qd[{i}]"))]
-    for i in _JOINTS:
-        out += [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
-                         depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"))]
+    out += error_outputs()
     for i in _JOINTS:
         out += [Variable(f"phi[{i}]", "output", 0.0, "N.m.s", f"Fictitious variable (50), joint {i}",
                          depends=())]
@@ -103,12 +116,7 @@ VARIABLES = tuple(
                 min=0, type="Integer"),
        Variable("v_scale", "parameter", _D.v_scale, "1", "V0, V1 entries uniform on [-v_scale, v_scale]",
                 min=0.0, strict_min=True)]
-    + [Variable(f"A[{i}]", "parameter", float(_D.A[i - 1]), "rad",
-                f"Amplitude of the internal reference q_d = A sin(omega t), joint {i}") for i in _JOINTS]
-    + [Variable("omega", "parameter", _D.omega, "1/s", "Frequency of the internal reference"),
-       Variable("external_reference", "parameter", False, None,
-                "false: internal reference A sin(omega t); true: use the inputs qd, dqd, ddqd",
-                type="Boolean")]
+    + reference_variables(_D)
 )
 
 class ControllerAdapter(FmuAdapter):

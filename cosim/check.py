@@ -35,6 +35,7 @@ child process: an FMU that crashes its host is reported, not fatal here.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -512,19 +513,26 @@ def _dependencies(info: Info, unzipdir: str, fresh) -> List[str]:
     return problems
 
 
-def _state(info: Info, unzipdir: str, fresh) -> List[str]:
-    names = [v.name for v in info.outputs]
-    inst = fresh("state")
+@contextlib.contextmanager
+def _initialised(fresh, name: str):
+    """A fresh instance ``name``, initialised with its start values, freed afterwards."""
+    inst = fresh(name)
     try:
         inst.init()
+        yield inst
+    finally:
+        inst.free()
+
+
+def _state(info: Info, unzipdir: str, fresh) -> List[str]:
+    names = [v.name for v in info.outputs]
+    with _initialised(fresh, "state") as inst:
         run_rows(inst, 0, WARMUP_STEPS)
         saved = inst.call("fmi2GetFMUstate", inst.slave.getFMUstate)
         first = run_rows(inst, WARMUP_STEPS, REPLAY_STEPS)
         inst.call("fmi2SetFMUstate", inst.slave.setFMUstate, saved)
         again = run_rows(inst, WARMUP_STEPS, REPLAY_STEPS)
         inst.call("fmi2FreeFMUstate", inst.slave.freeFMUstate, saved)
-    finally:
-        inst.free()
     if _bits(first) != _bits(again):
         return ["the replay after fmi2SetFMUstate differs: " + _first_difference(first, again, names,
                                                                                    WARMUP_STEPS, info)]
@@ -533,25 +541,17 @@ def _state(info: Info, unzipdir: str, fresh) -> List[str]:
 
 def _serialize(info: Info, unzipdir: str, fresh) -> List[str]:
     names = [v.name for v in info.outputs]
-    a = fresh("serialize_a")
-    try:
-        a.init()
+    with _initialised(fresh, "serialize_a") as a:
         run_rows(a, 0, WARMUP_STEPS)
         saved = a.call("fmi2GetFMUstate", a.slave.getFMUstate)
         blob = a.call("fmi2SerializeFMUstate", a.slave.serializeFMUstate, saved)
         a.call("fmi2FreeFMUstate", a.slave.freeFMUstate, saved)
         first = run_rows(a, WARMUP_STEPS, REPLAY_STEPS)
-    finally:
-        a.free()
-    b = fresh("serialize_b")
-    try:
-        b.init()
+    with _initialised(fresh, "serialize_b") as b:
         restored = b.call("fmi2DeSerializeFMUstate", b.slave.deSerializeFMUstate, blob)
         b.call("fmi2SetFMUstate", b.slave.setFMUstate, restored)
         b.call("fmi2FreeFMUstate", b.slave.freeFMUstate, restored)
         again = run_rows(b, WARMUP_STEPS, REPLAY_STEPS)
-    finally:
-        b.free()
     if _bits(first) != _bits(again):
         return [f"a second instance restored from the {len(blob)} serialized bytes replays differently: "
                 + _first_difference(first, again, names, WARMUP_STEPS, info)]
@@ -570,12 +570,8 @@ def _changed_parameter(info: Info) -> Dict[str, object]:
 
 def _reset(info: Info, unzipdir: str, fresh) -> List[str]:
     names = [v.name for v in info.outputs]
-    ref = fresh("reset_reference")
-    try:
-        ref.init()
+    with _initialised(fresh, "reset_reference") as ref:
         expected = run_rows(ref, 0, WARMUP_STEPS)
-    finally:
-        ref.free()
     inst = fresh("reset")
     note = ""
     try:
@@ -601,15 +597,11 @@ def _reset(info: Info, unzipdir: str, fresh) -> List[str]:
 def _c_host_reference(info: Info, unzipdir: str, fresh) -> List[list]:
     """What Ecos should write: outputs after initialisation and after each step, inputs at start."""
     names = [v.name for v in info.outputs]
-    inst = fresh("c_host_reference")
-    try:
-        inst.init()
+    with _initialised(fresh, "c_host_reference") as inst:
         rows = [inst.get(names)]
         for k in range(C_HOST_STEPS):
             inst.step(k)
             rows.append(inst.get(names))
-    finally:
-        inst.free()
     return rows
 
 

@@ -12,22 +12,12 @@ from cosim.export import FMUS
 import tinyfmus
 
 #: A pythonfmu model that kills its host process at its third step.
-SUICIDE = """\
-class {cls}(Fmi2Slave):
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.u = 0.0
-        self.y = 0.0
-        self.register_variable(Real("u", causality=IN))
-        self.register_variable(Real("y", causality=OUT))
-
-    def do_step(self, current_time, step_size):
-        if current_time > 2.5e-3:
-            import os, signal
-            os.kill(os.getpid(), signal.SIGKILL)
-        self.y = self.u
-        return True
-"""
+SUICIDE = tinyfmus.pass_through("""
+    if current_time > 2.5e-3:
+        import os, signal
+        os.kill(os.getpid(), signal.SIGKILL)
+    self.y = self.u
+""")
 
 
 @pytest.fixture(scope="module")

@@ -115,20 +115,29 @@ class {cls}(Fmi2Slave):
         return True
 """
 
-#: Pass-through with almost no work, for measuring the master's own cost.
-TRIVIAL = """\
-class {cls}(Fmi2Slave):
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.u = 0.0
-        self.y = 0.0
-        self.register_variable(Real("u", causality=IN))
-        self.register_variable(Real("y", causality=OUT))
+def pass_through(step_body: str) -> str:
+    """A model with one Real input ``u`` and one output ``y`` whose do_step runs ``step_body``.
 
-    def do_step(self, current_time, step_size):
-        self.y = self.u + 1.0
-        return True
-"""
+    ``step_body`` is dedented and placed as the method's body; ``return True``
+    follows it.
+    """
+    body = textwrap.indent(textwrap.dedent(step_body).strip("\n"), " " * 8)
+    return (
+        "class {cls}(Fmi2Slave):\n"
+        "    def __init__(self, **kwargs):\n"
+        "        super().__init__(**kwargs)\n"
+        "        self.u = 0.0\n"
+        "        self.y = 0.0\n"
+        '        self.register_variable(Real("u", causality=IN))\n'
+        '        self.register_variable(Real("y", causality=OUT))\n'
+        "\n"
+        "    def do_step(self, current_time, step_size):\n"
+        f"{body}\n"
+        "        return True\n")
+
+
+#: Pass-through with almost no work, for measuring the master's own cost.
+TRIVIAL = pass_through("self.y = self.u + 1.0")
 
 
 def write_script(directory: Path, name: str, body: str) -> Path:
