@@ -99,6 +99,13 @@ class Harness:
         self.f["fmi2FreeInstance"](c)
         self.calls += 1
 
+    def start(self, c, last="fmi2ExitInitializationMode"):
+        """setupExperiment at t = 0, enterInitializationMode, then ``last``; each must return OK."""
+        for call in (("fmi2SetupExperiment", c, 0, c_double(0.0), c_double(0.0), 0, c_double(0.0)),
+                     ("fmi2EnterInitializationMode", c), (last, c)):
+            status, msgs = self.call(*call)
+            assert status == OK, f"{call[0]} returned {status}: {msgs}"
+
     def call(self, name, *args):
         """Call ``name``; return (status, messages logged during the call)."""
         seen = len(self.messages)
@@ -389,11 +396,7 @@ def normal_run(harness: Harness, c, steps=10):
     info = harness.info
     reals_in = [v.vr for v in info.variables if v.causality == "input" and v.type == "Real"]
     outs = [v.vr for v in info.variables if v.causality == "output" and v.type == "Real"]
-    calls = [("fmi2SetupExperiment", c, 0, c_double(0.0), c_double(0.0), 0, c_double(0.0)),
-             ("fmi2EnterInitializationMode", c), ("fmi2ExitInitializationMode", c)]
-    for call in calls:
-        status, msgs = harness.call(*call)
-        assert status == OK, f"{call[0]} of a normal run returned {status}: {msgs}"
+    harness.start(c)
     rows = []
     for k in range(steps):
         if reals_in:
@@ -453,9 +456,7 @@ def _body_huge_step_is_refused_quickly(fmu_path: str):
 
     harness = Harness(fmu_path)
     c = harness.instantiate()
-    for call in (("fmi2SetupExperiment", c, 0, c_double(0.0), c_double(0.0), 0, c_double(0.0)),
-                 ("fmi2EnterInitializationMode", c), ("fmi2ExitInitializationMode", c)):
-        assert harness.call(*call)[0] == OK
+    harness.start(c)
     for h in (1e3, 1e6, 1e300):
         began = time.perf_counter()
         status, msgs = harness.call("fmi2DoStep", c, c_double(0.0), c_double(h), 1)
@@ -471,9 +472,7 @@ def _body_huge_step_is_refused_quickly(fmu_path: str):
 def _body_state_after_terminate_in_initialization_mode(fmu_path: str):
     harness = Harness(fmu_path)
     c = harness.instantiate()
-    for call in (("fmi2SetupExperiment", c, 0, c_double(0.0), c_double(0.0), 0, c_double(0.0)),
-                 ("fmi2EnterInitializationMode", c), ("fmi2Terminate", c)):
-        assert harness.call(*call)[0] == OK
+    harness.start(c, last="fmi2Terminate")
     # The model was never built: the state must still be taken, serialized and restored.
     handle = c_void_p()
     status, msgs = harness.call("fmi2GetFMUstate", c, byref(handle))
