@@ -488,10 +488,11 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             floor_ssp = write_ssp(workdir / "floor.ssp", {PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
                                   loop_connections(), name="floor", stop_time=stop_time, step_size=H)
 
-            def between(times):
+            def ecos_repeat(times):
                 # one Ecos repeat (a child process each) after each of ours
                 times.setdefault("ecos", []).extend(measure_ecospy(ssp, steps, 1, workdir))
                 times.setdefault("ecos_floor", []).extend(measure_ecospy(floor_ssp, steps, 1, workdir, None))
+            between = ecos_repeat
 
         log(f"timing floor, in-process, Gauss-Seidel, Jacobi{', Ecos in process' if ecos else ''}: "
             f"{repeats} x {steps} steps, interleaved")

@@ -69,19 +69,15 @@ class FlexibleJointRobot(FmuAdapter):
         self.arm.time = self._time
         index = self._index
         self._in_vr = tuple(index[n] for n in ("tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]"))
-        self._out_vr = [index[n] for n in _OUTPUTS]
-        # the outputs are the state in order: one slice when they are consecutive
-        first = self._out_vr[0]
-        self._out_slice = (first, first + 8) if self._out_vr == list(range(first, first + 8)) else None
+        # the outputs are the state, in order and consecutive (see VARIABLES)
+        first = index[_OUTPUTS[0]]
+        if [index[n] for n in _OUTPUTS] != list(range(first, first + len(_OUTPUTS))):
+            raise RuntimeError("the plant's outputs are not consecutive")
+        self._out_slice = (first, first + len(_OUTPUTS))
 
     def compute_outputs(self) -> None:
-        vals = self._values
-        if self._out_slice is not None:
-            a, b = self._out_slice
-            vals[a:b] = self.arm.x
-        else:
-            for vr, x in zip(self._out_vr, self.arm.x):
-                vals[vr] = x
+        a, b = self._out_slice
+        self._values[a:b] = self.arm.x
 
     def advance(self, t: float, h: float) -> None:
         vals = self._values

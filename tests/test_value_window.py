@@ -121,7 +121,29 @@ def _body_reset_gives_a_fresh_start(fmu):
         assert episode(a) == first == episode(b)
 
 
+def _body_fast_path_is_taken(fmu):
+    import gc
+
+    with slaves(fmu, "plant") as (plant,):
+        # the FMU's Python object lives in this interpreter: find it
+        adapters = [o for o in gc.get_objects()
+                    if type(o).__name__ == "FlexibleJointRobot" and hasattr(o, "_window")]
+        assert len(adapters) == 1
+        inner = adapters[0]
+        assert inner._window is not None
+        tau1 = plant.vr["tau[1]"]
+        plant.setReal([tau1], [12.5])
+        # served by the front binary: the value waits in the window, Python has not run
+        assert inner._window.control[1] == 1 and inner._values[tau1] == 0.0
+        plant.doStep(currentCommunicationPoint=0.0, communicationStepSize=H)
+        assert inner._window.control[1] == 0 and inner._values[tau1] == 12.5
+
+
 # ------------------------------------------------------------------ tests
+def test_front_binary_serves_a_plain_input_without_python(plant_fmu):
+    in_child("_body_fast_path_is_taken", str(plant_fmu))
+
+
 def test_inputs_set_while_stepping_reach_the_plant_and_leave_the_others_alone(plant_fmu):
     in_child("_body_plant_partial_inputs", str(plant_fmu))
 
