@@ -331,8 +331,8 @@ class AdaptiveManifoldController(SampledController):
     angles ``qf`` are not used (module docstring). Sampling again at the same
     ``t`` replaces the sample: the h0' filter only moves in :meth:`advance`.
 
-    Use: at each communication point ``t`` call :meth:`output` with the inputs
-    at ``t`` (it returns tau), then :meth:`advance` with the step ``h``.
+    Used as every :class:`~controller_fmu.sampled.SampledController`:
+    :meth:`output` at each communication point, then :meth:`advance` over the step.
 
     Parameters
     ----------

@@ -258,8 +258,8 @@ class CompositeNNController(SampledController):
     :meth:`reset` (Remark 2: it starts as the PD law) — and the fixed ``V0``
     (5n+1, s0), ``V1`` (3n+s1 n+1, s1) drawn from ``params.seed``.
 
-    Use: at each communication point ``t`` call :meth:`output` with the inputs
-    at ``t`` (it returns tau), then :meth:`advance` with the step ``h``.
+    Used as every :class:`~controller_fmu.sampled.SampledController`:
+    :meth:`output` at each communication point, then :meth:`advance` over the step.
 
     Parameters
     ----------
