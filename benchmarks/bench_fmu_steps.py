@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from controller_fmu.composite import CompositeNNController, CompositeParams
-from cosim.export import build_all
+from cosim.fmi.export import build_all
 from plant_fmu.dynamics import ArmParameters
 from plant_fmu.model import FlexibleJointArm
 

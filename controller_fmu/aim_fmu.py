@@ -8,7 +8,7 @@ step, as :meth:`controller_fmu.aim.AdaptiveManifoldController.advance` does.
 """
 from __future__ import annotations
 
-from cosim.fmu_adapter import Variable
+from cosim.fmi.adapter import Variable
 
 # The law class has the same name as the adapter below, so it is reached
 # only through its module.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Dict, Tuple
 
-from cosim.fmu_adapter import FmuAdapter, Variable
+from cosim.fmi.adapter import FmuAdapter, Variable
 
 from . import composite
 from .composite import CompositeParams

@@ -1,7 +1,20 @@
 """flexjoint-cosim: co-simulation of flexible-joint robots under adaptive NN control.
 
-Kept free of imports: the FMUs bundle parts of this package and run inside
-hosts whose Python has only the standard library.
+Four layers, one subpackage each; a layer imports only layers listed before it:
+
+* ``cosim.fmi``: the FMI building blocks of the project's FMUs (the adapter
+  that ``plant_fmu`` and ``controller_fmu`` subclass, the FMU builder with
+  its C front binary, the cross-check files); it imports no other layer.
+* ``cosim.engine``: the co-simulation engine (the master, SSP files, the
+  in-process reference loop, the Ecos runner) for any FMI 2.0 FMUs; it
+  imports no other layer.
+* ``cosim.experiments``: the paper's scenarios, metrics, runs, sweeps and the
+  demo; it imports the engine and the FMU builder.
+* ``cosim.tools``: the ``flexcosim`` command, the compliance checks and the
+  benchmark; it imports the three layers above.
+
+Kept free of imports, like ``cosim.fmi``: the FMUs bundle parts of this
+package and run inside hosts whose Python has only the standard library.
 """
 
 __version__ = "0.1.0"

@@ -6,7 +6,7 @@ Ports and timing of the reference model, section 5: inputs ``tau[i]`` and
 """
 from __future__ import annotations
 
-from cosim.fmu_adapter import FmuAdapter, Variable
+from cosim.fmi.adapter import FmuAdapter, Variable
 
 from .dynamics import ArmParameters
 from .model import DEFAULT_INTERNAL_STEP, FlexibleJointArm

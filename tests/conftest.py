@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from cosim.export import build_all
+from cosim.fmi.export import build_all
 
 
 @pytest.fixture(scope="session")

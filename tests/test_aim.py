@@ -28,7 +28,7 @@ from controller_fmu.aim import (NOMINAL_THETA, AdaptiveManifoldController, Adapt
                                 arm_theta, filtered_difference, project, regressor, times,
                                 transpose_times)
 from controller_fmu.params import ControllerUsageError, ParameterError, StateError
-from cosim.loop import run_inprocess
+from cosim.engine.loop import run_inprocess
 from plant_fmu.dynamics import ArmParameters, coriolis, gravity, inertia_constants, mass_matrix
 from plant_fmu.model import FlexibleJointArm
 
@@ -101,7 +101,7 @@ def test_regressor_rows_are_the_ones_printed_in_the_reference_model():
 
 
 def test_true_estimates_are_the_nominal_plants_and_match_the_scenario_table():
-    from cosim.scenarios import CONTROLLERS
+    from cosim.experiments.scenarios import CONTROLLERS
 
     p = ArmParameters()
     fc = tuple(a0 + a2 for a0, a2 in zip(p.alpha0, p.alpha2))
@@ -456,8 +456,8 @@ def _body_matches_the_law(fmu):
 
 
 def _body_ecos_cli(fmu_dir, out_dir):
-    from cosim.ecos import read_ecos_csv, run_ecos_cli
-    from cosim.experiments import write_loop_ssp
+    from cosim.engine.ecos import read_ecos_csv, run_ecos_cli
+    from cosim.experiments.runs import write_loop_ssp
 
     ssp = write_loop_ssp(Path(out_dir) / "aim.ssp", "nominal", "aim", Path(fmu_dir), stop_time=0.2, step=H)
     run = run_ecos_cli(ssp, H, 0.2, Path(out_dir) / "ecos", timeout=120)

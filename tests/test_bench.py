@@ -10,8 +10,8 @@ import math
 
 import pytest
 
-from cosim import bench
-from cosim.cli import main
+from cosim.tools import bench
+from cosim.tools.cli import main
 
 HAVE_ECOSPY = importlib.util.find_spec("ecospy") is not None
 
@@ -46,7 +46,7 @@ def test_bench_smoke_writes_json_markdown_and_readme(tmp_path, capsys):
 def test_floor_fmus_have_the_ports_of_the_real_ones(tmp_path):
     from fmpy import read_model_description
 
-    from cosim.export import build_all
+    from cosim.fmi.export import build_all
 
     fmus = tmp_path / "fmus"
     build_all(fmus)

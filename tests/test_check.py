@@ -5,9 +5,9 @@ import io
 
 import pytest
 
-from cosim.check import CHECKS, FAILED, NOT_RUN, OK, SKIPPED, check_fmu, check_fmus, read_info
-from cosim.cli import main
-from cosim.export import FMUS
+from cosim.fmi.specs import FMUS
+from cosim.tools.check import CHECKS, FAILED, NOT_RUN, OK, SKIPPED, check_fmu, check_fmus, read_info
+from cosim.tools.cli import main
 
 import tinyfmus
 

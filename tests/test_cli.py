@@ -12,7 +12,7 @@ FMUS = ("FlexibleJointRobot.fmu", "CompositeNNController.fmu")
 
 
 def flexcosim(*args, cwd, timeout=300):
-    return subprocess.run([sys.executable, "-m", "cosim.cli", *map(str, args)], cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "cosim.tools.cli", *map(str, args)], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout)
 
 

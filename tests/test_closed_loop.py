@@ -58,9 +58,9 @@ def _body_gs_vs_inprocess(fmu_dir, controller, stop_time):
     import dataclasses
 
     from controller_fmu.composite import CompositeNNController, CompositeParams
-    from cosim.experiments import CTRL, loop_parameters, loop_system
-    from cosim.loop import run_inprocess
-    from cosim.master import simulate
+    from cosim.engine import simulate
+    from cosim.engine.loop import run_inprocess
+    from cosim.experiments.runs import CTRL, loop_parameters, loop_system
     from plant_fmu.dynamics import ArmParameters
     from plant_fmu.model import FlexibleJointArm
 
@@ -85,8 +85,8 @@ def _body_gs_vs_inprocess(fmu_dir, controller, stop_time):
 
 def _jacobi_columns(fmu_dir, stop_time):
     """Our Jacobi run, keyed by the Ecos column each of its columns must equal (module docstring)."""
-    from cosim.experiments import loop_system
-    from cosim.master import simulate
+    from cosim.engine import simulate
+    from cosim.experiments.runs import loop_system
 
     j = simulate(loop_system("nominal", "composite", Path(fmu_dir)), stop_time, H, algorithm="jacobi",
                  progress=False)
@@ -126,7 +126,7 @@ def _body_jacobi_vs_ecospy(fmu_dir, ssp, stop_time):
 
 
 def _body_jacobi_vs_ecos_cli(fmu_dir, ssp, stop_time, out_dir, share_python_path):
-    from cosim.ecos import read_ecos_csv, run_ecos_cli
+    from cosim.engine.ecos import read_ecos_csv, run_ecos_cli
 
     ours = _jacobi_columns(fmu_dir, stop_time)
     run = run_ecos_cli(ssp, H, stop_time, out_dir, share_python_path=share_python_path, timeout=120)
@@ -142,7 +142,7 @@ def _body_jacobi_vs_ecos_cli(fmu_dir, ssp, stop_time, out_dir, share_python_path
 
 
 def _body_soft(fmu_dir, stop_time):
-    from cosim.experiments import Run, run_scenario
+    from cosim.experiments.runs import Run, run_scenario
 
     run = run_scenario("soft", "composite", Path(fmu_dir), stop_time=stop_time, progress=False)
     assert isinstance(run, Run) and isinstance(run.metrics, dict)
@@ -168,7 +168,7 @@ def test_gauss_seidel_cosimulation_equals_inprocess_loop(fmu_dir, controller):
 
 @pytest.fixture(scope="module")
 def loop_ssp(fmu_dir, tmp_path_factory):
-    from cosim.experiments import write_loop_ssp
+    from cosim.experiments.runs import write_loop_ssp
 
     path = tmp_path_factory.mktemp("ssp") / "loop.ssp"
     return write_loop_ssp(path, "nominal", "composite", fmu_dir, stop_time=1.0, step=H)
@@ -206,7 +206,7 @@ def test_a_diverging_loop_diverges_when_the_converged_integration_says():
     import dataclasses
 
     from controller_fmu.composite import CompositeNNController, CompositeParams
-    from cosim.loop import run_inprocess
+    from cosim.engine.loop import run_inprocess
     from plant_fmu.dynamics import ArmParameters
     from plant_fmu.model import FlexibleJointArm
 

@@ -14,7 +14,7 @@ from controller_fmu.composite import (CompositeNNController, CompositeParams, fa
 from controller_fmu.params import ControllerUsageError, ParameterError, StateError
 from controller_fmu.nn import HiddenLayer, draw_first_layers, emod_gains, sigmoid
 from controller_fmu.reference import SineReference
-from cosim.loop import run_inprocess
+from cosim.engine.loop import run_inprocess
 
 H = 1e-3
 

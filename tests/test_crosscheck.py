@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv, read_ref_opt_file
 
-from cosim.crosscheck import MAX_OUTPUTS, STOP_TIME, choose_inputs
-from cosim.export import FMUS, adapter_class
+from cosim.fmi.crosscheck import MAX_OUTPUTS, STOP_TIME, choose_inputs
+from cosim.fmi.specs import FMUS, adapter_class
 
 IDS = [s.model_identifier for s in FMUS]
 

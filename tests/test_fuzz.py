@@ -26,7 +26,7 @@ from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p,
 import pytest
 
 from childproc import run_body
-from cosim.export import FMUS, adapter_class
+from cosim.fmi.specs import FMUS, adapter_class
 
 OK, WARNING, ERROR, FATAL = 0, 1, 3, 4
 NAN, INF = float("nan"), float("inf")
@@ -66,7 +66,7 @@ class Harness:
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         from fmpy.logging import addLoggerProxy
 
-        from cosim.check import read_info
+        from cosim.tools.check import read_info
 
         self.info = read_info(fmu_path)
         self.unzipdir = extract(fmu_path)

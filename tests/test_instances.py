@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from childproc import run_body
-from cosim.export import FMUS
+from cosim.fmi.specs import FMUS
 
 STEPS = 300
 CYCLES = 200
@@ -42,13 +42,13 @@ class Opened:
     def __init__(self, path: str):
         from fmpy import extract
 
-        from cosim.check import read_info
+        from cosim.tools.check import read_info
 
         self.info = read_info(path)
         self.unzipdir = extract(path)
 
     def instance(self, name, parameters=None):
-        from cosim.check import Instance
+        from cosim.tools.check import Instance
 
         inst = Instance(self.info, self.unzipdir, name)
         inst.init(parameters or {})

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv
 
-from cosim import master as master_mod
-from cosim.master import (
+from cosim.engine import master as master_mod
+from cosim.engine import (
     AlgebraicLoopError,
     ConnectionSpecError,
     CosimulationError,

@@ -1,7 +1,7 @@
-"""The C front binary (``cosim/native/fmu_proxy.c``) on plain pythonfmu FMUs.
+"""The C front binary (``cosim/fmi/native/fmu_proxy.c``) on plain pythonfmu FMUs.
 
 Tiny FMUs are built with plain pythonfmu, then given the front binary with
-:func:`cosim.export.attach_front_binary`. With it they run in the ``ecos``
+:func:`cosim.fmi.export.attach_front_binary`. With it they run in the ``ecos``
 command-line host (a C program without Python), alone and as a two-FMU SSP
 loop, and still simulate in fmpy; an error logged by the Python side becomes
 an fmi2Error return. Also: parsing of Ecos result files.
@@ -23,8 +23,8 @@ import pytest
 from fmpy.fmi1 import printLogMessage
 from fmpy.fmi2 import fmi2CallbackLoggerTYPE
 
-from cosim.ecos import EcosError, read_ecos_csv, run_ecos_cli
-from cosim.export import BuildError, attach_front_binary, compile_proxy
+from cosim.engine.ecos import EcosError, read_ecos_csv, run_ecos_cli
+from cosim.fmi.export import BuildError, attach_front_binary, compile_proxy
 from tinyfmus import build_fmus
 
 HAVE_ECOSPY = importlib.util.find_spec("ecospy") is not None

@@ -25,7 +25,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 from fmpy.validation import validate_fmu
 
 import plant_fmu.model as host_model_module
-from cosim.ecos import read_ecos_csv, run_ecos_cli
+from cosim.engine.ecos import read_ecos_csv, run_ecos_cli
 from plant_fmu.dynamics import ArmParameters
 from plant_fmu.model import FlexibleJointArm
 

@@ -1,4 +1,4 @@
-"""Tests of SSP 1.0 writing and reading (cosim.ssp)."""
+"""Tests of SSP 1.0 writing and reading (cosim.engine.ssp)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fmpy.ssp.ssd import read_ssd, read_ssv
 
-from cosim.master import Connection, System, UnknownVariableError, simulate
-from cosim.ssp import EXPERIMENT_ANNOTATION, NS_SSC, NS_SSD, NS_SSV, read_ssp, write_ssp
+from cosim.engine import Connection, System, UnknownVariableError, simulate
+from cosim.engine.ssp import EXPERIMENT_ANNOTATION, NS_SSC, NS_SSD, NS_SSV, read_ssp, write_ssp
 
 try:
     from tinyfmus import build_catalogue

@@ -10,8 +10,8 @@ import signal
 import numpy as np
 import pytest
 
-from cosim import sweep as sw
-from cosim.cli import main
+from cosim.experiments import sweep as sw
+from cosim.tools.cli import main
 
 distributed = pytest.importorskip("distributed")
 

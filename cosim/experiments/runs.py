@@ -39,8 +39,8 @@ def loop_parameters(scenario: str, controller: str) -> Dict[str, object]:
 
 
 def loop_system(scenario: str, controller: str, fmu_dir: Path):
-    """The :class:`~cosim.master.System` of one scenario x controller."""
-    from .master import System
+    """The :class:`~cosim.engine.System` of one scenario x controller."""
+    from ..engine import System
 
     model, _ = sc.controller(controller)
     components = {PLANT: Path(fmu_dir) / "FlexibleJointRobot.fmu", CTRL: Path(fmu_dir) / f"{model}.fmu"}
@@ -55,8 +55,8 @@ def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "com
                    fmu_dir: Path = Path("build/fmus"), stop_time: float = sc.STOP_TIME,
                    step: float = sc.STEP) -> Path:
     """The closed loop of one scenario x controller as an SSP 1.0 archive (FMUs built if missing)."""
-    from .export import build_all
-    from .ssp import write_ssp
+    from ..fmi.export import build_all
+    from ..engine.ssp import write_ssp
 
     model, _ = sc.controller(controller)
     if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in ("FlexibleJointRobot", model)):
@@ -86,7 +86,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
     """
-    from .master import CosimulationError, simulate
+    from ..engine import CosimulationError, simulate
 
     system = loop_system(scenario, controller, fmu_dir)
     started = time.perf_counter()
@@ -114,7 +114,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
 
 def write_run(run: Run, out: Path) -> None:
     """``results.csv`` (fmpy-readable), ``metrics.json`` and the figures of one run."""
-    from .master import write_csv
+    from ..engine import write_csv
 
     out.mkdir(parents=True, exist_ok=True)
     write_csv(run.result, out / "results.csv")

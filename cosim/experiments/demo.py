@@ -9,8 +9,8 @@ from . import scenarios as sc
 
 
 def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("build/fmus")) -> int:
-    from .experiments import markdown_table, plot_runs, plot_torques, run_scenario
-    from .export import build_all
+    from .runs import markdown_table, plot_runs, plot_torques, run_scenario
+    from ..fmi.export import build_all
 
     started = time.perf_counter()
     paths = build_all(fmu_dir)

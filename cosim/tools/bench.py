@@ -7,7 +7,7 @@ Measured in one run, as medians over interleaved repeats:
    stepped by our master (Gauss-Seidel). Their ``doStep`` does nothing and
    their getters read a list, so this is what any Python-hosted master pays
    per macro step for pythonfmu's C++/Python call path alone;
-2. ``inprocess``: :func:`cosim.loop.run_inprocess` on the plant and controller
+2. ``inprocess``: :func:`cosim.engine.loop.run_inprocess` on the plant and controller
    objects, no FMI;
 3. ``gauss_seidel`` and 4. ``jacobi``: our master on the nominal SSP file;
 5. ``ecos``: the Ecos engine of the ecospy wheel on the same SSP file, in
@@ -48,6 +48,8 @@ import zipfile
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 from xml.etree import ElementTree as ET
+
+from .readme import replace_between_markers
 
 H = 1e-3
 PLANT_ID, CTRL_ID = "FlexibleJointRobot", "CompositeNNController"
@@ -150,7 +152,7 @@ class _MasterCase:
     """A master kept open over the repeats, so FMUs are loaded once."""
 
     def __init__(self, system, algorithm: str, record_every: int = 1):
-        from .master import Master
+        from ..engine import Master
 
         self.master = Master(system)
         self.algorithm = algorithm
@@ -174,7 +176,7 @@ class _InprocessCase:
         self.ctrl = CompositeNNController(CompositeParams())
 
     def run(self, steps: int):
-        from .loop import run_inprocess
+        from ..engine.loop import run_inprocess
 
         self.plant.reset()
         self.ctrl.reset()
@@ -203,9 +205,9 @@ def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
     that every repeat sees the machine's load of the same moment) and may add
     its own entries to ``times``.
     """
-    from .experiments import CTRL, PLANT, loop_connections
-    from .master import System
-    from .ssp import read_ssp
+    from ..experiments.runs import CTRL, PLANT, loop_connections
+    from ..engine import System
+    from ..engine.ssp import read_ssp
 
     system, _ = read_ssp(ssp)
     floor_system = System(components={PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
@@ -251,7 +253,7 @@ def _ecospy_child(ssp: str, steps: int, repeats: int, parameter_set: Optional[st
 
 def measure_ecospy(ssp: Path, steps: int, repeats: int, workdir: Path,
                    parameter_set: Optional[str] = "default") -> List[float]:
-    code = (f"from cosim.bench import _ecospy_child; "
+    code = (f"from cosim.tools.bench import _ecospy_child; "
             f"_ecospy_child({str(ssp)!r}, {steps!r}, {repeats!r}, {parameter_set!r})")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(workdir),
                           timeout=600)
@@ -264,7 +266,7 @@ def measure_ecospy(ssp: Path, steps: int, repeats: int, workdir: Path,
 def measure_ecos_cli(ssp: Path, steps: int, repeats: int, workdir: Path,
                      extra: Sequence[str] = ()) -> List[float]:
     """Per-step time of ``ecos simulate`` from a short and a long run (startup cancels)."""
-    from .ecos import MIN_STEPS, run_ecos_cli
+    from ..engine.ecos import MIN_STEPS, run_ecos_cli
 
     short = max(MIN_STEPS, 20)
     out = []
@@ -301,8 +303,8 @@ def memory_check(floor: Dict[str, Path], steps: int, record_every: int = 1000) -
     number of steps; the figure is the growth between the first and the last
     tenth of the samples.
     """
-    from .experiments import CTRL, PLANT, loop_connections
-    from .master import System
+    from ..experiments.runs import CTRL, PLANT, loop_connections
+    from ..engine import System
 
     system = System(components={PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
                     connections=loop_connections())
@@ -380,7 +382,7 @@ def plant_reference_error(stop_time: float = 2.0) -> Dict[str, float]:
 
 def tracking_check(fmu_dir: Path, stop_time: float) -> Dict[str, object]:
     """Nominal composite run through our master: metrics and a digest of the result."""
-    from .experiments import run_scenario
+    from ..experiments.runs import run_scenario
 
     run = run_scenario("nominal", "composite", Path(fmu_dir), stop_time=stop_time, progress=False)
     m = run.metrics
@@ -458,8 +460,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
     ecos : bool
         Also measure Ecos.
     """
-    from .experiments import write_loop_ssp
-    from .export import build_all
+    from ..experiments.runs import write_loop_ssp
+    from ..fmi.export import build_all
 
     steps = int(round(stop_time / H))
     own_tmp = None
@@ -481,8 +483,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         floor = build_floor_fmus(fmu_dir, workdir)
         between = None
         if ecos:
-            from .experiments import CTRL, PLANT, loop_connections
-            from .ssp import write_ssp
+            from ..experiments.runs import CTRL, PLANT, loop_connections
+            from ..engine.ssp import write_ssp
 
             # Ecos's own cost per step: the same engine on the floor FMUs
             floor_ssp = write_ssp(workdir / "floor.ssp", {PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
@@ -578,8 +580,6 @@ def main(args) -> int:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(table)
     if args.readme:
-        from .cli import _replace_between_markers
-
-        _replace_between_markers(Path(args.readme), table, BEGIN, END)
+        replace_between_markers(Path(args.readme), table, BEGIN, END)
         print(f"updated the speed section of {args.readme}")
     return 0

@@ -654,7 +654,7 @@ def _child_main(path: str) -> None:
 
 def _run_child(path: Path, timeout: float) -> Tuple[Dict[str, dict], str]:
     """Run :func:`_child_main` in a new interpreter; return its results by check and a crash note."""
-    cmd = [sys.executable, "-m", "cosim.check", "--child", str(path)]
+    cmd = [sys.executable, "-m", "cosim.tools.check", "--child", str(path)]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired as exc:
@@ -689,7 +689,7 @@ def _ecos_env() -> Dict[str, str]:
 
 
 def _check_c_host(path: Path, info: Info, reference: Optional[List[list]], timeout: float) -> Outcome:
-    from .ecos import EcosUnavailableError, read_ecos_csv, run_ecos_cli
+    from ..engine.ecos import EcosUnavailableError, read_ecos_csv, run_ecos_cli
 
     if not sys.platform.startswith("linux"):
         return Outcome(SKIPPED, note="the ecos check runs on Linux only")

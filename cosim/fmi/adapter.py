@@ -120,7 +120,7 @@ class AdapterError(ValueError):
     """A call the FMU rejects; its message is what the host's log shows."""
 
 
-# The value window shared with the front binary (cosim/native/fmu_proxy.c):
+# The value window shared with the front binary (cosim/fmi/native/fmu_proxy.c):
 # control words and per-variable flags, as the C side numbers them.
 _WIN_ON, _WIN_INPUTS_PENDING, _WIN_OUTPUTS_VALID = 0, 1, 2
 _FAST_SET, _FAST_GET = 1, 2

@@ -1,7 +1,7 @@
 """Build the project's FMUs: pythonfmu packaging plus what it leaves out.
 
 One function, :func:`build_fmu`, makes every FMU of the project from an
-:class:`FmuSpec`. On top of ``pythonfmu.FmuBuilder`` it
+:class:`~cosim.fmi.specs.FmuSpec`. On top of ``pythonfmu.FmuBuilder`` it
 
 * bundles the model's packages under a private, content-hashed name, so two
   FMUs (or two versions of one) never share a Python module in one process;
@@ -10,7 +10,7 @@ One function, :func:`build_fmu`, makes every FMU of the project from an
   direct-feedthrough ``dependencies``, initial unknowns), capability flags
   (state save/restore and serialisation, ``needsExecutionTool="false"``) and
   a default experiment;
-* puts a small front binary (``cosim/native/fmu_proxy.c``) in front of
+* puts a small front binary (``cosim/fmi/native/fmu_proxy.c``) in front of
   pythonfmu's linux64 binary, so the FMU runs in C hosts without Python and
   rejects bad input with fmi2Error instead of fmi2Fatal.
 
@@ -22,7 +22,6 @@ had here, or named by the environment variable ``FLEXCOSIM_LIBPYTHON``.
 from __future__ import annotations
 
 import hashlib
-import importlib
 import os
 import shutil
 import subprocess
@@ -30,15 +29,16 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Tuple
 from xml.etree import ElementTree as ET
 
-from . import __version__
-from .fmu_adapter import UNITS
+from .. import __version__
+from .adapter import UNITS
+from .crosscheck import write_crosscheck  # the FMI cross-check files beside each FMU
+from .specs import FMUS, FmuSpec, adapter_class
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the project: cosim/, plant_fmu/, ...
 PROXY_SOURCE = Path(__file__).resolve().parent / "native" / "fmu_proxy.c"
 
 
@@ -46,45 +46,9 @@ class BuildError(RuntimeError):
     """An FMU could not be built; the message says what is missing."""
 
 
-@dataclass(frozen=True)
-class FmuSpec:
-    """What makes one FMU.
-
-    Attributes
-    ----------
-    model_identifier : str
-        FMI model identifier; also the adapter's class name.
-    module : str
-        Module holding the adapter class, e.g. ``"plant_fmu.fmu"``.
-    packages : tuple of str
-        Top-level packages of this project the FMU bundles (besides the
-        FMI glue ``cosim.fmu_adapter``).
-    stop_time, step_size : float
-        The default experiment written into the modelDescription.
-    """
-
-    model_identifier: str
-    module: str
-    packages: Tuple[str, ...]
-    stop_time: float = 10.0
-    step_size: float = 1e-3
-
-
-#: Every FMU of the project, in build order.
-FMUS: List[FmuSpec] = [
-    FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",)),
-    FmuSpec("CompositeNNController", "controller_fmu.fmu", ("controller_fmu",), stop_time=40.0),
-    FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_fmu", ("controller_fmu",), stop_time=40.0),
-]
-
-# The only modules of `cosim` an FMU needs: the rest (master, fmpy, numpy)
-# must not ride along into FMI hosts.
-_GLUE = ("__init__.py", "fmu_adapter.py")
-
-
-def adapter_class(spec: FmuSpec):
-    """Import and return the adapter class of ``spec``."""
-    return getattr(importlib.import_module(spec.module), spec.model_identifier)
+# The only modules of `cosim` an FMU needs (paths from the project root): the
+# rest (the engine, fmpy, numpy) must not ride along into FMI hosts.
+_GLUE = ("cosim/__init__.py", "cosim/fmi/__init__.py", "cosim/fmi/adapter.py")
 
 
 # --------------------------------------------------------------------- bundle
@@ -94,8 +58,8 @@ def _bundle_files(spec: FmuSpec) -> Dict[str, Path]:
         for src in sorted((ROOT / pkg).rglob("*.py")):
             if "__pycache__" not in src.parts:
                 files[src.relative_to(ROOT).as_posix()] = src
-    for name in _GLUE:
-        files[f"cosim/{name}"] = ROOT / "cosim" / name
+    for rel in _GLUE:
+        files[rel] = ROOT / rel
     return files
 
 
@@ -202,7 +166,7 @@ def fix_model_description(xml: bytes, adapter, spec: FmuSpec) -> bytes:
     xml : bytes
         The modelDescription pythonfmu wrote.
     adapter : type
-        The :class:`~cosim.fmu_adapter.FmuAdapter` subclass; its ``VARIABLES``
+        The :class:`~cosim.fmi.adapter.FmuAdapter` subclass; its ``VARIABLES``
         are in value-reference order.
     spec : FmuSpec
     """
@@ -359,8 +323,6 @@ def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None) -
     with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
         proxy = compile_proxy(Path(tmp))
         paths = [build_fmu(spec, out_dir, proxy) for spec in specs]
-    from .crosscheck import write_crosscheck  # the FMI cross-check files beside each FMU
-
     for spec, path in zip(specs, paths):
         write_crosscheck(spec, path)
     return paths

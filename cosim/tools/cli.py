@@ -10,11 +10,13 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+from .readme import replace_between_markers
+
 DEFAULT_FMU_DIR = Path("build/fmus")
 
 
 def _cmd_build(args) -> int:
-    from .export import build_all
+    from ..fmi.export import build_all
 
     for path in build_all(args.out):
         print(path)
@@ -22,13 +24,13 @@ def _cmd_build(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from .demo import demo
+    from ..experiments.demo import demo
 
     return demo(out=Path(args.out), stop_time=args.stop_time, fmu_dir=Path(args.fmu_dir))
 
 
 def _cmd_run(args) -> int:
-    from .experiments import run_scenario
+    from ..experiments.runs import run_scenario
 
     out = Path(args.out or f"results/{args.scenario}-{args.controller}")
     run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
@@ -45,9 +47,9 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from .experiments import report
+    from ..experiments.runs import report
 
-    from .export import build_all
+    from ..fmi.export import build_all
 
     if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
         build_all(args.fmu_dir)
@@ -56,7 +58,7 @@ def _cmd_report(args) -> int:
     table = (Path(args.out) / "report.md").read_text()
     print(table)
     if args.readme:
-        _replace_between_markers(Path(args.readme), table)
+        replace_between_markers(Path(args.readme), table, _BEGIN, _END)
         print(f"updated the results section of {args.readme}")
     return 0
 
@@ -64,18 +66,8 @@ def _cmd_report(args) -> int:
 _BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
 
 
-def _replace_between_markers(path: Path, text: str, begin: str = _BEGIN, end: str = _END) -> None:
-    """Put ``text`` between the markers of ``path`` (so the table is never typed by hand)."""
-    content = path.read_text()
-    if begin not in content or end not in content:
-        raise ValueError(f"{path} has no markers ({begin} ... {end})")
-    head, rest = content.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    path.write_text(f"{head}{begin}\n{text}{end}{tail}")
-
-
 def _cmd_ssp(args) -> int:
-    from .experiments import write_loop_ssp
+    from ..experiments.runs import write_loop_ssp
 
     path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir))
     print(path)
@@ -83,8 +75,8 @@ def _cmd_ssp(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .master import simulate, write_csv
-    from .ssp import read_ssp
+    from ..engine import simulate, write_csv
+    from ..engine.ssp import read_ssp
 
     system, experiment = read_ssp(args.file)
     stop = args.stop_time if args.stop_time is not None else experiment.stop_time
@@ -107,8 +99,8 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .export import build_all
-    from .sweep import format_summary, sweep
+    from ..fmi.export import build_all
+    from ..experiments.sweep import format_summary, sweep
 
     if args.workers is not None and args.workers < 0:
         raise ValueError("--workers must be >= 0")
@@ -126,7 +118,7 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_check(args) -> int:
     from .check import check_fmus
-    from .export import FMUS
+    from ..fmi.specs import FMUS
 
     paths = args.fmu or [Path(args.fmu_dir) / f"{spec.model_identifier}.fmu" for spec in FMUS]
     problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
@@ -136,7 +128,7 @@ def _cmd_check(args) -> int:
 
 def _loop_options(p, scenario=True):
     """Options shared by `run` (one scenario) and `report` (all, or repeated --scenario/--controller)."""
-    from .scenarios import CONTROLLERS, SCENARIOS, STEP, STOP_TIME
+    from ..experiments.scenarios import CONTROLLERS, SCENARIOS, STEP, STOP_TIME
 
     if scenario:
         p.add_argument("scenario", choices=sorted(SCENARIOS))
@@ -177,7 +169,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--readme", default=None, help="also write the table into this README's results section")
     p.set_defaults(func=_cmd_report)
 
-    from .scenarios import CONTROLLERS, SCENARIOS
+    from ..experiments.scenarios import CONTROLLERS, SCENARIOS
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
     p.add_argument("--controller", default="composite", choices=sorted(CONTROLLERS))
@@ -209,7 +201,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--readme", default=None, help="also write the table into this README's speed section")
     p.set_defaults(func=_cmd_bench)
 
-    from .scenarios import STEP, STOP_TIME
+    from ..experiments.scenarios import STEP, STOP_TIME
 
     p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo or stiffness map) on dask.distributed")
     p.add_argument("kind", choices=["robustness", "stiffness"])

@@ -27,7 +27,7 @@ import math
 from pathlib import Path
 from typing import Callable, Dict, List, Sequence, Tuple
 
-from .export import FmuSpec, adapter_class
+from .specs import FmuSpec, adapter_class
 
 #: Length of the cross-check runs [s] (short: every build writes them).
 STOP_TIME = 2.0
@@ -82,7 +82,7 @@ def choose_inputs(adapter) -> Tuple[List[str], Dict[str, Callable[[str, float], 
     Parameters
     ----------
     adapter : type
-        The FMU's :class:`~cosim.fmu_adapter.FmuAdapter` subclass.
+        The FMU's :class:`~cosim.fmi.adapter.FmuAdapter` subclass.
 
     Returns
     -------

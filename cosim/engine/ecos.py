@@ -4,7 +4,7 @@ The wheel carries a native command-line program, ``ecos``, next to the shared
 library that ``ecospy``'s Python API wraps. :func:`run_ecos_cli` runs the program
 in a separate process and :func:`read_ecos_csv` loads the results it writes.
 Plain pythonfmu FMUs crash it; the project's FMUs (and any pythonfmu FMU
-passed through :func:`cosim.export.attach_front_binary`) carry a front binary
+passed through :func:`cosim.fmi.export.attach_front_binary`) carry a front binary
 that makes them run there.
 
 Observed behaviour of ``ecos simulate`` (ecospy 0.7.2)

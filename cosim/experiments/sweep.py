@@ -19,7 +19,7 @@ Two kinds of sweep (``flexcosim sweep KIND``):
     a stability map of where tracking stays bounded.
 
 Every worker process extracts the FMUs once and keeps one
-:class:`~cosim.master.Master` per controller (and thread), re-used by all its
+:class:`~cosim.engine.Master` per controller (and thread), re-used by all its
 tasks. A run that leaves the divergence bound (or turns NaN) stops early and
 is recorded as ``diverged`` with its time; it never breaks the sweep.
 """
@@ -58,7 +58,7 @@ KINDS = ("robustness", "stiffness")
 DEFAULT_CONTROLLERS = {"robustness": ("composite",), "stiffness": ("composite", "pd")}
 #: Samples when none is given.
 DEFAULT_SAMPLES = {"robustness": 20, "stiffness": 13}
-#: Per-joint metrics of :func:`cosim.metrics.tracking_metrics`, in table order.
+#: Per-joint metrics of :func:`cosim.experiments.metrics.tracking_metrics`, in table order.
 METRICS = ("rms_e", "max_e", "rms_e_settled", "max_e_settled", "rms_tau", "peak_tau")
 
 _PLANT_FMU = "FlexibleJointRobot.fmu"
@@ -76,7 +76,7 @@ class Sample:
     kind : str
         ``"robustness"`` or ``"stiffness"``.
     controller : str
-        A name of :data:`cosim.scenarios.CONTROLLERS`.
+        A name of :data:`cosim.experiments.scenarios.CONTROLLERS`.
     values : dict
         The sampled quantities as table columns, e.g. ``{"K": 30.0, "J": 0.01}``.
     plant : dict
@@ -236,8 +236,8 @@ def _extracted(path: Path) -> str:
 
 def _master(fmu_dir: Path, controller: str):
     """The cached Master of ``controller`` in this process and thread."""
-    from .experiments import CTRL, PLANT, loop_system
-    from .master import Master, System
+    from .runs import CTRL, PLANT, loop_system
+    from ..engine import Master, System
 
     model, _ = sc.controller(controller)
     files = {PLANT: Path(fmu_dir) / _PLANT_FMU, CTRL: Path(fmu_dir) / f"{model}.fmu"}
@@ -311,8 +311,8 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
         the reference model, section 6, per joint as ``<metric>_<joint>``
         (over the run up to a divergence).
     """
-    from .experiments import CTRL, PLANT
-    from .master import CosimulationError, DivergenceError
+    from .runs import CTRL, PLANT
+    from ..engine import CosimulationError, DivergenceError
 
     key, master = _master(Path(fmu_dir), sample.controller)
     # every swept plant parameter is set on every run, so a sample never

@@ -17,7 +17,7 @@ it ignore it, as the standard requires).
 
 :func:`read_ssp` parses with fmpy's reader (``fmpy.ssp.ssd.read_ssd``, which
 validates against the SSP 1.0 schemas) and returns a
-:class:`cosim.master.System` that :func:`cosim.master.simulate` runs.
+:class:`cosim.engine.System` that :func:`cosim.engine.simulate` runs.
 Parameter values come from every ``ParameterBinding`` (inline
 ``ssd:ParameterValues`` and referenced ``.ssv`` files, with ``prefix`` and
 referenced ``.ssm`` parameter mappings). Bindings are applied from the deepest
@@ -148,7 +148,7 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         Instance name -> FMU file.
     connections : iterable of tuple
         ``(src_inst, src_var, dst_inst, dst_var)`` or
-        :class:`cosim.master.Connection` (a non-identity factor/offset becomes
+        :class:`cosim.engine.Connection` (a non-identity factor/offset becomes
         an ``ssc:LinearTransformation``).
     parameters : dict of str to object, optional
         ``{"instance.variable": value}``, typed from the model descriptions.
@@ -283,7 +283,7 @@ def _ports_used(conns: Sequence[Connection], models) -> set[tuple[str, str]]:
 
 def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
              validate: bool = True) -> tuple[System, Experiment]:
-    """Read an SSP 1.0 archive into a :class:`cosim.master.System`.
+    """Read an SSP 1.0 archive into a :class:`cosim.engine.System`.
 
     Parameters
     ----------

@@ -1,0 +1,18 @@
+"""Generated sections of a Markdown file: text between two marker comments.
+
+``flexcosim report --readme`` and ``flexcosim bench --readme`` write their
+tables into README.md this way, so the tables are never typed by hand.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def replace_between_markers(path: Path, text: str, begin: str, end: str) -> None:
+    """Put ``text`` between the markers ``begin`` and ``end`` of ``path``."""
+    content = path.read_text()
+    if begin not in content or end not in content:
+        raise ValueError(f"{path} has no markers ({begin} ... {end})")
+    head, rest = content.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(f"{head}{begin}\n{text}{end}{tail}")
