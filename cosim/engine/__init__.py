@@ -1,28 +1,39 @@
 """The co-simulation engine: runs FMI 2.0 Co-Simulation FMUs, the project's or anyone's.
 
-``master`` is the fixed-step master (Gauss-Seidel or Jacobi) on fmpy;
-``ssp`` reads and writes SSP 1.0 archives as a :class:`System`; ``loop`` is
-the in-process sampled-data loop (model objects, no FMI) the master is
-checked against; ``ecos`` runs SSP files in the Ecos C++ engine.
+The master, one idea per module, each importing only those listed before it:
 
-The public API of the master is importable from here::
+* ``errors``: what a failed run, a bad system or an unusable FMU raises;
+* ``instance``: one FMU instance on fmpy (model description, library, life cycle);
+* ``system``: what is co-simulated (:class:`System`, :class:`Connection`),
+  ``instance.variable`` names and the checks of the connections;
+* ``graph``: the port graph, algebraic loops, the Gauss-Seidel and Jacobi
+  order of the exchanges;
+* ``plan``: the FMI calls of one run, prepared once (value bus, copiers,
+  recorded columns);
+* ``result``: the structured result array and :func:`write_csv`;
+* ``master``: :class:`Master` (initialize, step, record, clean up after a
+  failure) and :func:`simulate`.
+
+Beside it: ``ssp`` reads and writes SSP 1.0 archives as a :class:`System`;
+``loop`` is the in-process sampled-data loop (model objects, no FMI) the
+master is checked against; ``ecos`` runs SSP files in the Ecos C++ engine.
+
+The public API is importable from here::
 
     from cosim.engine import System, simulate
 """
-from .master import (
+from .errors import (
     AlgebraicLoopError,
-    Connection,
     ConnectionSpecError,
     CosimulationError,
     CosimulationInterrupted,
     DivergenceError,
-    Master,
-    System,
     UnknownVariableError,
     UnsupportedFMUError,
-    simulate,
-    write_csv,
 )
+from .master import Master, simulate
+from .result import write_csv
+from .system import Connection, System
 
 __all__ = [
     "AlgebraicLoopError",

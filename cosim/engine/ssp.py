@@ -39,7 +39,7 @@ from xml.etree import ElementTree as ET
 from fmpy import read_model_description
 from fmpy.ssp import ssd as fmpy_ssd
 
-from .master import Connection, System, split_name
+from .system import Connection, System, split_name
 
 __all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "EXPERIMENT_ANNOTATION"]
 
@@ -251,7 +251,7 @@ def _resource_names(components, models) -> dict:
 
 def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
     """``{"inst.var": v}`` -> ``{inst: {var: (FMI type, v)}}``, names checked."""
-    from .master import UnknownVariableError
+    from .errors import UnknownVariableError
 
     out: dict[str, dict[str, tuple[str, Any]]] = {}
     for full, value in parameters.items():
@@ -266,7 +266,7 @@ def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
 
 def _ports_used(conns: Sequence[Connection], models) -> set[tuple[str, str]]:
     """(instance, variable) of every connection end, names checked."""
-    from .master import UnknownVariableError
+    from .errors import UnknownVariableError
 
     used = set()
     for c in conns:

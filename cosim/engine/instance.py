@@ -1,0 +1,149 @@
+"""One FMU instance as the master drives it: fmpy's ``FMU2Slave`` and the model description.
+
+:class:`_Instance` extracts the FMU (or uses an extracted folder in place),
+reads what the master needs from its modelDescription (variables,
+causalities, the inputs each output depends on directly), loads and
+instantiates the library, resets it, and frees it without raising.
+"""
+from __future__ import annotations
+
+import collections
+import difflib
+import gc
+import logging
+import os
+import shutil
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+
+from .errors import UnknownVariableError, UnsupportedFMUError
+
+logger = logging.getLogger(__name__)
+
+
+class _Instance:
+    """An FMU instance with its model description, library and state.
+
+    ``state`` follows the FMI 2.0 life cycle as far as the master needs it:
+    ``"loaded"`` -> ``"instantiated"`` -> ``"initializing"`` ->
+    ``"initialized"``, plus ``"error"``/``"fatal"`` after a failed call and
+    ``"freed"``.
+    """
+
+    def __init__(self, name: str, path: str | os.PathLike, callbacks,
+                 validate: bool = True, logging_on: bool = True):
+        self.name = name
+        self.logging_on = logging_on
+        self.path = Path(path)
+        self.owned_dir: str | None = None
+        self.slave: FMU2Slave | None = None
+        self.state = "loaded"
+        self.messages: collections.deque = collections.deque(maxlen=20)
+        self._callbacks = callbacks
+        if self.path.is_dir():
+            self.unzip_dir = str(self.path)
+        else:
+            self.unzip_dir = extract(str(self.path))
+            self.owned_dir = self.unzip_dir
+        try:
+            self.md = read_model_description(self.unzip_dir, validate=validate)
+            if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
+                raise UnsupportedFMUError(
+                    f"instance '{name}': {self.path.name} is not an FMI 2.0 "
+                    "Co-Simulation FMU")
+            self.model_identifier = self.md.coSimulation.modelIdentifier
+            self.variables = {v.name: v for v in self.md.modelVariables}
+            self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
+            self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+            self.order = {v.name: i for i, v in enumerate(self.md.modelVariables)}
+            self.dependencies = self._read_dependencies()
+            self.load()
+        except BaseException:
+            self.remove_files()
+            raise
+
+    def _read_dependencies(self) -> dict[str, frozenset[str]]:
+        """Output name -> names of the inputs it depends on directly."""
+        all_inputs = frozenset(self.inputs)
+        deps = {name: all_inputs for name in self.outputs}
+        for unknown in self.md.outputs:
+            if unknown.dependencies is None:
+                continue  # FMI 2.0: no attribute means every input
+            deps[unknown.variable.name] = frozenset(
+                v.name for v in unknown.dependencies if v.causality == "input")
+        return deps
+
+    def variable(self, var: str):
+        """The model variable ``var``, with a helpful error if missing."""
+        try:
+            return self.variables[var]
+        except KeyError:
+            close = difflib.get_close_matches(var, self.variables, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise UnknownVariableError(
+                f"unknown variable '{self.name}.{var}': instance '{self.name}' "
+                f"({self.model_identifier}) has no variable '{var}'{hint}") from None
+
+    def load(self) -> None:
+        """Load the shared library (an ``FMU2Slave``) and instantiate."""
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=self.model_identifier,
+                               instanceName=self.name)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=self.logging_on)
+        self.state = "instantiated"
+
+    def function(self, name: str):
+        """The ctypes function ``name`` of the library (argtypes set by fmpy).
+
+        Calling it directly skips fmpy's per-call Python wrapper; the master
+        checks the returned status itself.
+        """
+        return getattr(self.slave.dll, name)
+
+    def reset(self) -> None:
+        """Return to the instantiated state, re-instantiating if reset fails."""
+        if self.state in ("error", "fatal", "freed") or self.slave is None:
+            self.free()
+            self.load()
+            return
+        try:
+            self.slave.reset()
+            self.state = "instantiated"
+        except FMICallException:
+            self.free()
+            self.load()
+
+    def free(self, terminate: bool = False) -> None:
+        """Terminate (if asked and legal) and free the instance; never raises."""
+        slave, self.slave = self.slave, None
+        if slave is None:
+            return
+        if terminate and self.state == "initialized":
+            try:
+                slave.terminate()
+            except Exception as exc:  # the instance is freed regardless
+                logger.debug("terminate of %s failed: %s", self.name, exc)
+        try:
+            if slave.component is not None and self.state != "loaded":
+                slave.fmi2FreeInstance(slave.component)
+        except Exception as exc:
+            logger.debug("freeInstance of %s failed: %s", self.name, exc)
+        # Python-based FMUs (pythonfmu) leave reference cycles (e.g. behind
+        # an exception raised in the model) that can point into their shared
+        # library; collect them while it is still mapped, or a later garbage
+        # collection crashes the process.
+        gc.collect()
+        try:
+            slave.freeLibrary()
+        except Exception as exc:
+            logger.debug("unloading the library of %s failed: %s", self.name, exc)
+        self.state = "freed"
+
+    def remove_files(self) -> None:
+        """Delete the extraction folder if this instance created it."""
+        if self.owned_dir is not None:
+            shutil.rmtree(self.owned_dir, ignore_errors=True)
+            self.owned_dir = None

@@ -1,0 +1,236 @@
+"""The prepared plan of one run: every FMI call of a macro step, built once.
+
+Outputs are read straight into one ctypes buffer per type group (the
+:class:`_Bus`); an input batch whose sources are one slice of the bus is
+passed a pointer into it, any other gets a staging buffer filled by a
+prepared copier (which also applies a connection's factor and offset).
+:func:`_build_plan` checks the connections, orders the exchanges
+(:mod:`cosim.engine.graph`) and lays out the bus and the recorded columns.
+"""
+from __future__ import annotations
+
+import collections
+import ctypes
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Mapping, Sequence
+
+import numpy as np
+
+from .graph import _ALGORITHMS, GAUSS_SEIDEL, _batches_in_order, _check_loops, _jacobi_batches, _port_graph
+from .system import _GROUP_OF_TYPE, _GROUPS, Connection, _validate_connections, split_name
+
+if TYPE_CHECKING:
+    from .instance import _Instance
+
+_CTYPE = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
+_MV_FORMAT = {"Real": "d", "Integer": "i", "Boolean": "i"}
+
+
+class _Bus:
+    """One contiguous ctypes buffer per type group holding exchanged values."""
+
+    def __init__(self, sizes: Mapping[str, int]):
+        self.arrays = {g: (_CTYPE[g] * max(1, sizes.get(g, 0)))() for g in _GROUPS}
+        self.views = {g: memoryview(a).cast("B").cast(_MV_FORMAT[g])
+                      for g, a in self.arrays.items()}
+        self.numpy = {g: np.ctypeslib.as_array(a) for g, a in self.arrays.items()}
+
+    def pointer(self, group: str, offset: int):
+        """Typed pointer to element ``offset`` of the group's buffer."""
+        ctype = _CTYPE[group]
+        address = ctypes.addressof(self.arrays[group]) + offset * ctypes.sizeof(ctype)
+        return ctypes.cast(address, ctypes.POINTER(ctype))
+
+
+def _runs(indices: Sequence[int]) -> list[tuple[int, int, int, int]]:
+    """Split ``dst[i] = src[indices[i]]`` into slice copies.
+
+    Returns
+    -------
+    list of (d0, d1, s0, s1)
+        ``dst[d0:d1] = src[s0:s1]`` for each maximal run of consecutive sources.
+    """
+    runs = []
+    start = 0
+    for i in range(1, len(indices) + 1):
+        if i == len(indices) or indices[i] != indices[i - 1] + 1:
+            runs.append((start, i, indices[start], indices[i - 1] + 1))
+            start = i
+    return runs
+
+
+def _copier(dst, src, indices: Sequence[int], factors, offsets):
+    """Callable filling the staging view ``dst`` from the bus view ``src``."""
+    if any(f != 1.0 for f in factors) or any(o != 0.0 for o in offsets):
+        items = tuple(zip(range(len(indices)), indices, factors, offsets))
+
+        def copy_scaled():
+            for i, j, f, o in items:
+                dst[i] = f * src[j] + o
+        return copy_scaled
+    runs = tuple(_runs(indices))
+    if len(runs) == 1:
+        ((d0, d1, s0, s1),) = runs
+
+        def copy_run():
+            dst[d0:d1] = src[s0:s1]
+        return copy_run
+
+    def copy_runs():
+        for d0, d1, s0, s1 in runs:
+            dst[d0:d1] = src[s0:s1]
+    return copy_runs
+
+
+@dataclass
+class _Plan:
+    """Everything the stepping loop needs, prepared once per run.
+
+    Each op is ``(function, component, vr_array, n, value_pointer, copy, tag)``
+    with ``copy`` None or a callable run before the call and ``tag`` =
+    (instance rank, function name) for error reports.
+    """
+
+    init_ops: tuple
+    pre_ops: tuple
+    record_ops: tuple
+    post_ops: tuple
+    step_ops: tuple
+    record_copies: tuple
+    columns: list[tuple[str, str]]   # (column name, type group)
+    bus: _Bus
+    keep: list                        # ctypes objects the ops point into
+
+
+def _make_op(inst: _Instance, rank: int, kind: str, group: str, names: Sequence[str],
+             pointer, copy=None, keep: list | None = None) -> tuple:
+    """Prepare one fmi2Get*/fmi2Set* call of a batch of variables."""
+    fname = f"fmi2{'Get' if kind == 'get' else 'Set'}{group}"
+    vrs = (ctypes.c_uint * len(names))(*(inst.variables[n].valueReference for n in names))
+    if keep is not None:
+        keep.append(vrs)
+    return (inst.function(fname), inst.slave.component, vrs, len(names), pointer,
+            copy, (rank, fname))
+
+
+def _build_plan(instances: Mapping[str, _Instance], connections: Sequence[Connection],
+                algorithm: str, outputs: Sequence[str] | None) -> _Plan:
+    """Check the connections and prepare the calls of a run.
+
+    Raises
+    ------
+    ConnectionSpecError, UnknownVariableError, AlgebraicLoopError
+    """
+    if algorithm not in _ALGORITHMS:
+        raise ValueError(f"algorithm must be one of {_ALGORITHMS}, not {algorithm!r}")
+
+    def group_of(inst: str, var: str) -> str:
+        return _GROUP_OF_TYPE[instances[inst].variables[var].type]
+
+    _validate_connections(instances, connections)
+    graph = _port_graph(instances, connections)
+    _check_loops(graph)
+    ordered = _batches_in_order(graph, instances, group_of)
+    batches = ordered if algorithm == GAUSS_SEIDEL else _jacobi_batches(graph, instances, group_of)
+
+    columns = _record_columns(instances, outputs)
+    # bus layout: exchanged outputs first, in the order they are read...
+    position: dict[tuple[str, str], int] = {}
+    sizes = dict.fromkeys(_GROUPS, 0)
+    gets = [b for b in ordered if b[0] == "get"]
+    for _, inst, group, names in gets:
+        for var in names:
+            position[(inst, var)] = sizes[group]
+            sizes[group] += 1
+    # ...then what is only recorded, read on recording steps
+    record_only = collections.defaultdict(list)
+    for name in columns:
+        inst, var = split_name(name, instances)
+        if (inst, var) not in position:
+            record_only[(inst, group_of(inst, var))].append(var)
+    for (inst, group), names in record_only.items():
+        # one get call per batch writes a contiguous slice of the bus
+        for var in names:
+            position[(inst, var)] = sizes[group]
+            sizes[group] += 1
+    bus = _Bus(sizes)
+    keep: list = []
+    rank = {name: i for i, name in enumerate(instances)}
+    source = {(c.dst_inst, c.dst_var): c for c in connections}
+
+    def get_op(inst, group, names):
+        pointer = bus.pointer(group, position[(inst, names[0])])
+        return _make_op(instances[inst], rank[inst], "get", group, names, pointer, keep=keep)
+
+    def set_op(inst, group, names):
+        conns = [source[(inst, v)] for v in names]
+        order = sorted(range(len(names)), key=lambda i: position[(conns[i].src_inst, conns[i].src_var)])
+        names = [names[i] for i in order]
+        conns = [conns[i] for i in order]
+        src = [position[(c.src_inst, c.src_var)] for c in conns]
+        plain = all(c.factor == 1.0 and c.offset == 0.0 for c in conns)
+        if plain and len(_runs(src)) == 1:
+            # sources are one slice of the bus: pass a pointer, copy nothing
+            return _make_op(instances[inst], rank[inst], "set", group, names,
+                            bus.pointer(group, src[0]), keep=keep)
+        stage = (_CTYPE[group] * len(names))()
+        keep.append(stage)
+        view = memoryview(stage).cast("B").cast(_MV_FORMAT[group])
+        copy = _copier(view, bus.views[group], src,
+                       [c.factor for c in conns], [c.offset for c in conns])
+        return _make_op(instances[inst], rank[inst], "set", group, names, stage, copy, keep)
+
+    def ops_of(batch_list):
+        return tuple(get_op(i, g, n) if k == "get" else set_op(i, g, n)
+                     for k, i, g, n in batch_list)
+
+    init_ops = ops_of(ordered)
+    all_ops = init_ops if algorithm == GAUSS_SEIDEL else ops_of(batches)
+    pre_ops = tuple(op for op in all_ops if algorithm == GAUSS_SEIDEL or op[6][1].startswith("fmi2Get"))
+    post_ops = () if algorithm == GAUSS_SEIDEL else tuple(
+        op for op in all_ops if op[6][1].startswith("fmi2Set"))
+    record_ops = tuple(get_op(inst, group, names) for (inst, group), names in record_only.items())
+    step_ops = tuple((instances[n].function("fmi2DoStep"), instances[n].slave.component,
+                      (rank[n], "fmi2DoStep")) for n in instances)
+    record_copies = _record_copies(columns, instances, position, bus, group_of)
+    return _Plan(init_ops, pre_ops, record_ops, post_ops, step_ops, record_copies,
+                 [(name, group_of(*split_name(name, instances))) for name in columns],
+                 bus, keep)
+
+
+def _record_columns(instances: Mapping[str, _Instance],
+                    outputs: Sequence[str] | None) -> list[str]:
+    """Names of the recorded variables (``instance.variable``)."""
+    if outputs is None:
+        return [f"{name}.{var}" for name, inst in instances.items()
+                for var in inst.outputs if inst.variables[var].type in _GROUP_OF_TYPE]
+    columns = []
+    for name in outputs:
+        inst, var = split_name(name, instances)
+        v = instances[inst].variable(var)
+        if v.type not in _GROUP_OF_TYPE:
+            raise ValueError(f"cannot record '{name}': type {v.type} is not numeric")
+        if name == "time" or name in columns:
+            raise ValueError(f"output '{name}' requested twice or reserved")
+        columns.append(name)
+    return columns
+
+
+def _record_copies(columns, instances, position, bus: _Bus, group_of) -> tuple:
+    """Per type group ``(bus_numpy, bus_index, buffer_columns)``, slices when possible."""
+    copies = []
+    for group in _GROUPS:
+        cols, pos = [], []
+        for j, name in enumerate(columns):
+            inst, var = split_name(name, instances)
+            if group_of(inst, var) == group:
+                cols.append(j + 1)  # column 0 is time
+                pos.append(position[(inst, var)])
+        if not cols:
+            continue
+        if len(_runs(cols)) == 1 and len(_runs(pos)) == 1:
+            copies.append((bus.numpy[group], slice(pos[0], pos[-1] + 1),
+                           slice(cols[0], cols[-1] + 1)))
+        else:
+            copies.append((bus.numpy[group], np.array(pos), np.array(cols)))
+    return tuple(copies)
