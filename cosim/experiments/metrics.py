@@ -15,9 +15,12 @@ import numpy as np
 SETTLED_FROM = 5.0
 #: Beyond this |q| [rad] (or on NaN) a run counts as diverged.
 DIVERGENCE_BOUND = 100.0
+#: The reference of section 2 of docs/model.md: amplitudes [rad] and frequency [rad/s] of q_d.
+DEFAULT_AMPLITUDE = (2.0, 3.0)
+DEFAULT_OMEGA = 0.1 * math.pi
 
 
-def reference(t: np.ndarray, amplitude: Sequence[float] = (2.0, 3.0), omega: float = 0.1 * math.pi):
+def reference(t: np.ndarray, amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA):
     """``q_d = A sin(w t)``, shape (len(t), 2)."""
     return np.outer(np.sin(omega * np.asarray(t)), np.asarray(amplitude, dtype=float))
 
@@ -31,7 +34,7 @@ def _max(x: np.ndarray) -> float:
 
 
 def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str = "ctrl",
-                     amplitude: Sequence[float] = (2.0, 3.0), omega: float = 0.1 * math.pi,
+                     amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA,
                      settled_from: float = SETTLED_FROM) -> Dict[str, object]:
     """Metrics of one closed-loop run.
 

@@ -7,16 +7,16 @@ never raised.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence
 
 import numpy as np
 
 from . import scenarios as sc
+from .jsonio import write_json
 from .metrics import DIVERGENCE_BOUND, tracking_metrics
 
 PLANT, CTRL = "plant", "ctrl"
@@ -38,8 +38,13 @@ def loop_parameters(scenario: str, controller: str) -> Dict[str, object]:
     return params
 
 
-def loop_system(scenario: str, controller: str, fmu_dir: Path):
-    """The :class:`~cosim.engine.System` of one scenario x controller."""
+def loop_system(scenario: str, controller: str, fmu_dir: Path,
+                overrides: Optional[Mapping[str, object]] = None):
+    """The :class:`~cosim.engine.System` of one scenario x controller.
+
+    ``overrides`` (``{"plant.K[1]": 300.0, "ctrl.k": 0.01}``) are applied on
+    top of the scenario's and the controller preset's parameters.
+    """
     from ..engine import System
 
     model, _ = sc.controller(controller)
@@ -48,7 +53,7 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path):
         if not path.exists():
             raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {fmu_dir}` first")
     return System(components=components, connections=loop_connections(),
-                  parameters=loop_parameters(scenario, controller))
+                  parameters={**loop_parameters(scenario, controller), **(overrides or {})})
 
 
 def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "composite",
@@ -80,15 +85,18 @@ class Run:
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
                  stop_time: float = sc.STOP_TIME, step: float = sc.STEP, master: str = "gauss-seidel",
-                 out: Optional[Path] = None, progress: Optional[bool] = None) -> Run:
+                 out: Optional[Path] = None, progress: Optional[bool] = None,
+                 overrides: Optional[Mapping[str, object]] = None) -> Run:
     """Co-simulate one scenario x controller with our master.
+
+    ``overrides`` as in :func:`loop_system`.
 
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
     """
     from ..engine import CosimulationError, simulate
 
-    system = loop_system(scenario, controller, fmu_dir)
+    system = loop_system(scenario, controller, fmu_dir, overrides)
     started = time.perf_counter()
     error = None
     try:
@@ -118,7 +126,7 @@ def write_run(run: Run, out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     write_csv(run.result, out / "results.csv")
-    (out / "metrics.json").write_text(json.dumps(run.metrics, indent=2))
+    write_json(out / "metrics.json", run.metrics)
     plot_runs([run], out / "tracking_error.png", f"{run.scenario}: tracking error q - q_d")
     plot_torques([run], out / "torque.png", f"{run.scenario}: motor torque")
 
@@ -217,5 +225,5 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     header = (f"Metrics over t >= 5 s of {stop_time:g} s runs at a {step * 1e3:g} ms communication step "
               f"({master}); |e| in rad, |tau| in N.m.\n\n")
     (out / "report.md").write_text(header + table)
-    (out / "metrics.json").write_text(json.dumps([r.metrics for r in runs], indent=2))
+    write_json(out / "metrics.json", [r.metrics for r in runs])
     return runs

@@ -8,7 +8,7 @@ makes the distributed sweep safe: when a worker process dies, the scheduler
 runs its tasks again elsewhere, and the result of a sample is kept once,
 keyed by its id.
 
-Two kinds of sweep (``flexcosim sweep KIND``):
+Three kinds of sweep (``flexcosim sweep KIND``):
 
 ``robustness``
     Monte Carlo over the link lengths and masses, each uniform within
@@ -17,6 +17,11 @@ Two kinds of sweep (``flexcosim sweep KIND``):
     Joint stiffness K (both joints) log-spaced from 10 to 1000 N.m/rad,
     optionally crossed with a grid of motor inertias J, for each controller:
     a stability map of where tracking stays bounded.
+``gains``
+    The composite controller's open settings (k, Gamma0, Gamma1, hidden
+    sizes, V's range and seed, Ku, Kf, or any grid of settings) over several
+    plants, for whole periods of the reference, scored against PD: the study
+    of :mod:`cosim.experiments.gains`.
 
 Every worker process extracts the FMUs once and keeps one
 :class:`~cosim.engine.Master` per controller (and thread), re-used by all its
@@ -26,6 +31,7 @@ is recorded as ``diverged`` with its time; it never breaks the sweep.
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import csv
 import json
 import math
@@ -42,6 +48,8 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import scenarios as sc
+from .jsonio import strict, write_json
+from .learning import learning_summary, period_metrics
 from .metrics import DIVERGENCE_BOUND, tracking_metrics
 
 #: Nominal plant values of the swept parameters (reference model, section 1).
@@ -53,7 +61,9 @@ SPREAD = 0.2
 ROBUSTNESS_PARAMETERS = ("l[1]", "l[2]", "m[1]", "m[2]")
 #: Range of the stiffness sweep [N.m/rad].
 K_RANGE = (10.0, 1000.0)
-KINDS = ("robustness", "stiffness")
+KINDS = ("robustness", "stiffness", "gains")
+#: Kinds whose rows carry the per-period learning columns (``learn``: the runs of ``flexcosim learn``).
+PERIODIC_KINDS = ("gains", "learn")
 #: Controllers swept when none is given.
 DEFAULT_CONTROLLERS = {"robustness": ("composite",), "stiffness": ("composite", "pd")}
 #: Samples when none is given.
@@ -81,6 +91,9 @@ class Sample:
         The sampled quantities as table columns, e.g. ``{"K": 30.0, "J": 0.01}``.
     plant : dict
         Plant FMU parameters they translate to, e.g. ``{"K[1]": 30.0, "K[2]": 30.0}``.
+    settings : dict
+        Controller FMU parameters set on top of the controller's preset,
+        e.g. ``{"k": 0.001, "hidden0": 40}`` (the gains study).
     """
 
     id: int
@@ -88,6 +101,26 @@ class Sample:
     controller: str
     values: Dict[str, float]
     plant: Dict[str, float]
+    settings: Dict[str, float] = field(default_factory=dict)
+
+    def with_overrides(self, overrides: Mapping[str, object]) -> "Sample":
+        """This sample with ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied on top of its values.
+
+        Raises
+        ------
+        ValueError
+            For a name that is not ``plant.<variable>`` or ``ctrl.<variable>``.
+        """
+        plant, settings = dict(self.plant), dict(self.settings)
+        for name, value in overrides.items():
+            instance, _, variable = name.partition(".")
+            if instance == "plant" and variable:
+                plant[variable] = value
+            elif instance == "ctrl" and variable:
+                settings[variable] = value
+            else:
+                raise ValueError(f"{name!r}: a sweep sets plant.<variable> or ctrl.<variable>")
+        return dataclasses.replace(self, plant=plant, settings=settings)
 
 
 def robustness_samples(n: int, seed: int = 0, controllers: Sequence[str] = DEFAULT_CONTROLLERS["robustness"],
@@ -318,6 +351,7 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
     # every swept plant parameter is set on every run, so a sample never
     # depends on which samples the same master ran before it
     overrides = {f"{PLANT}.{k}": v for k, v in {**NOMINAL, **sample.plant}.items()}
+    overrides.update({f"{CTRL}.{k}": v for k, v in sample.settings.items()})
     bounds = {f"{PLANT}.q[{i}]": bound for i in (1, 2)}
     status, at, cause = "ok", None, ""
     try:
@@ -337,14 +371,17 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
                               **sample.values, "status": status, "diverged_at": at, "cause": cause}
     if result is None or len(result) == 0:
-        row["stop_time"] = 0.0
-        row.update({f"{m}_{i}": float("nan") for i in (1, 2) for m in METRICS})
-        return row
+        return _empty_row(row, sample.kind)
     metrics = tracking_metrics(result, PLANT, CTRL)
     row["stop_time"] = metrics["stop_time"]
     for i in (1, 2):
         joint = metrics[f"joint{i}"]
         row.update({f"{m}_{i}": joint[m] for m in METRICS})
+    if sample.kind in PERIODIC_KINDS:
+        periods = period_metrics(result, plant=PLANT, controller=CTRL)
+        row.update(learning_summary(periods))
+        if sample.kind == "learn":
+            row["period_rows"] = periods
     return row
 
 
@@ -360,8 +397,18 @@ def _lost_row(sample: Sample, error: BaseException) -> Dict[str, object]:
     """Row of a sample whose task could not run (e.g. it kept killing workers)."""
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
                               **sample.values, "status": "error", "diverged_at": None,
-                              "cause": f"{type(error).__name__}: {error}"[:300], "stop_time": 0.0}
+                              "cause": f"{type(error).__name__}: {error}"[:300]}
+    return _empty_row(row, sample.kind)
+
+
+def _empty_row(row: Dict[str, object], kind: str) -> Dict[str, object]:
+    """``row`` completed with the columns of a run that recorded nothing (NaN metrics)."""
+    row["stop_time"] = 0.0
     row.update({f"{m}_{i}": float("nan") for i in (1, 2) for m in METRICS})
+    if kind in PERIODIC_KINDS:
+        row.update(learning_summary([]))
+        if kind == "learn":
+            row["period_rows"] = []
     return row
 
 
@@ -764,9 +811,13 @@ def summary(kind: str, result: SweepResult, stop_time: float, step: float) -> Di
     }
     if kind == "stiffness":
         out["stability"] = stability_boundary(rows)
-    else:
+    elif kind == "robustness":
         out["spread"] = spread(rows)
     return out
+
+
+def _ratio(x) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.3f}x"
 
 
 def format_summary(info: Mapping[str, object]) -> str:
@@ -795,6 +846,13 @@ def format_summary(info: Mapping[str, object]) -> str:
         lines.append(f"  {s['controller']} joint {s['joint']}: RMS |e| (t >= 5 s) mean {s['mean']:.4g}, "
                      f"std {s['std']:.3g}, min {s['min']:.4g}, max {s['max']:.4g} rad "
                      f"({s['n_ok']}/{s['n']} bounded)")
+    for n, c in enumerate(info.get("best", []), start=1):
+        settings = ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                             for k, v in c.items()
+                             if k not in ("config", "score", "held_out", "effort", "learning", "admissible"))
+        lines.append(f"  #{n} {c['config']}{'' if c['admissible'] else ' (not admissible)'}: error "
+                     f"{_ratio(c['score'])} of PD's on {', '.join(info['select'])}, {_ratio(c['held_out'])} "
+                     f"held out; effort {_ratio(c['effort'])}; {settings}")
     for s in info.get("speedup", []):
         lines.append(f"  speed-up {s['workers']} vs 1 worker: {s['speedup']:.2f}x "
                      f"({s['wall_time_1_s']:.1f} s -> {s['wall_time_s']:.1f} s; {s['cpus']} CPUs, load "
@@ -805,36 +863,70 @@ def format_summary(info: Mapping[str, object]) -> str:
 
 def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
           controllers: Optional[Sequence[str]] = None, inertias: Optional[Sequence[float]] = None,
-          stop_time: float = sc.STOP_TIME, step: float = sc.STEP, workers: Optional[int] = None,
+          stop_time: Optional[float] = None, step: float = sc.STEP, workers: Optional[int] = None,
           scheduler: Optional[str] = None, speedup: bool = False, progress: bool = True,
-          k_range: Tuple[float, float] = K_RANGE) -> Dict[str, object]:
+          k_range: Tuple[float, float] = K_RANGE, plants: Optional[Sequence[str]] = None,
+          select: Optional[Sequence[str]] = None, grid: Optional[Mapping[str, Sequence]] = None,
+          base: str = "composite", periods: Optional[int] = None,
+          overrides: Optional[Mapping[str, object]] = None) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
     ----------
-    kind : {"robustness", "stiffness"}
+    kind : {"robustness", "stiffness", "gains"}
     out : path-like
         Output folder.
     fmu_dir : path-like
         Folder of the built FMUs.
     samples, seed, controllers, inertias, k_range
-        See :func:`make_samples`.
-    stop_time, step : float
+        See :func:`make_samples`; for ``gains``, ``samples`` and ``seed`` are
+        the number and seed of the random configurations.
+    stop_time : float, optional
+        Horizon [s] (default 40 s; ``gains`` runs ``periods`` periods instead).
+    step : float
     workers, scheduler
         See :func:`run_sweep`.
     speedup : bool, default False
         First run the same sweep on one worker, then on ``workers`` (which
         must be > 1), record both wall times and check the tables agree.
     progress : bool
+    plants, select, grid, base, periods
+        The gains study (:mod:`cosim.experiments.gains`): plants run, plants
+        the configurations are ranked on, a grid of settings instead of
+        random draws, the preset the settings modify, periods per run.
+    overrides : dict, optional
+        ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied to every sample.
 
     Returns
     -------
     dict
         The summary (also written to ``summary.json``).
     """
+    from . import gains as gs
+    from .learning import horizon
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    todo = make_samples(kind, samples, seed, controllers, inertias, k_range)
+    if kind == "gains":
+        if controllers or inertias:
+            raise ValueError("the gains study takes --base (the preset it varies), not --controller/--inertia")
+        if stop_time is not None:
+            raise ValueError("the gains study runs whole periods: give --periods, not --stop-time")
+        periods = gs.DEFAULT_PERIODS if periods is None else periods
+        stop_time = horizon(periods)
+        plants = list(plants or gs.DEFAULT_PLANTS)
+        select = list(select or [p for p in gs.DEFAULT_SELECT if p in plants] or plants[:1])
+        unknown = [p for p in select if p not in plants]
+        if unknown:
+            raise ValueError(f"selection plants {unknown} are not among the plants run {plants}")
+        todo = gs.gains_samples(gs.configurations(samples, seed, grid), plants, base)
+    else:
+        if plants or select or grid or periods is not None:
+            raise ValueError("--plant, --select, --grid and --periods belong to the gains study")
+        stop_time = sc.STOP_TIME if stop_time is None else stop_time
+        todo = make_samples(kind, samples, seed, controllers, inertias, k_range)
+    if overrides:
+        todo = [s.with_overrides(overrides) for s in todo]
     speed = []
     if speedup:
         if scheduler is not None or workers == 0 or workers == 1:
@@ -842,7 +934,14 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         # other load on the machine skews the comparison: record it
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         single = run_sweep(todo, fmu_dir, stop_time, step, workers=1, progress=progress)
-    result = run_sweep(todo, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler, progress=progress)
+    # each row as it arrives, one JSON line: a sweep stopped half-way keeps what it had
+    with open(out / "rows.jsonl", "w") as partial:
+        def keep(row):
+            partial.write(json.dumps(strict(row), allow_nan=False) + "\n")
+            partial.flush()
+
+        result = run_sweep(todo, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
+                           progress=progress, callback=keep)
     if speedup:
         speed.append({"workers": result.workers, "wall_time_1_s": round(single.wall_time, 3),
                       "busy_time_1_s": round(single.busy_time, 3), "busy_time_s": round(result.busy_time, 3),
@@ -850,14 +949,24 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
                       "speedup": single.wall_time / result.wall_time,
                       "same_table": same_rows(single.rows, result.rows), "load_average": load,
                       "cpus": os.cpu_count()})
+    ranked = None
+    if kind == "gains":
+        gs.add_ratios(result.rows)
+        ranked = gs.rank(result.rows, select)
     files = write_table(result.rows, out)
     if kind == "stiffness":
         files += plot_stiffness(result.rows, out)
+    elif kind == "gains":
+        files += gs.plot_settings(result.rows, out)
+        files += gs.write_best(ranked, out, select, plants, base, periods)
     else:
         files += plot_robustness(result.rows, out)
     info = summary(kind, result, stop_time, step)
+    if ranked is not None:
+        info.update(base=base, periods=periods, plants=plants, select=select,
+                    best=[{k: v for k, v in c.items() if k != "plants"} for c in ranked[:5]])
     if speed:
         info["speedup"] = speed
     info["files"] = [p.name for p in files]
-    (out / "summary.json").write_text(json.dumps(info, indent=2))
+    write_json(out / "summary.json", info)
     return info

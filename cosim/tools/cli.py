@@ -64,6 +64,7 @@ def _cmd_report(args) -> int:
 
 
 _BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
+_LEARNING_MARKERS = ("<!-- learning:begin (written by flexcosim learn --readme) -->", "<!-- learning:end -->")
 
 
 def _cmd_ssp(args) -> int:
@@ -99,8 +100,9 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from ..fmi.export import build_all
+    from ..experiments.gains import parse_grid
     from ..experiments.sweep import format_summary, sweep
+    from ..fmi.export import build_all
 
     if args.workers is not None and args.workers < 0:
         raise ValueError("--workers must be >= 0")
@@ -110,9 +112,34 @@ def _cmd_sweep(args) -> int:
     info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
                  controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
-                 progress=not args.no_progress, k_range=tuple(args.k_range))
+                 progress=not args.no_progress, k_range=tuple(args.k_range), plants=args.plant,
+                 select=args.select, grid=parse_grid(args.grid or []) or None, base=args.base,
+                 periods=args.periods)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
+    return 0
+
+
+def _cmd_learn(args) -> int:
+    from ..experiments.learning import DEFAULT_CONTROLLERS, learning_curves
+    from ..experiments.scenarios import SCENARIOS
+    from ..fmi.export import build_all
+
+    if args.workers is not None and args.workers < 0:
+        raise ValueError("--workers must be >= 0")
+    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
+        build_all(args.fmu_dir)
+    scenarios = list(SCENARIOS) if args.scenario == ["all"] else args.scenario
+    out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
+    done = learning_curves(out, Path(args.fmu_dir), scenarios, args.controller or DEFAULT_CONTROLLERS,
+                           args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
+                           progress=not args.no_progress)
+    table = (out / "ablation.md").read_text()
+    print(table)
+    if args.readme:
+        replace_between_markers(Path(args.readme), table, *_LEARNING_MARKERS)
+        print(f"updated the learning section of {args.readme}")
+    print(f"{len(done['rows'])} runs in {done['wall_time_s']:.1f} s; tables and figures in {out}/")
     return 0
 
 
@@ -201,12 +228,40 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--readme", default=None, help="also write the table into this README's speed section")
     p.set_defaults(func=_cmd_bench)
 
+    from ..experiments.gains import DEFAULT_PERIODS as STUDY_PERIODS
+    from ..experiments.gains import DEFAULT_PLANTS as STUDY_PLANTS
+    from ..experiments.gains import DEFAULT_SELECT as STUDY_SELECT
+    from ..experiments.gains import SETTINGS
+    from ..experiments.learning import DEFAULT_CONTROLLERS as DEFAULT_LEARNERS
+    from ..experiments.learning import DEFAULT_PERIODS
     from ..experiments.scenarios import STEP, STOP_TIME
+    from ..experiments.sweep import KINDS
 
-    p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo or stiffness map) on dask.distributed")
-    p.add_argument("kind", choices=["robustness", "stiffness"])
+    p = sub.add_parser("learn", help="learning curves: per-period error of scenarios x controllers")
+    p.add_argument("scenario", nargs="+", choices=sorted(SCENARIOS) + ["all"],
+                   help="scenarios to run, or all")
+    p.add_argument("--controller", action="append", choices=sorted(CONTROLLERS),
+                   help=f"controllers (repeatable; default: {', '.join(DEFAULT_LEARNERS)})")
+    p.add_argument("--periods", type=int, default=DEFAULT_PERIODS,
+                   help="periods of the reference (20 s each) per run (default: %(default)s)")
+    p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None,
+                       help="worker processes of a local cluster (default: one per CPU; 0: serial)")
+    where.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
+    p.add_argument("--readme", default=None,
+                   help="also write the first-against-last-period table into this README's learning section")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--out", default=None, help="output folder (default: results/learn-SCENARIO)")
+    p.set_defaults(func=_cmd_learn)
+
+    p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo, stiffness map or gains study) on "
+                                     "dask.distributed")
+    p.add_argument("kind", choices=list(KINDS))
     p.add_argument("--samples", type=int, default=None,
-                   help="Monte Carlo draws (default 20) or K values from 10 to 1000 N.m/rad (default 13)")
+                   help="Monte Carlo draws (default 20), K values from 10 to 1000 N.m/rad (default 13) or "
+                        "random configurations of the gains study (default 100)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
                        help="worker processes of a local cluster (default: one per CPU; 0: serial)")
@@ -217,10 +272,26 @@ def _parser() -> argparse.ArgumentParser:
                    help="motor inertia J [kg.m^2] crossed with K (repeatable; stiffness only)")
     p.add_argument("--k-range", type=float, nargs=2, default=[10.0, 1000.0], metavar=("KMIN", "KMAX"),
                    help="ends of the log-spaced K grid [N.m/rad] (default: 10 1000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws (default: %(default)s)")
-    p.add_argument("--stop-time", type=float, default=STOP_TIME, help="horizon [s] (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the Monte Carlo draws or random configurations (default: %(default)s)")
+    p.add_argument("--stop-time", type=float, default=None,
+                   help=f"horizon [s] (default: {STOP_TIME:g}; the gains study runs --periods instead)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
+    study = p.add_argument_group("gains study")
+    study.add_argument("--base", default="composite", choices=sorted(CONTROLLERS),
+                       help="preset whose settings are varied (default: %(default)s)")
+    study.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
+                       help="a grid over this setting instead of random draws (repeatable: crossed); "
+                            f"settings: {', '.join(SETTINGS)}")
+    study.add_argument("--plant", action="append",
+                       help="plants to run: a scenario name or NAME=VALUE[,...] such as K=50 (repeatable; "
+                            f"default: {', '.join(STUDY_PLANTS)})")
+    study.add_argument("--select", action="append",
+                       help="plants the configurations are ranked on; the others are held out (repeatable; "
+                            f"default: {', '.join(STUDY_SELECT)})")
+    study.add_argument("--periods", type=int, default=None,
+                       help=f"periods of the reference per run (default: {STUDY_PERIODS})")
     p.add_argument("--speedup", action="store_true",
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
