@@ -1,8 +1,8 @@
-"""Adaptive integral manifold (AIM) baseline controller (reference model, section 4).
+"""Adaptive integral manifold (AIM) baseline controller (docs/model.md, section 4).
 
 The paper compares its composite NN controller with "the adaptive integral
 manifold approach" (Ghorbel & Spong; Spong) without printing that method's
-equations. This module implements the reconstruction of the reference model,
+equations. This module implements the reconstruction of docs/model.md,
 section 4, in the paper's notation and with the paper's equation numbers:
 
 Notation (n = 2 joints, p = 12 parameters)
@@ -29,7 +29,7 @@ stiffness (as the composite controller uses ``K_nom`` in (50)). ``gamma``
 only scales the reported ``tau1``; ``gamma = 0`` drops the correction and
 leaves the rigid adaptive law plus fast damping.
 
-Decisions of this module, where the reference model is silent:
+Decisions of this module, where docs/model.md, section 4.1, is silent:
 
 * **Deviation: h0' by filtered backward difference instead of symbolic
   differentiation.** The classical method differentiates (27) symbolically
@@ -122,7 +122,7 @@ def sgn(v: float) -> float:
 
 def regressor(q: Sequence[float], dq: Sequence[float], v: Sequence[float],
               a: Sequence[float]) -> Tuple[Vec, Vec]:
-    """Regressor ``Y(q, q', v, a)`` of the rigid slow model (6) (reference model, section 4).
+    """Regressor ``Y(q, q', v, a)`` of the rigid slow model (6) (docs/model.md, section 4.1).
 
     ``Y theta = (M(q) + J) a + (Vm(q, q') + B) v + G(q) + fc sgn(q') + fv q'``
     for the two-link arm of the paper's section 4 and
@@ -160,7 +160,7 @@ def arm_theta(l: Sequence[float], m: Sequence[float], g0: float, J: Sequence[flo
     """The parameter vector theta of an arm with the given physical constants.
 
     ``a, b, c, d, e`` are the lumped constants of the paper's section 4
-    (reference model, section 1). Only ``a + J1`` is identifiable, so J1 is
+    (docs/model.md, section 1.1). Only ``a + J1`` is identifiable, so J1 is
     folded into the first entry.
 
     Returns
@@ -176,7 +176,7 @@ def arm_theta(l: Sequence[float], m: Sequence[float], g0: float, J: Sequence[flo
     return tuple(float(x) for x in (a + J[0], b, c, d, e, J[1], B[0], B[1], fc[0], fc[1], fv[0], fv[1]))
 
 
-#: theta of the nominal plant (reference model, section 1): Coulomb level
+#: theta of the nominal plant (docs/model.md, section 1.4): Coulomb level
 #: alpha0 + alpha2 of (3), no viscous link friction.
 NOMINAL_THETA = arm_theta((1.0, 1.0), (0.8, 2.3), 9.8, (0.01, 0.01), (0.1, 0.1),
                           fc=(35.0 + 0.9, 38.0 + 0.95))
@@ -227,7 +227,7 @@ def _is_number(v) -> bool:
 
 @dataclass(frozen=True)
 class AdaptiveManifoldParams(ControllerParams):
-    """Gains and settings of the AIM controller (reference model, section 4).
+    """Gains and settings of the AIM controller (docs/model.md, section 4.3).
 
     Attributes
     ----------
@@ -321,7 +321,7 @@ _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad",
 
 
 class AdaptiveManifoldController(SampledController):
-    """Sampled-data AIM controller (reference model, section 4; paper eqs. (6), (11)-(16), (27)-(29)).
+    """Sampled-data AIM controller (docs/model.md, section 4; paper eqs. (6), (11)-(16), (27)-(29)).
 
     State: the estimates ``theta^`` (12,), starting at ``params.theta0``,
     and the filter of h0' (the last sample's ``h0`` and ``h0'``, and the step

@@ -1,6 +1,6 @@
 """FMI adapter of the AIM baseline: the ``AdaptiveManifoldController`` FMU.
 
-Same ports and timing as the ``CompositeNNController`` FMU (reference model,
+Same ports and timing as the ``CompositeNNController`` FMU (docs/model.md,
 section 5): a sampled-data controller whose outputs at a communication point
 are computed from the inputs set at that point (declared in ModelStructure),
 and whose ``doStep`` adapts the estimates and moves the h0' filter over the
@@ -71,7 +71,7 @@ VARIABLES = tuple(
 )
 
 class AdaptiveManifoldController(ControllerAdapter):
-    """Adaptive integral manifold baseline (reference model, section 4)."""
+    """Adaptive integral manifold baseline (docs/model.md, section 4)."""
 
     VARIABLES = VARIABLES
     DESCRIPTION = ("Adaptive integral manifold controller for flexible-joint robots (baseline of "

@@ -1,6 +1,6 @@
 """Composite adaptive NN controller of Yao, Xie & Ye, sections 3.2-3.3 (eqs. (11)-(59)).
 
-Notation (reference model, section 3; n = number of joints, s0, s1 = hidden sizes)
+Notation (docs/model.md, section 3.1; n = number of joints, s0, s1 = hidden sizes)
 ---------------------------------------------------------------------------------
 ``q, q'``         link angles and rates, (n,)
 ``qf, qf'``       motor angles and rates, (n,)
@@ -25,7 +25,7 @@ Notation (reference model, section 3; n = number of joints, s0, s1 = hidden size
 length s1, one after the other). Network conventions (bias as the last input,
 no output bias, how V is drawn) are in :mod:`controller_fmu.nn`.
 
-Decisions of the reference model applied here: two input layers V0, V1
+Decisions of docs/model.md (section 3) applied here: two input layers V0, V1
 ("two input layers"); ``K_nom`` rather than the plant's K in (50) ("K in
 (50)"); default ``Lambda = diag(20, 20)`` ("Lambda"). Decisions of this
 module, where the specification is silent:
@@ -73,7 +73,7 @@ _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
 
 @dataclass(frozen=True)
 class CompositeParams(ControllerParams):
-    """Gains and settings of the composite controller (reference model, section 3).
+    """Gains and settings of the composite controller (docs/model.md, section 3.4).
 
     Attributes
     ----------

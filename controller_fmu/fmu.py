@@ -1,6 +1,6 @@
 """FMI adapter of the composite NN controller: the ``CompositeNNController`` FMU.
 
-A sampled-data controller (reference model, section 5): the outputs at a
+A sampled-data controller (docs/model.md, section 5): the outputs at a
 communication point are computed from the inputs set at that point (declared
 in ModelStructure), and ``doStep`` advances W0, W1 and phi over the step with
 the discretisation of :meth:`controller_fmu.composite.CompositeNNController.advance`.

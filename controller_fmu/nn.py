@@ -18,7 +18,7 @@ Conventions used throughout this package
   constant unit. The specification sizes y (47) with ``vec(W1)`` of ``s1 * n``
   entries, which fixes ``W1`` to shape ``(s1, n)``; ``W0`` follows the same rule.
 
-Draw of V (reference model, section 3: seeded; decision "two input layers")
+Draw of V (docs/model.md, section 3.2: seeded; decision "two input layers")
 --------------------------------------------------------------------------
 Every entry of ``V0`` then ``V1`` is drawn independently and uniformly on
 ``[-v_scale, v_scale]`` as ``v_scale * (2 u - 1)``, with ``u`` the successive

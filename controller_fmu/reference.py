@@ -1,4 +1,4 @@
-"""Desired link trajectory of the paper's section 4 (reference model, section 2).
+"""Desired link trajectory of the paper's section 4 (docs/model.md, section 2).
 
 ::
 

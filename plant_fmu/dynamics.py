@@ -18,7 +18,7 @@ arm of the paper's section 4 (Lewis, Abdallah & Dawson)::
     d = (m1 + m2) l1 g0,           e = m2 l2 g0
 
 The paper prints ``e cos q2`` in the first row of G; that is not the gradient
-of any potential, so the specification (reference model, section 1, decision
+of any potential, so the specification (docs/model.md, section 1.1, decision
 "gravity") uses ``e cos(q1 + q2)``, and so does this module.
 
 Every function takes plain sequences of two floats and returns tuples: at
@@ -37,7 +37,7 @@ Mat2 = Tuple[Tuple[float, float], Tuple[float, float]]
 
 @dataclass(frozen=True)
 class ArmParameters:
-    """Physical parameters of the arm; defaults of the reference model, section 1.
+    """Physical parameters of the arm; defaults of docs/model.md, section 1.4.
 
     Attributes
     ----------
@@ -150,7 +150,7 @@ def spring_torque(p: ArmParameters, q: Sequence[float], qf: Sequence[float]) -> 
 
 
 def total_energy(p: ArmParameters, q, dq, qf, dqf) -> float:
-    """Total energy of the reference model, section 1 [J]::
+    """Total energy of docs/model.md, section 1.1 [J]::
 
         E = 1/2 q'^T M q' + 1/2 qf'^T J qf' + d sin q1 + e sin(q1 + q2)
             + 1/2 (q - qf)^T K (q - qf)

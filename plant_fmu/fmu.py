@@ -1,6 +1,6 @@
 """FMI adapter of the flexible-joint arm: the ``FlexibleJointRobot`` FMU.
 
-Ports and timing of the reference model, section 5: inputs ``tau[i]`` and
+Ports and timing of docs/model.md, section 5: inputs ``tau[i]`` and
 ``tau_load[i]`` are held over each communication step; outputs ``q``, ``dq``,
 ``qf``, ``dqf`` depend on the state only (no direct feedthrough).
 """

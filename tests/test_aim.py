@@ -81,7 +81,7 @@ def test_arm_theta_uses_the_plants_lumped_constants():
     a, b, c, d, e = inertia_constants(p)
     theta = arm_theta(p.l, p.m, p.g0, p.J, p.B)
     assert theta[:8] == pytest.approx((a + p.J[0], b, c, d, e, p.J[1], p.B[0], p.B[1]), rel=1e-15)
-    # reference model, section 4: "theta = [a + J1, b, c, d, e, J2, B1, B2, fc1, fc2, fv1, fv2]"
+    # docs/model.md, section 4.1: "theta = [a + J1, b, c, d, e, J2, B1, B2, fc1, fc2, fv1, fv2]"
     assert len(theta) == 12 == len(aim.PARAMETER_NAMES) == len(aim.PARAMETER_UNITS)
 
 

@@ -246,7 +246,7 @@ def test_model_description_declarations(plant_fmu):
         assert real is not None, sv.get("name")
         assert real.get("unit") in units, sv.get("name")
 
-    # The ports of the reference model, section 5.
+    # The ports of docs/model.md, section 5.
     for name in ("tau", "tau_load"):
         for i in (1, 2):
             assert by_name[f"{name}[{i}]"].get("causality") == "input"

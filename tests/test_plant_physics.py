@@ -167,7 +167,7 @@ def test_gravity_is_gradient_of_potential():
 
 
 def test_gravity_corrected_first_row():
-    """Row 1 carries e cos(q1 + q2) (reference model decision "gravity"), not the paper's e cos q2."""
+    """Row 1 carries e cos(q1 + q2) (docs/model.md, decision "gravity"), not the paper's e cos q2."""
     p = ArmParameters()
     _, _, _, d, e = inertia_constants(p)
     q = (0.4, 0.9)

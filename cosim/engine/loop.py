@@ -1,6 +1,6 @@
 """In-process sampled-data closed loop: plant and controller objects, no FMI.
 
-At every communication point ``t_n = t0 + n h`` (reference model, section 5,
+At every communication point ``t_n = t0 + n h`` (docs/model.md, section 5,
 timing semantics)::
 
     read plant outputs q, q', qf, qf'            (no direct feedthrough)

@@ -1,4 +1,4 @@
-"""Tracking metrics of the reference model, section 6.
+"""Tracking metrics of docs/model.md, section 6.
 
 Per joint: RMS and max of ``|e|`` over the whole run and over ``t >= 5 s``,
 and RMS and peak of ``|tau|``. ``e = q_d - q`` is recomputed from the plant's

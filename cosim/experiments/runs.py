@@ -23,7 +23,7 @@ PLANT, CTRL = "plant", "ctrl"
 
 
 def loop_connections() -> List[tuple]:
-    """The closed loop of the reference model, section 5."""
+    """The closed loop of docs/model.md, section 5."""
     conns = [(PLANT, f"{v}[{i}]", CTRL, f"{v}[{i}]") for v in ("q", "dq", "qf", "dqf") for i in (1, 2)]
     conns += [(CTRL, f"tau[{i}]", PLANT, f"tau[{i}]") for i in (1, 2)]
     return conns

@@ -1,4 +1,4 @@
-"""The paper's experiments (reference model, section 6) as data.
+"""The paper's experiments (docs/model.md, section 6) as data.
 
 A scenario changes the plant (or, for ``lambda-literal``, the controllers'
 Lambda) and keeps every controller at its nominal settings. Parameters are

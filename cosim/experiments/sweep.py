@@ -12,7 +12,7 @@ Three kinds of sweep (``flexcosim sweep KIND``):
 
 ``robustness``
     Monte Carlo over the link lengths and masses, each uniform within
-    +-20 % of its nominal value (reference model, section 1), seeded.
+    +-20 % of its nominal value (docs/model.md, section 1.4), seeded.
 ``stiffness``
     Joint stiffness K (both joints) log-spaced from 10 to 1000 N.m/rad,
     optionally crossed with a grid of motor inertias J, for each controller:
@@ -52,7 +52,7 @@ from .jsonio import strict, write_json
 from .learning import learning_summary, period_metrics
 from .metrics import DIVERGENCE_BOUND, tracking_metrics
 
-#: Nominal plant values of the swept parameters (reference model, section 1).
+#: Nominal plant values of the swept parameters (docs/model.md, section 1.4).
 NOMINAL: Dict[str, float] = {"l[1]": 1.0, "l[2]": 1.0, "m[1]": 0.8, "m[2]": 2.3,
                              "K[1]": 100.0, "K[2]": 100.0, "J[1]": 0.01, "J[2]": 0.01}
 #: Relative half-width of the Monte Carlo distribution (the paper's ~20 % change).
@@ -341,7 +341,7 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
         ``sample``, ``kind``, ``controller``, the sampled values, ``status``
         (``ok``, ``diverged`` or ``failed``), ``diverged_at`` (time [s] or
         None), ``cause``, ``stop_time`` (last time reached) and the metrics of
-        the reference model, section 6, per joint as ``<metric>_<joint>``
+        docs/model.md, section 6, per joint as ``<metric>_<joint>``
         (over the run up to a divergence).
     """
     from .runs import CTRL, PLANT
