@@ -770,19 +770,32 @@ def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path
 
 
 def plot_robustness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
-    """Histograms of the Monte Carlo metrics (bounded runs) per joint and controller."""
+    """Histograms of the Monte Carlo metrics (bounded runs) per joint and controller.
+
+    The controllers of a panel share its bins; x ticks are few and without an
+    offset (a narrow spread must not print ``0.02350.02375...`` or ``+1.45e2``),
+    y ticks are whole sample counts.
+    """
     plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
     shown = (("rms_e_settled", "RMS |e|, t >= 5 s [rad]"), ("max_e_settled", "max |e|, t >= 5 s [rad]"),
              ("peak_tau", "peak |tau| [N.m]"))
     fig, axes = plt.subplots(2, len(shown), figsize=(12, 6))
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     for i in (1, 2):
         for ax, (metric, label) in zip(axes[i - 1], shown):
-            for controller in controllers:
-                x = [r[f"{metric}_{i}"] for r in rows if r["controller"] == controller and r["status"] == "ok"
-                     and np.isfinite(r[f"{metric}_{i}"])]
-                if x:
-                    ax.hist(x, bins=min(15, max(3, len(x) // 2)), alpha=0.6, label=controller)
+            values = {c: [r[f"{metric}_{i}"] for r in rows if r["controller"] == c and r["status"] == "ok"
+                          and np.isfinite(r[f"{metric}_{i}"])] for c in controllers}
+            values = {c: x for c, x in values.items() if x}
+            if values:
+                bins = max(min(15, max(3, len(x) // 2)) for x in values.values())
+                edges = np.histogram_bin_edges(np.concatenate(list(values.values())), bins=bins)
+                for controller, x in values.items():
+                    ax.hist(x, bins=edges, alpha=0.6, label=controller)
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.ticklabel_format(axis="x", style="plain", useOffset=False)
             ax.set_xlabel(f"joint {i}: {label}")
             ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("samples")
