@@ -173,3 +173,24 @@ def test_cli_sweep_writes_table_figures_and_summary(fmu_dir, tmp_path, capsys):
     assert (out / "histograms.png").stat().st_size > 0
     with open(out / "sweep.csv", newline="") as stream:
         assert [r["sample"] for r in csv.DictReader(stream)] == ["0", "1", "2"]
+
+
+def test_an_interrupted_sweep_resumes_with_the_rows_it_had(fmu_dir, tmp_path):
+    # K = 10 diverges within the horizon: a NaN metric must survive the JSON round trip
+    kw = dict(samples=3, controllers=["pd"], k_range=(10.0, 100.0), stop_time=2.0, workers=0, progress=False)
+    whole = tmp_path / "whole"
+    sw.sweep("stiffness", whole, fmu_dir, **kw)
+    lines = (whole / "rows.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    # two rows written, the third cut off mid-line when the sweep was killed
+    (cut / "rows.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
+    info = sw.sweep("stiffness", cut, fmu_dir, resume=True, **kw)
+    assert info["resumed"] == 2 and info["samples"] == 3
+    with open(whole / "sweep.csv") as a, open(cut / "sweep.csv") as b:
+        assert a.read() == b.read()
+    # a row of another sweep (different K values) is not taken for this one's
+    other = sw.resumed_rows(whole / "rows.jsonl", sw.make_samples("stiffness", 3, controllers=["pd"],
+                                                                  k_range=(20.0, 100.0)))
+    assert sorted(other) == [2]  # only K = 100 is common to both grids

@@ -32,6 +32,8 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import scenarios as sc
+from .scenarios import INTEGER_SETTINGS, SETTINGS, VECTOR_SETTINGS
+from .scenarios import composite_parameters as fmu_parameters
 
 #: Controller every configuration is scored against (same plant, same periods).
 BASELINE = "pd"
@@ -43,14 +45,6 @@ DEFAULT_SAMPLES = 100
 DEFAULT_PERIODS = 5
 #: Largest ratio of RMS |tau| to PD's that still counts as comparable effort (claim 5).
 EFFORT_LIMIT = 1.1
-#: Settings of the composite controller that take one value for every joint.
-VECTOR_SETTINGS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
-INTEGER_SETTINGS = ("hidden0", "hidden1", "seed")
-SCALAR_SETTINGS = ("Gamma0", "Gamma1", "k", "gamma", "v_scale") + INTEGER_SETTINGS
-#: Every setting a configuration may change.
-SETTINGS = VECTOR_SETTINGS + SCALAR_SETTINGS
-
-
 @dataclass(frozen=True)
 class Setting:
     """One dimension of the random search.
@@ -97,22 +91,6 @@ SPACE: Tuple[Setting, ...] = (
     Setting("Kf", 2.0, 5.0),
     Setting("seed", choices=(0, 1)),
 )
-
-
-def fmu_parameters(settings: Mapping[str, float]) -> Dict[str, float]:
-    """Controller FMU parameters of settings given per controller (``Kv`` -> ``Kv[1]``, ``Kv[2]``)."""
-    out: Dict[str, float] = {}
-    for name, value in settings.items():
-        if name in VECTOR_SETTINGS:
-            out.update({f"{name}[{i}]": float(value) for i in (1, 2)})
-        elif name in INTEGER_SETTINGS:
-            out[name] = int(value)
-        elif name in SCALAR_SETTINGS:
-            out[name] = float(value)
-        else:
-            known = ", ".join(SETTINGS)
-            raise ValueError(f"unknown setting {name!r}; choose from {known}")
-    return out
 
 
 def plant_parameters(spec: str) -> Dict[str, float]:

@@ -36,6 +36,11 @@ DEFAULT_PERIODS = 10
 MONOTONE_TOLERANCE = 0.01
 #: Outputs that measure how far the adaptation has gone, when the controller has them.
 NORMS = ("W0_norm", "W1_norm", "theta_norm")
+#: Band [Hz] and window [s] of the burst measure: the arm's motor-on-spring mode, 12-16 Hz at
+#: the nominal stiffness, that the paper's feedback gains destabilise while the second link
+#: is stretched out (README, "Bursts").
+BURST_BAND = (8.0, 20.0)
+BURST_WINDOW = 1.0
 #: Controllers of ``flexcosim learn`` when none is given: the NN controllers and their references.
 DEFAULT_CONTROLLERS = ("composite", "rigid", "pd", "aim", "aim-true")
 
@@ -67,8 +72,10 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
     -------
     list of dict
         One dict per complete period: ``period``, ``t_end``, per joint ``i``
-        ``rms_e_i``, ``max_e_i``, ``rms_tau_i`` ([rad], [rad], [N.m]), and each
-        norm the result has, taken at the row nearest ``t_end``.
+        ``rms_e_i``, ``max_e_i``, ``rms_tau_i`` ([rad], [rad], [N.m]),
+        ``burst_i`` (the largest RMS over 1 s windows of tau_i band-passed to
+        :data:`BURST_BAND`, [N.m]; NaN when the rows are too sparse for that
+        band), and each norm the result has, taken at the row nearest ``t_end``.
     """
     if not (math.isfinite(period) and period > 0.0):
         raise ValueError(f"period = {period!r} must be finite and > 0")
@@ -89,6 +96,8 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
     torques = {i: np.asarray(result[f"{controller}.tau[{i}]"], dtype=float) for i in joints}
     norms = {n: np.asarray(result[f"{controller}.{n}"], dtype=float) for n in NORMS
              if f"{controller}.{n}" in names}
+    valid = int(np.searchsorted(t, reached, side="left")) if diverged_at is not None else t.size
+    bursts = {i: _band_passed(t[:valid], torques[i][:valid]) for i in joints}
     rows = []
     for p in range(1, complete + 1):
         start, end = (p - 1) * period, p * period
@@ -101,11 +110,38 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
             row[f"rms_e_{i}"] = float(np.sqrt(np.mean(e * e)))
             row[f"max_e_{i}"] = float(np.max(np.abs(e)))
             row[f"rms_tau_{i}"] = float(np.sqrt(np.mean(tau * tau)))
+            row[f"burst_{i}"] = _window_peak(t, bursts[i], start, end)
         last = int(np.searchsorted(t, end + eps, side="right")) - 1
         for name, values in norms.items():
             row[name] = float(values[last])
         rows.append(row)
     return rows
+
+
+def _band_passed(t: np.ndarray, x: np.ndarray) -> Optional[np.ndarray]:
+    """``x`` band-passed to :data:`BURST_BAND` (zero phase), or None if sampled too coarsely."""
+    from scipy.signal import butter, sosfiltfilt
+
+    if t.size < 64:
+        return None
+    fs = 1.0 / float(np.median(np.diff(t)))
+    if fs <= 2.5 * BURST_BAND[1]:
+        return None
+    sos = butter(4, BURST_BAND, btype="bandpass", fs=fs, output="sos")
+    return sosfiltfilt(sos, x)
+
+
+def _window_peak(t: np.ndarray, x: Optional[np.ndarray], start: float, end: float) -> float:
+    """Largest RMS of ``x`` over :data:`BURST_WINDOW` windows of ``[start, end)``."""
+    if x is None:
+        return math.nan
+    peak = 0.0
+    n = max(1, int(round((end - start) / BURST_WINDOW)))
+    for k in range(n):
+        a, b = np.searchsorted(t[:x.size], (start + k * BURST_WINDOW, start + (k + 1) * BURST_WINDOW))
+        if b > a:
+            peak = max(peak, float(np.sqrt(np.mean(x[a:b] ** 2))))
+    return peak
 
 
 def is_monotone(rows: Sequence[Mapping[str, float]], joint: int,
@@ -123,7 +159,7 @@ def learning_summary(rows: Sequence[Mapping[str, float]], joints: Sequence[int] 
     -------
     dict
         ``periods`` (complete periods), per joint ``rms_e_first_i``,
-        ``rms_e_last_i``, ``max_e_last_i``, ``rms_tau_last_i``, ``learning_i``
+        ``rms_e_last_i``, ``max_e_last_i``, ``rms_tau_last_i``, ``burst_last_i``, ``learning_i``
         (last / first RMS |e|: below 1 means the error fell), ``monotone_i``
         (every period no worse than the one before, 1 % tolerance); and
         ``W_max``, the largest adapted-weight norm at a period's end. NaN
@@ -136,11 +172,12 @@ def learning_summary(rows: Sequence[Mapping[str, float]], joints: Sequence[int] 
             out.update({f"rms_e_first_{i}": first, f"rms_e_last_{i}": last,
                         f"max_e_last_{i}": rows[-1][f"max_e_{i}"],
                         f"rms_tau_last_{i}": rows[-1][f"rms_tau_{i}"],
+                        f"burst_last_{i}": rows[-1].get(f"burst_{i}", math.nan),
                         f"learning_{i}": last / first if first > 0.0 else math.nan,
                         f"monotone_{i}": is_monotone(rows, i)})
         else:
             out.update({f"{m}_{i}": math.nan for m in ("rms_e_first", "rms_e_last", "max_e_last",
-                                                        "rms_tau_last", "learning")})
+                                                        "rms_tau_last", "burst_last", "learning")})
             out[f"monotone_{i}"] = False
     norms = [r[n] for r in rows for n in NORMS if n in r and n != "theta_norm"]
     out["W_max"] = max(norms) if norms else math.nan
@@ -179,12 +216,12 @@ def _cell(v, fmt="{:.4f}") -> str:
 def curves_table(rows: Sequence[Mapping[str, object]]) -> str:
     """Markdown: per scenario x controller x period, RMS and max |e|, RMS |tau| per joint and the norms."""
     lines = ["| scenario | controller | period | RMS e1 | max e1 | RMS e2 | max e2 | RMS tau1 | RMS tau2 "
-             "| W0 | W1 | theta |", "|---|---|---:|---|---|---|---|---|---|---|---|---|"]
+             "| burst tau2 | W0 | W1 | theta |", "|---|---|---:|---|---|---|---|---|---|---|---|---|---|"]
     for p in long_rows(rows):
         lines.append(f"| {p['scenario']} | {p['controller']} | {p['period']} | {_cell(p['rms_e_1'])} "
                      f"| {_cell(p['max_e_1'])} | {_cell(p['rms_e_2'])} | {_cell(p['max_e_2'])} "
                      f"| {_cell(p['rms_tau_1'], '{:.2f}')} | {_cell(p['rms_tau_2'], '{:.2f}')} "
-                     f"| {_cell(p.get('W0_norm'), '{:.2f}')} | {_cell(p.get('W1_norm'), '{:.2f}')} "
+                     f"| {_cell(p.get('burst_2'), '{:.2f}')} | {_cell(p.get('W0_norm'), '{:.2f}')} | {_cell(p.get('W1_norm'), '{:.2f}')} "
                      f"| {_cell(p.get('theta_norm'), '{:.2f}')} |")
     return "\n".join(lines) + "\n"
 
@@ -200,8 +237,9 @@ def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
     """Markdown: per scenario x controller, the first and last period's RMS |e|, the last's RMS |tau|."""
     periods = max((r["periods"] for r in rows), default=0)
     lines = [f"| scenario | controller | RMS e1, P1 | RMS e1, P{periods} | RMS e2, P1 | RMS e2, P{periods} "
-             f"| P{periods}/P1 e1 | P{periods}/P1 e2 | RMS tau1, P{periods} | RMS tau2, P{periods} | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"| P{periods}/P1 e1 | P{periods}/P1 e2 | RMS tau1, P{periods} | RMS tau2, P{periods} "
+             f"| burst tau1/tau2, P{periods} | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         done = r["periods"] == periods
         last = (lambda key: r[key] if done else math.nan)
@@ -209,7 +247,9 @@ def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
                      f"| {_cell(last('rms_e_last_1'))} | {_cell(r['rms_e_first_2'])} "
                      f"| {_cell(last('rms_e_last_2'))} | {_cell(last('learning_1'), '{:.3f}')} "
                      f"| {_cell(last('learning_2'), '{:.3f}')} | {_cell(last('rms_tau_last_1'), '{:.2f}')} "
-                     f"| {_cell(last('rms_tau_last_2'), '{:.2f}')} | {_status(r)} |")
+                     f"| {_cell(last('rms_tau_last_2'), '{:.2f}')} "
+                     f"| {_cell(last('burst_last_1'), '{:.2f}')} / {_cell(last('burst_last_2'), '{:.2f}')} "
+                     f"| {_status(r)} |")
     return "\n".join(lines) + "\n"
 
 

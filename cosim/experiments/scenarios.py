@@ -8,7 +8,7 @@ loop, our master, SSP files and third-party tools.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Tuple
+from typing import Dict, Mapping, Tuple
 
 #: Default horizon [s] (two periods of the reference) and communication step [s].
 STOP_TIME = 40.0
@@ -44,6 +44,30 @@ SCENARIOS: Dict[str, Scenario] = {s.name: s for s in (
     Scenario("lambda-literal", controller={"Lambda[1]": 20.0, "Lambda[2]": 1.0},
              figure="Lambda = [20 1] as printed"),
 )}
+
+#: Settings of the composite controller that take one value for every joint.
+VECTOR_SETTINGS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
+INTEGER_SETTINGS = ("hidden0", "hidden1", "seed")
+SCALAR_SETTINGS = ("Gamma0", "Gamma1", "k", "gamma", "v_scale") + INTEGER_SETTINGS
+#: Every setting a configuration may change.
+SETTINGS = VECTOR_SETTINGS + SCALAR_SETTINGS
+
+
+def composite_parameters(settings: Mapping[str, float]) -> Dict[str, float]:
+    """Controller FMU parameters of settings given per controller (``Kv`` -> ``Kv[1]``, ``Kv[2]``)."""
+    out: Dict[str, float] = {}
+    for name, value in settings.items():
+        if name in VECTOR_SETTINGS:
+            out.update({f"{name}[{i}]": float(value) for i in (1, 2)})
+        elif name in INTEGER_SETTINGS:
+            out[name] = int(value)
+        elif name in SCALAR_SETTINGS:
+            out[name] = float(value)
+        else:
+            known = ", ".join(SETTINGS)
+            raise ValueError(f"unknown setting {name!r}; choose from {known}")
+    return out
+
 
 #: Controllers and the FMU parameters that make them from one code base:
 #: gamma = 0 is Theorem 3.1's rigid NN controller plus fast damping, and

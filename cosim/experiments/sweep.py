@@ -393,6 +393,33 @@ def _timed_task(sample: Sample, fmu_dir: str, stop_time: float, step: float,
     return row, time.perf_counter() - started, os.getpid()
 
 
+def resumed_rows(path: Path, samples: Sequence[Sample]) -> Dict[int, Dict[str, object]]:
+    """Rows of ``path`` (a sweep's ``rows.jsonl``) that belong to ``samples``, by sample id.
+
+    JSON has no NaN: a ``null`` metric is read back as NaN (``diverged_at``
+    keeps None, meaning "did not diverge"). A truncated last line (the sweep
+    was killed while writing it) is ignored.
+    """
+    path = Path(path)
+    if not path.exists():
+        return {}
+    wanted = {s.id: s for s in samples}
+    kept: Dict[int, Dict[str, object]] = {}
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        s = wanted.get(row.get("sample"))
+        if s is None or row.get("kind") != s.kind or row.get("controller") != s.controller:
+            continue
+        if any(row.get(k) != v for k, v in s.values.items()):
+            continue
+        kept[s.id] = {k: (math.nan if v is None and k not in ("diverged_at", "cause") else v)
+                      for k, v in row.items()}
+    return kept
+
+
 def _lost_row(sample: Sample, error: BaseException) -> Dict[str, object]:
     """Row of a sample whose task could not run (e.g. it kept killing workers)."""
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
@@ -881,7 +908,7 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
           k_range: Tuple[float, float] = K_RANGE, plants: Optional[Sequence[str]] = None,
           select: Optional[Sequence[str]] = None, grid: Optional[Mapping[str, Sequence]] = None,
           base: str = "composite", periods: Optional[int] = None,
-          overrides: Optional[Mapping[str, object]] = None) -> Dict[str, object]:
+          overrides: Optional[Mapping[str, object]] = None, resume: bool = False) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
@@ -909,6 +936,13 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         random draws, the preset the settings modify, periods per run.
     overrides : dict, optional
         ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied to every sample.
+    resume : bool, default False
+        Keep the rows of an earlier, interrupted run of the same sweep in
+        ``out`` (its ``rows.jsonl``) and run only the samples it lacks. A row
+        is kept only if it is of the same sample (id, kind, controller and
+        values); rows of samples not in this sweep are dropped, so a resumed
+        sweep with fewer ``samples`` is the first configurations of the
+        larger one.
 
     Returns
     -------
@@ -947,14 +981,24 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         # other load on the machine skews the comparison: record it
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         single = run_sweep(todo, fmu_dir, stop_time, step, workers=1, progress=progress)
+    done = resumed_rows(out / "rows.jsonl", todo) if resume else {}
     # each row as it arrives, one JSON line: a sweep stopped half-way keeps what it had
     with open(out / "rows.jsonl", "w") as partial:
         def keep(row):
             partial.write(json.dumps(strict(row), allow_nan=False) + "\n")
             partial.flush()
 
-        result = run_sweep(todo, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
-                           progress=progress, callback=keep)
+        for row in done.values():
+            keep(row)
+        missing = [s for s in todo if s.id not in done]
+        if missing:
+            result = run_sweep(missing, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
+                               progress=progress, callback=keep)
+        else:
+            result = SweepResult([], 0.0)
+    if done:
+        by_id = {**done, **{row["sample"]: row for row in result.rows}}
+        result.rows = [by_id[s.id] for s in todo]
     if speedup:
         speed.append({"workers": result.workers, "wall_time_1_s": round(single.wall_time, 3),
                       "busy_time_1_s": round(single.busy_time, 3), "busy_time_s": round(result.busy_time, 3),
@@ -975,6 +1019,7 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
     else:
         files += plot_robustness(result.rows, out)
     info = summary(kind, result, stop_time, step)
+    info["resumed"] = len(done)
     if ranked is not None:
         info.update(base=base, periods=periods, plants=plants, select=select,
                     best=[{k: v for k, v in c.items() if k != "plants"} for c in ranked[:5]])
