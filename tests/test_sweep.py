@@ -181,11 +181,11 @@ def test_an_interrupted_sweep_resumes_with_the_rows_it_had(fmu_dir, tmp_path):
     whole = tmp_path / "whole"
     sw.sweep("stiffness", whole, fmu_dir, **kw)
     lines = (whole / "rows.jsonl").read_text().splitlines()
-    assert len(lines) == 3
+    assert len(lines) == 4  # the sweep's header, then a row per sample
     cut = tmp_path / "cut"
     cut.mkdir()
     # two rows written, the third cut off mid-line when the sweep was killed
-    (cut / "rows.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
+    (cut / "rows.jsonl").write_text("\n".join(lines[:3]) + "\n" + lines[3][:40])
     info = sw.sweep("stiffness", cut, fmu_dir, resume=True, **kw)
     assert info["resumed"] == 2 and info["samples"] == 3
     with open(whole / "sweep.csv") as a, open(cut / "sweep.csv") as b:
@@ -194,3 +194,5 @@ def test_an_interrupted_sweep_resumes_with_the_rows_it_had(fmu_dir, tmp_path):
     other = sw.resumed_rows(whole / "rows.jsonl", sw.make_samples("stiffness", 3, controllers=["pd"],
                                                                   k_range=(20.0, 100.0)))
     assert sorted(other) == [2]  # only K = 100 is common to both grids
+    # nor are the rows of another horizon
+    assert sw.sweep("stiffness", cut, fmu_dir, resume=True, **{**kw, "stop_time": 1.0})["resumed"] == 0

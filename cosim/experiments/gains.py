@@ -41,8 +41,8 @@ BASELINE = "pd"
 DEFAULT_PLANTS = ("nominal", "stiff", "robustness", "K=50")
 DEFAULT_SELECT = ("nominal", "stiff")
 #: Configurations drawn when none is given, and periods per run.
-DEFAULT_SAMPLES = 100
-DEFAULT_PERIODS = 5
+DEFAULT_SAMPLES = 30
+DEFAULT_PERIODS = 3
 #: Largest ratio of RMS |tau| to PD's that still counts as comparable effort (claim 5).
 EFFORT_LIMIT = 1.1
 @dataclass(frozen=True)
@@ -74,21 +74,25 @@ class Setting:
         return float(rng.uniform(self.low, self.high))
 
 
-#: The random search's space. Ranges from one-at-a-time runs around the
-#: paper's point (10 periods, nominal plant): only k <= 0.003 keeps learning
-#: after the first period; Gamma0 s0 above about 100 makes tau chatter and
-#: Gamma0 = 1000 diverges; Kf = 1 and Kf = 10 both destabilise the fast loop.
-#: Seeds 0 and 1 of V are the selection seeds; other seeds are kept for the
-#: held-out check.
+#: The random search's space, narrowed by one-at-a-time pilot runs around
+#: the paper's point (10 periods in process, nominal plant unless said):
+#: k >= 0.01 freezes learning after the first period, k <= 0.003 keeps it
+#: going; Gamma0 s0 above about 100 makes the error jump between periods
+#: (steep features excite the fast stick-slip mode), Gamma0 = 1000 diverges;
+#: s0 = 40 beats 10, v_scale 2-3 beats 1 and 0.3; s1 = 40 chatters (the
+#: corrective network's input holds tau0 ~ 40 N.m and saturates its
+#: sigmoids); Kf = 1 and Kf >= 6 destabilise the fast loop at K = 100, Kf = 3
+#: at K = 30; Ku changes the error by under 3 %. Seeds 0 and 1 of V are the
+#: selection seeds; other seeds are kept for the held-out check.
 SPACE: Tuple[Setting, ...] = (
-    Setting("k", 1e-4, 0.1),
-    Setting("Gamma0", 0.5, 30.0),
-    Setting("Gamma1", 0.5, 50.0),
-    Setting("hidden0", choices=(10, 20, 40, 80)),
-    Setting("hidden1", choices=(5, 10, 20)),
-    Setting("v_scale", 0.3, 5.0),
+    Setting("k", 1e-4, 1e-2),
+    Setting("Gamma0", 0.5, 10.0),
+    Setting("Gamma1", 0.5, 20.0),
+    Setting("hidden0", choices=(20, 40, 80)),
+    Setting("hidden1", choices=(5, 10)),
+    Setting("v_scale", 0.5, 4.0),
     Setting("Ku", 0.5, 20.0),
-    Setting("Kf", 2.0, 5.0),
+    Setting("Kf", 1.5, 4.0, log=False),
     Setting("seed", choices=(0, 1)),
 )
 

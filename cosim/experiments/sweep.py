@@ -393,19 +393,29 @@ def _timed_task(sample: Sample, fmu_dir: str, stop_time: float, step: float,
     return row, time.perf_counter() - started, os.getpid()
 
 
-def resumed_rows(path: Path, samples: Sequence[Sample]) -> Dict[int, Dict[str, object]]:
+def resumed_rows(path: Path, samples: Sequence[Sample],
+                 header: Optional[Mapping[str, object]] = None) -> Dict[int, Dict[str, object]]:
     """Rows of ``path`` (a sweep's ``rows.jsonl``) that belong to ``samples``, by sample id.
 
-    JSON has no NaN: a ``null`` metric is read back as NaN (``diverged_at``
-    keeps None, meaning "did not diverge"). A truncated last line (the sweep
-    was killed while writing it) is ignored.
+    The file's first line is the header of the sweep that wrote it (kind,
+    horizon, step, bound); with ``header`` given, a file of another sweep
+    contributes nothing. JSON has no NaN: a ``null`` metric is read back as
+    NaN (``diverged_at`` keeps None, meaning "did not diverge"). A truncated
+    last line (the sweep was killed while writing it) is ignored.
     """
     path = Path(path)
     if not path.exists():
         return {}
+    lines = path.read_text().splitlines()
+    if header is not None:
+        try:
+            if not lines or json.loads(lines[0]) != strict(dict(header)):
+                return {}
+        except json.JSONDecodeError:
+            return {}
     wanted = {s.id: s for s in samples}
     kept: Dict[int, Dict[str, object]] = {}
-    for line in path.read_text().splitlines():
+    for line in lines:
         try:
             row = json.loads(line)
         except json.JSONDecodeError:
@@ -981,12 +991,15 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         # other load on the machine skews the comparison: record it
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         single = run_sweep(todo, fmu_dir, stop_time, step, workers=1, progress=progress)
-    done = resumed_rows(out / "rows.jsonl", todo) if resume else {}
+    header = {"sweep": kind, "stop_time": stop_time, "step": step, "bound": DIVERGENCE_BOUND}
+    done = resumed_rows(out / "rows.jsonl", todo, header) if resume else {}
     # each row as it arrives, one JSON line: a sweep stopped half-way keeps what it had
     with open(out / "rows.jsonl", "w") as partial:
         def keep(row):
             partial.write(json.dumps(strict(row), allow_nan=False) + "\n")
             partial.flush()
+
+        keep(header)
 
         for row in done.values():
             keep(row)
