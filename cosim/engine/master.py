@@ -95,7 +95,7 @@ from .plan import _build_plan, _Plan
 from .result import _to_result
 from .system import _GROUP_OF_TYPE, System, _validate_connections, split_name
 
-__all__ = ["Master", "simulate"]
+__all__ = ["Master", "simulate", "step_count"]
 
 logger = logging.getLogger(__name__)
 
@@ -314,7 +314,7 @@ class Master:
             Invalid system or arguments (raised before any FMU is initialized).
         """
         self._check_open()
-        n_steps = _step_count(start_time, stop_time, step_size)
+        n_steps = step_count(start_time, stop_time, step_size)
         record_every = int(record_every)
         if record_every < 1:
             raise ValueError("record_every must be >= 1")
@@ -326,7 +326,12 @@ class Master:
         plan = _build_plan(self.instances, self.connections, algorithm, outputs)
         checks = _bound_checks(plan.columns, bounds)
         n_rows = -(-n_steps // record_every) + 1
-        buffer = np.zeros((n_rows, 1 + len(plan.columns)))
+        try:
+            buffer = np.zeros((n_rows, 1 + len(plan.columns)))
+        except (MemoryError, OverflowError, ValueError):
+            # a horizon of 1e300 steps is valid arithmetic but no array holds it
+            raise ValueError(f"{n_rows} rows of {1 + len(plan.columns)} columns do not fit in memory "
+                             f"(a shorter run, a larger step or record_every > 1 records fewer)") from None
         self._used = True
         cursor = _Cursor(start_time)
         try:
@@ -430,7 +435,7 @@ class Master:
             # partial results
             cursor.rows = row
             cursor.time = t0 + n * h if n < n_steps else stop
-            bar.close()
+            bar.close(n)
 
     def _describe_failure(self, exc: BaseException, t: float) -> tuple[str, str | None]:
         """Readable message for a failure and the name of the failing instance."""
@@ -514,8 +519,10 @@ class _ProgressBar:
             if expected > _PROGRESS_THRESHOLD:
                 self._open(n)
 
-    def close(self) -> None:
+    def close(self, n: int) -> None:
         if self.bar is not None:
+            # ticks come every _TICK steps: show the step the loop really reached
+            self.bar.update(n - self.bar.n)
             self.bar.close()
 
 
@@ -536,13 +543,28 @@ def _call_ops(ops: Sequence[tuple]) -> None:
             raise _FMIStatus(tag, status)
 
 
-def _step_count(t0: float, stop: float, h: float) -> int:
-    """Number of steps N with ``t0 + N h == stop`` (to rounding)."""
-    if not (h > 0 and math.isfinite(h)):
-        raise ValueError(f"step_size must be positive and finite, got {h!r}")
+def step_count(t0: float, stop: float, h: float) -> int:
+    """Number of steps N with ``t0 + N h == stop`` (to rounding).
+
+    Raises
+    ------
+    ValueError
+        A time that is not a finite number (an infinite horizon has no step
+        count; NaN compares false with everything, so it is named here rather
+        than reported as out of order), ``h <= 0``, ``stop < t0``, or
+        ``stop - t0`` not a whole number of steps.
+    """
+    for name, value in (("start_time", t0), ("stop_time", stop), ("step_size", h)):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} {value!r} is not a finite number")
+    if not h > 0:
+        raise ValueError(f"step_size must be positive, got {h!r}")
     if not (stop >= t0):
         raise ValueError(f"stop_time {stop!r} is before start_time {t0!r}")
     ratio = (stop - t0) / h
+    if not math.isfinite(ratio):
+        # finite times can still overflow: 1e308 - (-1e308)
+        raise ValueError(f"stop_time - start_time = {stop - t0!r} is too many steps of {h!r}")
     n = round(ratio)
     if abs(ratio - n) > 1e-9 * max(1.0, ratio):
         raise ValueError(f"stop_time - start_time = {stop - t0!r} is not a whole number of "
