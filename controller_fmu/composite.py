@@ -69,6 +69,8 @@ Vec = Tuple[float, ...]
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
+#: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning").
+TUNED = {"k": 0.001, "Gamma0": 2.0, "hidden0": 40, "v_scale": 3.0, "Kf": (2.0, 2.0)}
 
 
 @dataclass(frozen=True)
@@ -121,11 +123,16 @@ class CompositeParams(ControllerParams):
     reference: str = "internal"
 
     #: Named variants; every one is the same law with some gains changed.
+    #: ``composite-tuned`` holds the open settings chosen by the gains study
+    #: (README, "Learning"; Kv and Lambda stay the paper's), ``rigid-tuned``
+    #: the same without the corrective torque.
     PRESETS = {
         "composite": {},
         "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping
         "pd": {"gamma": 0.0, "Gamma0": 0.0},      # tau = Kv r - Kf z'
         "lambda-literal": {"Lambda": (20.0, 1.0)},  # the paper's Lambda as printed
+        "composite-tuned": TUNED,
+        "rigid-tuned": {**TUNED, "gamma": 0.0},
     }
     SEQUENCES = _VECTOR_GAINS + ("A",)
     LABEL = "composite controller"

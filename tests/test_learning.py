@@ -16,6 +16,9 @@ from cosim.experiments.metrics import reference
 from cosim.experiments.runs import run_scenario
 from cosim.tools.cli import main
 
+#: The composite-tuned preset's open settings, as the README documents them.
+TUNED_VALUES = {"k": 0.001, "Gamma0": 2.0, "hidden0": 40, "v_scale": 3.0, "Kf": (2.0, 2.0)}
+
 
 def _record(t, e1, e2, tau=1.0, w0=None):
     """A result whose tracking errors are ``e1(t)``, ``e2(t)`` exactly."""
@@ -186,3 +189,22 @@ def test_gains_options_are_refused_by_the_other_sweeps(fmu_dir, tmp_path):
         sw.sweep("gains", tmp_path, fmu_dir, stop_time=4.0, workers=0, progress=False)
     with pytest.raises(ValueError, match="selection plants"):
         sw.sweep("gains", tmp_path, fmu_dir, plants=["nominal"], select=["stiff"], workers=0, progress=False)
+
+
+# ------------------------------------------------------------------ presets
+def test_tuned_presets_change_only_the_open_settings():
+    from controller_fmu.composite import TUNED, CompositeParams
+
+    model, tuned = sc.controller("composite-tuned")
+    assert model == "CompositeNNController"
+    # the values the study chose (README, "Learning")
+    assert TUNED == TUNED_VALUES
+    assert tuned == sc.composite_parameters(TUNED)
+    # claim 5: no high-gain feedback, so the feedback gains stay the paper's
+    assert not any(name.startswith(("Kv[", "Lambda[")) for name in tuned)
+    rigid = sc.controller("rigid-tuned")[1]
+    assert rigid == {**tuned, "gamma": 0.0}
+    params = CompositeParams.preset("composite-tuned")
+    assert params.gamma == CompositeParams().gamma and params.Kv == CompositeParams().Kv
+    assert not params.problems()
+    assert sc.composite_parameters({"Kf": (2.0, 3.0), "seed": 4.0}) == {"Kf[1]": 2.0, "Kf[2]": 3.0, "seed": 4}

@@ -8,7 +8,26 @@ from typing import Optional
 from . import scenarios as sc
 
 
-def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("build/fmus")) -> int:
+def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("build/fmus"),
+         progress: Optional[bool] = None) -> int:
+    """Build, run composite and PD on the nominal scenario, print and write the comparison.
+
+    Parameters
+    ----------
+    out : path-like
+        Output folder: one sub-folder per controller, the figures and ``table.md``.
+    stop_time : float, optional
+        Horizon [s] (default :data:`cosim.experiments.scenarios.STOP_TIME`).
+    fmu_dir : path-like
+        Where the FMUs are built.
+    progress : bool, optional
+        The master's progress bar of each run (see :meth:`cosim.engine.Master.run`).
+
+    Returns
+    -------
+    int
+        0, the exit status of ``flexcosim demo``.
+    """
     from .runs import markdown_table, plot_runs, plot_torques, run_scenario
     from ..fmi.export import build_all
 
@@ -19,7 +38,8 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     out = Path(out)
     runs = []
     for controller in ("composite", "pd"):
-        run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller)
+        run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller,
+                           progress=progress)
         runs.append(run)
         print(f"nominal / {controller}: {horizon:g} s co-simulated in {run.wall_time:.1f} s "
               f"({run.wall_time / horizon * 1e3 / (1 / sc.STEP) * 1e3:.0f} us per 1 ms step)")

@@ -41,8 +41,9 @@ NORMS = ("W0_norm", "W1_norm", "theta_norm")
 #: is stretched out (README, "Bursts").
 BURST_BAND = (8.0, 20.0)
 BURST_WINDOW = 1.0
-#: Controllers of ``flexcosim learn`` when none is given: the NN controllers and their references.
-DEFAULT_CONTROLLERS = ("composite", "rigid", "pd", "aim", "aim-true")
+#: Controllers of ``flexcosim learn`` when none is given: the NN controllers at the paper's and
+#: at the tuned settings, and their references.
+DEFAULT_CONTROLLERS = ("composite", "rigid", "composite-tuned", "rigid-tuned", "pd", "aim", "aim-true")
 
 
 def horizon(periods: int) -> float:

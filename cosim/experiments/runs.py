@@ -58,15 +58,20 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path,
 
 def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "composite",
                    fmu_dir: Path = Path("build/fmus"), stop_time: float = sc.STOP_TIME,
-                   step: float = sc.STEP) -> Path:
-    """The closed loop of one scenario x controller as an SSP 1.0 archive (FMUs built if missing)."""
+                   step: float = sc.STEP, overrides: Optional[Mapping[str, object]] = None) -> Path:
+    """The closed loop of one scenario x controller as an SSP 1.0 archive (FMUs built if missing).
+
+    ``overrides`` as in :func:`loop_system`; the archive's ParameterSet carries
+    them with the scenario's values. The folder of ``path`` is created.
+    """
     from ..fmi.export import build_all
     from ..engine.ssp import write_ssp
 
     model, _ = sc.controller(controller)
     if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in ("FlexibleJointRobot", model)):
         build_all(fmu_dir)
-    system = loop_system(scenario, controller, fmu_dir)
+    system = loop_system(scenario, controller, fmu_dir, overrides)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
     return write_ssp(path, system.components, system.connections, system.parameters,
                      name=f"{scenario}_{controller}", stop_time=stop_time, step_size=step)
 
@@ -89,7 +94,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
                  overrides: Optional[Mapping[str, object]] = None) -> Run:
     """Co-simulate one scenario x controller with our master.
 
-    ``overrides`` as in :func:`loop_system`.
+    ``overrides`` as in :func:`loop_system`; ``metrics["overrides"]`` records them.
 
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
@@ -114,6 +119,8 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
         metrics["cause"] = error.splitlines()[0][:300]
     metrics.update(scenario=scenario, controller=controller, master=master, step=step,
                    wall_time_s=round(wall, 3))
+    if overrides:
+        metrics["overrides"] = dict(overrides)
     run = Run(scenario, controller, result, metrics, wall, error)
     if out is not None:
         write_run(run, Path(out))
@@ -205,8 +212,13 @@ def markdown_table(runs: Iterable[Run]) -> str:
 
 def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Sequence[str]] = None,
            controllers: Optional[Sequence[str]] = None, stop_time: float = sc.STOP_TIME,
-           step: float = sc.STEP, master: str = "gauss-seidel") -> List[Run]:
-    """Every scenario x controller: ``report.md``, ``metrics.json`` and one comparison figure per scenario."""
+           step: float = sc.STEP, master: str = "gauss-seidel",
+           overrides: Optional[Mapping[str, object]] = None) -> List[Run]:
+    """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
+
+    ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
+    states them under its header.
+    """
     from tqdm import tqdm
 
     out = Path(out)
@@ -216,7 +228,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     runs: List[Run] = []
     pairs = [(s, c) for s in scenarios for c in controllers]
     for s, c in tqdm(pairs, desc="report", unit="run"):
-        runs.append(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False))
+        runs.append(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides))
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         plot_runs(mine, out / f"{s}_tracking_error.png", f"{s} ({sc.scenario(s).figure}): q - q_d")
@@ -224,6 +236,9 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     table = markdown_table(runs)
     header = (f"Metrics over t >= 5 s of {stop_time:g} s runs at a {step * 1e3:g} ms communication step "
               f"({master}); |e| in rad, |tau| in N.m.\n\n")
+    if overrides:
+        header += ("Set on top of the scenarios' and controllers' values: "
+                   + ", ".join(f"`{name} = {value}`" for name, value in overrides.items()) + ".\n\n")
     (out / "report.md").write_text(header + table)
     write_json(out / "metrics.json", [r.metrics for r in runs])
     return runs

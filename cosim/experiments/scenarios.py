@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, Mapping, Tuple
 
+from controller_fmu.composite import CompositeParams
+
 #: Default horizon [s] (two periods of the reference) and communication step [s].
 STOP_TIME = 40.0
 STEP = 1e-3
@@ -54,11 +56,16 @@ SETTINGS = VECTOR_SETTINGS + SCALAR_SETTINGS
 
 
 def composite_parameters(settings: Mapping[str, float]) -> Dict[str, float]:
-    """Controller FMU parameters of settings given per controller (``Kv`` -> ``Kv[1]``, ``Kv[2]``)."""
+    """Controller FMU parameters of composite-controller settings.
+
+    A vector gain takes one number for both joints or one per joint:
+    ``{"Kv": 50}`` and ``{"Kv": (50, 50)}`` both give ``Kv[1]``, ``Kv[2]``.
+    """
     out: Dict[str, float] = {}
     for name, value in settings.items():
         if name in VECTOR_SETTINGS:
-            out.update({f"{name}[{i}]": float(value) for i in (1, 2)})
+            values = value if isinstance(value, (tuple, list)) else (value, value)
+            out.update({f"{name}[{i}]": float(v) for i, v in enumerate(values, start=1)})
         elif name in INTEGER_SETTINGS:
             out[name] = int(value)
         elif name in SCALAR_SETTINGS:
@@ -77,14 +84,16 @@ def composite_parameters(settings: Mapping[str, float]) -> Dict[str, float]:
 #: plant's parameters, and keeps those in every scenario: what the method
 #: does with perfect prior knowledge of the nominal arm.
 CONTROLLERS: Dict[str, Tuple[str, Dict[str, float]]] = {
-    "composite": ("CompositeNNController", {}),
-    "rigid": ("CompositeNNController", {"gamma": 0.0}),
-    "pd": ("CompositeNNController", {"gamma": 0.0, "Gamma0": 0.0}),
+    **{name: ("CompositeNNController", composite_parameters(CompositeParams.PRESETS[name]))
+       for name in ("composite", "rigid", "pd")},
     "aim": ("AdaptiveManifoldController", {}),
     "aim-true": ("AdaptiveManifoldController", {
         "theta0[1]": 5.41, "theta0[2]": 4.6, "theta0[3]": 2.3, "theta0[4]": 30.38, "theta0[5]": 22.54,
         "theta0[6]": 0.01, "theta0[7]": 0.1, "theta0[8]": 0.1, "theta0[9]": 35.9, "theta0[10]": 38.95,
         "theta0[11]": 0.0, "theta0[12]": 0.0}),
+    # the presets chosen by the gains study (README, "Learning")
+    **{name: ("CompositeNNController", composite_parameters(CompositeParams.PRESETS[name]))
+       for name in ("composite-tuned", "rigid-tuned")},
 }
 
 

@@ -1,18 +1,115 @@
 """The ``flexcosim`` command line.
 
 Each sub-command is a thin wrapper over a library function, so everything it
-does is also available from Python.
+does is also available from Python. What the command line accepts and its
+exit statuses (2: bad input, found before anything runs; 1: a failure while
+running) are in :mod:`cosim.tools.arguments`.
 """
 from __future__ import annotations
 
-import argparse
+import math
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, Sequence
 
+from .. import __version__
+from .arguments import Parser, UsageError, check_horizon, check_numbers, one_line, unique
 from .readme import replace_between_markers
 
 DEFAULT_FMU_DIR = Path("build/fmus")
+PLANT_MODEL = "FlexibleJointRobot"
+
+
+def _stderr_is_tty() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def _progress(args) -> bool:
+    """Whether `run` and `demo` show the master's progress bar: in a terminal, unless --no-progress.
+
+    True rather than the master's None, which shows a bar only when the loop
+    alone is expected to take more than 3 s: the loop of a 40 s nominal run
+    takes about that, the whole command 4-6 s (extraction, CSV, figures), and
+    the estimate left those seconds silent.
+    """
+    return not args.no_progress and _stderr_is_tty()
+
+
+def _require_fmus(fmu_dir, models: Sequence[str]) -> None:
+    """Exit status 2, with the command that builds them, when FMUs are not in ``fmu_dir``."""
+    missing = [f"{m}.fmu" for m in models if not (Path(fmu_dir) / f"{m}.fmu").is_file()]
+    if missing:
+        raise UsageError(f"{', '.join(missing)} not found in {fmu_dir}: run `flexcosim build --out {fmu_dir}` first")
+
+
+def _ensure_fmus(fmu_dir) -> None:
+    """Build the project's FMUs into ``fmu_dir`` if one is missing (the commands that say "built if missing")."""
+    from ..fmi.export import build_all
+    from ..fmi.specs import FMUS
+
+    if not all((Path(fmu_dir) / f"{spec.model_identifier}.fmu").is_file() for spec in FMUS):
+        build_all(fmu_dir)
+
+
+def _overrides(args, controllers: Sequence[str]) -> dict:
+    """The ``--set`` values of ``args`` for a run of ``controllers``, checked against their FMUs.
+
+    Every command with --set goes through here and so through
+    :func:`cosim.experiments.overrides.check_overrides`; a bad value is a
+    usage error (exit status 2) that names it.
+    """
+    from ..experiments.overrides import OverrideError, check_overrides, parse_assignments
+
+    if not args.set:
+        return {}
+    try:
+        return check_overrides(parse_assignments(args.set), args.fmu_dir, controllers)
+    except OverrideError as exc:
+        raise UsageError(f"--set {exc}") from None
+
+
+def _check_readme(path: Optional[str], begin: str, end: str) -> None:
+    """A --readme that cannot take the table fails before the runs, not after them."""
+    if path is None:
+        return
+    readme = Path(path)
+    if not readme.is_file():
+        raise UsageError(f"--readme {path}: no such file")
+    content = readme.read_text()
+    if begin not in content or end not in content:
+        raise UsageError(f"--readme {path} has no markers ({begin} ... {end})")
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def _run_lines(m: dict) -> List[str]:
+    """What `run` prints of a run's metrics; a window without samples is said so, not printed as nan."""
+    from ..experiments.metrics import SETTLED_FROM
+
+    window = f"t >= {SETTLED_FROM:g} s"
+    lines = []
+    for i in (1, 2):
+        j = m[f"joint{i}"]
+        tau = f"peak |tau| {j['peak_tau']:.1f} N.m" if _finite(j["peak_tau"]) else "no torque samples"
+        if _finite(j["rms_e_settled"]):
+            lines.append(f"joint {i}: RMS |e| ({window}) {j['rms_e_settled']:.4f} rad, "
+                         f"max {j['max_e_settled']:.4f} rad, {tau}")
+            continue
+        if m["diverged_at"] is not None:
+            why = f"the run diverged at {m['diverged_at']:g} s"
+        else:
+            why = f"the run ends at {m['stop_time']:g} s"
+        whole = (f"; over the whole run {j['rms_e']:.4f} rad, max {j['max_e']:.4f} rad"
+                 if _finite(j["rms_e"]) else "")
+        lines.append(f"joint {i}: RMS |e| over {window}: no samples ({why}){whole}, {tau}")
+    lines.append(f"status: {m['status']}" + (f" at t = {m['diverged_at']:.3f} s ({m.get('cause', '')})"
+                                             if m["diverged_at"] is not None else ""))
+    return lines
 
 
 def _cmd_build(args) -> int:
@@ -25,36 +122,41 @@ def _cmd_build(args) -> int:
 
 def _cmd_demo(args) -> int:
     from ..experiments.demo import demo
+    from ..experiments.scenarios import STEP, STOP_TIME
 
-    return demo(out=Path(args.out), stop_time=args.stop_time, fmu_dir=Path(args.fmu_dir))
+    check_horizon(STOP_TIME if args.stop_time is None else args.stop_time, STEP)
+    return demo(out=Path(args.out), stop_time=args.stop_time, fmu_dir=Path(args.fmu_dir),
+                progress=_progress(args))
 
 
 def _cmd_run(args) -> int:
     from ..experiments.runs import run_scenario
+    from ..experiments.scenarios import controller
 
+    check_horizon(args.stop_time, args.step)
+    _require_fmus(args.fmu_dir, (PLANT_MODEL, controller(args.controller)[0]))
+    overrides = _overrides(args, [args.controller])
     out = Path(args.out or f"results/{args.scenario}-{args.controller}")
     run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
-                       args.master, out=out)
-    m = run.metrics
-    for i in (1, 2):
-        j = m[f"joint{i}"]
-        print(f"joint {i}: RMS |e| (t >= 5 s) {j['rms_e_settled']:.4f} rad, max {j['max_e_settled']:.4f} rad, "
-              f"peak |tau| {j['peak_tau']:.1f} N.m")
-    print(f"status: {m['status']}" + (f" at t = {m['diverged_at']:.3f} s ({m.get('cause', '')})"
-                                      if m["diverged_at"] is not None else ""))
+                       args.master, out=out, progress=_progress(args), overrides=overrides)
+    for line in _run_lines(run.metrics):
+        print(line)
     print(f"results in {out}/")
     return 0
 
 
 def _cmd_report(args) -> int:
     from ..experiments.runs import report
+    from ..experiments.scenarios import CONTROLLERS
 
-    from ..fmi.export import build_all
-
-    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
-        build_all(args.fmu_dir)
-    report(Path(args.out), Path(args.fmu_dir), args.scenario, args.controller, args.stop_time,
-           args.step, args.master)
+    _check_readme(args.readme, _BEGIN, _END)
+    check_horizon(args.stop_time, args.step)
+    scenarios = unique(args.scenario) if args.scenario else None
+    controllers = unique(args.controller) if args.controller else None
+    _ensure_fmus(args.fmu_dir)
+    overrides = _overrides(args, controllers or list(CONTROLLERS))
+    report(Path(args.out), Path(args.fmu_dir), scenarios, controllers, args.stop_time,
+           args.step, args.master, overrides=overrides)
     table = (Path(args.out) / "report.md").read_text()
     print(table)
     if args.readme:
@@ -70,21 +172,31 @@ _LEARNING_MARKERS = ("<!-- learning:begin (written by flexcosim learn --readme) 
 def _cmd_ssp(args) -> int:
     from ..experiments.runs import write_loop_ssp
 
-    path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir))
+    _ensure_fmus(args.fmu_dir)
+    overrides = _overrides(args, [args.controller])
+    path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
+                          overrides=overrides)
     print(path)
     return 0
 
 
 def _cmd_simulate(args) -> int:
     from ..engine import simulate, write_csv
+    from ..engine.master import step_count
     from ..engine.ssp import read_ssp
 
+    if not Path(args.file).is_file():
+        raise UsageError(f"{args.file}: no such file")
     system, experiment = read_ssp(args.file)
     stop = args.stop_time if args.stop_time is not None else experiment.stop_time
     step = args.step if args.step is not None else experiment.step_size
     if stop is None or step is None:
-        raise ValueError(f"{args.file} has no default stop time/step size: give --stop-time and --step")
+        raise UsageError(f"{args.file} has no default stop time/step size: give --stop-time and --step")
     start = experiment.start_time or 0.0
+    try:
+        step_count(start, stop, step)
+    except ValueError as exc:
+        raise UsageError(f"{args.file} with --stop-time {stop!r} and --step {step!r}: {exc}") from None
     result = simulate(system, stop_time=stop, step_size=step, start_time=start, algorithm=args.master)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -100,40 +212,52 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from ..experiments.gains import parse_grid
-    from ..experiments.sweep import format_summary, sweep
-    from ..fmi.export import build_all
+    from ..experiments import gains as gs
+    from ..experiments.learning import horizon
+    from ..experiments.scenarios import STOP_TIME
+    from ..experiments.sweep import DEFAULT_CONTROLLERS, format_summary, sweep
 
-    if args.workers is not None and args.workers < 0:
-        raise ValueError("--workers must be >= 0")
-    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
-        build_all(args.fmu_dir)
+    try:
+        grid = gs.parse_grid(args.grid or []) or None
+        for spec in args.plant or ():
+            gs.plant_parameters(spec)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.kind == "gains":
+        periods = gs.DEFAULT_PERIODS if args.periods is None else args.periods
+        check_horizon(horizon(periods), args.step, f"--periods {periods} ({horizon(periods):g} s)")
+        controllers = [args.base]
+    else:
+        check_horizon(STOP_TIME if args.stop_time is None else args.stop_time, args.step)
+        controllers = args.controller or list(DEFAULT_CONTROLLERS[args.kind])
+    _ensure_fmus(args.fmu_dir)
+    overrides = _overrides(args, controllers)
     out = Path(args.out or f"results/sweep-{args.kind}")
     info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
                  controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
                  progress=not args.no_progress, k_range=tuple(args.k_range), plants=args.plant,
-                 select=args.select, grid=parse_grid(args.grid or []) or None, base=args.base,
-                 periods=args.periods)
+                 select=args.select, grid=grid, base=args.base, periods=args.periods,
+                 overrides=overrides, resume=args.resume)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
 
 
 def _cmd_learn(args) -> int:
-    from ..experiments.learning import DEFAULT_CONTROLLERS, learning_curves
+    from ..experiments.learning import DEFAULT_CONTROLLERS, horizon, learning_curves
     from ..experiments.scenarios import SCENARIOS
-    from ..fmi.export import build_all
 
-    if args.workers is not None and args.workers < 0:
-        raise ValueError("--workers must be >= 0")
-    if not (Path(args.fmu_dir) / "FlexibleJointRobot.fmu").exists():
-        build_all(args.fmu_dir)
-    scenarios = list(SCENARIOS) if args.scenario == ["all"] else args.scenario
+    _check_readme(args.readme, *_LEARNING_MARKERS)
+    check_horizon(horizon(args.periods), args.step, f"--periods {args.periods} ({horizon(args.periods):g} s)")
+    scenarios = list(SCENARIOS) if "all" in args.scenario else unique(args.scenario)
+    controllers = unique(args.controller) if args.controller else list(DEFAULT_CONTROLLERS)
+    _ensure_fmus(args.fmu_dir)
+    overrides = _overrides(args, controllers)
     out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
-    done = learning_curves(out, Path(args.fmu_dir), scenarios, args.controller or DEFAULT_CONTROLLERS,
+    done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                            args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, overrides=overrides)
     table = (out / "ablation.md").read_text()
     print(table)
     if args.readme:
@@ -147,10 +271,24 @@ def _cmd_check(args) -> int:
     from .check import check_fmus
     from ..fmi.specs import FMUS
 
-    paths = args.fmu or [Path(args.fmu_dir) / f"{spec.model_identifier}.fmu" for spec in FMUS]
+    if args.fmu:
+        missing = [f for f in args.fmu if not Path(f).is_file()]
+        if missing:
+            raise UsageError(f"{', '.join(missing)}: no such file")
+        paths = args.fmu
+    else:
+        _require_fmus(args.fmu_dir, [spec.model_identifier for spec in FMUS])
+        paths = [Path(args.fmu_dir) / f"{spec.model_identifier}.fmu" for spec in FMUS]
     problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
     # The exit status is the number of problems; a shell keeps only 8 bits of it.
     return min(255, len(problems))
+
+
+def _set_option(p) -> None:
+    """``--set NAME=VALUE`` of the commands that run (or write) the loop."""
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="an FMU parameter or unconnected input, set on top of the scenario's and the "
+                        "controller's values, e.g. ctrl.k=0.01 or plant.K[1]=300 (repeatable)")
 
 
 def _loop_options(p, scenario=True):
@@ -168,10 +306,12 @@ def _loop_options(p, scenario=True):
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are")
+    _set_option(p)
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flexcosim", description=__doc__.splitlines()[0].strip())
+def _parser() -> Parser:
+    parser = Parser(prog="flexcosim", description=__doc__.splitlines()[0].strip())
+    parser.add_argument("--version", action="version", version=f"flexcosim {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("build", help="build every FMU of the project")
@@ -182,27 +322,32 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/demo", help="output folder (default: %(default)s)")
     p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the FMUs are built")
     p.add_argument("--stop-time", type=float, default=None, help="horizon [s]")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("run", help="co-simulate one scenario with one controller")
     _loop_options(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
+                                                               "stderr is a terminal)")
     p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
     p.set_defaults(func=_cmd_run)
 
+    from ..experiments.scenarios import CONTROLLERS, SCENARIOS
+
     p = sub.add_parser("report", help="every scenario x controller: Markdown table and figures")
     _loop_options(p, scenario=False)
-    p.add_argument("--scenario", action="append", help="only these scenarios (repeatable)")
+    p.add_argument("--scenario", action="append", choices=sorted(SCENARIOS),
+                   help="only these scenarios (repeatable)")
     p.add_argument("--out", default="results/report", help="output folder (default: %(default)s)")
     p.add_argument("--readme", default=None, help="also write the table into this README's results section")
     p.set_defaults(func=_cmd_report)
-
-    from ..experiments.scenarios import CONTROLLERS, SCENARIOS
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
     p.add_argument("--controller", default="composite", choices=sorted(CONTROLLERS))
     p.add_argument("--scenario", default="nominal", choices=sorted(SCENARIOS))
     p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
-    p.add_argument("--out", required=True, help="the .ssp file to write")
+    p.add_argument("--out", required=True, help="the .ssp file to write (its folder is created)")
+    _set_option(p)
     p.set_defaults(func=_cmd_ssp)
 
     p = sub.add_parser("simulate", help="co-simulate any SSP 1.0 file with our master")
@@ -254,6 +399,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="also write the first-against-last-period table into this README's learning section")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", default=None, help="output folder (default: results/learn-SCENARIO)")
+    _set_option(p)
     p.set_defaults(func=_cmd_learn)
 
     p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo, stiffness map or gains study) on "
@@ -294,8 +440,11 @@ def _parser() -> argparse.ArgumentParser:
                        help=f"periods of the reference per run (default: {STUDY_PERIODS})")
     p.add_argument("--speedup", action="store_true",
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the rows an interrupted run of this sweep left in --out and run only the rest")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", default=None, help="output folder (default: results/sweep-KIND)")
+    _set_option(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status = problems")
@@ -308,14 +457,22 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input) or 130 (Ctrl-C).
+
+    ``check`` returns the number of problems it found instead of 1.
+    """
     args = _parser().parse_args(argv)
     try:
+        check_numbers(args)
         return args.func(args)
+    except UsageError as exc:
+        print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, KeyError, RuntimeError, OSError) as exc:
-        print(f"flexcosim {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, KeyError, RuntimeError, OSError, MemoryError) as exc:
+        print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 1
 
 
