@@ -213,7 +213,7 @@ def markdown_table(runs: Iterable[Run]) -> str:
 def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Sequence[str]] = None,
            controllers: Optional[Sequence[str]] = None, stop_time: float = sc.STOP_TIME,
            step: float = sc.STEP, master: str = "gauss-seidel",
-           overrides: Optional[Mapping[str, object]] = None) -> List[Run]:
+           overrides: Optional[Mapping[str, object]] = None, progress: bool = True) -> List[Run]:
     """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
 
     ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
@@ -227,7 +227,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     controllers = list(controllers or sc.CONTROLLERS)
     runs: List[Run] = []
     pairs = [(s, c) for s in scenarios for c in controllers]
-    for s, c in tqdm(pairs, desc="report", unit="run"):
+    for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
         runs.append(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides))
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]

@@ -28,7 +28,10 @@ def _stderr_is_tty() -> bool:
 
 
 def _progress(args) -> bool:
-    """Whether `run` and `demo` show the master's progress bar: in a terminal, unless --no-progress.
+    """Whether a command shows its progress bar: in a terminal, unless --no-progress.
+
+    For `run` and `demo` that is the master's bar; `report`, `sweep` and
+    `learn` show one bar over their runs.
 
     True rather than the master's None, which shows a bar only when the loop
     alone is expected to take more than 3 s: the loop of a 40 s nominal run
@@ -156,7 +159,7 @@ def _cmd_report(args) -> int:
     _ensure_fmus(args.fmu_dir)
     overrides = _overrides(args, controllers or list(CONTROLLERS))
     report(Path(args.out), Path(args.fmu_dir), scenarios, controllers, args.stop_time,
-           args.step, args.master, overrides=overrides)
+           args.step, args.master, overrides=overrides, progress=_progress(args))
     table = (Path(args.out) / "report.md").read_text()
     print(table)
     if args.readme:
@@ -236,7 +239,7 @@ def _cmd_sweep(args) -> int:
     info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
                  controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
-                 progress=not args.no_progress, k_range=tuple(args.k_range), plants=args.plant,
+                 progress=_progress(args), k_range=tuple(args.k_range), plants=args.plant,
                  select=args.select, grid=grid, base=args.base, periods=args.periods,
                  overrides=overrides, resume=args.resume)
     print(format_summary(info))
@@ -257,7 +260,7 @@ def _cmd_learn(args) -> int:
     out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
     done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                            args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
-                           progress=not args.no_progress, overrides=overrides)
+                           progress=_progress(args), overrides=overrides)
     table = (out / "ablation.md").read_text()
     print(table)
     if args.readme:
@@ -340,6 +343,8 @@ def _parser() -> Parser:
                    help="only these scenarios (repeatable)")
     p.add_argument("--out", default="results/report", help="output folder (default: %(default)s)")
     p.add_argument("--readme", default=None, help="also write the table into this README's results section")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
+                                                            "stderr is a terminal)")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
