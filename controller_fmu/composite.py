@@ -69,8 +69,10 @@ Vec = Tuple[float, ...]
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
-#: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning").
-TUNED = {"k": 0.001, "Gamma0": 2.0, "hidden0": 40, "v_scale": 3.0, "Kf": (2.0, 2.0)}
+#: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning"): the best of 30
+#: random configurations on the nominal and stiff plants, to three significant digits.
+TUNED = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
+         "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
 
 
 @dataclass(frozen=True)

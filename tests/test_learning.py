@@ -17,7 +17,8 @@ from cosim.experiments.runs import run_scenario
 from cosim.tools.cli import main
 
 #: The composite-tuned preset's open settings, as the README documents them.
-TUNED_VALUES = {"k": 0.001, "Gamma0": 2.0, "hidden0": 40, "v_scale": 3.0, "Kf": (2.0, 2.0)}
+TUNED_VALUES = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
+                "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
 
 
 def _record(t, e1, e2, tau=1.0, w0=None):
