@@ -32,7 +32,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from . import scenarios as sc
-from .scenarios import INTEGER_SETTINGS, SETTINGS, VECTOR_SETTINGS
+from .scenarios import INTEGER_SETTINGS, SETTINGS
 from .scenarios import composite_parameters as fmu_parameters
 
 #: Controller every configuration is scored against (same plant, same periods).
@@ -119,8 +119,11 @@ def plant_parameters(spec: str) -> Dict[str, float]:
             raise ValueError(f"plant {spec!r}: {text.strip()!r} is not a number") from None
         if not math.isfinite(value):
             raise ValueError(f"plant {spec!r}: {name} = {value!r} is not finite")
-        names = [name] if "[" in name else [f"{name}[1]", f"{name}[2]"] if name != "g0" else [name]
-        out.update({n: value for n in names})
+        # per-joint parameters without an index set both joints; g0 is the plant's only scalar
+        if "[" in name or name == "g0":
+            out[name] = value
+        else:
+            out.update({f"{name}[1]": value, f"{name}[2]": value})
     return out
 
 
