@@ -45,6 +45,8 @@ DEFAULT_SAMPLES = 30
 DEFAULT_PERIODS = 3
 #: Largest ratio of RMS |tau| to PD's that still counts as comparable effort (claim 5).
 EFFORT_LIMIT = 1.1
+
+
 @dataclass(frozen=True)
 class Setting:
     """One dimension of the random search.
@@ -67,6 +69,7 @@ class Setting:
     choices: Optional[Tuple] = None
 
     def draw(self, rng: np.random.Generator):
+        """One value from ``rng`` (``numpy.random.Generator``)."""
         if self.choices is not None:
             return self.choices[int(rng.integers(len(self.choices)))]
         if self.log:
