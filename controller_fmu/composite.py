@@ -58,7 +58,7 @@ from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .nn import HiddenLayer, draw_first_layers, output_layer_update
+from .nn import HiddenLayer, deadzone_scale, draw_first_layers, robust_layer_update
 from .params import ControllerParams, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 from .sampled import SampledController, float_vector
@@ -69,6 +69,8 @@ Vec = Tuple[float, ...]
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
+#: Settings of the robust adaptation laws (docs/model.md, section 3.5); 0 switches each off.
+ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead")
 #: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning"): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
 TUNED = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
@@ -89,6 +91,15 @@ class CompositeParams(ControllerParams):
         Adaptation gains of (56) and (57), >= 0 (``Gamma = Gamma I``).
     k : float
         e-modification gain of (56)-(57), >= 0.
+    sigma_mod : float
+        sigma-modification gain [1/s], >= 0: a constant leak ``Gamma sigma_mod W``
+        added to the e-modification's ``k Gamma |xi| W`` (docs/model.md, section 3.5).
+    M0, M1 : float
+        Norm bounds of the smooth projection of W0 and W1 (Frobenius), >= 0;
+        0 means no projection.
+    r_dead : float
+        Width of the dead-zone on ``|r|`` [rad/s], >= 0: no adaptation below it,
+        full adaptation from twice it; 0 means none.
     gamma : float
         Weight of the corrective torque in (55), >= 0 (``1/sqrt(K)`` of (5)).
     K_nom : (n,) tuple of float
@@ -117,6 +128,10 @@ class CompositeParams(ControllerParams):
     Gamma0: float = 10.0
     Gamma1: float = 20.0
     k: float = 0.1
+    sigma_mod: float = 0.0
+    M0: float = 0.0
+    M1: float = 0.0
+    r_dead: float = 0.0
     gamma: float = 0.1
     K_nom: Vec = (100.0, 100.0)
     hidden0: int = 10
@@ -167,13 +182,13 @@ class CompositeParams(ControllerParams):
                     found.append(f"{label} = {v!r} must be > 0 (Lambda > 0 in (12))")
                 elif name not in ("A", "offset") and v < 0.0:
                     found.append(f"{label} = {v!r} must be >= 0")
-        for name in _SCALAR_GAINS + ("v_scale", "omega"):
+        for name in _SCALAR_GAINS + ROBUST_SETTINGS + ("v_scale", "omega"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                 found.append(f"{name} = {v!r} is not a finite number")
             elif name == "v_scale" and v <= 0.0:
                 found.append(f"{name} = {v!r} must be > 0")
-            elif name in _SCALAR_GAINS and v < 0.0:
+            elif name in _SCALAR_GAINS + ROBUST_SETTINGS and v < 0.0:
                 found.append(f"{name} = {v!r} must be >= 0")
         for name in ("hidden0", "hidden1", "seed"):
             v = getattr(self, name)
@@ -316,6 +331,8 @@ class CompositeNNController(SampledController):
         self._scratch = np.zeros((n, 1))
         self._work0 = np.zeros((n, s0))
         self._work1 = np.zeros((n, s1))
+        self._before0 = np.zeros((n, s0))
+        self._before1 = np.zeros((n, s1))
         p = params
         self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom = (
             tuple([float(v) for v in getattr(p, name)]) for name in _VECTOR_GAINS)
@@ -419,7 +436,10 @@ class CompositeNNController(SampledController):
             W <- exp(-c h) W + (1 - exp(-c h)) / c * Gamma sigma v^T
 
         with ``v = r`` for W0 and ``v = phi + r`` for W1 (W1 is held at
-        gamma = 0, see the module docstring). If no output() was
+        gamma = 0, see the module docstring). The robust laws change this as
+        :func:`controller_fmu.nn.robust_layer_update` says: ``c`` gains
+        ``Gamma sigma_mod``, the step runs over ``kappa(|r|) h`` (dead-zone)
+        and is projected onto ``|W0| <= M0``, ``|W1| <= M1``. If no output() was
         computed at the current time (two advances in a row), it is computed
         first from the held inputs, as an FMU does when its inputs are not set.
 
@@ -431,11 +451,17 @@ class CompositeNNController(SampledController):
         s = self._sample_to_advance(h)
         p = self.params
         xi = s["xi"]
-        output_layer_update(self._W0T, self._layer0.sigma, s["r"], p.k * p.Gamma0 * xi,
-                            p.Gamma0, h, self._scratch, self._work0)
+        # e-modification (56)-(57), plus the robust laws of docs/model.md, section 3.5
+        leak0, leak1 = p.k * p.Gamma0 * xi, p.k * p.Gamma1 * xi
+        if p.sigma_mod != 0.0:
+            leak0 += p.Gamma0 * p.sigma_mod
+            leak1 += p.Gamma1 * p.sigma_mod
+        kappa = deadzone_scale(math.sqrt(sum([v * v for v in s["r"]])), p.r_dead) if p.r_dead else 1.0
+        robust_layer_update(self._W0T, self._layer0.sigma, s["r"], leak0, p.Gamma0, h, self._scratch,
+                            self._work0, p.M0, kappa, self._before0)
         if p.gamma != 0.0:
-            output_layer_update(self._W1T, self._layer1.sigma, s["v1"], p.k * p.Gamma1 * xi,
-                                p.Gamma1, h, self._scratch, self._work1)
+            robust_layer_update(self._W1T, self._layer1.sigma, s["v1"], leak1, p.Gamma1, h, self._scratch,
+                                self._work1, p.M1, kappa, self._before1)
         self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
         self._time = self._time + h
         self._fresh = False

@@ -157,6 +157,14 @@ def composite_variables(defaults, joints=_JOINTS, offset=False):
         + [Variable("Gamma0", "parameter", defaults.Gamma0, "1", "Adaptation gain of W0 (56)", min=0.0),
            Variable("Gamma1", "parameter", defaults.Gamma1, "1", "Adaptation gain of W1 (57)", min=0.0),
            Variable("k", "parameter", defaults.k, "1", "e-modification gain of (56)-(57)", min=0.0),
+           Variable("sigma_mod", "parameter", defaults.sigma_mod, "1/s",
+                    "sigma-modification gain: constant leak Gamma sigma_mod W in (56)-(57); 0: off", min=0.0),
+           Variable("M0", "parameter", defaults.M0, "1",
+                    "Norm bound of the smooth projection of W0 (Frobenius); 0: no projection", min=0.0),
+           Variable("M1", "parameter", defaults.M1, "1",
+                    "Norm bound of the smooth projection of W1 (Frobenius); 0: no projection", min=0.0),
+           Variable("r_dead", "parameter", defaults.r_dead, "rad/s",
+                    "Dead-zone on |r|: no adaptation below r_dead, full from 2 r_dead; 0: off", min=0.0),
            Variable("gamma", "parameter", defaults.gamma, "1",
                     "Weight of the corrective torque tau1 in (55); 0 gives the rigid controller", min=0.0),
            Variable("hidden0", "parameter", defaults.hidden0, None, "Hidden units s0 of the rigid network",
@@ -292,4 +300,5 @@ class CompositeNNController(ControllerAdapter):
     LAW = composite.CompositeNNController
     PARAMS = CompositeParams
     JOINT_PARAMETERS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
-    SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega")
+    SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "gamma", "hidden0",
+                         "hidden1", "seed", "v_scale", "omega")

@@ -26,7 +26,7 @@ from cosim.fmi.robot import RobotSpec
 
 from . import composite
 from .composite import CompositeParams
-from .fmu import ControllerAdapter, composite_variables
+from .fmu import CompositeNNController as TwoLinkComposite, ControllerAdapter, composite_variables
 
 #: Torque [N.m] of the paper's drives, the unit of the effort scaling: the
 #: paper's Kv = 50 N.m.s/rad is 100 N.m at Lambda 0.1 rad of error.
@@ -185,8 +185,7 @@ def composite_adapter(spec: RobotSpec) -> type:
         LAW = composite.CompositeNNController
         PARAMS = CompositeParams
         JOINT_PARAMETERS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A", "offset")
-        SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale",
-                             "omega")
+        SCALAR_PARAMETERS = TwoLinkComposite.SCALAR_PARAMETERS
         #: The robot this class is made for.
         SPEC = spec
         PRESETS = PRESET_PARAMETERS

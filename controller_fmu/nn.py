@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import random
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -190,3 +190,110 @@ def output_layer_update(WT: np.ndarray, sigma: np.ndarray, v: Sequence[float], r
     np.multiply(WT, decay, WT)
     np.multiply(scratch, sigma, work)
     np.add(WT, work, WT)
+
+
+# ------------------------------------------------------------------ robust adaptation
+#: ``epsilon`` of the smooth projection (:func:`project_increment`): the
+#: projection starts to act at ``|W| = M / sqrt(1 + epsilon)`` (0.953 M) and
+#: has removed the whole outward part of the update at ``|W| = M``.
+PROJECTION_EPSILON = 0.1
+
+
+def deadzone_scale(r_norm: float, width: float) -> float:
+    """Factor of the continuous dead-zone on ``|r|``: 0 up to ``width``, 1 from ``2 width``.
+
+    ``kappa(|r|) = min(1, max(0, |r| / width - 1))``; ``width = 0`` switches the
+    dead-zone off (always 1). Linear in between, so the law stays Lipschitz
+    in ``r`` (a hard switch would chatter at ``|r| = width`` under noise).
+
+    Parameters
+    ----------
+    r_norm : float
+        ``|r|``, Euclidean [rad/s].
+    width : float
+        Dead-zone width ``d`` [rad/s], >= 0.
+
+    Returns
+    -------
+    float
+        In ``[0, 1]``.
+    """
+    if width <= 0.0:
+        return 1.0
+    return min(1.0, max(0.0, r_norm / width - 1.0))
+
+
+def project_increment(WT: np.ndarray, before: np.ndarray, bound: float) -> None:
+    """Smooth norm-ball projection of the step ``WT - before``, in place on ``WT``.
+
+    The discrete form of the projection operator of Pomet & Praly (1992) in the
+    form of Lavretsky & Gibson (2011)::
+
+        f(W) = ((1 + eps) |W|^2 - M^2) / (eps M^2)         (0 at M/sqrt(1+eps), 1 at M)
+        dW  <- dW - f(W) <dW, W> / |W|^2 W   if f(W) > 0 and <dW, W> > 0
+
+    (``|.|`` Frobenius, ``eps`` = :data:`PROJECTION_EPSILON`). The part of the
+    step that points out of the ball is scaled down as ``|W|`` nears ``M`` and
+    removed at ``M``; what points inwards or along the sphere is kept, so the
+    law is unchanged inside ``M / sqrt(1 + eps)`` and Lipschitz everywhere. A
+    finite step along the sphere still grows ``|W|`` by second order in the
+    step, so the result is finally scaled back onto ``|W| <= M`` if it left
+    it: that keeps the bound exact for any input, at a cost of O(h^2).
+
+    Parameters
+    ----------
+    WT : ndarray
+        The weights after the unconstrained step; overwritten.
+    before : ndarray, same shape
+        The weights before the step (``|before| <= M`` assumed).
+    bound : float
+        ``M`` > 0.
+    """
+    w2 = float(np.vdot(before, before))
+    m2 = bound * bound
+    f = ((1.0 + PROJECTION_EPSILON) * w2 - m2) / (PROJECTION_EPSILON * m2)
+    if f > 0.0:
+        np.subtract(WT, before, WT)          # WT holds the step dW now
+        outward = float(np.vdot(WT, before))
+        if outward > 0.0:
+            WT -= (min(f, 1.0) * outward / w2) * before
+        WT += before
+    norm2 = float(np.vdot(WT, WT))
+    if norm2 > m2:
+        WT *= bound / math.sqrt(norm2)
+
+
+def robust_layer_update(WT: np.ndarray, sigma: np.ndarray, v: Sequence[float], rate: float,
+                        Gamma: float, h: float, scratch: np.ndarray, work: np.ndarray,
+                        bound: float = 0.0, scale: float = 1.0,
+                        before: Optional[np.ndarray] = None) -> None:
+    """:func:`output_layer_update` with a dead-zone factor and a norm bound.
+
+    Advances ``W' = Proj_M(kappa (Gamma sigma v^T - rate W))`` over ``h``:
+    the held linear law is integrated exactly over ``kappa h`` (a factor
+    ``kappa`` on the whole right-hand side is a slower clock, and every step
+    stays a convex combination of ``W`` and the held equilibrium, as in
+    :func:`emod_gains`), then the step is projected
+    (:func:`project_increment`). With ``bound = 0`` and ``scale = 1`` this
+    is :func:`output_layer_update`, operation for operation.
+
+    Parameters
+    ----------
+    WT, sigma, v, rate, Gamma, h, scratch, work
+        As :func:`output_layer_update`; ``rate`` is the whole leak
+        ``Gamma (k |xi| + sigma_mod)``.
+    bound : float
+        Norm bound ``M`` of the projection; 0 switches it off.
+    scale : float
+        Dead-zone factor ``kappa`` in ``[0, 1]`` (:func:`deadzone_scale`).
+    before : ndarray, optional
+        Buffer of ``WT``'s shape for the weights before the step (needed
+        when ``bound > 0``).
+    """
+    if scale <= 0.0:
+        return
+    if bound > 0.0:
+        before[...] = WT
+    output_layer_update(WT, sigma, v, rate, Gamma, h if scale == 1.0 else scale * h, scratch, work)
+    if bound > 0.0:
+        project_increment(WT, before, bound)

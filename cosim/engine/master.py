@@ -99,7 +99,7 @@ from .errors import (
 from .graph import GAUSS_SEIDEL
 from .instance import _Instance
 from .loops import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AUTO, LoopConvergenceError, _LoopFailed
-from .plan import LoopOptions, _build_plan, _call_ops, _Plan
+from .plan import LoopOptions, _build_plan, _call_ops, _Plan, with_input_table
 from .result import _to_result
 from .system import _GROUP_OF_TYPE, System, _validate_connections, split_name
 
@@ -278,7 +278,7 @@ class Master:
             bounds: Mapping[str, float] | None = None,
             loop_tolerance: float = DEFAULT_TOLERANCE,
             loop_iterations: int = DEFAULT_MAX_ITERATIONS,
-            loop_method: str = AUTO) -> np.ndarray:
+            loop_method: str = AUTO, input: np.ndarray | None = None) -> np.ndarray:
         """Co-simulate from ``start_time`` to ``stop_time`` with a fixed step.
 
         Parameters
@@ -316,6 +316,10 @@ class Master:
         loop_method : {"auto", "fixed-point", "newton", "none"}
             How loops are solved (module documentation); ``"none"`` refuses
             a system with a loop.
+        input : numpy structured array, optional
+            Signals for unconnected Real inputs, as fmpy's ``simulate_fmu``
+            takes them: ``time`` first, then ``instance.variable`` columns,
+            linear between rows (:func:`cosim.engine.plan.with_input_table`).
 
         Returns
         -------
@@ -348,6 +352,9 @@ class Master:
             self.reset()
         plan = _build_plan(self.instances, self.connections, algorithm, outputs,
                            LoopOptions(loop_method, loop_tolerance, loop_iterations))
+        if input is not None:
+            plan = with_input_table(plan, self.instances, self.connections, input, start_time, step_size,
+                                    n_steps)
         #: the solver of each algebraic loop of the last run (name, torn
         #: variables, ``solves`` and ``total_passes`` counted as it runs)
         self.loops = plan.loops
@@ -641,7 +648,7 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
              bounds: Mapping[str, float] | None = None,
              loop_tolerance: float = DEFAULT_TOLERANCE,
              loop_iterations: int = DEFAULT_MAX_ITERATIONS,
-             loop_method: str = AUTO) -> np.ndarray:
+             loop_method: str = AUTO, input: np.ndarray | None = None) -> np.ndarray:
     """One-shot co-simulation: build a :class:`Master`, run once, clean up.
 
     Parameters
@@ -660,6 +667,8 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
         Divergence bounds, see :meth:`Master.run`.
     loop_tolerance, loop_iterations, loop_method
         How algebraic loops are solved, see :meth:`Master.run`.
+    input : numpy structured array, optional
+        Signals for unconnected inputs, see :meth:`Master.run`.
 
     Returns
     -------
@@ -671,4 +680,4 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
                           parameters=parameters, record_every=record_every,
                           outputs=outputs, progress=progress, bounds=bounds,
                           loop_tolerance=loop_tolerance, loop_iterations=loop_iterations,
-                          loop_method=loop_method)
+                          loop_method=loop_method, input=input)

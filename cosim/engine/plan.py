@@ -14,6 +14,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Mapping, Sequence
 
@@ -336,3 +337,70 @@ def _record_copies(columns, instances, position, bus: _Bus, group_of) -> tuple:
         else:
             copies.append((bus.numpy[group], np.array(pos), np.array(cols)))
     return tuple(copies)
+
+
+def with_input_table(plan: _Plan, instances: Mapping[str, "_Instance"], connections: Sequence[Connection],
+                     table: np.ndarray, t0: float, h: float, n_steps: int) -> _Plan:
+    """``plan`` with the inputs of ``table`` set at every communication point (and at initialization).
+
+    ``table`` is a structured array as fmpy's ``simulate_fmu(input=...)`` takes: ``time`` first
+    (strictly increasing, covering ``[t0, t0 + n_steps h]``), then one Real column per
+    ``instance.variable`` input that no connection drives. Values are linear in time between
+    rows, as fmpy's; a table sampled at the communication points is used exactly. Each
+    instance's inputs are set in one fmi2SetReal before anything is read at that point.
+
+    Raises
+    ------
+    ValueError
+        A column that is no unconnected Real input, or times that do not cover the run.
+    """
+    names = table.dtype.names or ()
+    if not names or names[0] != "time":
+        raise ValueError(f"the input table needs 'time' as its first column, has {list(names)}")
+    times = np.asarray(table["time"], dtype=float)
+    if times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0.0):
+        raise ValueError("the input table's times must be finite and strictly increasing")
+    stop = t0 + n_steps * h
+    slack = 1e-9 * max(1.0, abs(stop))
+    if times[0] > t0 + slack or times[-1] < stop - slack:
+        raise ValueError(f"the input table covers [{times[0]:g}, {times[-1]:g}] s, the run needs "
+                         f"[{t0:g}, {stop:g}] s")
+    driven = {(c.dst_inst, c.dst_var) for c in connections}
+    by_inst: dict = collections.defaultdict(list)
+    for column in names[1:]:
+        inst, var = split_name(column, instances)
+        v = instances[inst].variable(var)
+        if v.causality != "input" or v.type != "Real":
+            raise ValueError(f"input table column {column!r}: {v.causality} {v.type}, not a Real input")
+        if (inst, var) in driven:
+            raise ValueError(f"input table column {column!r}: that input is already driven by a connection")
+        by_inst[inst].append((var, column))
+    grid = t0 + h * np.arange(n_steps + 1)
+    grid[-1] = stop
+    rank = {name: k for k, name in enumerate(instances)}
+    keep = list(plan.keep)
+    init, pre = [], []
+    for inst, pairs in by_inst.items():
+        values = np.ascontiguousarray(np.stack(
+            [np.interp(grid, times, np.asarray(table[column], dtype=float)) for _, column in pairs], axis=1))
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"input table: a value for {inst} is not finite")
+        keep.append(values)
+        m = len(pairs)
+        # one row per communication point: the op reads row k, then moves to the next
+        stage = (ctypes.c_double * m)()
+        keep.append(stage)
+        view = np.ctypeslib.as_array(stage)
+        cursor = [0]
+
+        def copy(view=view, values=values, cursor=cursor):
+            view[:] = values[min(cursor[0], len(values) - 1)]
+            cursor[0] += 1
+
+        first = (ctypes.c_double * m)(*values[0])
+        keep.append(first)
+        var_names = [v for v, _ in pairs]
+        init.append(_make_op(instances[inst], rank[inst], "set", "Real", var_names, first, keep=keep))
+        pre.append(_make_op(instances[inst], rank[inst], "set", "Real", var_names, stage, copy, keep))
+    return dataclasses.replace(plan, init_ops=tuple(init) + plan.init_ops, pre_ops=tuple(pre) + plan.pre_ops,
+                               keep=keep)

@@ -55,7 +55,7 @@ def horizon(periods: int) -> float:
 
 def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "plant",
                    controller: str = "ctrl", amplitude: Sequence[float] = DEFAULT_AMPLITUDE,
-                   omega: float = DEFAULT_OMEGA) -> List[Dict[str, float]]:
+                   omega: float = DEFAULT_OMEGA, qd: Optional[np.ndarray] = None) -> List[Dict[str, float]]:
     """Per-period metrics of one closed-loop run.
 
     Period ``p`` (1-based) is ``[(p - 1) T, p T)``; only periods that the run
@@ -68,6 +68,10 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
         optionally ``<controller>.W0_norm`` etc. (:data:`NORMS`).
     period : float
         T [s].
+    amplitude, omega
+        The sine reference ``A sin(omega t)`` the errors are taken against, unless
+    qd : ndarray, shape (rows, n), optional
+        gives the reference at the result's times (a user's reference).
 
     Returns
     -------
@@ -85,7 +89,7 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
         return []
     names = result.dtype.names
     joints = [i for i in range(1, 10) if f"{plant}.q[{i}]" in names]
-    qd = reference(t, amplitude, omega)
+    qd = reference(t, amplitude, omega) if qd is None else np.asarray(qd, dtype=float)
     _, diverged_at = divergence(result, plant)
     reached = t[-1] if diverged_at is None else diverged_at
     # 1e-9 relative: the last row of a run of N periods is at N T up to rounding
@@ -182,12 +186,31 @@ def learning_summary(rows: Sequence[Mapping[str, float]], joints: Sequence[int] 
             out[f"monotone_{i}"] = False
     norms = [r[n] for r in rows for n in NORMS if n in r and n != "theta_norm"]
     out["W_max"] = max(norms) if norms else math.nan
+    out["W_growth"] = norm_growth(rows)
     return out
 
 
+def norm_growth(rows: Sequence[Mapping[str, float]]) -> float:
+    """Largest relative growth of an adapted norm over the last tenth of the periods.
+
+    ``|W|(P) / |W|(P - m) - 1`` with ``m = max(1, P // 10)`` periods, the larger for W0 and W1
+    (theta^ for AIM); 0 for norms that stay zero, NaN with fewer than two periods. A bounded law
+    that has settled gives about 0; drift gives a steady positive value.
+    """
+    if len(rows) < 2:
+        return math.nan
+    m = max(1, len(rows) // 10)
+    first, last = rows[-1 - m], rows[-1]
+    growth = 0.0
+    for name in NORMS:
+        if name in last and first.get(name, 0.0) > 0.0:
+            growth = max(growth, last[name] / first[name] - 1.0)
+    return growth
+
+
 # ---------------------------------------------------------------- the command
-def learn_samples(scenarios: Sequence[str], controllers: Sequence[str]) -> list:
-    """One sweep task per scenario x controller (scenario-major)."""
+def learn_samples(scenarios: Sequence[str], controllers: Sequence[str], reference: Optional[str] = None) -> list:
+    """One sweep task per scenario x controller (scenario-major), on ``reference`` if given."""
     from .sweep import Sample
 
     samples = []
@@ -196,7 +219,7 @@ def learn_samples(scenarios: Sequence[str], controllers: Sequence[str]) -> list:
         for c in controllers:
             sc.controller(c)
             samples.append(Sample(len(samples), "learn", c, {"scenario": s}, dict(scenario.plant),
-                                  dict(scenario.controller)))
+                                  dict(scenario.controller), trajectory=reference))
     return samples
 
 
@@ -234,13 +257,24 @@ def _status(row: Mapping[str, object]) -> str:
     return row["status"] if at is None else f"{row['status']} at t = {at:.1f} s"
 
 
+def _norms(row: Mapping[str, object]) -> str:
+    """The last period's adapted norms of a run: ``|W0| / |W1|`` or ``|theta^|``, ``-`` for none."""
+    periods = row.get("period_rows") or []
+    if not periods:
+        return "-"
+    last = periods[-1]
+    if "W0_norm" in last:
+        return f"{last['W0_norm']:.2f} / {last.get('W1_norm', math.nan):.2f}"
+    return _cell(last.get("theta_norm"), "{:.2f}")
+
+
 def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
     """Markdown: per scenario x controller, the first and last period's RMS |e|, the last's RMS |tau|."""
     periods = max((r["periods"] for r in rows), default=0)
     lines = [f"| scenario | controller | RMS e1, P1 | RMS e1, P{periods} | RMS e2, P1 | RMS e2, P{periods} "
              f"| P{periods}/P1 e1 | P{periods}/P1 e2 | RMS tau1, P{periods} | RMS tau2, P{periods} "
-             f"| burst tau1/tau2, P{periods} | status |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"| burst tau1/tau2, P{periods} | W0, W1, P{periods} | norm growth, last tenth | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         done = r["periods"] == periods
         last = (lambda key: r[key] if done else math.nan)
@@ -250,18 +284,23 @@ def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
                      f"| {_cell(last('learning_2'), '{:.3f}')} | {_cell(last('rms_tau_last_1'), '{:.2f}')} "
                      f"| {_cell(last('rms_tau_last_2'), '{:.2f}')} "
                      f"| {_cell(last('burst_last_1'), '{:.2f}')} / {_cell(last('burst_last_2'), '{:.2f}')} "
+                     f"| {_norms(r) if done else '-'} | {_cell(last('W_growth'), '{:+.2%}')} "
                      f"| {_status(r)} |")
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> Path:
-    """Per-period RMS |e| (top: joint 1, middle: joint 2) and RMS |tau| (bottom), one line per controller."""
+def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, period: float = PERIOD) -> Path:
+    """Per period: RMS |e| of joints 1 and 2, RMS |tau| and the adapted norms, one colour per controller.
+
+    The bottom panel shows |W0| (solid) and |W1| (dashed) at each period's end (|theta^| for
+    AIM, solid), so drift shows as a line that keeps rising.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(7.5, 10.5), sharex=True)
     for n, row in enumerate(rows):
         periods = row.get("period_rows", [])
         label = row["controller"] if row["status"] == "ok" else f"{row['controller']} ({_status(row)})"
@@ -271,13 +310,19 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str) ->
             ax.plot(x, [p[f"rms_e_{i}"] for p in periods], "o-", ms=3, lw=1, color=color, label=label)
         axes[2].plot(x, [0.5 * (p["rms_tau_1"] + p["rms_tau_2"]) for p in periods], "o-", ms=3, lw=1,
                      color=color)
+        for name, style in (("W0_norm", "-"), ("W1_norm", "--"), ("theta_norm", "-")):
+            values = [p[name] for p in periods if name in p]
+            if values and max(values) > 0.0:
+                axes[3].plot(x[:len(values)], values, style, lw=1, color=color)
     for i, ax in enumerate(axes[:2], start=1):
         ax.set_yscale("log")
         ax.set_ylabel(f"RMS |e{i}| per period [rad]")
         ax.grid(alpha=0.3, which="both")
     axes[2].set_ylabel("RMS |tau| per period,\nmean of joints [N.m]")
     axes[2].grid(alpha=0.3)
-    axes[2].set_xlabel("period of the reference (20 s each)")
+    axes[3].set_ylabel("|W0| (solid), |W1| (dashed)\nat the period's end")
+    axes[3].grid(alpha=0.3)
+    axes[3].set_xlabel(f"period of the reference ({period:g} s each)")
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
@@ -289,8 +334,8 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str) ->
 def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                     controllers: Sequence[str] = DEFAULT_CONTROLLERS, periods: int = DEFAULT_PERIODS,
                     step: float = sc.STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
-                    progress: bool = True, overrides: Optional[Mapping[str, object]] = None
-                    ) -> Dict[str, object]:
+                    progress: bool = True, overrides: Optional[Mapping[str, object]] = None,
+                    reference: Optional[str] = None) -> Dict[str, object]:
     """Run scenarios x controllers for ``periods`` periods; write tables and figures to ``out``.
 
     Parameters
@@ -312,6 +357,9 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     progress : bool
     overrides : dict, optional
         ``{"plant.K[1]": 300, "ctrl.k": 0.01}``: parameter values applied to every run.
+    reference : str, optional
+        A user's reference (:func:`~cosim.experiments.references.parse_reference` text) instead
+        of the paper's sine; a period is its period (20 s if it has none).
 
     Returns
     -------
@@ -322,25 +370,35 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    samples = learn_samples(list(scenarios), list(controllers))
+    period, where = PERIOD, ""
+    if reference is not None:
+        from .references import parse_reference
+
+        ref = parse_reference(reference)
+        period = ref.period or PERIOD
+        where = f" Reference: {ref.describe()}."
+    samples = learn_samples(list(scenarios), list(controllers), reference)
     if overrides:
         samples = [s.with_overrides(overrides) for s in samples]
-    result = run_sweep(samples, fmu_dir, horizon(periods), step, workers=workers, scheduler=scheduler,
+    stop = horizon(periods) * period / PERIOD
+    result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
                        progress=progress)
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
     (out / "learning.md").write_text(
-        f"Per period of the reference ({PERIOD:g} s), {periods} periods at a {step * 1e3:g} ms "
-        f"communication step; |e| in rad, |tau| in N.m; W0, W1, theta: norms at the period's end.\n\n"
+        f"Per period of the reference ({period:g} s), {periods} periods at a {step * 1e3:g} ms "
+        f"communication step; |e| in rad, |tau| in N.m; W0, W1, theta: norms at the period's end.{where}\n\n"
         + curves_table(rows))
     (out / "ablation.md").write_text(
-        f"First and last of {periods} periods ({PERIOD:g} s each, {step * 1e3:g} ms communication "
-        f"step); RMS |e| in rad, RMS |tau| in N.m.\n\n" + ablation_table(rows))
+        f"First and last of {periods} periods ({period:g} s each, {step * 1e3:g} ms communication "
+        f"step); RMS |e| in rad, RMS |tau| in N.m; |W0|, |W1| growth over the last tenth of the "
+        f"periods.{where}\n\n" + ablation_table(rows))
     files += [out / "learning.md", out / "ablation.md"]
     for s in scenarios:
         mine = [r for r in rows if r["scenario"] == s]
-        files.append(plot_curves(mine, out / f"learning_{s}.png", f"{s}: learning curves"))
+        files.append(plot_curves(mine, out / f"learning_{s}.png", f"{s}: learning curves", period))
     files.append(out / "learning.json")
-    write_json(files[-1], {"periods": periods, "step": step, "wall_time_s": round(result.wall_time, 3),
+    write_json(files[-1], {"periods": periods, "period": period, "reference": reference, "step": step,
+                           "wall_time_s": round(result.wall_time, 3),
                            "workers": result.workers, "files": [p.name for p in files], "runs": rows})
     return {"rows": rows, "wall_time_s": result.wall_time, "files": files}

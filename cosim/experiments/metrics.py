@@ -51,7 +51,8 @@ def _max(x: np.ndarray) -> float:
 def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str = "ctrl",
                      amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA,
                      settled_from: float = SETTLED_FROM,
-                     offset: Optional[Sequence[float]] = None) -> Dict[str, object]:
+                     offset: Optional[Sequence[float]] = None,
+                     qd: Optional[np.ndarray] = None) -> Dict[str, object]:
     """Metrics of one closed-loop run.
 
     Parameters
@@ -62,6 +63,8 @@ def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str =
         Instance names used in the column names.
     amplitude, omega, offset
         The reference (:func:`reference`); ``len(amplitude)`` joints.
+    qd : ndarray, shape (rows, n), optional
+        The reference at the result's times, instead of the sine (a user's reference).
 
     Returns
     -------
@@ -71,13 +74,13 @@ def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str =
         ``rms_tau``, ``peak_tau`` per joint.
     """
     t = np.asarray(result["time"], dtype=float)
-    qd = reference(t, amplitude, omega, offset)
+    qd = reference(t, amplitude, omega, offset) if qd is None else np.asarray(qd, dtype=float)
     status, diverged_at = divergence(result, plant)
     out: Dict[str, object] = {"status": status, "diverged_at": diverged_at,
                               "stop_time": float(t[-1]) if t.size else 0.0}
     ok = np.ones(t.shape, dtype=bool) if diverged_at is None else t < diverged_at
     late = ok & (t >= settled_from)
-    for i in range(1, len(amplitude) + 1):
+    for i in range(1, qd.shape[1] + 1):
         e = qd[:, i - 1] - np.asarray(result[f"{plant}.q[{i}]"], dtype=float)
         tau = np.asarray(result[f"{controller}.tau[{i}]"], dtype=float)
         out[f"joint{i}"] = {

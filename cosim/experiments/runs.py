@@ -84,6 +84,32 @@ def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "com
                      name=f"{scenario}_{controller}", stop_time=stop_time, step_size=step)
 
 
+def reference_parameters(reference, n: int) -> Dict[str, object]:
+    """Parameters of a run on an external reference: the controller's switch, the arm at ``q_d(0)``.
+
+    The plant starts at rest with its springs relaxed (``qf0 = q0 = q_d(0)``), as the paper's arm
+    does at ``q_d(0) = 0``; a reference that starts moving still gives an initial rate error.
+    """
+    if reference.n != n:
+        raise ValueError(f"the reference has {reference.n} joints, the arm {n}")
+    q0 = reference.evaluate(0.0)[0]
+    out: Dict[str, object] = {f"{CTRL}.external_reference": True}
+    for i, v in enumerate(q0, start=1):
+        out[f"{PLANT}.q0[{i}]"] = v
+        out[f"{PLANT}.qf0[{i}]"] = v
+    return out
+
+
+def reference_table(reference, stop_time: float, step: float, t0: float = 0.0) -> np.ndarray:
+    """The master's input table of ``reference`` at the communication points of a run."""
+    n = int(round((stop_time - t0) / step))
+    if reference.end_time() < stop_time - 1e-9 * max(1.0, stop_time):
+        raise ValueError(f"the reference ends at t = {reference.end_time():g} s, the run needs {stop_time:g} s")
+    times = t0 + step * np.arange(n + 1)
+    times[-1] = stop_time
+    return reference.input_table(times, CTRL)
+
+
 @dataclass
 class Run:
     """Outcome of one closed-loop run."""
@@ -95,15 +121,20 @@ class Run:
     wall_time: float
     error: Optional[str] = None
     arm: Optional[Arm] = None
+    reference: object = None   # a user's Reference, or None for the FMU's internal sine
 
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
                  stop_time: float = sc.STOP_TIME, step: float = sc.STEP, master: str = "gauss-seidel",
                  out: Optional[Path] = None, progress: Optional[bool] = None,
-                 overrides: Optional[Mapping[str, object]] = None, arm: Optional[Arm] = None) -> Run:
+                 overrides: Optional[Mapping[str, object]] = None, arm: Optional[Arm] = None,
+                 reference=None) -> Run:
     """Co-simulate one scenario x controller with our master.
 
     ``overrides`` and ``arm`` as in :func:`loop_system`; ``metrics["overrides"]`` records them.
+    ``reference`` (a :class:`~cosim.experiments.references.Reference`) replaces the controller's
+    internal sine: the master feeds it to the external inputs ``qd, dqd, ddqd`` at every
+    communication point, and the arm starts at rest at ``q_d(0)`` (:func:`reference_parameters`).
 
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
@@ -111,18 +142,29 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     from ..engine import CosimulationError, simulate
 
     arm = arm or _arm()
+    overrides = dict(overrides or {})
+    table = None
+    if reference is not None:
+        overrides.update(reference_parameters(reference, arm.n))
+        table = reference_table(reference, stop_time, step)
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     started = time.perf_counter()
     error = None
     try:
         result = simulate(system, stop_time=stop_time, step_size=step, algorithm=master, progress=progress,
-                          bounds={f"{PLANT}.q[{i}]": DIVERGENCE_BOUND for i in range(1, arm.n + 1)})
+                          bounds={f"{PLANT}.q[{i}]": DIVERGENCE_BOUND for i in range(1, arm.n + 1)},
+                          input=table)
     except CosimulationError as exc:
         result, error = exc.result, str(exc)
     wall = time.perf_counter() - started
     if result is None or len(result) == 0:
         raise RuntimeError(f"{scenario}/{controller}: no result: {error}")
-    if arm.is_paper:
+    if reference is not None:
+        metrics = tracking_metrics(result, PLANT, CTRL, qd=reference.sample(np.asarray(result["time"]))[0])
+        metrics["reference"] = reference.describe()
+        if not arm.is_paper:
+            metrics["robot"] = arm.name
+    elif arm.is_paper:
         metrics = tracking_metrics(result, PLANT, CTRL)
     else:
         # the reference the FMU runs: the spec's, unless overridden
@@ -140,7 +182,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
                    wall_time_s=round(wall, 3))
     if overrides:
         metrics["overrides"] = dict(overrides)
-    run = Run(scenario, controller, result, metrics, wall, error, arm)
+    run = Run(scenario, controller, result, metrics, wall, error, arm, reference)
     if out is not None:
         write_run(run, Path(out))
     return run
@@ -200,7 +242,9 @@ def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
     """Tracking error ``q_i - q_di`` per joint (the paper's Figs. 2, 4-6), one line per run."""
     def error(run, i):
         arm = run.arm or _arm()
-        if arm.is_paper:
+        if run.reference is not None:
+            qd = run.reference.sample(np.asarray(run.result["time"], dtype=float))[0]
+        elif arm.is_paper:
             qd = reference(run.result["time"])
         else:
             qd = reference(run.result["time"], arm.amplitude, arm.omega, arm.offset)

@@ -50,7 +50,7 @@ import numpy as np
 
 from . import scenarios as sc
 from .jsonio import strict, write_json
-from .learning import learning_summary, period_metrics
+from .learning import PERIOD, learning_summary, period_metrics
 from .metrics import DIVERGENCE_BOUND, tracking_metrics
 
 #: Nominal plant values of the swept parameters (docs/model.md, section 1.4).
@@ -107,6 +107,10 @@ class Sample:
     reference : (amplitude, offset, omega), optional
         The reference the metrics compare with (default the paper's); a
         robot's ``A``, ``offset`` and ``omega``, which also give its joints.
+    trajectory : str, optional
+        A user's reference (``--reference``, a
+        :func:`~cosim.experiments.references.parse_reference` text): the master
+        feeds it to the controller's external inputs and the metrics compare with it.
     """
 
     id: int
@@ -117,6 +121,7 @@ class Sample:
     settings: Dict[str, float] = field(default_factory=dict)
     nominal: Optional[Dict[str, float]] = None
     reference: Optional[Tuple[Tuple[float, ...], Tuple[float, ...], float]] = None
+    trajectory: Optional[str] = None
 
     def with_overrides(self, overrides: Mapping[str, object]) -> "Sample":
         """This sample with ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied on top of its values.
@@ -416,8 +421,16 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
     joints = _joints(sample)
     bounds = {f"{PLANT}.q[{i}]": bound for i in joints}
     status, at, cause = "ok", None, ""
+    table = trajectory = None
+    if sample.trajectory is not None:
+        from .references import parse_reference
+        from .runs import reference_parameters, reference_table
+
+        trajectory = parse_reference(sample.trajectory, len(joints))
+        overrides.update(reference_parameters(trajectory, len(joints)))
+        table = reference_table(trajectory, stop_time, step)
     try:
-        result = master.run(stop_time, step, parameters=overrides, bounds=bounds, progress=False)
+        result = master.run(stop_time, step, parameters=overrides, bounds=bounds, progress=False, input=table)
     except DivergenceError as exc:
         result, status, at = exc.result, "diverged", float(exc.time)
         cause = str(exc).splitlines()[0][:300]
@@ -434,7 +447,11 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
                               **sample.values, "status": status, "diverged_at": at, "cause": cause}
     if result is None or len(result) == 0:
         return _empty_row(row, sample)
-    if sample.reference is None:
+    qd = None
+    if trajectory is not None:
+        qd = trajectory.sample(np.asarray(result["time"], dtype=float))[0]
+        metrics = tracking_metrics(result, PLANT, CTRL, qd=qd)
+    elif sample.reference is None:
         metrics = tracking_metrics(result, PLANT, CTRL)
     else:
         amplitude, offset, omega = sample.reference
@@ -444,7 +461,8 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = sc.STOP_TIME, step: f
         joint = metrics[f"joint{i}"]
         row.update({f"{m}_{i}": joint[m] for m in METRICS})
     if sample.kind in PERIODIC_KINDS:
-        periods = period_metrics(result, plant=PLANT, controller=CTRL)
+        period = PERIOD if trajectory is None or trajectory.period is None else trajectory.period
+        periods = period_metrics(result, period, plant=PLANT, controller=CTRL, qd=qd)
         row.update(learning_summary(periods))
         if sample.kind == "learn":
             row["period_rows"] = periods
@@ -1069,7 +1087,7 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
           base: str = "composite", periods: Optional[int] = None,
           overrides: Optional[Mapping[str, object]] = None, resume: bool = False,
           arm=None, payloads: Optional[Sequence[float]] = None,
-          k_scales: Optional[Sequence[float]] = None) -> Dict[str, object]:
+          k_scales: Optional[Sequence[float]] = None, reference: Optional[str] = None) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
@@ -1108,6 +1126,9 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         The robot sweep (``payload``): the robot
         (:func:`cosim.experiments.arms.arm`), payload masses [kg] and factors on
         its joint stiffness (:func:`payload_samples`).
+    reference : str, optional
+        A user's reference for every run (:attr:`Sample.trajectory`); the gains study's
+        periods are then that reference's (20 s if it has none).
 
     Returns
     -------
@@ -1150,6 +1171,15 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         todo = make_samples(kind, samples, seed, controllers, inertias, k_range)
     if overrides:
         todo = [s.with_overrides(overrides) for s in todo]
+    if reference is not None:
+        from .references import parse_reference
+
+        ref = parse_reference(reference, len(_joints(todo[0])) if todo else 2)
+        if kind == "gains" and ref.period is not None:
+            stop_time = horizon(periods) * ref.period / PERIOD
+        if ref.end_time() < stop_time:
+            raise ValueError(f"the reference ends at t = {ref.end_time():g} s, the runs need {stop_time:g} s")
+        todo = [dataclasses.replace(s, trajectory=reference) for s in todo]
     speed = []
     if speedup:
         if scheduler is not None or workers == 0 or workers == 1:
@@ -1158,6 +1188,8 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         single = run_sweep(todo, fmu_dir, stop_time, step, workers=1, progress=progress)
     header = {"sweep": kind, "stop_time": stop_time, "step": step, "bound": DIVERGENCE_BOUND}
+    if reference is not None:
+        header["reference"] = reference
     done = resumed_rows(out / "rows.jsonl", todo, header) if resume else {}
     # each row as it arrives, one JSON line: a sweep stopped half-way keeps what it had
     with open(out / "rows.jsonl", "w") as partial:

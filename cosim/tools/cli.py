@@ -183,8 +183,13 @@ def _cmd_run(args) -> int:
     overrides = _overrides(args, [args.controller])
     prefix = "" if args.arm.is_paper else f"{args.arm.name}-"
     out = Path(args.out or f"results/{prefix}{args.scenario}-{args.controller}")
+    reference = _reference(args, args.arm.n)
+    if reference is not None and reference.end_time() < args.stop_time:
+        raise UsageError(f"--reference {args.reference}: ends at t = {reference.end_time():g} s, "
+                         f"before --stop-time {args.stop_time:g}")
     run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
-                       args.master, out=out, progress=_progress(args), overrides=overrides, arm=args.arm)
+                       args.master, out=out, progress=_progress(args), overrides=overrides, arm=args.arm,
+                       reference=reference)
     for line in _run_lines(run.metrics):
         print(line)
     print(f"results in {out}/")
@@ -309,18 +314,25 @@ def _cmd_sweep(args) -> int:
                  progress=_progress(args), k_range=tuple(args.k_range), plants=args.plant,
                  select=args.select, grid=grid, base=args.base, periods=args.periods,
                  overrides=overrides, resume=args.resume, arm=None if args.arm.is_paper else args.arm,
-                 payloads=args.payload, k_scales=args.k_scale)
+                 payloads=args.payload, k_scales=args.k_scale,
+                 reference=None if _reference(args, args.arm.n) is None else args.reference)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
 
 
 def _cmd_learn(args) -> int:
-    from ..experiments.learning import DEFAULT_CONTROLLERS, horizon, learning_curves
+    from ..experiments.learning import DEFAULT_CONTROLLERS, PERIOD, horizon, learning_curves
     from ..experiments.scenarios import SCENARIOS
 
     _check_readme(args.readme, *_LEARNING_MARKERS)
-    check_horizon(horizon(args.periods), args.step, f"--periods {args.periods} ({horizon(args.periods):g} s)")
+    reference = _reference(args)
+    period = PERIOD if reference is None or reference.period is None else reference.period
+    stop = horizon(args.periods) * period / PERIOD
+    check_horizon(stop, args.step, f"--periods {args.periods} ({stop:g} s)")
+    if reference is not None and reference.end_time() < stop:
+        raise UsageError(f"--reference {args.reference}: ends at t = {reference.end_time():g} s, "
+                         f"before the {args.periods} periods ({stop:g} s)")
     scenarios = list(SCENARIOS) if "all" in args.scenario else unique(args.scenario)
     controllers = unique(args.controller) if args.controller else list(DEFAULT_CONTROLLERS)
     _ensure_fmus(args.fmu_dir)
@@ -328,7 +340,7 @@ def _cmd_learn(args) -> int:
     out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
     done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                            args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
-                           progress=_progress(args), overrides=overrides)
+                           progress=_progress(args), overrides=overrides, reference=args.reference)
     table = (out / "ablation.md").read_text()
     print(table)
     if args.readme:
@@ -353,6 +365,29 @@ def _cmd_check(args) -> int:
     problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
     # The exit status is the number of problems; a shell keeps only 8 bits of it.
     return min(255, len(problems))
+
+
+def _reference_option(p) -> None:
+    """``--reference``: a user's trajectory instead of the controller's internal sine."""
+    p.add_argument("--reference", default=None, metavar="REF",
+                   help="the trajectory to track, instead of the paper's sine: "
+                        "'sine:A=1,1.5;omega=0.628;offset=0,0', "
+                        "'multisine:omega=0.314,0.942;A1=1,0.3;A2=1.5,0.2[;phase1=..;phase2=..]', "
+                        "'random:SEED[;period=P]' (a random multi-sine within the arm's limits) or a CSV "
+                        "file with columns time, qd[1], qd[2] (optionally dqd[i], ddqd[i]; otherwise "
+                        "differentiated from a smoothing spline)")
+
+
+def _reference(args, n: int = 2):
+    """The parsed ``--reference`` of ``args`` (None if not given); a bad one is a usage error."""
+    from ..experiments.references import ReferenceError, parse_reference
+
+    if args.reference is None:
+        return None
+    try:
+        return parse_reference(args.reference, n)
+    except ReferenceError as exc:
+        raise UsageError(f"--reference: {exc}") from None
 
 
 def _set_option(p) -> None:
@@ -413,6 +448,7 @@ def _parser() -> Parser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
                                                                "stderr is a terminal)")
     p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
+    _reference_option(p)
     p.set_defaults(func=_cmd_run)
 
     from ..experiments.scenarios import CONTROLLERS, SCENARIOS
@@ -490,7 +526,8 @@ def _parser() -> Parser:
     p.add_argument("--controller", action="append", choices=sorted(CONTROLLERS),
                    help=f"controllers (repeatable; default: {', '.join(DEFAULT_LEARNERS)})")
     p.add_argument("--periods", type=int, default=DEFAULT_PERIODS,
-                   help="periods of the reference (20 s each) per run (default: %(default)s)")
+                   help="periods of the reference (20 s each, or --reference's period) per run "
+                        "(default: %(default)s; 50 is the long-run check, 1000 s)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None,
@@ -502,6 +539,7 @@ def _parser() -> Parser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", default=None, help="output folder (default: results/learn-SCENARIO)")
     _set_option(p)
+    _reference_option(p)
     p.set_defaults(func=_cmd_learn)
 
     p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo, stiffness map, gains study, or a robot's "
@@ -555,6 +593,7 @@ def _parser() -> Parser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", default=None, help="output folder (default: results/sweep-KIND)")
     _set_option(p)
+    _reference_option(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status = problems")

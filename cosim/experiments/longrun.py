@@ -1,0 +1,419 @@
+"""The long-run adaptation study: configurations ranked on their worst case over hours of operation.
+
+Why it exists: the gains study ranked on three periods of one reference and chose settings whose
+weights drift without bound (README, "Learning"). This study cannot be fooled that way:
+
+* every run is long (``horizon``, 1000 s by default, at the FMUs' 1 ms step);
+* every configuration runs on a **family** of references (the paper's sine and random
+  multi-sines within joint and rate limits, :func:`~cosim.experiments.references.random_multisine`)
+  and plants (nominal, +-20 % links, K = 300, K = 50), with encoder-level measurement noise;
+* a configuration is **admissible** when it stays bounded (|e| < :data:`DIVERGED_ERROR` after the
+  first window) and its effort is at most 1.1x PD's on every member; its **score** is the worst
+  error ratio to PD over the family (RMS |e| of the last tenth of the run, worst joint), plus
+  :data:`GROWTH_PENALTY` times the largest relative growth of |W0| or |W1| over the last tenth;
+* members (references, plants, noise seeds) that the ranking never sees are run for the best
+  configurations and reported apart (``heldout``).
+
+The simulator is the in-process loop (:func:`cosim.engine.loop.run_inprocess`) of the same plant
+and controller objects the FMUs wrap, which our master reproduces exactly (tests/test_closed_loop);
+runs go to dask.distributed worker processes, one run per task, each row appended to
+``rows.jsonl`` as it arrives, so an interrupted study resumes where it stopped.
+
+Measurement noise: the controller sees ``q + n_q``, ``q' + n_dq`` (links and motors alike), white,
+Gaussian, redrawn every communication step, with :data:`NOISE` standard deviations (a 16-bit
+encoder's quantisation is 2 pi / 2^16 / sqrt(12) = 2.8e-5 rad; rates differentiated from it and
+filtered at 100 Hz are near 5e-3 rad/s; we use about twice both). Errors are computed from the true
+link angles.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+#: Standard deviations of the measurement noise: angles [rad], rates [rad/s].
+NOISE = {"q": 5e-5, "dq": 1e-2}
+#: A run has diverged when |e| of a joint exceeds this [rad] after its first window.
+DIVERGED_ERROR = 0.5
+#: Added to the score per unit of relative weight-norm growth over the last tenth.
+GROWTH_PENALTY = 5.0
+#: Effort bound of admissibility: RMS |tau| (last tenth, worst joint) over PD's.
+EFFORT_BOUND = 1.1
+#: Simulated seconds per chunk of a run (bounds the memory of one chunk's rows).
+CHUNK = 100.0
+
+
+@dataclass(frozen=True)
+class Case:
+    """One long run.
+
+    Attributes
+    ----------
+    config : str
+        Name of the configuration (``"pd"`` for the baseline).
+    base : str
+        Preset of :class:`controller_fmu.composite.CompositeParams` it starts from.
+    settings : dict
+        Field changes on top of ``base``.
+    reference : str
+        A :func:`~cosim.experiments.references.parse_reference` text.
+    plant : str
+        Name of the plant (:data:`PLANTS`).
+    noise_seed : int
+        Seed of the measurement noise (-1: no noise).
+    horizon : float
+        Simulated seconds.
+    """
+
+    config: str
+    base: str
+    settings: Dict[str, object]
+    reference: str
+    plant: str
+    noise_seed: int = 0
+    horizon: float = 1000.0
+
+    @property
+    def key(self) -> str:
+        return f"{self.config}|{self.reference}|{self.plant}|{self.noise_seed}|{self.horizon:g}"
+
+
+#: Plants of the family, as changes of :class:`plant_fmu.dynamics.ArmParameters`.
+PLANTS: Dict[str, Dict[str, object]] = {
+    "nominal": {},
+    "heavy": {"l": (1.2, 1.2), "m": (0.96, 2.76)},      # +20 % lengths and masses
+    "light": {"l": (0.8, 0.8), "m": (0.64, 1.84)},      # -20 %
+    "robustness": {"l": (1.2, 0.8), "m": (1.0, 2.0)},   # the paper's Fig. 4 plant
+    "stiff": {"K": (300.0, 300.0)},
+    "K50": {"K": (50.0, 50.0)},
+}
+
+
+class NoisyMeasurement:
+    """A plant whose read-outs carry white Gaussian noise, redrawn at every step.
+
+    Parameters
+    ----------
+    plant : plant_fmu.model.FlexibleJointArm
+    seed : int
+        Seed of ``numpy.random.default_rng``; -1 gives the plant's own values.
+    """
+
+    def __init__(self, plant, seed: int, sigma: Mapping[str, float] = NOISE):
+        self.plant = plant
+        self._rng = None if seed < 0 else np.random.default_rng(seed)
+        self._sigma = (sigma["q"], sigma["dq"])
+        self._draw()
+
+    def _draw(self) -> None:
+        p = self.plant
+        if self._rng is None:
+            self.q, self.dq, self.qf, self.dqf = p.q, p.dq, p.qf, p.dqf
+            return
+        sq, sd = self._sigma
+        n = self._rng.standard_normal(8)
+        self.q = tuple(np.add(p.q, sq * n[0:2]).tolist())
+        self.dq = tuple(np.add(p.dq, sd * n[2:4]).tolist())
+        self.qf = tuple(np.add(p.qf, sq * n[4:6]).tolist())
+        self.dqf = tuple(np.add(p.dqf, sd * n[6:8]).tolist())
+
+    def step(self, t, h, tau, tau_load=(0.0, 0.0)) -> None:
+        self.plant.step(t, h, tau, tau_load)
+        self._draw()
+
+
+class ReferencedController:
+    """A controller fed an external reference (its ``qd, dqd, ddqd`` inputs) on a fixed grid.
+
+    ``output(t, ...)`` looks the reference up at step ``round((t - t0) / h)`` of a table sampled
+    by :meth:`prepare`, the same values a master feeds the controller FMU.
+    """
+
+    def __init__(self, controller, reference, step: float):
+        self.controller = controller
+        self.reference = reference
+        self.step = step
+        self._t0, self._table = 0.0, None
+
+    def prepare(self, t0: float, t1: float) -> None:
+        n = int(round((t1 - t0) / self.step))
+        self._t0 = t0
+        times = t0 + self.step * np.arange(n + 1)
+        self._table = self.reference.sample(times)
+
+    @property
+    def diagnostics(self):
+        return self.controller.diagnostics
+
+    def output(self, t, q, dq, qf, dqf):
+        k = int(round((t - self._t0) / self.step))
+        qd, dqd, ddqd = (self._table[j, k].tolist() for j in range(3))
+        return self.controller.output(t, q, dq, qf, dqf, qd, dqd, ddqd)
+
+    def advance(self, h: float) -> None:
+        self.controller.advance(h)
+
+
+def controller_params(base: str, settings: Mapping[str, object]):
+    """:class:`~controller_fmu.composite.CompositeParams` of a preset with changes, external reference."""
+    from controller_fmu.composite import CompositeParams
+
+    return CompositeParams.preset(base, reference="external", **dict(settings))
+
+
+def run_case(case: Case, step: float = 1e-3, window: Optional[float] = None) -> Dict[str, object]:
+    """Run one case; return its row (per-window metrics in ``windows``).
+
+    Windows are the reference's period (20 s when it has none, or ``window``). Per window and
+    joint: RMS and max |e| (true angles), RMS |tau|; |W0|, |W1| at the window's end.
+    """
+    from controller_fmu.composite import CompositeNNController
+    from plant_fmu.dynamics import ArmParameters
+    from plant_fmu.model import FlexibleJointArm
+
+    from ..engine.loop import run_inprocess
+    from .references import parse_reference
+
+    started = time.perf_counter()
+    ref = parse_reference(case.reference)
+    win = window or ref.period or 20.0
+    q0 = ref.evaluate(0.0)[0]
+    arm = FlexibleJointArm(ArmParameters().replace(**PLANTS[case.plant]), q0=q0)
+    plant = NoisyMeasurement(arm, case.noise_seed)
+    ctrl = ReferencedController(CompositeNNController(controller_params(case.base, case.settings)), ref, step)
+    record = ["ctrl.tau[1]", "ctrl.tau[2]", "ctrl.W0_norm", "ctrl.W1_norm"]
+    windows: List[Dict[str, float]] = []
+    diverged_at, cause = None, None
+    t = 0.0
+    n_windows = int(round(case.horizon / win))
+    per_chunk = max(1, int(CHUNK // win))
+    w = 0
+    while w < n_windows and diverged_at is None:
+        count = min(per_chunk, n_windows - w)
+        t1 = (w + count) * win
+        ctrl.prepare(t, t1)
+        qs = []
+
+        class _Tap:  # the true link angles at each recorded row
+            q = property(lambda self: plant.q)
+            dq = property(lambda self: plant.dq)
+            qf = property(lambda self: plant.qf)
+            dqf = property(lambda self: plant.dqf)
+
+            def step(self, tt, h, tau, load=(0.0, 0.0)):
+                plant.step(tt, h, tau, load)
+                qs.append(arm.q)
+
+        qs.append(arm.q)
+        rec = run_inprocess(_Tap(), ctrl, t1, step, t0=t, record=record)
+        times = rec["time"]
+        q = np.array(qs[:len(times)])
+        qd = ctrl._table[0, :len(times)]
+        e = qd - q
+        if rec.divergence is not None:
+            diverged_at, cause = float(rec.divergence.time), rec.divergence.reason
+        big = np.nonzero((np.abs(e).max(1) > DIVERGED_ERROR) & (times > win))[0]
+        if big.size:
+            diverged_at = float(times[big[0]])
+            cause = f"|e| > {DIVERGED_ERROR} rad"
+        for k in range(count):
+            a, b = t + k * win, t + (k + 1) * win
+            sel = (times >= a - 1e-9) & (times < b - 1e-9)
+            if diverged_at is not None and b > diverged_at:
+                break
+            row = {"window": w + k + 1, "t_end": b}
+            for i in (1, 2):
+                ei, taui = e[sel, i - 1], rec[f"ctrl.tau[{i}]"][sel]
+                row[f"rms_e_{i}"] = float(np.sqrt(np.mean(ei * ei)))
+                row[f"max_e_{i}"] = float(np.max(np.abs(ei)))
+                row[f"rms_tau_{i}"] = float(np.sqrt(np.mean(taui * taui)))
+            last = int(np.searchsorted(times, b - 1e-9)) - 1
+            row["W0_norm"] = float(rec["ctrl.W0_norm"][last])
+            row["W1_norm"] = float(rec["ctrl.W1_norm"][last])
+            windows.append(row)
+        w += count
+        t = t1
+    out = {**asdict(case), "key": case.key, "window": win, "windows": windows,
+           "status": "ok" if diverged_at is None else "diverged", "diverged_at": diverged_at, "cause": cause,
+           "wall_time_s": round(time.perf_counter() - started, 2)}
+    out.update(tail_metrics(windows, n_windows))
+    return out
+
+
+def tail_metrics(windows: Sequence[Mapping[str, float]], expected: int) -> Dict[str, float]:
+    """Last-tenth metrics of a run's windows: RMS |e| and |tau| per joint, norm growth.
+
+    ``growth`` is the larger of ``|W|(end) / |W|(0.9 T) - 1`` for W0 and W1 (0 for a zero norm).
+    NaN everywhere when the run did not complete all ``expected`` windows.
+    """
+    nan = {f"tail_e_{i}": math.nan for i in (1, 2)}
+    nan.update({f"tail_tau_{i}": math.nan for i in (1, 2)}, growth=math.nan, W0_end=math.nan, W1_end=math.nan)
+    if len(windows) < expected or not windows:
+        return nan
+    tail = windows[-max(1, expected // 10):]
+    out = {}
+    for i in (1, 2):
+        out[f"tail_e_{i}"] = float(np.sqrt(np.mean([r[f"rms_e_{i}"] ** 2 for r in tail])))
+        out[f"tail_tau_{i}"] = float(np.sqrt(np.mean([r[f"rms_tau_{i}"] ** 2 for r in tail])))
+    start = windows[-len(tail) - 1] if len(windows) > len(tail) else windows[0]
+    growth = 0.0
+    for name in ("W0_norm", "W1_norm"):
+        if start[name] > 0.0:
+            growth = max(growth, windows[-1][name] / start[name] - 1.0)
+    out.update(growth=growth, W0_end=windows[-1]["W0_norm"], W1_end=windows[-1]["W1_norm"])
+    return out
+
+
+# ------------------------------------------------------------------ the study
+@dataclass
+class StudyPlan:
+    """Configurations and the two families of a study."""
+
+    configs: Dict[str, Dict[str, object]]
+    references: List[str]
+    plants: List[str]
+    heldout_references: List[str]
+    heldout_plants: List[str]
+    base: str = "composite-tuned"
+    horizon: float = 1000.0
+    noise_seeds: Sequence[int] = (0,)
+    heldout_noise_seeds: Sequence[int] = (7,)
+    finalists: int = 2
+    extra: Dict[str, object] = field(default_factory=dict)
+
+    def ranking_cases(self) -> List[Case]:
+        cases = []
+        for ref in self.references:
+            for plant in self.plants:
+                for seed in self.noise_seeds:
+                    cases.append(Case("pd", "pd", {}, ref, plant, seed, self.horizon))
+                    for name, settings in self.configs.items():
+                        cases.append(Case(name, self.base, settings, ref, plant, seed, self.horizon))
+        return cases
+
+    def heldout_cases(self, names: Sequence[str]) -> List[Case]:
+        cases = []
+        for ref in self.heldout_references:
+            for plant in self.heldout_plants:
+                for seed in self.heldout_noise_seeds:
+                    cases.append(Case("pd", "pd", {}, ref, plant, seed, self.horizon))
+                    for name in names:
+                        cases.append(Case(name, self.base, self.configs[name], ref, plant, seed, self.horizon))
+        return cases
+
+
+def ratios(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
+    """Each non-PD row with its error and effort ratios to PD on the same member (worst joint)."""
+    pd = {(r["reference"], r["plant"], r["noise_seed"]): r for r in rows if r["config"] == "pd"}
+    out = []
+    for r in rows:
+        if r["config"] == "pd":
+            continue
+        base = pd.get((r["reference"], r["plant"], r["noise_seed"]))
+        e = t = math.nan
+        if base is not None and r["status"] == "ok" and base["status"] == "ok":
+            e = max(r[f"tail_e_{i}"] / base[f"tail_e_{i}"] for i in (1, 2))
+            t = max(r[f"tail_tau_{i}"] / base[f"tail_tau_{i}"] for i in (1, 2))
+        out.append({**r, "error_ratio": e, "effort_ratio": t})
+    return out
+
+
+def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
+    """Configurations, best first: admissible before not, then by score (module docstring)."""
+    by_config: Dict[str, List[Mapping[str, object]]] = {}
+    for r in ratios(rows):
+        by_config.setdefault(r["config"], []).append(r)
+    table = []
+    for name, mine in by_config.items():
+        bounded = all(r["status"] == "ok" for r in mine)
+        worst_e = max((r["error_ratio"] for r in mine), default=math.nan) if bounded else math.inf
+        worst_t = max((r["effort_ratio"] for r in mine), default=math.nan) if bounded else math.inf
+        growth = max((r["growth"] for r in mine), default=math.nan) if bounded else math.inf
+        admissible = bounded and worst_t <= EFFORT_BOUND
+        score = worst_e + GROWTH_PENALTY * max(0.0, growth) if bounded else math.inf
+        table.append({"config": name, "members": len(mine), "bounded": bounded, "admissible": admissible,
+                      "worst_error_ratio": worst_e, "worst_effort_ratio": worst_t, "worst_growth": growth,
+                      "score": score,
+                      "diverged": [f"{r['reference']} / {r['plant']} at {r['diverged_at']:.1f} s"
+                                   for r in mine if r["status"] != "ok"]})
+    table.sort(key=lambda r: (not r["admissible"], r["score"]))
+    return table
+
+
+def _read_rows(path: Path) -> Dict[str, Dict[str, object]]:
+    rows = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill
+            rows[row["key"]] = {k: (math.nan if v is None and k not in ("diverged_at", "cause") else v)
+                                for k, v in row.items()}
+    return rows
+
+
+def _clean(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True
+              ) -> List[Dict[str, object]]:
+    """Run what ``rows_file`` lacks of ``cases`` (on ``workers`` dask processes; 0: here), append each row."""
+    from tqdm import tqdm
+
+    from .sweep import local_cluster
+
+    done = _read_rows(rows_file)
+    todo = [c for c in cases if c.key not in done]
+    rows_file.parent.mkdir(parents=True, exist_ok=True)
+
+    def keep(row):
+        done[row["key"]] = row
+        with open(rows_file, "a") as f:
+            f.write(json.dumps(_clean(row)) + "\n")
+
+    with tqdm(total=len(todo), desc="long runs", unit="run", disable=not progress) as bar:
+        if workers == 0 or len(todo) <= 1:
+            for c in todo:
+                keep(run_case(c))
+                bar.update()
+        else:
+            from distributed import Client, as_completed
+
+            with local_cluster(workers) as cluster, Client(cluster) as client:
+                futures = [client.submit(run_case, c, key=f"longrun-{i}-{abs(hash(c.key))}", pure=False)
+                           for i, c in enumerate(todo)]
+                for fut in as_completed(futures):
+                    keep(fut.result())
+                    bar.update()
+    return [done[c.key] for c in cases]
+
+
+#: The study behind the presets (docs/study/longrun/): 5 configurations of the robust laws on the
+#: gains of the previous ``composite-tuned``, ranked on 2 references x 3 plants, held out on 2 other
+#: references x 2 other plants with another noise seed.
+DEFAULT_PLAN = StudyPlan(
+    configs={
+        "emod": {},                                             # the previous preset: e-modification only
+        "proj40": {"M0": 40.0, "M1": 20.0},
+        "proj60": {"M0": 60.0, "M1": 30.0},
+        "proj40-dz": {"M0": 40.0, "M1": 20.0, "r_dead": 0.02},
+        "sigma": {"sigma_mod": 0.005},
+    },
+    references=["sine:A=2,3;omega=0.3141592653589793", "random:0"],
+    plants=["nominal", "stiff", "K50"],
+    heldout_references=["random:1;period=12", "random:2;period=30"],
+    heldout_plants=["heavy", "light"],
+)
