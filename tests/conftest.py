@@ -113,3 +113,30 @@ def fmu_dir(tmp_path_factory):
 @pytest.fixture(scope="session")
 def plant_fmu(fmu_dir):
     return fmu_dir / "FlexibleJointRobot.fmu"
+
+
+# ----------------------------------------------------------------------------- markers
+#: Modules whose every test needs Pinocchio (the ``robots`` extra).
+_PINOCCHIO_MODULES = {"test_nlink_plant", "test_robot_cli"}
+#: Fixtures that bring Pinocchio in (the test is skipped without it).
+_PINOCCHIO_FIXTURES = {"pin", "pinocchio", "aim_n", "ur5_fmu"}
+#: Modules with long closed-loop runs, or that compile C or start other hosts: never ``fast``.
+_HEAVY_MODULES = {"test_long_run", "test_sweep", "test_learning", "test_closed_loop", "test_bench", "test_fuzz",
+                  "test_native", "test_ssp_hosts", "test_check"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark each test ``needs_pinocchio`` and/or ``fast`` (pyproject.toml lists the markers).
+
+    ``fast``: it builds and loads no FMU (no ``fmu_dir``), needs no Pinocchio, is not ``slow`` and
+    is not in a module of long runs or other hosts: the physics, the laws and the parsers, which
+    ``pytest -m fast`` runs in about a minute.
+    """
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1]
+        names = set(getattr(item, "fixturenames", ()))
+        pin = module in _PINOCCHIO_MODULES or bool(names & _PINOCCHIO_FIXTURES)
+        if pin:
+            item.add_marker(pytest.mark.needs_pinocchio)
+        if not (pin or "fmu_dir" in names or module in _HEAVY_MODULES or item.get_closest_marker("slow")):
+            item.add_marker(pytest.mark.fast)

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import zipfile
 
+import numpy as np
 import pytest
 
 import cosim
@@ -122,8 +123,27 @@ def test_run_applies_set_and_records_it(fmu_dir, tmp_path, capsys):
     metrics = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert metrics["overrides"] == {"plant.K[1]": 30.0, "ctrl.hidden0": 20}
     a, b = (read_csv(str(tmp_path / d / "results.csv")) for d in "ab")
-    # a softer joint 1 lets the motor angle run away from the link angle
-    assert abs(a["plant.q[1]"][-1] - b["plant.q[1]"][-1]) > 1e-6
+    # the stiffness each joint's motor feels, fitted to the recorded motor equation (2):
+    # K[1] = 30 reached joint 1's spring and nothing else
+    assert spring_stiffness(a, 1) == pytest.approx(100.0, rel=2e-3)
+    assert spring_stiffness(b, 1) == pytest.approx(30.0, rel=2e-3)
+    assert spring_stiffness(b, 2) == pytest.approx(100.0, rel=2e-3)
+
+
+def spring_stiffness(result, i, J=0.01, B=0.1):
+    """K of ``J qf'' + B qf' - K (q - qf) = tau`` (2), least squares over the run's steps.
+
+    Per step the torque is held; the motor's mean acceleration is the change of qf' over the
+    step, its mean rate and deflection the means of the step's end values (trapezoid, O(h^2)).
+    """
+    t = result["time"]
+    h = np.diff(t)
+    accel = np.diff(result[f"plant.dqf[{i}]"]) / h
+    rate = 0.5 * (result[f"plant.dqf[{i}]"][1:] + result[f"plant.dqf[{i}]"][:-1])
+    z = result[f"plant.q[{i}]"] - result[f"plant.qf[{i}]"]
+    deflection = 0.5 * (z[1:] + z[:-1])
+    rest = J * accel + B * rate - result[f"ctrl.tau[{i}]"][:-1]
+    return float(np.dot(deflection, rest) / np.dot(deflection, deflection))
 
 
 def test_ssp_carries_set_values_and_creates_its_folder(fmu_dir, tmp_path, capsys):

@@ -146,14 +146,15 @@ def _body_soft(fmu_dir, stop_time):
 
     run = run_scenario("soft", "composite", Path(fmu_dir), stop_time=stop_time, progress=False)
     assert isinstance(run, Run) and isinstance(run.metrics, dict)
-    assert run.metrics["status"] in ("ok", "diverged")
+    # K = 30 is a third of K_nom: phi integrates the mismatch and the error grows to about
+    # 0.2 rad in 10 s, but the loop stays bounded (the diverging case is the next test's)
+    assert run.metrics["status"] == "ok", run.metrics
     assert run.result["time"][0] == 0.0
-    if run.metrics["status"] == "ok":
-        assert run.error is None and run.metrics["diverged_at"] is None
-        assert math.isclose(run.result["time"][-1], stop_time)
-    else:
-        assert run.error and run.metrics["diverged_at"] == run.result["time"][-1]
+    assert run.error is None and run.metrics["diverged_at"] is None
+    assert math.isclose(run.result["time"][-1], stop_time)
     m = run.metrics
+    for i in (1, 2):
+        assert 0.05 < m[f"joint{i}"]["max_e"] < 0.3, m[f"joint{i}"]
     _done({"status": m["status"], "diverged_at": m["diverged_at"], "cause": m.get("cause"),
            "max_e": [m["joint1"]["max_e"], m["joint2"]["max_e"]],
            "peak_tau": [m["joint1"]["peak_tau"], m["joint2"]["peak_tau"]]})

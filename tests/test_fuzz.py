@@ -435,8 +435,7 @@ def _fuzz(fmu_path: str, model_identifier: str, examples: int, steps: int):
 @pytest.mark.parametrize("spec", FMUS, ids=[s.model_identifier for s in FMUS])
 def test_fuzz_fmi_interface(spec, fmu_dir):
     fmu = fmu_dir / f"{spec.model_identifier}.fmu"
-    if not fmu.exists():
-        pytest.skip(f"{fmu.name} was not built")
+    assert fmu.exists(), f"{fmu.name} was not built"
     stats = in_child("_fuzz", str(fmu), spec.model_identifier, EXAMPLES, STEPS_PER_EXAMPLE)
     by_status = {}
     for key, n in stats["statuses"].items():
@@ -452,17 +451,14 @@ def test_fuzz_fmi_interface(spec, fmu_dir):
 
 # ------------------------------------------- regressions the fuzzer found
 def _body_huge_step_is_refused_quickly(fmu_path: str):
-    import time
-
     harness = Harness(fmu_path)
     c = harness.instantiate()
     harness.start(c)
     for h in (1e3, 1e6, 1e300):
-        began = time.perf_counter()
+        # refused before any integration (an accepted 1e300 would never return: the child's
+        # timeout catches that); no wall-clock bound, the machines are shared
         status, msgs = harness.call("fmi2DoStep", c, c_double(0.0), c_double(h), 1)
-        took = time.perf_counter() - began
         assert status == ERROR and any("communicationStepSize" in m for _, m in msgs), (h, status, msgs)
-        assert took < 1.0, f"refusing h = {h!r} took {took:.1f} s"
     # ... and the instance steps normally afterwards.
     assert harness.call("fmi2DoStep", c, c_double(0.0), c_double(1e-3), 1)[0] == OK
     harness.free(c)
@@ -497,8 +493,7 @@ def _body_state_after_terminate_in_initialization_mode(fmu_path: str):
 def test_huge_step_size_is_refused_quickly(spec, fmu_dir):
     """A step of 1e6 s took the plant ~4e9 RK4 sub-steps (1e300: forever) instead of an fmi2Error."""
     fmu = fmu_dir / f"{spec.model_identifier}.fmu"
-    if not fmu.exists():
-        pytest.skip(f"{fmu.name} was not built")
+    assert fmu.exists(), f"{fmu.name} was not built"
     in_child("_body_huge_step_is_refused_quickly", str(fmu), timeout=120)
 
 
@@ -506,6 +501,5 @@ def test_huge_step_size_is_refused_quickly(spec, fmu_dir):
 def test_fmu_state_after_terminate_in_initialization_mode(spec, fmu_dir):
     """fmi2GetFMUstate after enter-initialization + terminate failed: the model did not exist yet."""
     fmu = fmu_dir / f"{spec.model_identifier}.fmu"
-    if not fmu.exists():
-        pytest.skip(f"{fmu.name} was not built")
+    assert fmu.exists(), f"{fmu.name} was not built"
     in_child("_body_state_after_terminate_in_initialization_mode", str(fmu), timeout=120)

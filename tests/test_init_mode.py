@@ -187,10 +187,13 @@ def fmu(request, fmu_dir):
     return str(fmu_dir / f"{request.param}.fmu")
 
 
-@pytest.mark.parametrize("external", [False, True])
-def test_outputs_in_initialization_mode_equal_those_after_exit(fmu, external):
-    if external and _model(fmu) == "FlexibleJointRobot":
-        pytest.skip("the plant has no reference")
+#: (model, external reference): the plant has no reference, so it runs once
+INIT_CASES = [(m, e) for m in MODELS for e in (False, True) if not (e and m == "FlexibleJointRobot")]
+
+
+@pytest.mark.parametrize("model, external", INIT_CASES)
+def test_outputs_in_initialization_mode_equal_those_after_exit(model, external, fmu_dir):
+    fmu = str(fmu_dir / f"{model}.fmu")
     got = in_child("_body_init_equals_after_exit", fmu, external)
     assert got["during"] == got["after"], [
         (n, a, b) for n, a, b in zip(got["names"], got["during"], got["after"]) if a != b]

@@ -169,10 +169,11 @@ def _fmu(fmu_dir, model_identifier):
 def test_two_robots_and_aim_in_one_process_equal_their_single_runs(fmu_dir, tmp_path):
     plant, ctrl = _fmu(fmu_dir, "FlexibleJointRobot"), _fmu(fmu_dir, "CompositeNNController")
     aim = _fmu(fmu_dir, AIM)
-    have_aim = any(s.model_identifier == AIM for s in FMUS) and aim.exists()
+    # the AIM FMU is one the project builds: missing, it is a broken build, not a reason to skip
+    assert any(s.model_identifier == AIM for s in FMUS) and aim.exists(), f"{aim.name} was not built"
     in_child("_robot_alone", str(plant), str(ctrl), {}, str(tmp_path / "a.json"))
     in_child("_robot_alone", str(plant), str(ctrl), ROBOT_B, str(tmp_path / "b.json"))
-    in_child("_together", str(plant), str(ctrl), str(aim) if have_aim else "", str(tmp_path / "all.json"))
+    in_child("_together", str(plant), str(ctrl), str(aim), str(tmp_path / "all.json"))
     alone_a = json.loads((tmp_path / "a.json").read_text())
     alone_b = json.loads((tmp_path / "b.json").read_text())
     together = json.loads((tmp_path / "all.json").read_text())
@@ -181,8 +182,6 @@ def test_two_robots_and_aim_in_one_process_equal_their_single_runs(fmu_dir, tmp_
     # The robots really differ, and really move.
     assert alone_a != alone_b
     assert max(abs(row[0]) for row in alone_a) > 1e-3
-    if not have_aim:
-        pytest.skip(f"{AIM}.fmu is not built yet: the two robots passed, the AIM part was not run")
     in_child("_aim_alone", str(aim), str(tmp_path / "a.json"), str(tmp_path / "aim.json"))
     assert together["aim"] == json.loads((tmp_path / "aim.json").read_text())
 
@@ -190,8 +189,7 @@ def test_two_robots_and_aim_in_one_process_equal_their_single_runs(fmu_dir, tmp_
 @pytest.mark.parametrize("spec", FMUS, ids=[s.model_identifier for s in FMUS])
 def test_instantiate_free_cycles_do_not_leak(spec, fmu_dir):
     fmu = _fmu(fmu_dir, spec.model_identifier)
-    if not fmu.exists():
-        pytest.skip(f"{fmu.name} was not built")
+    assert fmu.exists(), f"{fmu.name} was not built"
     got = in_child("_rss_cycles", str(fmu), CYCLES, WARMUP_CYCLES)
     growth = (got["after"] - got["before"]) / 2 ** 20
     print(f"{spec.model_identifier}: RSS {got['before'] / 2 ** 20:.1f} MB -> {got['after'] / 2 ** 20:.1f} MB "

@@ -31,7 +31,8 @@ REQUIRED = {
     "FlexibleJointRobot": _joints("l", "m", "K", "J", "B", "alpha0", "alpha1", "beta1", "alpha2", "beta2",
                                   "q0", "qf0") | {"g0"},
     "CompositeNNController": _joints("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
-    | {"Gamma0", "Gamma1", "k", "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega"},
+    | {"Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "gamma", "hidden0", "hidden1", "seed",
+       "v_scale", "omega"},
     "AdaptiveManifoldController": _joints("Lambda", "Kv", "Kf", "K_nom", "A")
     | {"gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega"} | {f"theta0[{k}]" for k in range(1, 13)},
 }

@@ -1,4 +1,4 @@
-"""The robust adaptation laws (docs/model.md, section 3.5): projection, sigma-modification, dead-zone.
+"""The robust adaptation laws (docs/model.md, section 3.7): projection, sigma-modification, dead-zone.
 
 Each law's guarantee is checked under inputs chosen to break it (huge, random, adversarial in
 direction), the laws switched off are checked to be the e-modification operation for operation,

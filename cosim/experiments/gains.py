@@ -169,6 +169,33 @@ def configurations(n: Optional[int] = None, seed: int = 0, grid: Optional[Mappin
     return [{s.name: s.draw(rng) for s in space} for _ in range(n)]
 
 
+def override_clash(overrides: Mapping[str, object], grid: Optional[Mapping[str, Sequence]] = None
+                   ) -> Optional[str]:
+    """Why ``overrides`` (``{"ctrl.k": 0.5}``) cannot go with this study, or None.
+
+    A controller value set on top of the configurations must not be one the study varies (the
+    ``grid``'s settings, or every setting of :data:`SPACE` for random draws): it would replace
+    the varied value in every run while the rows still reported the varied one.
+    """
+    varied = list(grid) if grid else [s.name for s in SPACE]
+    for name in overrides:
+        instance, _, variable = name.partition(".")
+        setting = variable.split("[", 1)[0]
+        if instance == "ctrl" and setting in varied:
+            where = f"--grid {setting}=..." if grid else f"the random draw of {setting} (a --grid without it)"
+            return f"--set {name} and {where} both set {setting}: give it in one place"
+    return None
+
+
+def baseline_overrides(overrides: Mapping[str, object]) -> Dict[str, object]:
+    """What of ``overrides`` reaches the PD baseline: the plant's values only.
+
+    A controller value given for the study's configurations (say ``ctrl.Gamma0``) would turn
+    PD adaptive and skew every ratio; the baseline stays ``Kv r - Kf z'``.
+    """
+    return {k: v for k, v in overrides.items() if not k.startswith("ctrl.")}
+
+
 # ------------------------------------------------------------------ samples
 def gains_samples(configs: Sequence[Mapping[str, float]], plants: Sequence[str] = DEFAULT_PLANTS,
                   base: str = "composite") -> list:

@@ -130,7 +130,8 @@ def _band_passed(t: np.ndarray, x: np.ndarray) -> Optional[np.ndarray]:
     if t.size < 64:
         return None
     fs = 1.0 / float(np.median(np.diff(t)))
-    if fs <= 2.5 * BURST_BAND[1]:
+    # relative slack: a grid of 0.02 s steps must count as 50 Hz, not 50.000000001
+    if fs <= 2.5 * BURST_BAND[1] * (1.0 + 1e-9):
         return None
     sos = butter(4, BURST_BAND, btype="bandpass", fs=fs, output="sos")
     return sosfiltfilt(sos, x)

@@ -401,12 +401,14 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
     return [done[c.key] for c in cases]
 
 
-#: The study behind the presets (docs/study/longrun/): 5 configurations of the robust laws on the
+#: The study behind the presets (docs/study/longrun/): 7 configurations of the robust laws on the
 #: gains of the previous ``composite-tuned``, ranked on 2 references x 3 plants, held out on 2 other
 #: references x 2 other plants with another noise seed.
 DEFAULT_PLAN = StudyPlan(
     configs={
         "emod": {},                                             # the previous preset: e-modification only
+        "proj20": {"M0": 20.0, "M1": 10.0},
+        "proj28": {"M0": 28.0, "M1": 14.0},
         "proj40": {"M0": 40.0, "M1": 20.0},
         "proj60": {"M0": 60.0, "M1": 30.0},
         "proj40-dz": {"M0": 40.0, "M1": 20.0, "r_dead": 0.02},
@@ -417,3 +419,111 @@ DEFAULT_PLAN = StudyPlan(
     heldout_references=["random:1;period=12", "random:2;period=30"],
     heldout_plants=["heavy", "light"],
 )
+
+
+# ------------------------------------------------------------------ tables and the command
+def _fmt(v, fmt="{:.3f}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def member_table(rows: Sequence[Mapping[str, object]]) -> str:
+    """Markdown: every run with its last-tenth errors, ratios to PD, norms and growth."""
+    lines = ["| configuration | reference | plant | status | RMS e1, e2 (last tenth) [rad] | error / PD "
+             "| effort / PD | W0, W1 at the end | growth, last tenth |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    by_key = {r["key"]: r for r in ratios(rows)}
+    for r in rows:
+        x = by_key.get(r["key"], r)
+        status = r["status"] if r["status"] == "ok" else f"diverged at {r['diverged_at']:.1f} s"
+        lines.append(f"| {r['config']} | `{r['reference']}` | {r['plant']} | {status} "
+                     f"| {_fmt(r['tail_e_1'], '{:.4f}')}, {_fmt(r['tail_e_2'], '{:.4f}')} "
+                     f"| {_fmt(x.get('error_ratio'))} | {_fmt(x.get('effort_ratio'))} "
+                     f"| {_fmt(r['W0_end'], '{:.1f}')}, {_fmt(r['W1_end'], '{:.1f}')} "
+                     f"| {_fmt(r['growth'], '{:+.2%}')} |")
+    return "\n".join(lines) + "\n"
+
+
+def ranking_table(ranked: Sequence[Mapping[str, object]], configs: Mapping[str, Mapping[str, object]]) -> str:
+    lines = ["| rank | configuration | settings | bounded | admissible | worst error / PD | worst effort / PD "
+             "| worst growth | score | diverged |", "|---:|---|---|---|---|---|---|---|---|---|"]
+    for k, r in enumerate(ranked, start=1):
+        settings = ", ".join(f"{a} = {b:g}" for a, b in configs.get(r["config"], {}).items()) or "(the gains only)"
+        lines.append(f"| {k} | {r['config']} | {settings} | {'yes' if r['bounded'] else 'no'} "
+                     f"| {'yes' if r['admissible'] else 'no'} | {_fmt(r['worst_error_ratio'])} "
+                     f"| {_fmt(r['worst_effort_ratio'])} | {_fmt(r['worst_growth'], '{:+.2%}')} "
+                     f"| {_fmt(r['score'])} | {'; '.join(r['diverged']) or '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> Path:
+    """|W0| (solid) and |W1| (dashed) against time, one panel per configuration, a line per member."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    configs = [c for c in dict.fromkeys(r["config"] for r in rows) if c != "pd"]
+    fig, axes = plt.subplots(len(configs), 1, figsize=(7.5, 2.2 * len(configs) + 0.8), sharex=True, squeeze=False)
+    members = list(dict.fromkeys((r["reference"], r["plant"]) for r in rows))
+    for ax, config in zip(axes[:, 0], configs):
+        for r in rows:
+            if r["config"] != config:
+                continue
+            color = f"C{members.index((r['reference'], r['plant'])) % 10}"
+            t = [w["t_end"] for w in r["windows"]]
+            label = f"{r['reference'][:18]} / {r['plant']}" + ("" if r["status"] == "ok" else " (diverged)")
+            ax.plot(t, [w["W0_norm"] for w in r["windows"]], "-", lw=1, color=color, label=label)
+            ax.plot(t, [w["W1_norm"] for w in r["windows"]], "--", lw=1, color=color)
+        ax.set_ylabel(f"{config}\n|W0|, |W1|--")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=6, loc="upper left", ncol=2)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True) -> Dict[str, object]:
+    """Rank ``plan``'s configurations, hold out its other members for the finalists, write the tables.
+
+    Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
+    ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
+    ``summary.json`` (the ranking, the finalists, the cost per simulated second).
+    """
+    from .jsonio import write_json
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows_file = out / "rows.jsonl"
+    ranking_rows = run_cases(plan.ranking_cases(), rows_file, workers, progress)
+    ranked = rank(ranking_rows)
+    finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
+    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress)
+    held = rank(held_rows)
+    noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
+    head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "
+            f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")
+    (out / "ranking.md").write_text(head + ranking_table(ranked, plan.configs))
+    (out / "members.md").write_text(head + member_table(ranking_rows))
+    (out / "heldout.md").write_text(
+        head + "Held-out references, plants and noise seed (never seen by the ranking):\n\n"
+        + ranking_table(held, plan.configs) + "\n" + member_table(held_rows))
+    files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md")]
+    files.append(plot_norms(ranking_rows, out / "norms.png", "weight norms, ranking family"))
+    files.append(plot_norms(held_rows, out / "heldout_norms.png", "weight norms, held-out family"))
+    every = list(ranking_rows) + list(held_rows)
+    simulated = sum(r["window"] * len(r["windows"]) for r in every)
+    busy = sum(r["wall_time_s"] for r in every)
+    info = {"horizon": plan.horizon, "noise": NOISE, "configs": plan.configs, "references": plan.references,
+            "plants": plan.plants, "heldout_references": plan.heldout_references,
+            "heldout_plants": plan.heldout_plants, "runs": len(every), "finalists": finalists,
+            "ranking": ranked, "heldout": held, "task_seconds": round(busy, 1),
+            "task_seconds_per_simulated_second": busy / simulated if simulated else math.nan,
+            "files": [p.name for p in files]}
+    write_json(out / "summary.json", _clean(info))
+    files.append(out / "summary.json")
+    return info

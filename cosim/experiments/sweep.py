@@ -1169,7 +1169,13 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
             raise ValueError(f"the {kind} sweep varies the paper's arm; on a robot, sweep payload")
         stop_time = sc.STOP_TIME if stop_time is None else stop_time
         todo = make_samples(kind, samples, seed, controllers, inertias, k_range)
-    if overrides:
+    if overrides and kind == "gains":
+        clash = gs.override_clash(overrides, grid)
+        if clash:
+            raise ValueError(clash)
+        pd_only = gs.baseline_overrides(overrides)
+        todo = [s.with_overrides(pd_only if s.controller == gs.BASELINE else overrides) for s in todo]
+    elif overrides:
         todo = [s.with_overrides(overrides) for s in todo]
     if reference is not None:
         from .references import parse_reference

@@ -307,6 +307,10 @@ def _cmd_sweep(args) -> int:
         raise UsageError("--payload and --k-scale belong to sweep payload")
     _ensure_fmus(args.fmu_dir, args.arm)
     overrides = _overrides(args, controllers)
+    if args.kind == "gains" and overrides:
+        clash = gs.override_clash(overrides, grid)
+        if clash:
+            raise UsageError(clash)
     out = Path(args.out or f"results/sweep-{args.kind}{'' if args.arm.is_paper else '-' + args.arm.name}")
     info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
                  controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
@@ -347,6 +351,26 @@ def _cmd_learn(args) -> int:
         replace_between_markers(Path(args.readme), table, *_LEARNING_MARKERS)
         print(f"updated the learning section of {args.readme}")
     print(f"{len(done['rows'])} runs in {done['wall_time_s']:.1f} s; tables and figures in {out}/")
+    return 0
+
+
+def _cmd_longrun(args) -> int:
+    import dataclasses
+
+    from ..experiments.longrun import DEFAULT_PLAN, study
+
+    if not (math.isfinite(args.horizon) and args.horizon > 0.0):
+        raise UsageError(f"--horizon {args.horizon!r}: must be a finite number of seconds > 0")
+    if args.workers < 0:
+        raise UsageError(f"--workers {args.workers}: must be >= 0")
+    plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
+    out = Path(args.out)
+    info = study(out, plan, workers=args.workers, progress=_progress(args))
+    print((out / "ranking.md").read_text())
+    print((out / "heldout.md").read_text().split("\n\n")[2])
+    print(f"{info['runs']} runs, {info['task_seconds']:.0f} s of task time "
+          f"({info['task_seconds_per_simulated_second'] * 1e3:.0f} ms per simulated second); "
+          f"finalists {', '.join(info['finalists'])}; tables and figures in {out}/")
     return 0
 
 
@@ -595,6 +619,18 @@ def _parser() -> Parser:
     _set_option(p)
     _reference_option(p)
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("longrun", help="the long-run adaptation study: robust laws ranked on 1000 s runs over "
+                                       "references and plants with measurement noise, held out on others")
+    p.add_argument("--horizon", type=float, default=1000.0, help="simulated seconds per run (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=2, help="dask worker processes (0: serially here; "
+                                                          "default: %(default)s)")
+    p.add_argument("--finalists", type=int, default=2, help="configurations run on the held-out family "
+                                                            "(default: %(default)s)")
+    p.add_argument("--out", default="results/longrun",
+                   help="output folder; a study found there is resumed (default: %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_longrun)
 
     p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status = problems")
     p.add_argument("fmu", nargs="*", help="FMU files (default: every FMU of the project in --fmu-dir)")
