@@ -28,6 +28,7 @@ from controller_fmu.aim import (NOMINAL_THETA, AdaptiveManifoldController, Adapt
                                 arm_theta, filtered_difference, project, regressor, times,
                                 transpose_times)
 from controller_fmu.params import ControllerUsageError, ParameterError, StateError
+from controller_fmu.reference import SineReference
 from cosim.engine.loop import run_inprocess
 from plant_fmu.dynamics import ArmParameters, coriolis, gravity, inertia_constants, mass_matrix
 from plant_fmu.model import FlexibleJointArm
@@ -246,6 +247,32 @@ def test_gamma_zero_drops_the_correction():
         assert t_a == pytest.approx(t_b, rel=1e-12, abs=1e-12)
         assert [0.1 * x for x in c_a] == pytest.approx([0.5 * x for x in c_b], rel=1e-12, abs=1e-12)
     assert any(abs(x) > 1.0 for _, c, _ in runs[0.1] for x in c)
+
+
+def test_update_direction_is_Y_transpose_r_built_here():
+    """grad = Y(q, q', v, a)^T r with e, r, v, a computed here from the reference and the inputs,
+    and Y^T r as the derivative of r . (Y theta) in every direction of theta (the law is linear)."""
+    t = 0.3
+    ctrl = AdaptiveManifoldController(AdaptiveManifoldParams())
+    ctrl.output(t, **INPUTS)
+    qd, dqd, ddqd = SineReference().evaluate(t)
+    lam = ctrl.params.Lambda
+    q, dq = INPUTS["q"], INPUTS["dq"]
+    e = [qd[i] - q[i] for i in range(2)]
+    de = [dqd[i] - dq[i] for i in range(2)]
+    r = [de[i] + lam[i] * e[i] for i in range(2)]
+    v = [dqd[i] + lam[i] * e[i] for i in range(2)]
+    a = [ddqd[i] + lam[i] * de[i] for i in range(2)]
+    Y = regressor(q, dq, v, a)
+    expected = [sum(Y[i][k] * r[i] for i in range(2)) for k in range(12)]
+    assert ctrl._sample["grad"] == pytest.approx(expected, rel=1e-14, abs=1e-14)
+    theta = [0.3 * k - 1.0 for k in range(12)]
+    base = sum(ri * y for ri, y in zip(r, times(Y, theta)))
+    for k in range(12):
+        bumped = list(theta)
+        bumped[k] += 1.0
+        slope = sum(ri * y for ri, y in zip(r, times(Y, bumped))) - base
+        assert slope == pytest.approx(expected[k], rel=1e-12, abs=1e-12)
 
 
 def test_one_update_step_and_projection():

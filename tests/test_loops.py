@@ -141,6 +141,50 @@ def test_loop_without_solution_is_reported(fmus):
         simulate(biased_loop(fmus, 1.0, -1.0), 1.0, H)
 
 
+def sine_loop(fmus, k):
+    """``a.y = k sin(b.y) + t`` and ``b.y = -a.y``: x = a.y solves ``x + k sin(x) = t``."""
+    return System({"a": fmus["TinySine"], "b": fmus["TinyGainB"]},
+                  [("a", "y", "b", "u"), ("b", "y", "a", "u")], {"a.k": k, "b.k": 1.0})
+
+
+@pytest.mark.parametrize("method", ["auto", "newton"])
+def test_a_nonlinear_loop_is_solved_to_its_residual(fmus, method):
+    # |d(k sin x)/dx| up to 3: fixed-point iteration diverges near x = 0, Newton must take it
+    with Master(sine_loop(fmus, 3.0)) as master:
+        result = master.run(1.0, H, loop_method=method)
+        (solver,) = master.loops
+    x, t = result["a.y"], result["time"]
+    np.testing.assert_allclose(x + 3.0 * np.sin(x), t, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(result["b.y"], -x, rtol=0, atol=1e-9)   # to the loop tolerance
+    assert solver.method == method and solver.solves == len(t)
+    # the solution is the root found independently (x + 3 sin x is increasing near 0 for t <= 1)
+    from scipy.optimize import brentq
+
+    for k in (10, 50, 100):
+        assert x[k] == pytest.approx(brentq(lambda v: v + 3.0 * np.sin(v) - t[k], -1.0, 1.0), abs=1e-9)
+
+
+def test_fixed_point_iteration_alone_fails_the_nonlinear_loop(fmus):
+    with pytest.raises(LoopConvergenceError):
+        simulate(sine_loop(fmus, 3.0), 0.2, H, loop_method="fixed-point", loop_iterations=50)
+
+
+def test_two_loops_in_one_system_are_each_solved_as_when_alone(fmus):
+    both = System({"a": fmus["TinyBiased"], "b": fmus["TinyGainA"], "c": fmus["TinySine"],
+                   "d": fmus["TinyGainB"]},
+                  [("a", "y", "b", "u"), ("b", "y", "a", "u"), ("c", "y", "d", "u"), ("d", "y", "c", "u")],
+                  {"a.k": 2.0, "b.k": 2.0, "c.k": 3.0, "d.k": 1.0})
+    with Master(both) as master:
+        result = master.run(0.5, H)
+        loops = master.loops
+    assert len(loops) == 2
+    assert sorted(len(s.torn_names) for s in loops) == [1, 1]
+    first = simulate(biased_loop(fmus, 2.0, 2.0), 0.5, H)
+    second = simulate(sine_loop(fmus, 3.0), 0.5, H)
+    np.testing.assert_array_equal(result["a.y"], first["a.y"])
+    np.testing.assert_array_equal(result["c.y"], second["a.y"])
+
+
 @pytest.mark.parametrize("bad, match", [({"loop_tolerance": 0.0}, "loop tolerance"),
                                         ({"loop_iterations": 0}, "iteration limit"),
                                         ({"loop_method": "secant"}, "loop method")])

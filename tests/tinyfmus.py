@@ -158,6 +158,28 @@ def pass_through(step_body: str) -> str:
 TRIVIAL = pass_through("self.y = self.u + 1.0")
 
 
+#: Nonlinear feedthrough: y = k sin(u) + t (t advanced by do_step).
+SINE = """\
+import math
+
+
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.k = 1.0
+        self.u = 0.0
+        self.t = 0.0
+        self.register_variable(Real("k", causality=PAR, variability=TUNABLE))
+        self.register_variable(Real("u", causality=IN))
+        self.register_variable(Real("y", causality=OUT,
+                                    getter=lambda: self.k * math.sin(self.u) + self.t))
+
+    def do_step(self, current_time, step_size):
+        self.t = current_time + step_size
+        return True
+"""
+
+
 def write_script(directory: Path, name: str, body: str) -> Path:
     """Write one Fmi2Slave script whose module and class are both ``name``.
 
@@ -248,6 +270,7 @@ CATALOGUE: dict[str, tuple[str, dict | None]] = {
     "TinyIntegrator": (INTEGRATOR, {"y": []}),
     "TinyIntegratorUndeclared": (INTEGRATOR, None),
     "TinyBiased": (BIASED, None),
+    "TinySine": (SINE, None),
     "TinyGainA": (GAIN, None),
     "TinyGainB": (GAIN, None),
     "TinyFailing": (FAILING, {"y": []}),
