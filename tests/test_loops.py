@@ -156,7 +156,7 @@ def test_a_nonlinear_loop_is_solved_to_its_residual(fmus, method):
     x, t = result["a.y"], result["time"]
     np.testing.assert_allclose(x + 3.0 * np.sin(x), t, rtol=0, atol=1e-9)
     np.testing.assert_allclose(result["b.y"], -x, rtol=0, atol=1e-9)   # to the loop tolerance
-    assert solver.method == method and solver.solves == len(t)
+    assert solver.method == method and solver.solves == len(t) + 1   # initialization, then every point
     # the solution is the root found independently (x + 3 sin x is increasing near 0 for t <= 1)
     from scipy.optimize import brentq
 
