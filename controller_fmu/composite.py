@@ -69,7 +69,7 @@ Vec = Tuple[float, ...]
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
-#: Settings of the robust adaptation laws (docs/model.md, section 3.5); 0 switches each off.
+#: Settings of the robust adaptation laws (docs/model.md, section 3.7); 0 switches each off.
 ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead")
 #: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning"): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
@@ -93,7 +93,7 @@ class CompositeParams(ControllerParams):
         e-modification gain of (56)-(57), >= 0.
     sigma_mod : float
         sigma-modification gain [1/s], >= 0: a constant leak ``Gamma sigma_mod W``
-        added to the e-modification's ``k Gamma |xi| W`` (docs/model.md, section 3.5).
+        added to the e-modification's ``k Gamma |xi| W`` (docs/model.md, section 3.7).
     M0, M1 : float
         Norm bounds of the smooth projection of W0 and W1 (Frobenius), >= 0;
         0 means no projection.
@@ -451,7 +451,7 @@ class CompositeNNController(SampledController):
         s = self._sample_to_advance(h)
         p = self.params
         xi = s["xi"]
-        # e-modification (56)-(57), plus the robust laws of docs/model.md, section 3.5
+        # e-modification (56)-(57), plus the robust laws of docs/model.md, section 3.7
         leak0, leak1 = p.k * p.Gamma0 * xi, p.k * p.Gamma1 * xi
         if p.sigma_mod != 0.0:
             leak0 += p.Gamma0 * p.sigma_mod

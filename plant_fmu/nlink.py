@@ -436,10 +436,12 @@ class FlexibleJointChain:
             bound = max(MAX_OMEGA_H / rate, MIN_SUBSTEP)
         count = substep_count(h, bound)
         dt = h / count
-        u = tuple(float(v) for v in tau) + (tuple(float(v) for v in tau_load) if tau_load is not None
-                                             else (0.0,) * n)
-        if len(u) != 2 * n:
-            raise ValueError(f"expected {n} torques and {n} load torques, got {len(u)} values")
+        torques = tuple(float(v) for v in tau)
+        loads = tuple(float(v) for v in tau_load) if tau_load is not None else (0.0,) * n
+        # each on its own: 5 torques and 7 loads must not pass as 12 values
+        if len(torques) != n or len(loads) != n:
+            raise ValueError(f"expected {n} torques and {n} load torques, got {len(torques)} and {len(loads)}")
+        u = torques + loads
         can_switch = any(self._frictional)
         for _ in range(count):
             if can_switch:

@@ -197,6 +197,82 @@ def test_breakaway_when_the_holding_torque_exceeds_static_friction(ur5):
     assert chain.modes[:j] == [0] * j  # the others hold: their holding torques came from the coupled dynamics
 
 
+def test_ur5_energy_balance_with_motor_damping_and_torques(ur5):
+    """dE/dt = qf'^T tau - qf'^T B qf' (no friction, no load): the change of E over 0.2 s equals
+    the trapezoid integral of the power, up to the rule's O(h^2) error, which halving h quarters."""
+    spec, _, arm = ur5
+    p = JointParameters.of(spec)
+    zero = (0.0,) * spec.n
+    params = JointParameters(K=p.K, J=p.J, B=tuple(0.5 for _ in range(spec.n)), alpha0=zero, alpha1=zero,
+                             beta1=p.beta1, alpha2=zero, beta2=p.beta2)
+    n = spec.n
+    tau = np.array(_holding_torque(spec)) + 2.0 * np.cos(np.arange(n))
+    B = np.array(params.B)
+
+    def mismatch(h):
+        chain = FlexibleJointChain(arm, params, spec.q0, np.array(spec.qf0) + 0.01, lower=spec.lower,
+                                   upper=spec.upper)
+
+        def power(x):
+            w = x[3 * n:]
+            return float(w @ tau - w @ (B * w))
+
+        e0, supplied, before = chain.total_energy(), 0.0, power(chain.x)
+        for k in range(int(round(0.2 / h))):
+            chain.step(k * h, h, tau)
+            after = power(chain.x)
+            supplied += 0.5 * h * (before + after)
+            before = after
+        assert np.abs(chain.qf - spec.qf0).max() > 1e-3                 # it moved
+        return chain.total_energy() - e0 - supplied, supplied
+
+    coarse, supplied = mismatch(1e-4)
+    fine, _ = mismatch(5e-5)
+    assert abs(supplied) > 1e-2
+    assert abs(fine) < 1e-4 * abs(supplied)
+    assert 3.0 < coarse / fine < 5.0                                      # second order: the quadrature's
+
+
+def test_a_sliding_joint_that_stops_sticks_with_zero_velocity(ur5):
+    """Slide to stick for n > 2: the wrist, pushed off at 0.05 rad/s against friction, is located
+    at v = 0, set to exactly zero, and held there (mode 0) while the others hold too."""
+    spec, _, arm = ur5
+    chain = FlexibleJointChain(arm, JointParameters.of(spec), spec.q0, spec.qf0, lower=spec.lower,
+                               upper=spec.upper)
+    n, j = spec.n, spec.n - 1
+    state = chain.get_state()
+    state["x"][n + j] = 0.05
+    state["modes"][j] = 1
+    chain.set_state(state)
+    stuck_at = None
+    for k in range(200):
+        chain.step(k * H, H, _holding_torque(spec))
+        if chain.modes[j] == 0 and stuck_at is None:
+            stuck_at = k
+            assert chain.x[n + j] == 0.0
+    assert stuck_at is not None and stuck_at < 100
+    assert chain.x[n + j] == 0.0 and chain.modes[j] == 0
+    assert chain.x[j] > spec.q0[j]                                        # it slid forwards first
+
+
+def test_wrong_lengths_and_bad_states_are_refused_by_name(ur5):
+    spec, _, arm = ur5
+    chain = FlexibleJointChain(arm, JointParameters.of(spec), spec.q0, spec.qf0, lower=spec.lower,
+                               upper=spec.upper)
+    n = spec.n
+    before = chain.get_state()
+    for tau, load in (((0.0,) * (n - 1), None), ((0.0,) * (n + 1), None),
+                      ((0.0,) * (n - 1), (0.0,) * (n + 1)), ((0.0,) * n, (0.0,) * (n - 1))):
+        with pytest.raises(ValueError, match=f"expected {n} torques and {n} load torques"):
+            chain.step(0.0, H, tau, load)
+    assert chain.get_state() == before                                     # nothing moved
+    for bad in ({**before, "x": before["x"][:-1]}, {**before, "modes": [0] * (n - 1)},
+                {**before, "modes": [2] + [0] * (n - 1)}):
+        with pytest.raises(ValueError, match=f"not a state of this {n}-joint arm"):
+            chain.set_state(bad)
+    assert chain.get_state() == before
+
+
 def test_state_round_trip_is_bit_exact(panda):
     spec, _, arm = panda
     chain = FlexibleJointChain(arm, JointParameters.of(spec), spec.q0, spec.qf0, lower=spec.lower,

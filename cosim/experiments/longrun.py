@@ -286,15 +286,19 @@ class StudyPlan:
     finalists: int = 2
     extra: Dict[str, object] = field(default_factory=dict)
 
+    def members(self) -> List[tuple]:
+        """The ranking family: ``(reference, plant, noise seed)``, reference-major."""
+        return [(ref, plant, seed) for ref in self.references for plant in self.plants for seed in self.noise_seeds]
+
+    def member_cases(self, member, names: Optional[Sequence[str]] = None) -> List[Case]:
+        """PD and the configurations ``names`` (default all) on one member of the family."""
+        ref, plant, seed = member
+        names = list(self.configs) if names is None else names
+        return ([Case("pd", "pd", {}, ref, plant, seed, self.horizon)]
+                + [Case(n, self.base, self.configs[n], ref, plant, seed, self.horizon) for n in names])
+
     def ranking_cases(self) -> List[Case]:
-        cases = []
-        for ref in self.references:
-            for plant in self.plants:
-                for seed in self.noise_seeds:
-                    cases.append(Case("pd", "pd", {}, ref, plant, seed, self.horizon))
-                    for name, settings in self.configs.items():
-                        cases.append(Case(name, self.base, settings, ref, plant, seed, self.horizon))
-        return cases
+        return [c for m in self.members() for c in self.member_cases(m)]
 
     def heldout_cases(self, names: Sequence[str]) -> List[Case]:
         cases = []
@@ -401,7 +405,7 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
     return [done[c.key] for c in cases]
 
 
-#: The study behind the presets (docs/study/longrun/): 7 configurations of the robust laws on the
+#: The study behind the presets (docs/study/longrun/): 9 configurations of the robust laws on the
 #: gains of the previous ``composite-tuned``, ranked on 2 references x 3 plants, held out on 2 other
 #: references x 2 other plants with another noise seed.
 DEFAULT_PLAN = StudyPlan(
@@ -413,6 +417,8 @@ DEFAULT_PLAN = StudyPlan(
         "proj60": {"M0": 60.0, "M1": 30.0},
         "proj40-dz": {"M0": 40.0, "M1": 20.0, "r_dead": 0.02},
         "sigma": {"sigma_mod": 0.005},
+        "sigma-proj28": {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0},
+        "sigma2-proj28": {"sigma_mod": 0.02, "M0": 28.0, "M1": 14.0},
     },
     references=["sine:A=2,3;omega=0.3141592653589793", "random:0"],
     plants=["nominal", "stiff", "K50"],
@@ -499,7 +505,14 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_file = out / "rows.jsonl"
-    ranking_rows = run_cases(plan.ranking_cases(), rows_file, workers, progress)
+    # member by member; a configuration that diverged is out and is not run on the members after
+    # (it cannot become admissible), which keeps the study's cost on the ones that may be
+    alive = list(plan.configs)
+    ranking_rows: List[Dict[str, object]] = []
+    for member in plan.members():
+        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress)
+        ranking_rows += rows
+        alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
     held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress)
