@@ -32,7 +32,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Dict, List, Mapping, Optional, Sequence
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -106,6 +106,8 @@ class NoisyMeasurement:
 
     def __init__(self, plant, seed: int, sigma: Mapping[str, float] = NOISE):
         self.plant = plant
+        #: the true link angles after each step (the loop records the measured ones)
+        self.true_q: List[Tuple[float, ...]] = []
         self._rng = None if seed < 0 else np.random.default_rng(seed)
         self._sigma = (sigma["q"], sigma["dq"])
         self._draw()
@@ -124,6 +126,7 @@ class NoisyMeasurement:
 
     def step(self, t, h, tau, tau_load=(0.0, 0.0)) -> None:
         self.plant.step(t, h, tau, tau_load)
+        self.true_q.append(self.plant.q)
         self._draw()
 
 
@@ -197,22 +200,10 @@ def run_case(case: Case, step: float = 1e-3, window: Optional[float] = None) -> 
         count = min(per_chunk, n_windows - w)
         t1 = (w + count) * win
         ctrl.prepare(t, t1)
-        qs = []
-
-        class _Tap:  # the true link angles at each recorded row
-            q = property(lambda self: plant.q)
-            dq = property(lambda self: plant.dq)
-            qf = property(lambda self: plant.qf)
-            dqf = property(lambda self: plant.dqf)
-
-            def step(self, tt, h, tau, load=(0.0, 0.0)):
-                plant.step(tt, h, tau, load)
-                qs.append(arm.q)
-
-        qs.append(arm.q)
-        rec = run_inprocess(_Tap(), ctrl, t1, step, t0=t, record=record)
+        plant.true_q = [arm.q]
+        rec = run_inprocess(plant, ctrl, t1, step, t0=t, record=record)
         times = rec["time"]
-        q = np.array(qs[:len(times)])
+        q = np.array(plant.true_q[:len(times)])
         qd = ctrl._table[0, :len(times)]
         e = qd - q
         if rec.divergence is not None:
