@@ -611,3 +611,13 @@ def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_n, t
         slave = start(cls, tmp_path)
         rows, _ = run(slave, spec.n, 0.0, 5, spec.offset, [f"tau[{i}]" for i in range(1, spec.n + 1)])
         assert all(math.isfinite(x) for row in rows for x in row)
+    # from zero weights the composite controller's first torque is the PD law Kv r - Kf z' (Remark 2),
+    # with the robot's default gains and reference, computed here
+    gains = robot_gains(spec)
+    q, dq, qf, dqf = measured(spec.n, 0.0, spec.offset)
+    qd, dqd, _ = SineReference(tuple(spec.A), spec.omega, tuple(spec.offset)).evaluate(0.0)
+    first = run(start(composite_adapter(spec), tmp_path), spec.n, 0.0, 1, spec.offset,
+                [f"tau[{i}]" for i in range(1, spec.n + 1)])[0][0]
+    for i in range(spec.n):
+        r = (dqd[i] - dq[i]) + gains.Lambda[i] * (qd[i] - q[i])
+        assert first[i] == pytest.approx(gains.Kv[i] * r - gains.Kf[i] * (dqf[i] - dq[i]), rel=1e-12, abs=1e-12)

@@ -15,6 +15,7 @@ pytest.importorskip("pinocchio")
 from cosim.engine import simulate  # noqa: E402
 from cosim.engine.ssp import read_ssp  # noqa: E402
 from cosim.tools.cli import main  # noqa: E402
+from cosim.robots import robot_spec  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +65,11 @@ def test_ssp_of_a_robot_runs_in_our_master(ur5_fmus, tmp_path):
     system, _ = read_ssp(path)
     assert len(system.connection_list()) == 6 * 5
     assert system.parameters["plant.K[6]"] > 0
-    result = simulate(system, 0.05, 1e-3, outputs=["plant.q[6]", "ctrl.tau[6]"])
+    result = simulate(system, 0.05, 1e-3, outputs=["plant.q[6]", "ctrl.tau[6]", "ctrl.e[6]"])
     assert np.all(np.isfinite(result["plant.q[6]"]))
+    # the stiff scenario's parameters reached the plant, and the loop tracks from rest at the offset
+    assert system.parameters["plant.K[6]"] == pytest.approx(3 * robot_spec("ur5")[0].K[5])
+    assert np.abs(result["ctrl.e[6]"]).max() < 0.05
 
 
 @pytest.mark.parametrize("args, message", [
