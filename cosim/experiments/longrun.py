@@ -91,6 +91,7 @@ PLANTS: Dict[str, Dict[str, object]] = {
     "robustness": {"l": (1.2, 0.8), "m": (1.0, 2.0)},   # the paper's Fig. 4 plant
     "stiff": {"K": (300.0, 300.0)},
     "K50": {"K": (50.0, 50.0)},
+    "soft": {"K": (30.0, 30.0)},                        # the paper's Fig. 6 plant
 }
 
 
@@ -291,14 +292,19 @@ class StudyPlan:
     def ranking_cases(self) -> List[Case]:
         return [c for m in self.members() for c in self.member_cases(m)]
 
-    def heldout_cases(self, names: Sequence[str]) -> List[Case]:
+    def heldout_cases(self, names: Sequence[str], rigid: bool = True) -> List[Case]:
+        """PD and the configurations ``names`` on the held-out family; with ``rigid``, also the
+        first of them without the corrective torque (gamma = 0, the ``rigid-tuned`` preset's law)."""
+        settings = {n: dict(self.configs[n]) for n in names}
+        if rigid and names:
+            settings[f"{names[0]}-rigid"] = {**self.configs[names[0]], "gamma": 0.0}
         cases = []
         for ref in self.heldout_references:
             for plant in self.heldout_plants:
                 for seed in self.heldout_noise_seeds:
                     cases.append(Case("pd", "pd", {}, ref, plant, seed, self.horizon))
-                    for name in names:
-                        cases.append(Case(name, self.base, self.configs[name], ref, plant, seed, self.horizon))
+                    for name, values in settings.items():
+                        cases.append(Case(name, self.base, values, ref, plant, seed, self.horizon))
         return cases
 
 
@@ -513,9 +519,11 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
             f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")
     (out / "ranking.md").write_text(head + ranking_table(ranked, plan.configs))
     (out / "members.md").write_text(head + member_table(ranking_rows))
+    shown = {**plan.configs, **{f"{n}-rigid": {**plan.configs[n], "gamma": 0.0} for n in finalists[:1]}}
     (out / "heldout.md").write_text(
-        head + "Held-out references, plants and noise seed (never seen by the ranking):\n\n"
-        + ranking_table(held, plan.configs) + "\n" + member_table(held_rows))
+        head + "Held-out references, plants and noise seed (never seen by the ranking); `-rigid`: the "
+        "winner without the corrective torque (gamma = 0):\n\n"
+        + ranking_table(held, shown) + "\n" + member_table(held_rows))
     files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md")]
     files.append(plot_norms(ranking_rows, out / "norms.png", "weight norms, ranking family"))
     files.append(plot_norms(held_rows, out / "heldout_norms.png", "weight norms, held-out family"))
