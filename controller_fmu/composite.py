@@ -73,8 +73,14 @@ _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
 ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead")
 #: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning"): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
-TUNED = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
-         "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
+TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
+               "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
+#: The adaptation law chosen by ``flexcosim longrun`` (README, "Adaptation that stays bounded"):
+#: with those gains alone (k = 1.08e-4, e-modification only) the weights drift and the loop
+#: diverges after 280-490 s; the projection onto |W0| <= 28, |W1| <= 14 keeps every run of the
+#: study bounded over 1000 s.
+TUNED_LAW = {"M0": 28.0, "M1": 14.0}
+TUNED = {**TUNED_GAINS, **TUNED_LAW}
 
 
 @dataclass(frozen=True)
@@ -145,8 +151,9 @@ class CompositeParams(ControllerParams):
 
     #: Named variants; every one is the same law with some gains changed.
     #: ``composite-tuned`` holds the open settings chosen by the gains study
-    #: (README, "Learning"; Kv and Lambda stay the paper's), ``rigid-tuned``
-    #: the same without the corrective torque.
+    #: (README, "Learning"; Kv and Lambda stay the paper's) and the norm bounds
+    #: chosen by the long-run study, ``rigid-tuned`` the same without the
+    #: corrective torque.
     PRESETS = {
         "composite": {},
         "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping

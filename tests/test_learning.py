@@ -4,6 +4,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +17,7 @@ from cosim.experiments.metrics import reference
 from cosim.experiments.runs import run_scenario
 from cosim.tools.cli import main
 
-#: The composite-tuned preset's open settings, as the README documents them.
-TUNED_VALUES = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
-                "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
+
 
 
 def _record(t, e1, e2, tau=1.0, w0=None):
@@ -198,9 +197,12 @@ def test_tuned_presets_change_only_the_open_settings():
 
     model, tuned = sc.controller("composite-tuned")
     assert model == "CompositeNNController"
-    # the values the study chose (README, "Learning")
-    assert TUNED == TUNED_VALUES
+    # the studies' values (README, "Learning"), documented in docs/model.md
     assert tuned == sc.composite_parameters(TUNED)
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
+    for name, value in TUNED.items():
+        shown = f"{value[0]:g}" if isinstance(value, tuple) else f"{value:g}"
+        assert f"{name} = {shown}" in doc, (name, shown)
     # claim 5: no high-gain feedback, so the feedback gains stay the paper's
     assert not any(name.startswith(("Kv[", "Lambda[")) for name in tuned)
     rigid = sc.controller("rigid-tuned")[1]
