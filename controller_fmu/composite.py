@@ -77,9 +77,9 @@ TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hid
                "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
 #: The adaptation law chosen by ``flexcosim longrun`` (README, "Adaptation that stays bounded"):
 #: with those gains alone (k = 1.08e-4, e-modification only) the weights drift and the loop
-#: diverges after 280-490 s; the projection onto |W0| <= 28, |W1| <= 14 keeps every run of the
-#: study bounded over 1000 s.
-TUNED_LAW = {"M0": 28.0, "M1": 14.0}
+#: diverges after 100-490 s; a sigma-modification of 0.005 /s with the projection onto
+#: |W0| <= 28, |W1| <= 14 kept every run of the study bounded over 1000 s.
+TUNED_LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
 TUNED = {**TUNED_GAINS, **TUNED_LAW}
 
 
