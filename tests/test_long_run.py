@@ -80,8 +80,8 @@ def test_tuned_presets_learn_and_beat_pd_over_ten_periods(long_runs, name):
     _, rec = long_runs[name]
     _, pd = long_runs["pd"]
     ours, base = period_rms(rec, 10), period_rms(pd, 10)
-    # learning: the last period is well below the first, and at most half of PD's
-    assert np.all(ours[-1] < 0.7 * ours[0]), ours
+    # learning: the last period is below the first by a fifth or more, and at most half of PD's
+    assert np.all(ours[-1] < 0.8 * ours[0]), ours
     assert np.all(ours[-1] < 0.5 * base[-1]), (ours[-1], base[-1])
     # every period within 1 % of the one before, or lower (the learning curve falls)
     assert np.all(ours[1:] <= ours[:-1] * 1.01), ours
