@@ -158,26 +158,8 @@ def pass_through(step_body: str) -> str:
 TRIVIAL = pass_through("self.y = self.u + 1.0")
 
 
-#: Nonlinear feedthrough: y = k sin(u) + t (t advanced by do_step).
-SINE = """\
-import math
-
-
-class {cls}(Fmi2Slave):
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.k = 1.0
-        self.u = 0.0
-        self.t = 0.0
-        self.register_variable(Real("k", causality=PAR, variability=TUNABLE))
-        self.register_variable(Real("u", causality=IN))
-        self.register_variable(Real("y", causality=OUT,
-                                    getter=lambda: self.k * math.sin(self.u) + self.t))
-
-    def do_step(self, current_time, step_size):
-        self.t = current_time + step_size
-        return True
-"""
+#: Nonlinear feedthrough: y = k sin(u) + t, the biased gain with sin(u) for u.
+SINE = "import math\n\n\n" + BIASED.replace("self.k * self.u + self.t", "self.k * math.sin(self.u) + self.t")
 
 
 def write_script(directory: Path, name: str, body: str) -> Path:
