@@ -76,7 +76,8 @@ def test_study_ranks_prunes_holds_out_and_resumes(tmp_path):
     assert ranked[0]["admissible"] and not ranked[1]["bounded"]
     assert info["finalists"] == ["proj"]
     assert ("proj", plan.heldout_references[0], "heavy") in by            # the held-out stage ran
-    for name in ("ranking.md", "members.md", "heldout.md", "norms.png", "heldout_norms.png", "summary.json"):
+    for name in ("ranking.md", "members.md", "heldout.md", "claims.md", "norms.png", "heldout_norms.png",
+                 "summary.json"):
         assert (tmp_path / name).exists(), name
     assert info["task_seconds_per_simulated_second"] > 0
     # resumed: nothing is run again

@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -276,7 +276,9 @@ class StudyPlan:
     noise_seeds: Sequence[int] = (0,)
     heldout_noise_seeds: Sequence[int] = (7,)
     finalists: int = 2
-    extra: Dict[str, object] = field(default_factory=dict)
+    #: Plants of the paper's claims outside the family (the soft arm, K = 30), run for the winner,
+    #: the winner without the corrective torque and PD on the first reference; reported apart.
+    claim_plants: Sequence[str] = ("soft",)
 
     def members(self) -> List[tuple]:
         """The ranking family: ``(reference, plant, noise seed)``, reference-major."""
@@ -291,6 +293,15 @@ class StudyPlan:
 
     def ranking_cases(self) -> List[Case]:
         return [c for m in self.members() for c in self.member_cases(m)]
+
+    def claim_cases(self, winner: str) -> List[Case]:
+        """PD, ``winner`` and ``winner`` at gamma = 0 on :attr:`claim_plants` (first reference, first seed)."""
+        ref, seed = self.references[0], self.noise_seeds[0]
+        return [c for plant in self.claim_plants for c in (
+            Case("pd", "pd", {}, ref, plant, seed, self.horizon),
+            Case(winner, self.base, dict(self.configs[winner]), ref, plant, seed, self.horizon),
+            Case(f"{winner}-rigid", self.base, {**self.configs[winner], "gamma": 0.0}, ref, plant, seed,
+                 self.horizon))]
 
     def heldout_cases(self, names: Sequence[str], rigid: bool = True) -> List[Case]:
         """PD and the configurations ``names`` on the held-out family; with ``rigid``, also the
@@ -514,6 +525,7 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
     held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress)
     held = rank(held_rows)
+    claim_rows = run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress) if plan.claim_plants else []
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
     head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "
             f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")
@@ -524,10 +536,13 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
         head + "Held-out references, plants and noise seed (never seen by the ranking); `-rigid`: the "
         "winner without the corrective torque (gamma = 0):\n\n"
         + ranking_table(held, shown) + "\n" + member_table(held_rows))
-    files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md")]
+    (out / "claims.md").write_text(
+        head + f"The winner, the winner at gamma = 0 (`-rigid`) and PD on the claims' other plants "
+        f"({', '.join(plan.claim_plants) or 'none'}), first reference:\n\n" + member_table(claim_rows))
+    files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md", "claims.md")]
     files.append(plot_norms(ranking_rows, out / "norms.png", "weight norms, ranking family"))
     files.append(plot_norms(held_rows, out / "heldout_norms.png", "weight norms, held-out family"))
-    every = list(ranking_rows) + list(held_rows)
+    every = list(ranking_rows) + list(held_rows) + list(claim_rows)
     simulated = sum(r["window"] * len(r["windows"]) for r in every)
     busy = sum(r["wall_time_s"] for r in every)
     info = {"horizon": plan.horizon, "noise": NOISE, "configs": plan.configs, "references": plan.references,
