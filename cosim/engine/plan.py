@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import collections
 import ctypes
-import math
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Mapping, Sequence
 

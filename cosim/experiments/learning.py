@@ -69,9 +69,9 @@ def period_metrics(result: np.ndarray, period: float = PERIOD, plant: str = "pla
     period : float
         T [s].
     amplitude, omega
-        The sine reference ``A sin(omega t)`` the errors are taken against, unless
+        The sine reference ``A sin(omega t)`` the errors are taken against.
     qd : ndarray, shape (rows, n), optional
-        gives the reference at the result's times (a user's reference).
+        The reference at the result's times instead (a user's reference).
 
     Returns
     -------
