@@ -185,6 +185,18 @@ def test_two_loops_in_one_system_are_each_solved_as_when_alone(fmus):
     np.testing.assert_array_equal(result["c.y"], second["a.y"])
 
 
+def test_a_loop_of_integers_is_torn_and_iterated_to_its_fixed_point(fmus):
+    """a.y = b.y (Integer pass-through), b.y = (a.y + 2) // 2: from 0 the iteration reaches 1."""
+    system = System({"a": fmus["TinyIntPass"], "b": fmus["TinyHalving"]},
+                    [("a", "y", "b", "u"), ("b", "y", "a", "u")], {"b.n": 2})
+    with Master(system) as master:
+        result = master.run(0.05, H)
+        (solver,) = master.loops
+    assert result["a.y"].dtype == np.int32
+    assert list(result["a.y"]) == [1] * len(result) and list(result["b.y"]) == [1] * len(result)
+    assert len(solver.torn_names) == 1 and solver.torn_names[0] in ("a.y", "b.y")
+
+
 @pytest.mark.parametrize("bad, match", [({"loop_tolerance": 0.0}, "loop tolerance"),
                                         ({"loop_iterations": 0}, "iteration limit"),
                                         ({"loop_method": "secant"}, "loop method")])

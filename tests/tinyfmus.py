@@ -162,6 +162,37 @@ TRIVIAL = pass_through("self.y = self.u + 1.0")
 SINE = "import math\n\n\n" + BIASED.replace("self.k * self.u + self.t", "self.k * math.sin(self.u) + self.t")
 
 
+#: Integer feedthrough: y = (u + n) // 2 (for n = 2 the fixed points are 1 and 2; iteration
+#: from 0 reaches 1).
+HALVING = """\
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.n = 2
+        self.u = 0
+        self.register_variable(Integer("n", causality=PAR, variability=TUNABLE))
+        self.register_variable(Integer("u", causality=IN, variability=DISCRETE))
+        self.register_variable(Integer("y", causality=OUT, variability=DISCRETE,
+                                       getter=lambda: (self.u + self.n) // 2))
+
+    def do_step(self, current_time, step_size):
+        return True
+"""
+
+#: Integer pass-through with feedthrough: y = u.
+INT_PASS = """\
+class {cls}(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.u = 0
+        self.register_variable(Integer("u", causality=IN, variability=DISCRETE))
+        self.register_variable(Integer("y", causality=OUT, variability=DISCRETE, getter=lambda: self.u))
+
+    def do_step(self, current_time, step_size):
+        return True
+"""
+
+
 def write_script(directory: Path, name: str, body: str) -> Path:
     """Write one Fmi2Slave script whose module and class are both ``name``.
 
@@ -253,6 +284,8 @@ CATALOGUE: dict[str, tuple[str, dict | None]] = {
     "TinyIntegratorUndeclared": (INTEGRATOR, None),
     "TinyBiased": (BIASED, None),
     "TinySine": (SINE, None),
+    "TinyHalving": (HALVING, None),
+    "TinyIntPass": (INT_PASS, None),
     "TinyGainA": (GAIN, None),
     "TinyGainB": (GAIN, None),
     "TinyFailing": (FAILING, {"y": []}),
