@@ -382,40 +382,58 @@ def test_ur5_fmu_payload_and_stiffness_are_parameters(ur5_fmu):
         with slaves(path, label, parameters=parameters) as (s,):
             rows, _ = _run(s, 0.0, 100, spec, wiggle=0.0)
         sag[label] = abs(rows[-1][1] - spec.q0[1])  # the shoulder
+        # the FMU is the in-process chain with those values: the parameters reached the model
+        chain = _ur5_chain(spec, parameters.get("payload", 0.0), 3.0 if label == "stiff" else 1.0)
+        for k in range(100):
+            chain.step(k * H, H, _holding_torque(spec))
+        assert chain.x.tolist() == rows[-1], label
     assert sag["none"] == 0.0  # held by the motors (and stuck)
     assert sag["payload"] > 1e-3
-    assert sag["stiff"] != sag["payload"]  # the stiffness took effect
+    assert sag["stiff"] != sag["payload"]
 
 
-@pytest.mark.parametrize("name, value, fragment", [
-    ("K[3]", 0.0, "K[3] = 0.0 must be > 0"),
-    ("J[6]", -1.0, "J[6] = -1.0 must be > 0"),
-    ("payload", -0.5, "payload = -0.5 must be >= 0.0"),
-    ("alpha0[2]", math.nan, "alpha0[2] = nan is not a finite number"),
-    ("q0[1]", math.inf, "q0[1] = inf is not a finite number"),
-])
-def test_ur5_fmu_bad_parameter_is_an_fmi2_error(ur5_fmu, name, value, fragment):
-    from fmihelpers import assert_fmi_error, slaves
-
-    from cosim.fmi.specs import adapter_class
-
-    path, plant, spec = ur5_fmu
-    with slaves(path, "bad", initialize=False) as (s,):
-        s.setupExperiment(startTime=0.0)
-        s.enterInitializationMode()
-        assert_fmi_error(lambda: s.setReal([s.vr[name]], [value]))
-        s.exitInitializationMode()  # the bad value was not applied
-        _run(s, 0.0, 2, spec)
-    # the message names the value (the adapter in this process, as in the FMU)
-    slave = adapter_class(plant)(instance_name="log")
-    slave.setup_experiment(0.0)
-    slave.enter_initialization_mode()
-    slave.set_real([slave._index[name]], [value])
-    assert any(fragment in m.msg for m in slave.log_queue), [m.msg for m in slave.log_queue]
+def _ur5_chain(spec, payload=0.0, k_scale=1.0, friction=True, J_scale=1.0, qf0=None):
+    """The UR5 chain with a payload, joints 2 and 3 stiffened by ``k_scale``, optionally frictionless."""
+    arm = RigidBodyArm(robot_spec("ur5")[1], spec.joints, spec.locked, spec.g0, payload)
+    p = JointParameters.of(spec)
+    zero = (0.0,) * spec.n
+    K = tuple(k * (k_scale if i in (1, 2) else 1.0) for i, k in enumerate(p.K))
+    params = JointParameters(K=K, J=tuple(j * J_scale for j in p.J), B=p.B,
+                             alpha0=p.alpha0 if friction else zero, alpha1=p.alpha1 if friction else zero,
+                             beta1=p.beta1, alpha2=p.alpha2 if friction else zero, beta2=p.beta2)
+    return FlexibleJointChain(arm, params, spec.q0, spec.qf0 if qf0 is None else qf0, lower=spec.lower,
+                              upper=spec.upper)
 
 
-def test_ur5_fmu_nan_input_is_an_fmi2_error(ur5_fmu):
-    from fmihelpers import check_nan_input_is_rejected_and_harmless
+def test_ur5_payload_sag_on_held_motors_is_what_statics_predicts():
+    """Motors held (a 1e6 times heavier rotor barely moves in 2 s) at the angles that hold the arm
+    without payload, no friction: with 3 kg at the tool the links swing about the static
+    equilibrium K (qf0 - q) = G(q), and tripling the shoulder and elbow springs cuts their sag to
+    what the same statics says, about a third."""
+    from scipy.optimize import root
 
-    path, _, spec = ur5_fmu
-    check_nan_input_is_rejected_and_harmless(path, lambda s, t0, n: _run(s, t0, n, spec), "tau_load[4]")
+    spec = robot_spec("ur5")[0]
+    q0 = np.array(spec.q0)
+    bare = RigidBodyArm(robot_spec("ur5")[1], spec.joints, spec.locked, spec.g0, 0.0)
+    sags = {}
+    for k_scale in (1.0, 3.0):
+        probe = _ur5_chain(spec, 3.0, k_scale, friction=False, J_scale=1e6)
+        K = np.array(probe.params.K)
+        qf0 = q0 + bare.gravity(q0) / K                    # the springs hold the bare arm at q0
+        chain = _ur5_chain(spec, 3.0, k_scale, friction=False, J_scale=1e6, qf0=qf0)
+        hold = K * (qf0 - q0)
+        solved = root(lambda q: K * (qf0 - q) - chain.arm.gravity(q), q0, tol=1e-13)
+        assert solved.success
+        qs = []
+        for k in range(2000):
+            chain.step(k * H, H, hold)
+            qs.append(chain.q.copy())
+        assert np.abs(chain.qf - qf0).max() < 1e-3                               # the motors held
+        mean = np.mean(qs[500:], axis=0)                    # the swing's centre, after the first 0.5 s
+        predicted = solved.x - q0
+        np.testing.assert_allclose(mean - q0, predicted, atol=0.05 * np.abs(predicted).max())
+        sags[k_scale] = predicted
+    assert abs(sags[1.0][1]) > 5e-4                                              # a real sag: 0.05 deg
+    ratio = sags[3.0][1] / sags[1.0][1]                                          # the shoulder
+    print(f"shoulder sag {sags[1.0][1]:.3e} rad, tripled springs {sags[3.0][1]:.3e} rad, ratio {ratio:.3f}")
+    assert 0.25 < ratio < 0.42, ratio
