@@ -10,6 +10,7 @@ with the true ModelStructure.
 from __future__ import annotations
 
 import logging
+import math
 import shutil
 
 import numpy as np
@@ -195,6 +196,37 @@ def test_a_loop_of_integers_is_torn_and_iterated_to_its_fixed_point(fmus):
     assert result["a.y"].dtype == np.int32
     assert list(result["a.y"]) == [1] * len(result) and list(result["b.y"]) == [1] * len(result)
     assert len(solver.torn_names) == 1 and solver.torn_names[0] in ("a.y", "b.y")
+
+
+def test_newton_halves_a_step_that_would_overshoot():
+    """G(x) = x - atan(x - 1), root 1. The solve starts from the output read, x0 = G(4) = 2.75; the
+    full Newton step on F = G(x) - x lands at -1.53, where |F| is larger (plain Newton diverges from
+    |x - 1| > 1.39), so it is halved to 0.61, and Newton converges from there."""
+    from cosim.engine.loops import LoopSolver
+
+    bus = np.array([4.0])
+    seen = {"input": 4.0}
+    trials = []
+
+    def run_ops(ops):
+        if ops == ("pass",):            # set the loop's inputs from the bus
+            seen["input"] = float(bus[0])
+            trials.append(seen["input"])
+        else:                           # read the torn output
+            bus[0] = seen["input"] - math.atan(seen["input"] - 1.0)
+
+    solver = LoopSolver("x -> x", ("pass",), ("read",), [(bus, np.array([0]))], 1, run_ops,
+                        tolerance=1e-12, max_iterations=50, method="newton")
+    bus[0] = 4.0 - math.atan(3.0)       # what the output reads at the start
+    seen["input"] = 4.0
+    solver()
+    assert seen["input"] == pytest.approx(1.0, abs=1e-11)
+    x0 = 4.0 - math.atan(3.0)
+    full = x0 + math.atan(x0 - 1.0) * (1.0 + (x0 - 1.0) ** 2)
+    assert abs(math.atan(full - 1.0)) > abs(math.atan(x0 - 1.0))          # the full step overshoots
+    at = [k for k, t in enumerate(trials) if t == pytest.approx(full, abs=1e-4)]   # a difference Jacobian
+    assert at, trials                                                     # it was tried ...
+    assert trials[at[0] + 1] == pytest.approx(x0 + 0.5 * (trials[at[0]] - x0), rel=1e-12)  # ... then halved
 
 
 @pytest.mark.parametrize("bad, match", [({"loop_tolerance": 0.0}, "loop tolerance"),
