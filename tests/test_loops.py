@@ -222,7 +222,7 @@ def test_newton_halves_a_step_that_would_overshoot():
     solver()
     assert seen["input"] == pytest.approx(1.0, abs=1e-11)
     x0 = 4.0 - math.atan(3.0)
-    full = x0 + math.atan(x0 - 1.0) * (1.0 + (x0 - 1.0) ** 2)
+    full = x0 - math.atan(x0 - 1.0) * (1.0 + (x0 - 1.0) ** 2)          # -F / F'
     assert abs(math.atan(full - 1.0)) > abs(math.atan(x0 - 1.0))          # the full step overshoots
     at = [k for k, t in enumerate(trials) if t == pytest.approx(full, abs=1e-4)]   # a difference Jacobian
     assert at, trials                                                     # it was tried ...
