@@ -243,3 +243,33 @@ def _body_fmu_state_with_robust_laws(fmu):
 def test_fmu_state_is_bit_exact_and_bounded_with_the_robust_laws_on(fmu_dir):
     run_body(__file__, "_body_fmu_state_with_robust_laws", str(fmu_dir / "CompositeNNController.fmu"),
              timeout=300)
+
+
+def test_the_n_joint_controller_takes_the_robust_laws_too(tmp_path):
+    """The UR5's composite controller FMU class: the same four parameters, and a projection
+    bound set on it holds in its law."""
+    pytest.importorskip("pinocchio")
+    from cosim.robots import robot_spec
+    from controller_fmu.nfmu import composite_adapter
+
+    spec, text = robot_spec("ur5")
+    (tmp_path / spec.urdf).write_text(text, encoding="utf-8")
+    cls = composite_adapter(spec)
+    names = {v.name for v in cls.VARIABLES}
+    assert {"sigma_mod", "M0", "M1", "r_dead"} <= names
+    slave = cls(instance_name="ur5", resources=str(tmp_path))
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    for name, value in (("M0", 2.0), ("k", 0.0), ("Gamma0", 500.0)):
+        slave.set_real([slave._index[name]], [value])
+    slave.exit_initialization_mode()
+    n = spec.n
+    t = 0.0
+    for k in range(300):
+        values = [0.5 * math.sin(3.0 * t + j) for j in range(4 * n)]
+        slave.set_real([slave._index[f"{v}[{i}]"] for v in ("q", "dq", "qf", "dqf") for i in range(1, n + 1)],
+                       values)
+        assert slave.do_step(t, H) is True
+        t += H
+    (w0,) = slave.get_real([slave._index["W0_norm"]])
+    assert 1.5 < w0 <= 2.0 * (1 + 1e-12)
