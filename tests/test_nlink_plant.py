@@ -437,3 +437,37 @@ def test_ur5_payload_sag_on_held_motors_is_what_statics_predicts():
     ratio = sags[3.0][1] / sags[1.0][1]                                          # the shoulder
     print(f"shoulder sag {sags[1.0][1]:.3e} rad, tripled springs {sags[3.0][1]:.3e} rad, ratio {ratio:.3f}")
     assert 0.25 < ratio < 0.42, ratio
+
+
+@pytest.mark.parametrize("name, value, fragment", [
+    ("K[3]", 0.0, "K[3] = 0.0 must be > 0"),
+    ("J[6]", -1.0, "J[6] = -1.0 must be > 0"),
+    ("payload", -0.5, "payload = -0.5 must be >= 0.0"),
+    ("alpha0[2]", math.nan, "alpha0[2] = nan is not a finite number"),
+    ("q0[1]", math.inf, "q0[1] = inf is not a finite number"),
+])
+def test_ur5_fmu_bad_parameter_is_an_fmi2_error(ur5_fmu, name, value, fragment):
+    from fmihelpers import assert_fmi_error, slaves
+
+    from cosim.fmi.specs import adapter_class
+
+    path, plant, spec = ur5_fmu
+    with slaves(path, "bad", initialize=False) as (s,):
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        assert_fmi_error(lambda: s.setReal([s.vr[name]], [value]))
+        s.exitInitializationMode()  # the bad value was not applied
+        _run(s, 0.0, 2, spec)
+    # the message names the value (the adapter in this process, as in the FMU)
+    slave = adapter_class(plant)(instance_name="log")
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.set_real([slave._index[name]], [value])
+    assert any(fragment in m.msg for m in slave.log_queue), [m.msg for m in slave.log_queue]
+
+
+def test_ur5_fmu_nan_input_is_an_fmi2_error(ur5_fmu):
+    from fmihelpers import check_nan_input_is_rejected_and_harmless
+
+    path, _, spec = ur5_fmu
+    check_nan_input_is_rejected_and_harmless(path, lambda s, t0, n: _run(s, t0, n, spec), "tau_load[4]")
