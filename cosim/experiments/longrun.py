@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
@@ -271,7 +272,11 @@ class StudyPlan:
     plants: List[str]
     heldout_references: List[str]
     heldout_plants: List[str]
-    base: str = "composite-tuned"
+    #: Every configuration is this preset with :attr:`gains`, then its own settings. The study's
+    #: base is the gains study's gains on the paper's law, not ``composite-tuned`` (whose law is
+    #: this study's result: a configuration must mean the same before and after the choice).
+    base: str = "composite"
+    gains: Dict[str, object] = dataclasses.field(default_factory=lambda: dict(_tuned_gains()))
     horizon: float = 1000.0
     noise_seeds: Sequence[int] = (0,)
     heldout_noise_seeds: Sequence[int] = (7,)
@@ -289,7 +294,11 @@ class StudyPlan:
         ref, plant, seed = member
         names = list(self.configs) if names is None else names
         return ([Case("pd", "pd", {}, ref, plant, seed, self.horizon)]
-                + [Case(n, self.base, self.configs[n], ref, plant, seed, self.horizon) for n in names])
+                + [Case(n, self.base, self.settings(n), ref, plant, seed, self.horizon) for n in names])
+
+    def settings(self, name: str, **changes) -> Dict[str, object]:
+        """The full settings of configuration ``name`` on :attr:`base`: the gains, its own, ``changes``."""
+        return {**self.gains, **self.configs[name], **changes}
 
     def ranking_cases(self) -> List[Case]:
         return [c for m in self.members() for c in self.member_cases(m)]
@@ -299,16 +308,16 @@ class StudyPlan:
         ref, seed = self.references[0], self.noise_seeds[0]
         return [c for plant in self.claim_plants for c in (
             Case("pd", "pd", {}, ref, plant, seed, self.horizon),
-            Case(winner, self.base, dict(self.configs[winner]), ref, plant, seed, self.horizon),
-            Case(f"{winner}-rigid", self.base, {**self.configs[winner], "gamma": 0.0}, ref, plant, seed,
+            Case(winner, self.base, self.settings(winner), ref, plant, seed, self.horizon),
+            Case(f"{winner}-rigid", self.base, self.settings(winner, gamma=0.0), ref, plant, seed,
                  self.horizon))]
 
     def heldout_cases(self, names: Sequence[str], rigid: bool = True) -> List[Case]:
         """PD and the configurations ``names`` on the held-out family; with ``rigid``, also the
         first of them without the corrective torque (gamma = 0, the ``rigid-tuned`` preset's law)."""
-        settings = {n: dict(self.configs[n]) for n in names}
+        settings = {n: self.settings(n) for n in names}
         if rigid and names:
-            settings[f"{names[0]}-rigid"] = {**self.configs[names[0]], "gamma": 0.0}
+            settings[f"{names[0]}-rigid"] = self.settings(names[0], gamma=0.0)
         cases = []
         for ref in self.heldout_references:
             for plant in self.heldout_plants:
@@ -411,6 +420,12 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
                     keep(fut.result())
                     bar.update()
     return [done[c.key] for c in cases]
+
+
+def _tuned_gains() -> Dict[str, object]:
+    from controller_fmu.composite import TUNED_GAINS
+
+    return TUNED_GAINS
 
 
 #: The study behind the presets (docs/study/longrun/): 9 configurations of the robust laws on the
