@@ -56,6 +56,21 @@ def assert_fmi_error(call):
     assert info.value.status == FMI2_ERROR
 
 
+def rows_after_restore(slave, run, before, after):
+    """``(first, again)``: ``after`` steps from the state at step ``before``, run, restored, run again.
+
+    ``run(slave, t0, n) -> (rows, t)`` as for :func:`check_serialized_state_moves_between_instances`;
+    the two must be equal for a bit-exact fmi2GetFMUstate/fmi2SetFMUstate.
+    """
+    _, t = run(slave, 0.0, before)
+    state = slave.getFMUstate()
+    first, _ = run(slave, t, after)
+    slave.setFMUstate(state)
+    again, _ = run(slave, t, after)
+    slave.freeFMUstate(state)
+    return first, again
+
+
 def check_serialized_state_moves_between_instances(fmu, run, before=40, after=25):
     """A state serialised from one instance continues bit-identically in another.
 

@@ -16,11 +16,11 @@ import pytest
 
 try:
     from childproc import run_body
-    from fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+    from fmihelpers import (assert_fmi_error, rows_after_restore, check_nan_input_is_rejected_and_harmless,
                             check_serialized_state_moves_between_instances, slaves)
 except ImportError:  # collected as a package
     from tests.childproc import run_body
-    from tests.fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+    from tests.fmihelpers import (assert_fmi_error, rows_after_restore, check_nan_input_is_rejected_and_harmless,
                                   check_serialized_state_moves_between_instances, slaves)
 
 from controller_fmu import aim
@@ -424,12 +424,7 @@ def fmu_run(slave, t0, n):
 
 def _body_save_restore(fmu):
     with slaves(fmu, "ctrl", parameters={"Gamma_theta": 5.0}) as (slave,):
-        _, t = fmu_run(slave, 0.0, 50)
-        state = slave.getFMUstate()
-        first, _ = fmu_run(slave, t, 30)
-        slave.setFMUstate(state)
-        second, _ = fmu_run(slave, t, 30)
-        slave.freeFMUstate(state)
+        first, second = rows_after_restore(slave, fmu_run, 50, 30)
     assert first == second
     assert all(row[OUTPUTS.index("theta_norm")] > 0 for row in first)
     assert any(row[OUTPUTS.index("tau1[1]")] != 0 for row in first)

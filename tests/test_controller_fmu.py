@@ -15,11 +15,11 @@ from fmpy.validation import validate_fmu
 
 try:
     from childproc import run_body
-    from fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+    from fmihelpers import (assert_fmi_error, rows_after_restore, check_nan_input_is_rejected_and_harmless,
                             check_serialized_state_moves_between_instances, slaves)
 except ImportError:  # collected as a package
     from tests.childproc import run_body
-    from tests.fmihelpers import (assert_fmi_error, check_nan_input_is_rejected_and_harmless,
+    from tests.fmihelpers import (assert_fmi_error, rows_after_restore, check_nan_input_is_rejected_and_harmless,
                                   check_serialized_state_moves_between_instances, slaves)
 
 H = 1e-3
@@ -95,12 +95,7 @@ def test_no_feedthrough_is_written_as_an_empty_dependency_list(controller_fmu, c
 # ------------------------------------------------------- bodies run in a child
 def _body_save_restore(fmu):
     with slaves(fmu, "ctrl") as (slave,):
-        _, t = run(slave, 0.0, 50)  # the weights have left zero
-        state = slave.getFMUstate()
-        first, _ = run(slave, t, 30)
-        slave.setFMUstate(state)
-        second, _ = run(slave, t, 30)
-        slave.freeFMUstate(state)
+        first, second = rows_after_restore(slave, run, 50, 30)  # the weights have left zero by then
     assert first == second
     assert all(row[OUTPUTS.index("W0_norm")] > 0 for row in first)
 

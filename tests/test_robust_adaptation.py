@@ -21,10 +21,10 @@ from controller_fmu.params import ParameterError
 
 try:
     from childproc import run_body
-    from fmihelpers import slaves
+    from fmihelpers import rows_after_restore, slaves
 except ImportError:  # collected as a package
     from tests.childproc import run_body
-    from tests.fmihelpers import slaves
+    from tests.fmihelpers import rows_after_restore, slaves
 
 H = 1e-3
 ROBUST = dict(M0=3.0, M1=2.0, sigma_mod=0.05, r_dead=0.01)
@@ -228,12 +228,7 @@ def _body_fmu_state_with_robust_laws(fmu):
 
     robust = {"k": 0.0, "Gamma0": 100.0, "Gamma1": 100.0, "M0": 3.0, "M1": 2.0, "sigma_mod": 0.05, "r_dead": 0.01}
     with slaves(fmu, "ctrl", parameters=robust) as (slave,):
-        _, t = run(slave, 0.0, 300)
-        state = slave.getFMUstate()
-        first, _ = run(slave, t, 200)
-        slave.setFMUstate(state)
-        second, _ = run(slave, t, 200)
-        slave.freeFMUstate(state)
+        first, second = rows_after_restore(slave, run, 300, 200)
     assert first == second
     assert max(row[2] for row in first) <= 3.0 * (1 + 1e-12)
     assert max(row[3] for row in first) <= 2.0 * (1 + 1e-12)
