@@ -670,3 +670,123 @@ def test_read_ecos_csv_rejects_malformed_files(tmp_path, text, match):
     csv.write_text(text)
     with pytest.raises(EcosError, match=match):
         read_ecos_csv(csv)
+
+
+# ---------------------------------------------------------------- teardown at exit
+EXIT_HOST_SOURCE = Path(__file__).resolve().parent / "fmi2_exit_host.c"
+#: valgrind's kinds of error that mean memory was touched that is not ours to touch
+_MEMORY_ERRORS = ("Invalid read", "Invalid write", "Invalid free", "Mismatched free")
+
+
+@pytest.fixture(scope="module")
+def exit_host(tmp_path_factory):
+    """``tests/fmi2_exit_host.c`` compiled: a C host that exits with its instances alive."""
+    import fmpy
+
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    assert cc is not None, "no C compiler to build the test host with"
+    out = tmp_path_factory.mktemp("exit-host") / "fmi2_exit_host"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    done = subprocess.run([cc, "-O1", "-g", "-Wall", f"-I{headers}", str(EXIT_HOST_SOURCE), "-o", str(out), "-ldl"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def loop_folders(fmu_dir, tmp_path_factory):
+    """The plant and the composite controller, extracted: the host's arguments for both."""
+    from fmpy import extract, read_model_description
+
+    where = tmp_path_factory.mktemp("loop")
+    args = []
+    for model in ("FlexibleJointRobot", "CompositeNNController"):
+        fmu = fmu_dir / f"{model}.fmu"
+        md = read_model_description(str(fmu))
+        args += [extract(str(fmu), unzipdir=str(where / model)), model, md.guid]
+    return args
+
+
+def _exit_run(host, mode, folders, env, valgrind=False):
+    command = [str(host), mode, *folders]
+    if valgrind:
+        # PYTHONMALLOC=malloc: Python's own allocator would hide heap errors and report false ones
+        env = dict(env, PYTHONMALLOC="malloc")
+        command = ["valgrind", "--error-limit=no", "--num-callers=30", *command]
+    return subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+
+
+def _errors_in_fmus(valgrind_log: str) -> list:
+    """valgrind's memory errors whose stack passes through an FMU's binary (ours or pythonfmu's).
+
+    Records are separated by a line holding only the ``==PID==`` prefix. The
+    dynamic loader's and the interpreter's own reports (valgrind's known
+    false positives in ``strncmp``, Python's uninitialised-value notes) name
+    no FMU binary and are not counted.
+    """
+    records, current = [], []
+    for line in valgrind_log.splitlines():
+        body = line.split("== ", 1)[1] if line.startswith("==") and "== " in line else line
+        if not body.strip() or body.strip().endswith("=="):
+            if current:
+                records.append(current)
+            current = []
+        else:
+            current.append(body)
+    if current:
+        records.append(current)
+    return ["\n".join(r) for r in records
+            if r[0].startswith(_MEMORY_ERRORS) and any("binaries/linux64" in frame for frame in r)]
+
+
+@pytest.mark.parametrize("mode", ["free", "keep"])
+def test_host_that_exits_with_instances_alive_ends_cleanly(exit_host, loop_folders, mode):
+    """Freed from an exit handler that runs after pythonfmu's static destructors, or never freed."""
+    run = _exit_run(exit_host, mode, loop_folders, _bare_env())
+    assert run.returncode == 0, f"exit {run.returncode}:\n{run.stdout}\n{run.stderr}"
+    freed = [["freed", "1"], ["freed", "0"]] if mode == "free" else []
+    assert [line.split("\t") for line in run.stdout.splitlines()] == (
+        [["instantiate", "0", "ok"], ["instantiate", "1", "ok"]] + freed)
+    assert run.stderr == ""
+
+
+def test_a_second_fmu_says_which_fmu_started_its_python(exit_host, loop_folders, venv_without_numpy):
+    """The plant starts Python from FLEXCOSIM_PYTHON (no numpy); the controller then needs numpy.
+
+    The host has no Python of its own, so the message must not say it has;
+    it names the FMU binary that started the interpreter. The plant, still
+    alive, is freed from the exit handler without a crash.
+    """
+    python = venv_without_numpy / "bin" / "python"
+    run = _exit_run(exit_host, "free", loop_folders, dict(_bare_env(), FLEXCOSIM_PYTHON=str(venv_without_numpy)))
+    assert run.returncode == 0, f"exit {run.returncode}:\n{run.stdout}\n{run.stderr}"
+    plant_binary = Path(loop_folders[0]) / "binaries" / "linux64" / "FlexibleJointRobot.so"
+    version = "%d.%d.%d" % sys.version_info[:3]
+    message = (f"cannot instantiate: this FMU's Python code imports the module 'numpy', which Python {version} "
+               f"(executable {python}, libpython {_libpython_file()}) does not have. That Python was started "
+               f"in this process by another FMU, whose binary is {plant_binary}: the first FMU to start "
+               f"Python chooses it, and every later FMU runs in it. Install 'numpy' into that Python, or set "
+               f"the environment variable FLEXCOSIM_PYTHON to the executable or folder of a Python "
+               f"{sysconfig.get_python_version()} environment that has it (it applies to the first FMU that "
+               f"starts Python) before the host loads its first FMU.")
+    assert [line.split("\t") for line in run.stdout.splitlines()] == [
+        ["instantiate", "0", "ok"], ["log", "3", message], ["instantiate", "1", "NULL"], ["freed", "0"]]
+
+
+@pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed (.ci/run installs it)")
+@pytest.mark.parametrize("python", ["full", "without-numpy"])
+def test_teardown_at_exit_touches_no_freed_memory_under_valgrind(exit_host, loop_folders, venv_without_numpy,
+                                                                 python):
+    """0 invalid reads or writes in the FMUs' binaries when a host frees them after its exit handlers.
+
+    Before the front binary emptied pythonfmu's global at exit, each FMU's
+    finaliser read the control block its C++ exit handler had freed: one
+    invalid read per FMU, and heap corruption (abort) in some hosts.
+    """
+    env = _bare_env() if python == "full" else dict(_bare_env(), FLEXCOSIM_PYTHON=str(venv_without_numpy))
+    run = _exit_run(exit_host, "free", loop_folders, env, valgrind=True)
+    assert run.returncode == 0, run.stderr[-4000:]
+    assert "ERROR SUMMARY" in run.stderr, run.stderr[-4000:]
+    expected = ["freed\t1", "freed\t0"] if python == "full" else ["freed\t0"]
+    assert run.stdout.splitlines()[-len(expected):] == expected
+    assert _errors_in_fmus(run.stderr) == []

@@ -109,6 +109,10 @@ static int core_users = 0;
 /* The interpreter this library started in a host without Python; never
  * finalised, so no FMU can pull it away from another. */
 static PyThreadStateLike *own_thread_state = NULL;
+/* The attribute of `sys` that names the FMU binary which started Python. */
+#define STARTER_ATTRIBUTE "_flexcosim_python_started_by"
+/* Set once the process has begun to exit (see note_exit). */
+static volatile int process_exiting = 0;
 
 static int python_is_global(void)
 {
@@ -241,6 +245,29 @@ static int name_the_program(void)
     return 1;
 }
 
+/* Leave in the interpreter which FMU binary started it, so that a second FMU
+ * of the process that finds a module missing can say where its Python came
+ * from (the host did not start it, and FLEXCOSIM_PYTHON applied to that FMU).
+ * Called with the GIL held, right after the interpreter starts. */
+static void record_starter(void)
+{
+    typedef void *(*from_string_t)(const char *);
+    typedef int (*set_object_t)(const char *, void *);
+    typedef void (*dec_ref_t)(void *);
+    from_string_t from_string = (from_string_t)dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
+    set_object_t set_object = (set_object_t)dlsym(RTLD_DEFAULT, "PySys_SetObject");
+    dec_ref_t dec_ref = (dec_ref_t)dlsym(RTLD_DEFAULT, "Py_DecRef");
+    Dl_info info;
+    if (from_string == NULL || set_object == NULL || dec_ref == NULL
+        || dladdr((void *)&record_starter, &info) == 0 || info.dli_fname == NULL)
+        return;
+    void *name = from_string(info.dli_fname);
+    if (name != NULL) {
+        set_object(STARTER_ATTRIBUTE, name);
+        dec_ref(name);
+    }
+}
+
 /* Start the interpreter here, in a host that has Python's symbols but no
  * running interpreter (a C host, once libpython is loaded). pythonfmu's binary
  * would otherwise start it and own it: it finalises the interpreter when that
@@ -263,6 +290,7 @@ static int start_python(void)
     if (!name_the_program())
         return 0;
     initialize_ex(0); /* 0: leave the host's signal handlers alone */
+    record_starter();
     /* Release the GIL: pythonfmu takes it per call (PyGILState_Ensure), from
      * whichever thread the host calls on. */
     own_thread_state = save_thread();
@@ -293,6 +321,32 @@ static int make_python_global(void)
              "install that Python's shared library or point FLEXCOSIM_LIBPYTHON at it",
              FLEXCOSIM_LIBPYTHON_PATH, FLEXCOSIM_LIBPYTHON_SONAME, dlerror());
     return 0;
+}
+
+/* At exit, before pythonfmu's static objects are destroyed. Instances may
+ * still be alive: a host may free them later, from its own exit handler or a
+ * static destructor, or never. Either way pythonfmu's finaliser would run
+ * after its global is destroyed (from release_core, or as the library's
+ * destructor) and read freed memory: the process aborts with heap
+ * corruption. So empty the global now, while it exists (that releases only
+ * a guard whose interpreter this library or the host started, so nothing is
+ * finalised), and from here on leave pythonfmu's binary alone. */
+static void note_exit(void)
+{
+    pthread_mutex_lock(&core_lock);
+    if (core.finalize != NULL)
+        core.finalize();
+    process_exiting = 1;
+    pthread_mutex_unlock(&core_lock);
+}
+
+/* Whether an interpreter runs that the core may still call into: at exit a
+ * Python host has already finalised its own. */
+static int python_alive(void)
+{
+    typedef int (*is_init_t)(void);
+    is_init_t is_initialized = (is_init_t)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    return is_initialized != NULL && is_initialized();
 }
 
 /* Load pythonfmu's binary; 1 on success, else 0 with core_error set. */
@@ -352,6 +406,13 @@ static int load_core(void)
 #undef RESOLVE
     core.finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter"); /* optional */
     core_handle = h;
+    /* Registered after pythonfmu's binary registered the destructors of its
+     * static objects, so it runs before them at exit (handlers run in reverse
+     * order). Registered once: that binary is never really unloaded (see
+     * core_lock), so its destructors are registered once too. */
+    static int exit_noted = 0;
+    if (!exit_noted && atexit(note_exit) == 0)
+        exit_noted = 1;
     return 1;
 }
 
@@ -369,6 +430,12 @@ static void release_core(void)
 {
     pthread_mutex_lock(&core_lock);
     if (core_users > 0 && --core_users == 0) {
+        if (process_exiting) {
+            /* note_exit ran the finaliser; its global may be destroyed by now,
+             * and nothing needs unloading before the process ends. */
+            pthread_mutex_unlock(&core_lock);
+            return;
+        }
         if (core.finalize != NULL)
             core.finalize();
         dlclose(core_handle);
@@ -582,7 +649,8 @@ static const char EXPLAIN_PY[] =
     "    finally:\n"
     "        if added and folder in sys.path:\n"
     "            sys.path.remove(folder)\n"
-    "stdlib = '1' if missing.split('.')[0] in getattr(sys, 'stdlib_module_names', ()) else ''\n";
+    "stdlib = '1' if missing.split('.')[0] in getattr(sys, 'stdlib_module_names', ()) else ''\n"
+    "starter = str(getattr(sys, '" STARTER_ATTRIBUTE "', ''))\n";
 
 /* After the core failed to make an instance: if the reason is a module the
  * FMU's Python code cannot import in this interpreter, write into `out` one
@@ -624,12 +692,14 @@ static int explain_failed_instantiation(fmi2String location, char *out, size_t n
         if (done != NULL) {
             dec_ref(done);
             void *missing = get_item(scope, "missing"), *stdlib = get_item(scope, "stdlib"),
-                 *exe = get_item(scope, "executable"), *version = get_item(scope, "version");
+                 *exe = get_item(scope, "executable"), *version = get_item(scope, "version"),
+                 *starter = get_item(scope, "starter");
             const char *m = missing != NULL ? as_utf8(missing) : NULL;
             const char *lib = stdlib != NULL ? as_utf8(stdlib) : NULL;
             const char *e = exe != NULL ? as_utf8(exe) : NULL;
             const char *v = version != NULL ? as_utf8(version) : NULL;
-            if (m != NULL && m[0] != '\0' && lib != NULL && e != NULL && v != NULL) {
+            const char *by = starter != NULL ? as_utf8(starter) : NULL;
+            if (m != NULL && m[0] != '\0' && lib != NULL && e != NULL && v != NULL && by != NULL) {
                 char short_version[16];
                 libpython_version(short_version, sizeof short_version);
                 int len = snprintf(out, n,
@@ -637,7 +707,16 @@ static int explain_failed_instantiation(fmi2String location, char *out, size_t n
                                    "which Python %s (executable %s, libpython %s) does not have. ",
                                    m, v, e, libpython_file());
                 size_t used = len < 0 ? 0 : (size_t)len < n ? (size_t)len : n - 1;
-                if (own_thread_state == NULL)
+                if (own_thread_state == NULL && by[0] != '\0')
+                    /* not the host's: another FMU's front binary started it */
+                    snprintf(out + used, n - used,
+                             "That Python was started in this process by another FMU, whose binary is "
+                             "%s: the first FMU to start Python chooses it, and every later FMU runs in "
+                             "it. Install '%s' into that Python, or set the environment variable "
+                             "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
+                             "that has it (it applies to the first FMU that starts Python) before the "
+                             "host loads its first FMU.", by, m, short_version);
+                else if (own_thread_state == NULL)
                     snprintf(out + used, n - used,
                              "Install '%s' into that Python: it is the host's own interpreter, so the "
                              "environment variable FLEXCOSIM_PYTHON (which chooses the Python of hosts "
@@ -739,7 +818,10 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     if (p == NULL || core.freeInstance == NULL)
         return;
     memset(&p->window, 0, sizeof p->window); /* its memory goes with the Python object */
-    core.freeInstance(p->inner);
+    /* At exit, after the host's Python was finalised, the core would call
+     * into a dead interpreter; the process is ending, so leave it be. */
+    if (!process_exiting || python_alive())
+        core.freeInstance(p->inner);
     free(p->instance_name);
     free(p);
     release_core();
