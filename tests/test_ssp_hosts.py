@@ -1,4 +1,4 @@
-"""The SSP file of ``flexcosim ssp`` as other hosts read it: OMSimulator's annotation, fmpy, Ecos.
+"""The SSP file of ``flexcosim ssp`` as other hosts read it: OMSimulator's annotation, fmpy, Ecos, libcosim.
 
 OMSimulator's command line refuses an SSP whose root system lacks its
 ``org.openmodelica`` annotation (the master algorithm and step). The archive
@@ -6,7 +6,7 @@ carries it; fmpy's SSP reader (which validates against the SSP 1.0 schemas),
 our reader and the Ecos engine must read the file as before, and our reader
 must ignore vendor annotations it does not know.
 
-Bodies that load ecospy run in a fresh interpreter (``in_child``): its
+Bodies that load ecospy or libcosimpy run in a fresh interpreter (``in_child``): its
 in-process engine crashes the interpreter at exit (see test_closed_loop.py).
 """
 from __future__ import annotations
@@ -206,3 +206,49 @@ def test_ecos_reads_the_file_as_our_master_does(fmu_dir, tmp_path):
     assert got["rows"] == 201
     assert got["worst"] <= 1e-9, got
     assert got["tau_peak"] > 1.0
+
+
+# ---------------------------------------------------------------- OSP libcosim, in a child
+def _body_libcosim_follows_our_jacobi_master(ssp, stop_time):
+    """libcosim (libcosimpy, in process) against our master's Jacobi run, every output of the loop."""
+    from cosim.engine import simulate
+    from cosim.engine.libcosim import run_libcosim
+    from cosim.engine.ssp import read_ssp
+
+    rows = run_libcosim(ssp, stop_time, H)
+    system, _ = read_ssp(ssp)
+    ours = {algorithm: simulate(system, stop_time, H, algorithm=algorithm, progress=False)
+            for algorithm in ("jacobi", "gauss-seidel")}
+    names = [n for n in rows.dtype.names if n != "time"]
+    # libcosim's values after step k are the outputs at t_{k+1}: our row k+1
+    worst = {a: max(float(np.max(np.abs(rows[n] - r[n][1:]))) for n in names) for a, r in ours.items()}
+    _done({"worst": worst, "rows": len(rows), "names": names, "t_end": float(rows["time"][-1])})
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "stiff"])
+def test_libcosim_follows_our_jacobi_master(fmu_dir, tmp_path, scenario):
+    """The SSP alone (connections, ParameterSet) drives libcosim; it is our Jacobi master to 1e-11."""
+    ssp = _loop_ssp(fmu_dir, tmp_path / f"{scenario}.ssp", scenario=scenario)
+    out = run_body(__file__, "_body_libcosim_follows_our_jacobi_master", str(ssp), 0.2, cwd=tmp_path)
+    got = json.loads(out.strip().splitlines()[-1])
+    assert got["rows"] == 200 and abs(got["t_end"] - 0.2) < 1e-12
+    assert {"plant.q[1]", "plant.dqf[2]", "ctrl.tau[1]", "ctrl.W0_norm"} <= set(got["names"])
+    assert got["worst"]["jacobi"] <= 1e-11, got
+    # and it is not Gauss-Seidel: the controller there sees the plant's new outputs
+    assert got["worst"]["gauss-seidel"] > 1e-6, got
+
+
+def test_libcosim_refuses_what_it_cannot_run(fmu_dir, tmp_path):
+    """Bad steps, stop times, names and files are errors naming the value, before libcosim runs."""
+    from cosim.engine.libcosim import run_libcosim, to_nanoseconds
+
+    assert to_nanoseconds(1e-3) == 1_000_000
+    with pytest.raises(ValueError, match=r"step_size=1e-10 s is not a whole number of nanoseconds"):
+        to_nanoseconds(1e-10)
+    with pytest.raises(ValueError, match=r"step_size=-0.001 must be a finite number > 0"):
+        to_nanoseconds(-1e-3)
+    with pytest.raises(ValueError, match="no such SSP file"):
+        run_libcosim(tmp_path / "missing.ssp", 0.1, H)
+    ssp = _loop_ssp(fmu_dir, tmp_path / "nominal.ssp")
+    with pytest.raises(ValueError, match=r"stop_time=0.0105 is not a whole number"):
+        run_libcosim(ssp, 0.0105, H)
