@@ -1,0 +1,255 @@
+"""The closed loop of a scenario as one FMI 2.0 Co-Simulation FMU (``flexcosim container``).
+
+Many hosts take one FMU, not an SSP: Simulink's FMU block, single-FMU test
+benches, a PLC runtime. FMU Manipulation Toolbox (``fmu-manipulation-toolbox``,
+the ``container`` extra) embeds the plant and controller FMUs in a container
+FMU whose own binary steps them; :func:`write_loop_container` describes the
+loop to it: the links of :func:`~cosim.experiments.runs.loop_connections`,
+the scenario's, the controller's and the user's parameters as start values of
+the embedded FMUs, and as the container's outputs the plant's states
+``q[i]``, ``dq[i]``, ``qf[i]``, ``dqf[i]`` and the torques ``tau[i]``.
+
+Scheduling (measured, tests/test_container.py)
+    ``parallel`` (the toolbox's default, and ours): every embedded FMU steps
+    on the values of the previous communication point, then outputs are
+    copied to inputs: our master's ``--master jacobi``, which the container
+    reproduces exactly. ``sequential`` steps the plant, copies its outputs,
+    then steps the controller, whose outputs are read after its own step;
+    that is neither of our masters: our Gauss-Seidel master reads the
+    controller's torque after giving it the plant's outputs of the same
+    point and before stepping it (the sampled-data loop of docs/model.md).
+
+What the toolbox leaves out, added here
+    Its modelDescription declares no units; the container's variables take
+    those of the embedded variables they expose (with their unit
+    definitions), so that the units check of ``flexcosim check`` holds. Its
+    default experiment stops at 10 s; it is set to the scenario's stop time.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Tuple
+from xml.etree import ElementTree as ET
+
+from . import scenarios as sc
+from .arms import Arm, arm as _arm
+from .runs import CTRL, PLANT, loop_system
+
+#: How the container steps its FMUs.
+SCHEDULING = ("parallel", "sequential")
+#: The plant's outputs the container exposes, per joint.
+STATE_OUTPUTS = ("q", "dq", "qf", "dqf")
+
+
+class ContainerError(RuntimeError):
+    """FMU Manipulation Toolbox could not build the container."""
+
+
+def _toolbox():
+    try:
+        from fmu_manipulation_toolbox.assembly import AssemblyError, AssemblyNode
+        from fmu_manipulation_toolbox.container import FMUContainerError
+    except ImportError as exc:
+        raise ContainerError("the closed loop as one FMU needs FMU Manipulation Toolbox: "
+                             "pip install 'flexjoint-cosim[container]' (from a clone: pip install -e '.[container]') "
+                             f"({exc})") from None
+    return AssemblyNode, (AssemblyError, FMUContainerError)
+
+
+def _start_text(value) -> str:
+    """A start value as the toolbox writes it into the container's configuration."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def container_outputs(n: int) -> Dict[str, Tuple[str, str]]:
+    """The container's outputs: name -> (component, variable) of the loop.
+
+    Parameters
+    ----------
+    n : int
+        Joints.
+
+    Returns
+    -------
+    dict of str to (str, str)
+    """
+    outputs = {f"{v}[{i}]": (PLANT, f"{v}[{i}]") for v in STATE_OUTPUTS for i in range(1, n + 1)}
+    outputs.update({f"tau[{i}]": (CTRL, f"tau[{i}]") for i in range(1, n + 1)})
+    return outputs
+
+
+def write_loop_container(path: Path, scenario: str = "nominal", controller: str = "composite",
+                         fmu_dir: Path = Path("build/fmus"), step: float = sc.STEP,
+                         stop_time: float = sc.STOP_TIME, overrides: Optional[Mapping[str, object]] = None,
+                         arm: Optional[Arm] = None, scheduling: str = "parallel") -> Path:
+    """Write the closed loop of ``scenario`` x ``controller`` as one FMI 2.0 Co-Simulation FMU.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The container FMU to write (``.fmu``); its stem becomes the model
+        identifier. Its folder is created.
+    scenario, controller : str
+        As for ``flexcosim run``.
+    fmu_dir : pathlib.Path
+        Where the plant's and the controller's FMUs are.
+    step : float
+        The container's internal communication step [s].
+    stop_time : float
+        The default experiment's stop time [s].
+    overrides : mapping, optional
+        ``{"plant.K[1]": 300.0}``: applied on top of the scenario's and the
+        controller's parameters, as in :func:`~cosim.experiments.runs.loop_system`.
+    arm : Arm, optional
+        The robot; default the paper's arm.
+    scheduling : {"parallel", "sequential"}
+        See the module's docstring: ``parallel`` equals our Jacobi master.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        A name, step or scheduling that cannot be used.
+    ContainerError
+        The toolbox is missing or failed.
+    """
+    path = Path(path)
+    if path.suffix != ".fmu" or not path.stem.isidentifier():
+        raise ValueError(f"{path}: a container's file name must be <identifier>.fmu (its stem is the model "
+                         "identifier, a C identifier)")
+    if scheduling not in SCHEDULING:
+        raise ValueError(f"scheduling={scheduling!r}: choose from {', '.join(SCHEDULING)}")
+    if not (step > 0 and stop_time >= step):
+        raise ValueError(f"step={step!r} must be > 0 and at most stop_time={stop_time!r}")
+    AssemblyNode, errors = _toolbox()
+    arm = arm or _arm()
+    system = loop_system(scenario, controller, Path(fmu_dir), overrides, arm)
+    embedded = {name: f"{name}.fmu" for name in system.components}
+    outputs = container_outputs(arm.n)
+    with tempfile.TemporaryDirectory(prefix="flexcosim_container_") as tmp:
+        work = Path(tmp)
+        for name, fmu in system.components.items():
+            shutil.copyfile(fmu, work / embedded[name])
+        node = AssemblyNode(f"{path.stem}.fmu", step_size=step, sequential=scheduling == "sequential",
+                            auto_link=False, auto_input=False, auto_output=False)
+        for name in system.components:
+            node.add_fmu(embedded[name])
+        for src, src_var, dst, dst_var, *transform in system.connections:
+            if tuple(transform) not in ((), (1.0, 0.0)):
+                raise ValueError(f"{src}.{src_var} -> {dst}.{dst_var}: the container links values as they "
+                                 "are, without a linear transformation")
+            node.add_link(embedded[src], src_var, embedded[dst], dst_var)
+        for full, value in system.parameters.items():
+            component, variable = full.split(".", 1)
+            node.add_start_value(embedded[component], variable, _start_text(value))
+        for name, (component, variable) in outputs.items():
+            node.add_output(embedded[component], variable, name)
+        with _toolbox_log() as log:
+            try:
+                node.make_fmu(work)
+            except errors as exc:
+                raise ContainerError(f"FMU Manipulation Toolbox failed on the loop {scenario} x {controller}: "
+                                     f"{exc}{_tail(log)}") from None
+        built = work / f"{path.stem}.fmu"
+        if not built.is_file():
+            raise ContainerError(f"FMU Manipulation Toolbox wrote no {built.name}{_tail(log)}")
+        _complete_description(built, system, outputs, stop_time)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(built), str(path))
+    return path
+
+
+@contextlib.contextmanager
+def _toolbox_log():
+    """Keep the toolbox's log records instead of printing them.
+
+    It warns about every output left unexposed (by design here: the
+    container exposes the plant's states and the torques) and that the plant
+    is initialised without the torque of the loop (as our masters do); only
+    a failure's records are worth showing.
+    """
+    records: List[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger = logging.getLogger("fmu_manipulation_toolbox")
+    saved = logger.handlers[:], logger.propagate, logger.level
+    logger.handlers, logger.propagate = [handler], False
+    logger.setLevel(logging.INFO)
+    try:
+        yield records
+    finally:
+        logger.handlers, logger.propagate = saved[0], saved[1]
+        logger.setLevel(saved[2])
+
+
+def _tail(records, n: int = 5) -> str:
+    """The last ``n`` warnings or errors of the toolbox, for a message."""
+    lines = [r.getMessage() for r in records if r.levelno >= logging.WARNING][-n:]
+    return f" (toolbox: {' | '.join(lines)})" if lines else ""
+
+
+def _units(fmu: Path) -> Tuple[Dict[str, str], Dict[str, ET.Element]]:
+    """An FMU's Real variables' units (direct or through their type) and its unit definitions."""
+    with zipfile.ZipFile(fmu) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    type_units = {t.get("name"): t.find("Real").get("unit") for t in root.iter("SimpleType")
+                  if t.find("Real") is not None and t.find("Real").get("unit")}
+    units = {}
+    for v in root.iter("ScalarVariable"):
+        real = v.find("Real")
+        if real is not None:
+            unit = real.get("unit") or type_units.get(real.get("declaredType"))
+            if unit:
+                units[v.get("name")] = unit
+    definitions = {u.get("name"): u for u in root.iter("Unit")}
+    return units, definitions
+
+
+def _complete_description(container: Path, system, outputs: Mapping[str, Tuple[str, str]],
+                          stop_time: float) -> None:
+    """Give the container's variables the units of what they expose, and the scenario's stop time."""
+    units, definitions = {}, {}
+    for name, fmu in system.components.items():
+        own, defs = _units(fmu)
+        units.update({f"{name}.{v}": u for v, u in own.items()})
+        definitions.update(defs)
+    exposed = {name: f"{component}.{variable}" for name, (component, variable) in outputs.items()}
+    with zipfile.ZipFile(container) as z:
+        members = [(info, z.read(info)) for info in z.infolist()]
+    text = dict((info.filename, data) for info, data in members)["modelDescription.xml"]
+    root = ET.fromstring(text)
+    used = set()
+    for v in root.iter("ScalarVariable"):
+        real = v.find("Real")
+        # locals are named <component>.<variable> by the toolbox; outputs as we named them
+        unit = "s" if v.get("causality") == "independent" else units.get(exposed.get(v.get("name"), v.get("name")))
+        if real is not None and unit and not real.get("unit"):
+            real.set("unit", unit)
+            used.add(unit)
+    if used and root.find("UnitDefinitions") is None:
+        block = ET.Element("UnitDefinitions")
+        block.extend(definitions[u] for u in sorted(used) if u in definitions)
+        block.extend(ET.Element("Unit", name=u) for u in sorted(used) if u not in definitions)
+        # after ModelExchange/CoSimulation, before everything else (the schema's order)
+        kinds = [i for i, child in enumerate(root) if child.tag in ("ModelExchange", "CoSimulation")]
+        root.insert(kinds[-1] + 1 if kinds else 0, block)
+    experiment = root.find("DefaultExperiment")
+    if experiment is not None:
+        experiment.set("stopTime", repr(float(stop_time)))
+    data = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+    tmp = container.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as out:
+        for info, content in members:
+            out.writestr(info, data if info.filename == "modelDescription.xml" else content)
+    tmp.replace(container)
