@@ -143,7 +143,8 @@ def arm_model(spec: RobotSpec, urdf_path: str):
         import pinocchio as pin
     except ImportError:  # a host's Python without it: say so in the FMU's message
         raise ValueError("the n-joint AIM controller needs Pinocchio: "
-                         "pip install 'flexjoint-cosim[robots]'") from None
+                         "pip install 'flexjoint-cosim[robots]' "
+                         "(from a clone: pip install -e '.[robots]')") from None
 
     if not os.path.isfile(urdf_path):
         raise ValueError(f"the URDF {urdf_path!r} of robot {spec.name!r} does not exist")

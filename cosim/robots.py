@@ -101,7 +101,8 @@ def example_robot_data_file(relative: str) -> Path:
     try:
         dist = importlib.metadata.distribution("example-robot-data")
     except importlib.metadata.PackageNotFoundError:
-        raise RobotError("this robot needs example-robot-data: pip install 'flexjoint-cosim[robots]'") from None
+        raise RobotError("this robot needs example-robot-data: pip install 'flexjoint-cosim[robots]' "
+                         "(from a clone: pip install -e '.[robots]')") from None
     suffix = "share/example-robot-data/" + relative
     for item in dist.files or ():
         if str(item).replace(os.sep, "/").endswith(suffix):

@@ -59,7 +59,7 @@ def require_pinocchio():
     """Return the ``pinocchio`` module, or raise ImportError saying how to install it."""
     if pin is None:
         raise ImportError("n-joint robots need Pinocchio: pip install 'flexjoint-cosim[robots]' "
-                          "(packages pin and example-robot-data)")
+                          "(from a clone: pip install -e '.[robots]'; packages pin and example-robot-data)")
     return pin
 
 

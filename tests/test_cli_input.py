@@ -62,7 +62,7 @@ def test_version_is_the_package_version(tmp_path):
     ("k=0.01", "did you mean ctrl.k?"),
     ("ctrl.kk=0.01", "CompositeNNController (the FMU of controller composite) has no variable 'kk'; "
                      "did you mean k?"),
-    ("plant.K1=300", "FlexibleJointRobot has no variable 'K1'; did you mean K[1]?"),
+    ("plant.K1=300", "FlexibleJointRobot has no variable 'K1'; did you mean K[1], K?"),
     ("plant.q[1]=0", "q[1] of FlexibleJointRobot is an output; only parameters and inputs can be set"),
     ("plant.tau[1]=1", "tau[1] of FlexibleJointRobot is an input connected to ctrl.tau[1]"),
     ("ctrl.k=abc", "k of CompositeNNController is a Real; 'abc' is not a number"),

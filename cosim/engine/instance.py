@@ -15,11 +15,12 @@ import os
 import shutil
 from pathlib import Path
 
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from .errors import UnknownVariableError, UnsupportedFMUError
+from .fmufile import extract_fmu
 
 logger = logging.getLogger(__name__)
 
@@ -46,7 +47,7 @@ class _Instance:
         if self.path.is_dir():
             self.unzip_dir = str(self.path)
         else:
-            self.unzip_dir = extract(str(self.path))
+            self.unzip_dir = extract_fmu(self.path, name)
             self.owned_dir = self.unzip_dir
         try:
             self.md = read_model_description(self.unzip_dir, validate=validate)

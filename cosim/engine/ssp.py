@@ -40,9 +40,9 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 from xml.etree import ElementTree as ET
 
-from fmpy import read_model_description
 from fmpy.ssp import ssd as fmpy_ssd
 
+from .fmufile import read_description, why_not_an_fmu
 from .system import Connection, System, split_name
 
 __all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "EXPERIMENT_ANNOTATION", "OMS_ANNOTATION"]
@@ -206,8 +206,7 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
     path = Path(path)
     # names and types are all that is needed: do not reject FMUs that fmpy's
     # stricter checks flag
-    models = {inst: read_model_description(str(fmu), validate=False)
-              for inst, fmu in components.items()}
+    models = {inst: read_description(fmu, inst) for inst, fmu in components.items()}
     resources = _resource_names(components, models)
     conns = [c if isinstance(c, Connection) else Connection(*c) for c in connections]
     bound = _parameters_by_instance(parameters or {}, models)
@@ -350,13 +349,23 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
         keep = tempfile.TemporaryDirectory(prefix="ssp_")
         unzipdir = keep.name
     unzipdir = Path(unzipdir)
-    with zipfile.ZipFile(path) as zf:
-        zf.extractall(unzipdir)
-
-    components: dict[str, str] = {}
-    _collect_components(ssd.system, "", unzipdir, components)
-    connections = _resolve_connections(ssd.system, components, _read_transformations(path))
-    parameters = _collect_parameters(ssd.system, "", path, components)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            zf.extractall(unzipdir)
+        components: dict[str, str] = {}
+        _collect_components(ssd.system, "", unzipdir, components)
+        for name, fmu in components.items():
+            why = why_not_an_fmu(fmu)
+            if why is not None:
+                member = Path(os.path.relpath(fmu, unzipdir)).as_posix()
+                raise SSPError(f"{path.name}: {member} (component {name}) is not an FMU: {why}")
+        connections = _resolve_connections(ssd.system, components, _read_transformations(path))
+        parameters = _collect_parameters(ssd.system, "", path, components)
+    except BaseException:
+        # the System that would own the unpacked files is never made
+        if keep is not None:
+            keep.cleanup()
+        raise
     system = System(components=components, connections=connections,
                     parameters=parameters, resources=keep)
     return system, _read_experiment(path)

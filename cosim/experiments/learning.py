@@ -270,8 +270,24 @@ def _norms(row: Mapping[str, object]) -> str:
 
 
 def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
-    """Markdown: per scenario x controller, the first and last period's RMS |e|, the last's RMS |tau|."""
+    """Markdown: per scenario x controller, the first and last period's RMS |e|, the last's RMS |tau|.
+
+    With one period, first and last are the same: one column per joint, no
+    ratio and no growth (a table of ``P1/P1 = 1.000`` would read as a result).
+    """
     periods = max((r["periods"] for r in rows), default=0)
+    if periods <= 1:
+        lines = ["| scenario | controller | RMS e1, P1 | RMS e2, P1 | RMS tau1, P1 | RMS tau2, P1 "
+                 "| burst tau1/tau2, P1 | W0, W1, P1 | status |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            done = r["periods"] == periods and periods == 1
+            last = (lambda key: r[key] if done else math.nan)
+            lines.append(f"| {r['scenario']} | {r['controller']} | {_cell(last('rms_e_first_1'))} "
+                         f"| {_cell(last('rms_e_first_2'))} | {_cell(last('rms_tau_last_1'), '{:.2f}')} "
+                         f"| {_cell(last('rms_tau_last_2'), '{:.2f}')} "
+                         f"| {_cell(last('burst_last_1'), '{:.2f}')} / {_cell(last('burst_last_2'), '{:.2f}')} "
+                         f"| {_norms(r) if done else '-'} | {_status(r)} |")
+        return "\n".join(lines) + "\n"
     lines = [f"| scenario | controller | RMS e1, P1 | RMS e1, P{periods} | RMS e2, P1 | RMS e2, P{periods} "
              f"| P{periods}/P1 e1 | P{periods}/P1 e2 | RMS tau1, P{periods} | RMS tau2, P{periods} "
              f"| burst tau1/tau2, P{periods} | W0, W1, P{periods} | norm growth, last tenth | status |",
@@ -300,6 +316,7 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, pe
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 10.5), sharex=True)
     for n, row in enumerate(rows):
@@ -311,10 +328,11 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, pe
             ax.plot(x, [p[f"rms_e_{i}"] for p in periods], "o-", ms=3, lw=1, color=color, label=label)
         axes[2].plot(x, [0.5 * (p["rms_tau_1"] + p["rms_tau_2"]) for p in periods], "o-", ms=3, lw=1,
                      color=color)
-        for name, style in (("W0_norm", "-"), ("W1_norm", "--"), ("theta_norm", "-")):
+        for name, style in (("W0_norm", "o-"), ("W1_norm", "o--"), ("theta_norm", "o-")):
             values = [p[name] for p in periods if name in p]
             if values and max(values) > 0.0:
-                axes[3].plot(x[:len(values)], values, style, lw=1, color=color)
+                # markers: a run of one period is a point, which a bare line does not draw
+                axes[3].plot(x[:len(values)], values, style, ms=3, lw=1, color=color)
     for i, ax in enumerate(axes[:2], start=1):
         ax.set_yscale("log")
         ax.set_ylabel(f"RMS |e{i}| per period [rad]")
@@ -324,6 +342,10 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, pe
     axes[3].set_ylabel("|W0| (solid), |W1| (dashed)\nat the period's end")
     axes[3].grid(alpha=0.3)
     axes[3].set_xlabel(f"period of the reference ({period:g} s each)")
+    # periods are whole numbers: no 0.96 ... 1.04 ticks around a single period
+    axes[3].xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+    last = max((p["period"] for row in rows for p in row.get("period_rows", [])), default=1)
+    axes[3].set_xlim(0.5, last + 0.5)
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
@@ -386,14 +408,20 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                        progress=progress)
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
+    count = f"{periods} period{'s' if periods != 1 else ''}"
     (out / "learning.md").write_text(
-        f"Per period of the reference ({period:g} s), {periods} periods at a {step * 1e3:g} ms "
+        f"Per period of the reference ({period:g} s), {count} at a {step * 1e3:g} ms "
         f"communication step; |e| in rad, |tau| in N.m; W0, W1, theta: norms at the period's end.{where}\n\n"
         + curves_table(rows))
-    (out / "ablation.md").write_text(
-        f"First and last of {periods} periods ({period:g} s each, {step * 1e3:g} ms communication "
-        f"step); RMS |e| in rad, RMS |tau| in N.m; |W0|, |W1| growth over the last tenth of the "
-        f"periods.{where}\n\n" + ablation_table(rows))
+    if periods == 1:
+        head = (f"One period ({period:g} s, {step * 1e3:g} ms communication step): nothing to compare it "
+                f"with (two or more periods compare the first with the last). RMS |e| in rad, RMS |tau| "
+                f"in N.m.")
+    else:
+        head = (f"First and last of {count} ({period:g} s each, {step * 1e3:g} ms communication "
+                f"step); RMS |e| in rad, RMS |tau| in N.m; |W0|, |W1| growth over the last tenth of the "
+                f"periods.")
+    (out / "ablation.md").write_text(f"{head}{where}\n\n" + ablation_table(rows))
     files += [out / "learning.md", out / "ablation.md"]
     for s in scenarios:
         mine = [r for r in rows if r["scenario"] == s]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from pathlib import Path
 from typing import Dict, List, Mapping, Sequence, Tuple
 
@@ -27,6 +28,8 @@ from . import scenarios as sc
 #: FMI 2.0 Integers are 32-bit (``fmi2Integer`` is a C ``int``).
 _INT_RANGE = (-2 ** 31, 2 ** 31 - 1)
 _PLANT_MODEL = "FlexibleJointRobot"
+#: ``Kv[2]`` -> ``("Kv", "2")``: an element of an array variable, as the FMUs name them.
+_ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
 
 
 class OverrideError(ValueError):
@@ -49,25 +52,50 @@ def parse_assignment(text: str) -> Tuple[str, str]:
 
 
 def parse_assignments(texts: Sequence[str]) -> Dict[str, str]:
-    """``["ctrl.k=0.01", ...]`` -> ``{"ctrl.k": "0.01", ...}``; a name given twice keeps its last value."""
-    return dict(parse_assignment(t) for t in texts)
+    """``["ctrl.k=0.01", ...]`` -> ``{"ctrl.k": "0.01", ...}`` in the order given.
+
+    A name given twice keeps its last value, in the place of its last
+    assignment: the order says which of ``ctrl.Kv`` and ``ctrl.Kv[1]`` wins.
+    """
+    out: Dict[str, str] = {}
+    for text in texts:
+        name, value = parse_assignment(text)
+        out.pop(name, None)
+        out[name] = value
+    return out
 
 
 class _Model:
     """What :func:`check_overrides` needs of one FMU: its variables and exclusive minima."""
 
-    def __init__(self, path: Path, label: str):
-        from fmpy import read_model_description
+    def __init__(self, path: Path, label: str, component: str):
+        from ..engine.fmufile import read_description
 
         if not path.exists():
             raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {path.parent}` first")
-        # names, types and ranges are all that is needed: fmpy's schema checks
-        # would only slow this down
-        md = read_model_description(str(path), validate=False)
+        md = read_description(path, component)
+        if md.coSimulation is None:
+            raise OverrideError(f"{path} (component {component}) has no Co-Simulation interface")
         self.identifier = md.coSimulation.modelIdentifier
         self.label = label
         self.variables = {v.name: v for v in md.modelVariables}
         self.exclusive = _exclusive_minima(self.identifier)
+        #: ``{"Kv": ["Kv[1]", "Kv[2]"]}``: the arrays, by the name that sets every element
+        self.arrays: Dict[str, List[str]] = {}
+        for name in self.variables:
+            match = _ELEMENT.match(name)
+            if match:
+                self.arrays.setdefault(match.group(1), []).append(name)
+        for elements in self.arrays.values():
+            elements.sort(key=lambda n: int(_ELEMENT.match(n).group(2)))
+
+    def settable(self, connected) -> List[str]:
+        """Names ``--set`` accepts: parameters and inputs the loop leaves unconnected, and their arrays."""
+        names = [name for name, v in self.variables.items()
+                 if v.variability != "constant" and (v.causality == "parameter" or
+                                                     (v.causality == "input" and name not in connected))]
+        ok = set(names)
+        return names + [base for base, elements in self.arrays.items() if all(e in ok for e in elements)]
 
 
 def _exclusive_minima(model_identifier: str) -> frozenset:
@@ -99,13 +127,18 @@ def loop_models(fmu_dir, controllers: Sequence[str]) -> Dict[str, List[_Model]]:
         model, _ = sc.controller(name)
         by_model.setdefault(model, []).append(name)
     ctrl = [_Model(fmu_dir / f"{model}.fmu",
-                   f"{model} (the FMU of controller{'s' if len(names) > 1 else ''} {', '.join(names)})")
+                   f"{model} (the FMU of controller{'s' if len(names) > 1 else ''} {', '.join(names)})", CTRL)
             for model, names in by_model.items()]
-    return {PLANT: [_Model(fmu_dir / f"{_PLANT_MODEL}.fmu", _PLANT_MODEL)], CTRL: ctrl}
+    return {PLANT: [_Model(fmu_dir / f"{_PLANT_MODEL}.fmu", _PLANT_MODEL, PLANT)], CTRL: ctrl}
 
 
 def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Sequence[str]) -> Dict[str, object]:
     """Check and convert ``{"instance.variable": value}`` for a run of ``controllers``.
+
+    A bare array name sets every element: ``ctrl.Kv`` is ``ctrl.Kv[1]``,
+    ``ctrl.Kv[2]``, ... (as many as the FMU has), each checked on its own;
+    ``ctrl.Kv[2]`` sets one. Where names overlap, the later one wins
+    (``{"ctrl.Kv": 30, "ctrl.Kv[2]": 40}`` gives ``Kv[1] = 30``, ``Kv[2] = 40``).
 
     Parameters
     ----------
@@ -120,33 +153,46 @@ def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Seque
     Returns
     -------
     dict
-        The same names, values converted to the variable's type (float, int,
-        bool or str).
+        One entry per FMU variable set (an array expanded to its elements, in
+        order), values converted to the variable's type (float, int, bool or str).
 
     Raises
     ------
     OverrideError
         One line naming the value: an unknown instance or variable (with the
-        closest names), a variable that is neither a parameter nor an input
-        the loop leaves unconnected, a value that does not parse as the
-        variable's type, or one outside its declared ``min``/``max``.
+        closest names that can be set), a variable that is neither a
+        parameter nor an input the loop leaves unconnected, a value that does
+        not parse as the variable's type, or one outside its declared
+        ``min``/``max``.
     FileNotFoundError
         An FMU is not in ``fmu_dir``.
     """
     from .runs import loop_connections
 
     models = loop_models(fmu_dir, controllers)
-    connected = {(dst, dvar): f"{src}.{svar}" for src, svar, dst, dvar in loop_connections()}
+    joints = len(models["plant"][0].arrays.get("q", ())) or 2
+    connected = {(dst, dvar): f"{src}.{svar}" for src, svar, dst, dvar in loop_connections(joints)}
     out: Dict[str, object] = {}
     for name, value in overrides.items():
         where = f"{name}={value}"
         instance, _, variable = name.partition(".")
         if instance not in models or not variable:
             raise OverrideError(f"{where}: {_unknown_instance(name, models)}")
-        for model in models[instance]:
-            converted = _check(where, model, variable, value, connected.get((instance, variable)))
-        out[name] = converted
+        inputs = {dvar for dst, dvar in connected if dst == instance}
+        for element in _elements(models[instance], variable):
+            for model in models[instance]:
+                converted = _check(where, model, element, value, connected.get((instance, element)), inputs)
+            out.pop(f"{instance}.{element}", None)  # the later value wins, and comes later
+            out[f"{instance}.{element}"] = converted
     return out
+
+
+def _elements(models: Sequence[_Model], variable: str) -> List[str]:
+    """``[variable]``, or the elements of the array ``variable`` (over every FMU of the instance)."""
+    if any(variable in m.variables for m in models) or not any(variable in m.arrays for m in models):
+        return [variable]
+    names = {e for m in models for e in m.arrays.get(variable, ())}
+    return sorted(names, key=lambda n: int(_ELEMENT.match(n).group(2)))
 
 
 def _unknown_instance(name: str, models: Mapping[str, List[_Model]]) -> str:
@@ -160,14 +206,16 @@ def _unknown_instance(name: str, models: Mapping[str, List[_Model]]) -> str:
     else:
         # a bare variable name: say which instance has it
         text = f"no instance in {name!r}; names are {loop}"
-        guesses = [f"{inst}.{name}" for inst, ms in models.items() if any(name in m.variables for m in ms)]
+        guesses = [f"{inst}.{name}" for inst, ms in models.items()
+                   if any(name in m.variables or name in m.arrays for m in ms)]
     return text + (f"; did you mean {' or '.join(guesses)}?" if guesses else "")
 
 
-def _check(where: str, model: _Model, variable: str, value: object, source) -> object:
+def _check(where: str, model: _Model, variable: str, value: object, source, connected=()) -> object:
     v = model.variables.get(variable)
     if v is None:
-        close = difflib.get_close_matches(variable, list(model.variables), n=3, cutoff=0.6)
+        # only names --set accepts: an output would be refused in the next breath
+        close = difflib.get_close_matches(variable, model.settable(connected), n=3, cutoff=0.6)
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise OverrideError(f"{where}: {model.label} has no variable {variable!r}{hint}")
     what = f"{variable} of {model.identifier}"

@@ -51,7 +51,7 @@ import numpy as np
 from . import scenarios as sc
 from .jsonio import strict, write_json
 from .learning import PERIOD, learning_summary, period_metrics
-from .metrics import DIVERGENCE_BOUND, tracking_metrics
+from .metrics import DIVERGENCE_BOUND, SETTLED_FROM, tracking_metrics
 
 #: Nominal plant values of the swept parameters (docs/model.md, section 1.4).
 NOMINAL: Dict[str, float] = {"l[1]": 1.0, "l[2]": 1.0, "m[1]": 0.8, "m[2]": 2.3,
@@ -319,14 +319,14 @@ def _scratch() -> Optional[str]:
         return None
 
 
-def _extracted(path: Path) -> str:
-    from fmpy import extract
+def _extracted(path: Path, component: Optional[str] = None) -> str:
+    from ..engine.fmufile import extract_fmu
 
     key = _stamp(path)
     with _LOCK:
         folder = _FOLDERS.get(key)
         if folder is None:
-            folder = extract(str(path), unzipdir=tempfile.mkdtemp(prefix="flexcosim_sweep_", dir=_scratch()))
+            folder = extract_fmu(path, component, prefix="flexcosim_sweep_", folder=_scratch())
             _FOLDERS[key] = folder
     return folder
 
@@ -345,7 +345,7 @@ def _master(fmu_dir: Path, controller: str, joints: int = 2):
     master = _MASTERS.get(key)
     if master is None:
         template = loop_system("nominal", controller, fmu_dir)
-        components = {name: _extracted(path) for name, path in files.items()}
+        components = {name: _extracted(path, name) for name, path in files.items()}
         # a robot's controllers take the paper's presets (arms.ROBOT_CONTROLLERS), on n joints
         system = System(components=components, connections=loop_connections(joints),
                         parameters=template.parameters)
@@ -841,6 +841,19 @@ def stability_boundary(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, o
     return out
 
 
+def error_metric(stop_time: float) -> Tuple[str, str]:
+    """``(metric, window)`` a sweep of horizon ``stop_time`` reports: over t >= 5 s, or the whole run.
+
+    A horizon that ends before the metric window has no samples in it. Such a
+    sweep (a quick try of a set-up) reports the whole run's error instead,
+    said so in every label, rather than NaN or a refusal: ``flexcosim run``
+    answers a short run the same way.
+    """
+    if stop_time > SETTLED_FROM:
+        return "rms_e_settled", f"t >= {SETTLED_FROM:g} s"
+    return "rms_e", f"whole run; the runs end before t = {SETTLED_FROM:g} s"
+
+
 def spread(rows: Sequence[Mapping[str, object]], metric: str = "rms_e_settled") -> List[Dict[str, object]]:
     """Mean, std, min and max of a metric per controller and joint over the ``ok`` samples."""
     out = []
@@ -867,9 +880,13 @@ def _plt():
     return plt
 
 
-def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
-    """RMS |e| over t >= 5 s against K per controller (and J); x where the run diverged."""
+def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path, metric: str = "rms_e_settled") -> List[Path]:
+    """RMS |e| over t >= 5 s (``metric="rms_e"``: the whole run) against K per controller (and J).
+
+    An x marks a run that diverged.
+    """
     plt = _plt()
+    where = "t >= 5 s" if metric == "rms_e_settled" else "whole run"
     out = Path(out)
     groups: Dict[tuple, list] = {}
     for row in rows:
@@ -882,9 +899,9 @@ def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path
         color = f"C{n % 10}"
         for i, ax in enumerate(axes, start=1):
             # a horizon shorter than the settling time leaves NaN errors
-            ok = [r for r in mine if r["status"] == "ok" and np.isfinite(r[f"rms_e_settled_{i}"])]
+            ok = [r for r in mine if r["status"] == "ok" and np.isfinite(r[f"{metric}_{i}"])]
             bad = [r for r in mine if r["status"] != "ok"]
-            ax.plot([r["K"] for r in ok], [r[f"rms_e_settled_{i}"] for r in ok], "o-", color=color,
+            ax.plot([r["K"] for r in ok], [r[f"{metric}_{i}"] for r in ok], "o-", color=color,
                     ms=4, lw=1, label=label)
             if bad:
                 # diverged runs have no settled error worth a y value: mark
@@ -894,11 +911,11 @@ def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path
                         transform=ax.get_xaxis_transform())
     for i, ax in enumerate(axes, start=1):
         ax.set_xscale("log")
-        if any(np.isfinite(r[f"rms_e_settled_{i}"]) and r[f"rms_e_settled_{i}"] > 0 and r["status"] == "ok"
+        if any(np.isfinite(r[f"{metric}_{i}"]) and r[f"{metric}_{i}"] > 0 and r["status"] == "ok"
                for r in rows):
             ax.set_yscale("log")
         ax.set_xlabel("K [N.m/rad]")
-        ax.set_ylabel(f"RMS |e{i}|, t >= 5 s [rad]")
+        ax.set_ylabel(f"RMS |e{i}|, {where} [rad]")
         ax.grid(alpha=0.3, which="both")
     if axes[0].get_legend_handles_labels()[0]:
         axes[0].legend(fontsize=8, loc="lower left")
@@ -929,18 +946,23 @@ def plot_stiffness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path
     return paths
 
 
-def plot_robustness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
+def plot_robustness(rows: Sequence[Mapping[str, object]], out: Path, settled: bool = True) -> List[Path]:
     """Histograms of the Monte Carlo metrics (bounded runs) per joint and controller.
 
     The controllers of a panel share its bins; x ticks are few and without an
     offset (a narrow spread must not print ``0.02350.02375...`` or ``+1.45e2``),
-    y ticks are whole sample counts.
+    y ticks are whole sample counts. ``settled=False``: the errors over the
+    whole run (a horizon that ends before t = 5 s).
     """
     plt = _plt()
     from matplotlib.ticker import MaxNLocator
 
-    shown = (("rms_e_settled", "RMS |e|, t >= 5 s [rad]"), ("max_e_settled", "max |e|, t >= 5 s [rad]"),
-             ("peak_tau", "peak |tau| [N.m]"))
+    if settled:
+        shown = (("rms_e_settled", "RMS |e|, t >= 5 s [rad]"), ("max_e_settled", "max |e|, t >= 5 s [rad]"),
+                 ("peak_tau", "peak |tau| [N.m]"))
+    else:
+        shown = (("rms_e", "RMS |e|, whole run [rad]"), ("max_e", "max |e|, whole run [rad]"),
+                 ("peak_tau", "peak |tau| [N.m]"))
     fig, axes = plt.subplots(2, len(shown), figsize=(12, 6))
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     for i in (1, 2):
@@ -970,8 +992,12 @@ def plot_robustness(rows: Sequence[Mapping[str, object]], out: Path) -> List[Pat
     return [path]
 
 
-def plot_payload(rows: Sequence[Mapping[str, object]], out: Path, robot: str) -> List[Path]:
-    """Worst joint's RMS |e| over t >= 5 s against payload, a line per stiffness factor, a panel per controller."""
+def plot_payload(rows: Sequence[Mapping[str, object]], out: Path, robot: str,
+                 metric: str = "rms_e_settled") -> List[Path]:
+    """Worst joint's RMS |e| over t >= 5 s (``metric="rms_e"``: the whole run) against payload.
+
+    A line per stiffness factor, a panel per controller.
+    """
     plt = _plt()
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     scales = sorted({r["k_scale"] for r in rows})
@@ -980,8 +1006,8 @@ def plot_payload(rows: Sequence[Mapping[str, object]], out: Path, robot: str) ->
         for n, f in enumerate(scales):
             mine = sorted((r for r in rows if r["controller"] == controller and r["k_scale"] == f),
                           key=lambda r: r["payload"])
-            ok = [r for r in mine if r["status"] == "ok" and np.isfinite(worst_joint(r))]
-            ax.plot([r["payload"] for r in ok], [worst_joint(r) for r in ok], "o-", color=f"C{n}", ms=4,
+            ok = [r for r in mine if r["status"] == "ok" and np.isfinite(worst_joint(r, metric))]
+            ax.plot([r["payload"] for r in ok], [worst_joint(r, metric) for r in ok], "o-", color=f"C{n}", ms=4,
                     lw=1, label=f"K x {f:.3g}")
             bad = [r for r in mine if r["status"] != "ok"]
             if bad:
@@ -990,7 +1016,7 @@ def plot_payload(rows: Sequence[Mapping[str, object]], out: Path, robot: str) ->
         ax.set_title(controller)
         ax.set_xlabel("payload [kg]")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("worst joint's RMS |e|, t >= 5 s [rad]")
+    axes[0][0].set_ylabel(f"worst joint's RMS |e|, {'t >= 5 s' if metric == 'rms_e_settled' else 'whole run'} [rad]")
     if axes[0][0].get_legend_handles_labels()[0]:
         axes[0][0].legend(fontsize=8)
     fig.suptitle(f"{robot}: payload and joint stiffness (x: diverged)")
@@ -1019,14 +1045,17 @@ def summary(kind: str, result: SweepResult, stop_time: float, step: float) -> Di
         "workers": result.workers, "wall_time_s": round(result.wall_time, 3),
         "busy_time_s": round(result.busy_time, 3), "startup_time_s": round(result.startup_time, 3),
     }
+    metric, window = error_metric(stop_time)
+    if kind in ("robustness", "payload"):
+        out["error_window"] = window
     if kind == "stiffness":
         out["stability"] = stability_boundary(rows)
     elif kind == "robustness":
-        out["spread"] = spread(rows)
+        out["spread"] = spread(rows, metric)
     elif kind == "payload":
-        out["worst_joint_rms_e_settled"] = [
+        out[f"worst_joint_{metric}"] = [
             {"controller": r["controller"], "payload": r["payload"], "k_scale": r["k_scale"],
-             "status": r["status"], "rms": worst_joint(r)} for r in rows]
+             "status": r["status"], "rms": worst_joint(r, metric)} for r in rows]
     return out
 
 
@@ -1036,7 +1065,7 @@ def _ratio(x) -> str:
 
 def format_summary(info: Mapping[str, object]) -> str:
     """Human-readable lines of :func:`summary`."""
-    lines = [f"{info['kind']}: {info['samples']} samples, "
+    lines = [f"{info['kind']}: {info['samples']} sample{'s' if info['samples'] != 1 else ''}, "
              + ", ".join(f"{n} {s}" for s, n in info["status"].items())
              + f" ({info['stop_time']:g} s at {info['step'] * 1e3:g} ms)"]
     where = "serial" if info["workers"] == 0 else f"{info['workers']} workers"
@@ -1056,12 +1085,19 @@ def format_summary(info: Mapping[str, object]) -> str:
             text = (f"bounded for K >= {b['stable_from']:.4g} N.m/rad, diverges at K = "
                     f"{b['unstable_below']:.4g}")
         lines.append(f"  {b['controller']}, J = {b['J']:g}: {text}")
+    window = info.get("error_window", f"t >= {SETTLED_FROM:g} s")
     for s in info.get("spread", []):
-        lines.append(f"  {s['controller']} joint {s['joint']}: RMS |e| (t >= 5 s) mean {s['mean']:.4g}, "
-                     f"std {s['std']:.3g}, min {s['min']:.4g}, max {s['max']:.4g} rad "
-                     f"({s['n_ok']}/{s['n']} bounded)")
-    for r in info.get("worst_joint_rms_e_settled", []):
-        value = "diverged" if r["status"] != "ok" else f"worst joint's RMS |e| (t >= 5 s) {r['rms']:.4g} rad"
+        head = f"  {s['controller']} joint {s['joint']}: RMS |e| ({window})"
+        bounded = f"({s['n_ok']}/{s['n']} bounded)"
+        if not s["n_ok"]:
+            lines.append(f"{head}: no bounded run {bounded}")
+        elif s["n_ok"] == 1:
+            lines.append(f"{head} {s['mean']:.4g} rad {bounded}")
+        else:
+            lines.append(f"{head} mean {s['mean']:.4g}, std {s['std']:.3g}, min {s['min']:.4g}, "
+                         f"max {s['max']:.4g} rad {bounded}")
+    for r in info.get("worst_joint_rms_e_settled", info.get("worst_joint_rms_e", [])):
+        value = "diverged" if r["status"] != "ok" else f"worst joint's RMS |e| ({window}) {r['rms']:.4g} rad"
         lines.append(f"  {r['controller']}, payload {r['payload']:g} kg, K x {r['k_scale']:.3g}: {value}")
     for n, c in enumerate(info.get("best", []), start=1):
         settings = ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
@@ -1228,15 +1264,16 @@ def sweep(kind: str, out, fmu_dir, samples: Optional[int] = None, seed: int = 0,
         gs.add_ratios(result.rows)
         ranked = gs.rank(result.rows, select)
     files = write_table(result.rows, out)
+    metric, _ = error_metric(stop_time)
     if kind == "stiffness":
-        files += plot_stiffness(result.rows, out)
+        files += plot_stiffness(result.rows, out, metric)
     elif kind == "payload":
-        files += plot_payload(result.rows, out, arm.name)
+        files += plot_payload(result.rows, out, arm.name, metric)
     elif kind == "gains":
         files += gs.plot_settings(result.rows, out)
         files += gs.write_best(ranked, out, select, plants, base, periods)
     else:
-        files += plot_robustness(result.rows, out)
+        files += plot_robustness(result.rows, out, settled=metric == "rms_e_settled")
     info = summary(kind, result, stop_time, step)
     info["resumed"] = len(done)
     if ranked is not None:

@@ -1,9 +1,27 @@
 """What the ``flexcosim`` command line accepts, and how it says no.
 
-Exit status 2 means bad command-line input, found before anything runs:
-argparse's own errors (:class:`Parser`) and :class:`UsageError`, raised by the
-checks here and by the sub-commands. Exit status 1 is a failure while
-running. Either way the error is one line.
+Exit statuses
+-------------
+==== ==================================================================
+0    done (``check``: every FMU passed)
+1    a failure while running, or ``check`` found problems (it prints how many)
+2    bad input, found before anything runs: argparse's own errors
+     (:class:`Parser`) and :class:`UsageError`, raised by the checks here and
+     by the sub-commands (a bad value names its option; a missing or corrupt
+     FMU names the file and the component it is for)
+130  interrupted (Ctrl-C)
+==== ==================================================================
+
+Every error is one line on stderr. ``check`` used to exit with its number
+of problems, which made two problems look like a usage error; a count is
+printed instead, and 2 means bad input in every command.
+
+Outputs
+-------
+``--out``, ``--json``, ``--markdown`` and ``--readme`` are checked before a
+command runs (:func:`check_output`): a folder output that is an existing
+file, a file output that is a folder, or a place that cannot be written
+fails at once with status 2, not after the whole simulation.
 
 Negative numbers
 ----------------
@@ -21,7 +39,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import re
+from pathlib import Path
 from typing import Iterable, Optional
 
 #: A negative number as ``float()`` reads it: ``-1``, ``-.5``, ``-1e-3``, ``-2.5E+4``, ``-inf``, ``-nan``.
@@ -31,25 +51,48 @@ NEGATIVE_NUMBER = re.compile(r"^-(?:(?:\d[\d_]*\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|in
 #: Options (by ``dest``) whose values must be finite and > 0.
 POSITIVE = ("stop_time", "step", "accuracy_stop_time", "timeout", "loop_tolerance")
 #: Options (by ``dest``) that count something and must be >= 1.
-AT_LEAST_ONE = ("samples", "periods", "repeats", "loop_iterations")
-#: Options (by ``dest``) that must be >= 0 (0 means "none" or "serial").
-NON_NEGATIVE = ("workers", "memory_steps")
+AT_LEAST_ONE = ("samples", "periods", "repeats", "loop_iterations", "finalists")
+#: Options (by ``dest``) that must be >= 0 (0 means "none" or "serial"; a seed is >= 0 for numpy).
+NON_NEGATIVE = ("workers", "memory_steps", "seed")
 #: Options (by ``dest``) taking several values, each finite and > 0.
 POSITIVE_EACH = ("inertia", "k_range", "k_scale")
+#: Options (by ``dest``) taking several values, each finite and >= 0.
+NON_NEGATIVE_EACH = ("payload",)
 
 
 class UsageError(ValueError):
     """Bad command-line input found after parsing; ``flexcosim`` exits with status 2."""
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help that shows every option's default, as ``ArgumentDefaultsHelpFormatter`` does.
+
+    Unlike that formatter it adds nothing where the help already says its
+    default (several defaults depend on ``--robot`` and are spelt out), nor
+    for flags and options whose default is "none"; descriptions and epilogs
+    keep their line breaks.
+    """
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or not action.option_strings:
+            return text
+        default = action.default
+        if action.nargs == 0 or any(default is x for x in (None, False, True, argparse.SUPPRESS)) or default == []:
+            return text
+        shown = " ".join(map(str, action.default)) if isinstance(action.default, (list, tuple)) else "%(default)s"
+        return f"{text} (default: {shown})"
+
+
 class Parser(argparse.ArgumentParser):
-    """argparse with negative numbers in scientific notation and one-line errors.
+    """argparse with negative numbers in scientific notation, defaults in the help and one-line errors.
 
     Sub-command parsers are of the same class (argparse makes them with
-    ``type(parent)``).
+    ``type(parent)``), and so get the same help formatter.
     """
 
     def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
         self._negative_number_matcher = NEGATIVE_NUMBER
 
@@ -85,6 +128,12 @@ def check_numbers(args: argparse.Namespace) -> None:
     for dest in POSITIVE_EACH:
         for value in getattr(args, dest, None) or ():
             positive(dest, value)
+    for dest in NON_NEGATIVE_EACH:
+        for value in getattr(args, dest, None) or ():
+            if not math.isfinite(value):
+                raise UsageError(f"{option(dest)} {value!r} is not a finite number")
+            if value < 0:
+                raise UsageError(f"{option(dest)} {value!r} must be >= 0")
     for dest, low in [(d, 1) for d in AT_LEAST_ONE] + [(d, 0) for d in NON_NEGATIVE]:
         value = getattr(args, dest, None)
         if value is not None and value < low:
@@ -124,3 +173,43 @@ def one_line(exc: BaseException) -> str:
 def unique(names: Iterable[str]) -> list:
     """``names`` without repeats, in order."""
     return list(dict.fromkeys(names))
+
+
+def check_output(path, opt: str, kind: str = "folder") -> None:
+    """Refuse, before anything runs, an output that the command could not write at its end.
+
+    Parameters
+    ----------
+    path : path-like or None
+        The value of the option (None: nothing to check).
+    opt : str
+        The option, named in the error (``"--out"``).
+    kind : {"folder", "file"}
+        A folder the command creates and fills, or a file it writes (and
+        whose folder it creates).
+
+    Raises
+    ------
+    UsageError
+        ``--out results/x: is a file, not a folder``, ``... is a folder, not
+        a file``, ``... is inside results/x, which is a file``, or ``cannot
+        write into FOLDER``.
+    """
+    if path is None:
+        return
+    path = Path(path)
+    shown = f"{opt} {path}"
+    if path.exists():
+        if kind == "folder" and not path.is_dir():
+            raise UsageError(f"{shown}: is a file, not a folder")
+        if kind == "file" and path.is_dir():
+            raise UsageError(f"{shown}: is a folder, not a file")
+    # the nearest folder that exists is where the command creates what is missing
+    parent = path if kind == "folder" and path.is_dir() else path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise UsageError(f"{shown}: is inside {parent}, which is a file")
+    target = path if kind == "file" and path.exists() else parent
+    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
+        raise UsageError(f"{shown}: cannot write {'into ' if target.is_dir() else ''}{target}")

@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 from xml.etree import ElementTree as ET
 
+from ..experiments.jsonio import strict
 from .readme import replace_between_markers
 
 H = 1e-3
@@ -291,6 +292,22 @@ def measure_ecos_cli(ssp: Path, steps: int, repeats: int, workdir: Path,
     return out
 
 
+def ecos_unavailable() -> Optional[str]:
+    """Why Ecos cannot be timed in this environment (ecospy or libtbb missing), or None.
+
+    ecospy comes with the test extras only, so a plain install has no Ecos:
+    the bench then times the rest and says so, as ``flexcosim check`` does.
+    """
+    from ..engine.ecos import EcosUnavailableError, check_tbb, find_ecos_executable
+
+    try:
+        find_ecos_executable()
+        check_tbb()
+    except EcosUnavailableError as exc:
+        return str(exc)
+    return None
+
+
 # -------------------------------------------------------------------- memory
 def _rss_mb() -> float:
     import psutil
@@ -433,11 +450,14 @@ def markdown(res: Dict[str, object]) -> str:
         spread = f"repeats {lo_hi[0]:.2f}-{lo_hi[1]:.2f}; " if lo_hi else ""
         return f"{res['ratio_' + key]:.2f} ({spread}target <= {target})"
 
-    lines += ["",
-              f"Ratios, medians of per-repeat ratios: Gauss-Seidel / floor = {ratio('gs_floor', 3)}, "
-              f"Gauss-Seidel / in-process = {ratio('gs_inprocess', 1.2)}, "
-              f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos', 0.25)}. "
-              f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
+    ratios = [f"Gauss-Seidel / floor = {ratio('gs_floor', 3)}",
+              f"Gauss-Seidel / in-process = {ratio('gs_inprocess', 1.2)}"]
+    if res.get("ratio_gs_ecos") is not None:
+        ratios.append(f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos', 0.25)}")
+    lines += ["", f"Ratios, medians of per-repeat ratios: {', '.join(ratios)}. "
+                  f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
+    if res.get("ecos_skipped"):
+        lines.append(f"Ecos not timed: {res['ecos_skipped']}.")
     mem = res.get("memory")
     if mem:
         lines.append(f"Memory over {mem['steps']:,} steps (recording every {mem['record_every']}th): "
@@ -471,6 +491,14 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
     from ..fmi.export import build_all
 
     steps = int(round(stop_time / H))
+    if steps < 1:
+        raise ValueError(f"stop_time = {stop_time!r} is shorter than one {H * 1e3:g} ms step")
+    skipped = None
+    if ecos:
+        skipped = ecos_unavailable()
+        if skipped is not None:
+            log(f"note: Ecos is not timed: {skipped}")
+            ecos = False
     own_tmp = None
     if workdir is None:
         own_tmp = tempfile.TemporaryDirectory(prefix="flexcosim-bench-")
@@ -516,9 +544,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             v = measure_ecos_cli(ssp, steps, cli_repeats, workdir, ("--noParallel",))
             res["ecos_cli_noparallel_us"] = _median(v)
             res["samples_us"]["ecos_cli_noparallel"] = [round(x, 2) for x in v]
-        else:
-            res["ecos_us"] = res["ecos_cli_us"] = float("nan")
-        gs = res["gauss_seidel_us"]
+        elif skipped is not None:
+            res["ecos_skipped"] = skipped
         # Cases timed within one repeat share the machine's load of the
         # moment: the median of per-repeat ratios is steadier than a ratio
         # of medians on a busy machine.
@@ -528,10 +555,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             per_repeat["gs_ecos"] = [g / e for g, e in zip(times["gauss_seidel"], times["ecos"])]
         for key, values in per_repeat.items():
             res[f"ratio_{key}"] = _median(values)
-        if not ecos:
-            res["ratio_gs_ecos"] = gs / res["ecos_us"]
         res["ratio_ranges"] = {key: [round(min(v), 2), round(max(v), 2)] for key, v in per_repeat.items()}
-        res["rtf"] = {k[:-3]: H * 1e6 / res[k] for k in KEYS if res[k] == res[k]}
+        res["rtf"] = {k[:-3]: H * 1e6 / res[k] for k in KEYS if k in res}
         res["peak_rss_mb"] = peak_rss_mb()
         if memory_steps:
             log(f"memory check: {memory_steps} steps of the floor FMUs")
@@ -547,7 +572,15 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             own_tmp.cleanup()
 
 
+def _error(value) -> str:
+    """A tracking error [rad] as printed: 4 decimals, ``-`` for none."""
+    return "-" if value is None or not math.isfinite(value) else f"{value:.4f}"
+
+
 def print_report(res: Dict[str, object], out=None) -> None:
+    """The figures of :func:`run_bench` as text: Ecos's lines only when Ecos was timed."""
+    from ..experiments.metrics import SETTLED_FROM
+
     out = out or sys.stdout
     w = out.write
     w(f"{'loop':<24}{'us/step':>10}{'RTF':>8}\n")
@@ -558,24 +591,35 @@ def print_report(res: Dict[str, object], out=None) -> None:
         w(f"{key[:-3]:<24}{v:>10.1f}{H * 1e6 / v:>8.2f}\n")
     w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 3)\n")
     w(f"ratio GS/inprocess {res['ratio_gs_inprocess']:.2f}  (target <= 1.2)\n")
-    w(f"ratio GS/ecos      {res['ratio_gs_ecos']:.2f}  (target <= 0.25)\n")
+    if res.get("ratio_gs_ecos") is not None:
+        w(f"ratio GS/ecos      {res['ratio_gs_ecos']:.2f}  (target <= 0.25)\n")
+    elif res.get("ecos_skipped"):
+        w(f"Ecos not timed: {res['ecos_skipped']}\n")
     w(f"peak RSS           {res['peak_rss_mb']:.1f} MB\n")
     if "memory" in res:
         m = res["memory"]
         w(f"memory: {m['steps']} steps, every {m['record_every']}th recorded ({m['rows']} rows): "
-          f"RSS {m['rss_start_mb']} -> {m['rss_end_mb']} MB ({m['rss_growth_mb']:+} MB), {m['wall_s']} s\n")
+          f"RSS {m['rss_start_mb']:.1f} -> {m['rss_end_mb']:.1f} MB ({m['rss_growth_mb']:+.1f} MB), "
+          f"{m['wall_s']:.1f} s\n")
     pe = res["plant_error"]
     w(f"plant vs solve_ivp ({pe['horizon_s']:g} s, friction off): "
       + ", ".join(f"{k[8:]} {v:.2e}" for k, v in pe.items() if k.startswith("max_err")) + "\n")
     tr = res["tracking"]
-    w(f"nominal tracking ({tr['stop_time']:g} s, {tr['status']}): "
-      f"RMS e (t>=5 s) {tr['rms_e_settled1']!r}, {tr['rms_e_settled2']!r}; "
-      f"max e {tr['max_e1']!r}, {tr['max_e2']!r}; result digest {tr['result_sha256']}\n")
+    settled = [tr["rms_e_settled1"], tr["rms_e_settled2"]]
+    if all(v is not None and math.isfinite(v) for v in settled):
+        rms = f"RMS e (t >= {SETTLED_FROM:g} s) {_error(settled[0])}, {_error(settled[1])} rad"
+    else:
+        # a horizon that ends before the window: the whole run's, said so
+        rms = f"RMS e over the whole run {_error(tr['rms_e1'])}, {_error(tr['rms_e2'])} rad " \
+              f"(none over t >= {SETTLED_FROM:g} s: the run ends at {tr['stop_time']:g} s)"
+    w(f"nominal tracking ({tr['stop_time']:g} s, {tr['status']}): {rms}; "
+      f"max e {_error(tr['max_e1'])}, {_error(tr['max_e2'])} rad; result digest {tr['result_sha256']}\n")
 
 
 def _write_files(args, res: Dict[str, object], table: str) -> None:
     """The figures as JSON (``--json``) and the table as Markdown (``--markdown``)."""
-    for path, text in ((args.json, json.dumps(res, indent=2)), (args.markdown, table)):
+    # NaN is not JSON: strict() writes null, as every JSON file of the project does
+    for path, text in ((args.json, json.dumps(strict(res), indent=2, allow_nan=False)), (args.markdown, table)):
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             Path(path).write_text(text)

@@ -3,21 +3,41 @@
 Each sub-command is a thin wrapper over a library function, so everything it
 does is also available from Python. What the command line accepts and its
 exit statuses (2: bad input, found before anything runs; 1: a failure while
-running) are in :mod:`cosim.tools.arguments`.
+running, or problems found by ``check``) are in :mod:`cosim.tools.arguments`.
+
+FMUs: a command run without ``--fmu-dir`` builds the FMUs it needs into the
+default folder (``build/fmus``, for a robot ``build/fmus/ROBOT``) when one is
+missing, and says so on stderr; a folder given with ``--fmu-dir`` is only
+read, unless ``--build`` asks for the missing FMUs to be built into it.
+Every FMU is opened before the command runs: a missing, corrupt or non-FMU
+file is reported with the component it is for (exit status 2).
 """
 from __future__ import annotations
 
 import math
 import sys
+import zipfile
 from pathlib import Path
 from typing import List, Optional, Sequence
 
 from .. import __version__
-from .arguments import Parser, UsageError, check_horizon, check_numbers, one_line, unique
+from .arguments import Parser, UsageError, check_horizon, check_numbers, check_output, one_line, unique
 from .readme import replace_between_markers
 
 DEFAULT_FMU_DIR = Path("build/fmus")
 PLANT_MODEL = "FlexibleJointRobot"
+#: How the robots' dependencies are installed, from the package index and from a clone.
+ROBOTS_EXTRA = "pip install 'flexjoint-cosim[robots]' (from a clone: pip install -e '.[robots]')"
+
+EPILOG = """\
+exit status: 0 done; 1 a failure while running, or problems found by `check`
+(it prints how many); 2 bad input (a bad option value, a missing or corrupt
+FMU), found before anything runs; 130 interrupted.
+
+FMUs: without --fmu-dir, a command builds the FMUs it needs into build/fmus
+(build/fmus/ROBOT for a robot) when one is missing; a folder given with
+--fmu-dir is only read, unless --build is given too.
+"""
 
 
 def _stderr_is_tty() -> bool:
@@ -45,7 +65,20 @@ def _robot_option(p) -> None:
     """``--robot`` of the commands that build or run the FMUs of an arm."""
     p.add_argument("--robot", default="paper", metavar="ROBOT",
                    help="the arm: paper (the paper's two-link arm, analytic), an arm of example-robot-data "
-                        "(ur5, panda, ...) or a URDF file; robots need the [robots] extra (default: paper)")
+                        f"(ur5, panda, ...) or a URDF file; robots need the [robots] extra: {ROBOTS_EXTRA} "
+                        "(default: paper)")
+
+
+def _build_option(p) -> None:
+    """``--build``: the one way a command writes FMUs into a folder given with ``--fmu-dir``."""
+    p.add_argument("--build", action="store_true",
+                   help="build the FMUs missing from --fmu-dir into it (without --fmu-dir, missing FMUs "
+                        f"are built into {DEFAULT_FMU_DIR} anyway)")
+
+
+def _names(paper, robot) -> str:
+    """``"the paper's arm: a, b; a robot (--robot): c, d"``."""
+    return f"the paper's arm: {', '.join(paper)}; a robot (--robot): {', '.join(robot)}"
 
 
 def _arm(args):
@@ -59,18 +92,28 @@ def _arm(args):
 
 
 def _resolve_robot(args) -> None:
-    """Fill ``args.arm`` and the FMU folder a robot's commands default to (build/fmus/ROBOT)."""
+    """Fill ``args.arm`` and the FMU folder a robot's commands default to (build/fmus/ROBOT).
+
+    ``args.fmu_dir_given`` records whether ``--fmu-dir`` was given: a folder of
+    the user's is never written into without ``--build``.
+    """
+    args.fmu_dir_given = getattr(args, "fmu_dir", None) is not None
     if not hasattr(args, "robot"):
+        if hasattr(args, "fmu_dir") and args.fmu_dir is None and args.command != "bench":
+            args.fmu_dir = str(DEFAULT_FMU_DIR)
         return
     args.arm = _arm(args)
     for dest in ("fmu_dir", "out") if args.command == "build" else ("fmu_dir",):
         if getattr(args, dest, "") is None:
             setattr(args, dest, str(args.arm.fmu_dir(DEFAULT_FMU_DIR)))
+    # `run` takes the scenario as its positional SCENARIO, the others as --scenario
+    positional = args.command == "run"
     for dest, known in (("scenario", args.arm.scenarios()), ("controller", args.arm.controllers())):
         value = getattr(args, dest, None)
         for name in ([value] if isinstance(value, str) else value or ()):
             if name not in known and name != "all":
-                raise UsageError(f"--{dest} {name} does not exist for --robot {args.robot}; "
+                what = "scenario" if positional and dest == "scenario" else f"--{dest}"
+                raise UsageError(f"{what} {name} does not exist for --robot {args.robot}; "
                                  f"choose from {', '.join(known)}")
 
 
@@ -79,25 +122,75 @@ def _build_command(args) -> str:
     return f"flexcosim build{'' if robot == 'paper' else f' --robot {robot}'} --out {args.fmu_dir}"
 
 
-def _require_fmus(fmu_dir, models: Sequence[str], args=None) -> None:
-    """Exit status 2, with the command that builds them, when FMUs are not in ``fmu_dir``."""
-    missing = [f"{m}.fmu" for m in models if not (Path(fmu_dir) / f"{m}.fmu").is_file()]
+def _loop_fmus(args, controllers: Sequence[str]) -> dict:
+    """``{model identifier: component}`` of the FMUs a run of ``controllers`` opens, plant first."""
+    arm = getattr(args, "arm", None)
+    by_model: dict = {}
+    for name in controllers:
+        model = arm.controller(name)[0] if arm is not None else _paper_controller_model(name)
+        by_model.setdefault(model, []).append(name)
+    out = {PLANT_MODEL: "plant"}
+    for model, names in by_model.items():
+        out[model] = f"ctrl, controller{'s' if len(names) > 1 else ''} {', '.join(names)}"
+    return out
+
+
+def _paper_controller_model(name: str) -> str:
+    from ..experiments.scenarios import controller
+
+    return controller(name)[0]
+
+
+def _build_missing(arm, fmu_dir: Path, missing: Sequence[str]) -> None:
+    """Build the FMUs ``missing`` (model identifiers) of ``arm`` into ``fmu_dir``; leave the others."""
+    from ..fmi.export import build_all
+
+    if arm is None or arm.is_paper:
+        from ..fmi.specs import FMUS
+
+        specs = FMUS
+    else:
+        from ..fmi.specs import robot_fmus
+        from ..robots import robot_spec, urdf_path
+
+        name = arm.urdf or arm.name
+        spec, text = robot_spec(name)
+        specs = robot_fmus(spec, text, str(urdf_path(name)))
+    build_all(fmu_dir, [s for s in specs if s.model_identifier in missing])
+
+
+def _fmus(args, models, read: bool = True) -> Path:
+    """Make sure the FMUs ``models`` are in ``args.fmu_dir`` and are FMUs; return the folder.
+
+    ``models`` is a sequence of model identifiers or ``{model: component}``
+    (the component is named in errors). With ``read``, each one's
+    modelDescription is read, and a file that is not an FMU is a usage error
+    naming it. Missing FMUs are built when
+    ``--fmu-dir`` was not given (the default folder, said on stderr) or
+    ``--build`` was; otherwise they are a usage error with the command that
+    builds them.
+    """
+    from ..engine.errors import UnsupportedFMUError
+    from ..engine.fmufile import read_description
+
+    components = dict(models) if isinstance(models, dict) else {m: None for m in models}
+    fmu_dir = Path(args.fmu_dir)
+    missing = [m for m in components if not (fmu_dir / f"{m}.fmu").exists()]
     if missing:
-        how = _build_command(args) if args is not None else f"flexcosim build --out {fmu_dir}"
-        raise UsageError(f"{', '.join(missing)} not found in {fmu_dir}: run `{how}` first")
-
-
-def _ensure_fmus(fmu_dir, arm=None) -> None:
-    """Build the arm's FMUs into ``fmu_dir`` if one is missing (the commands that say "built if missing")."""
-    from ..fmi.specs import FMUS
-
-    if not all((Path(fmu_dir) / f"{spec.model_identifier}.fmu").is_file() for spec in FMUS):
-        if arm is None:
-            from ..fmi.export import build_all
-
-            build_all(fmu_dir)
-        else:
-            arm.build(Path(fmu_dir))
+        names = ", ".join(f"{m}.fmu" for m in missing)
+        if getattr(args, "fmu_dir_given", False) and not getattr(args, "build", False):
+            raise UsageError(f"{names} not found in {fmu_dir}: run `{_build_command(args)}` first "
+                             f"(or add --build to build {'them' if len(missing) > 1 else 'it'} there)")
+        print(f"flexcosim {args.command}: {names} not in {fmu_dir}: building "
+              f"{'them' if len(missing) > 1 else 'it'} there", file=sys.stderr, flush=True)
+        _build_missing(getattr(args, "arm", None), fmu_dir, missing)
+    for model, component in components.items() if read else ():
+        try:
+            read_description(fmu_dir / f"{model}.fmu", component)
+        except UnsupportedFMUError as exc:
+            hint = "" if getattr(args, "fmu_dir_given", False) else f"; rebuild it with `{_build_command(args)}`"
+            raise UsageError(f"{exc}{hint}") from None
+    return fmu_dir
 
 
 def _overrides(args, controllers: Sequence[str]) -> dict:
@@ -124,6 +217,7 @@ def _check_readme(path: Optional[str], begin: str, end: str) -> None:
     readme = Path(path)
     if not readme.is_file():
         raise UsageError(f"--readme {path}: no such file")
+    check_output(readme, "--readme", "file")
     content = readme.read_text()
     if begin not in content or end not in content:
         raise UsageError(f"--readme {path} has no markers ({begin} ... {end})")
@@ -159,6 +253,7 @@ def _run_lines(m: dict) -> List[str]:
 
 
 def _cmd_build(args) -> int:
+    check_output(args.out, "--out")
     for path in args.arm.build(Path(args.out)):
         print(path)
     return 0
@@ -171,6 +266,8 @@ def _cmd_demo(args) -> int:
     check_horizon(STOP_TIME if args.stop_time is None else args.stop_time, STEP)
     out = Path(args.out if args.out is not None else
                "results/demo" if args.arm.is_paper else f"results/demo-{args.arm.name}")
+    check_output(out, "--out")
+    check_output(args.fmu_dir, "--fmu-dir")
     return demo(out=out, stop_time=args.stop_time, fmu_dir=Path(args.fmu_dir),
                 progress=_progress(args), arm=args.arm)
 
@@ -179,14 +276,15 @@ def _cmd_run(args) -> int:
     from ..experiments.runs import run_scenario
 
     check_horizon(args.stop_time, args.step)
-    _require_fmus(args.fmu_dir, (PLANT_MODEL, args.arm.controller(args.controller)[0]), args)
-    overrides = _overrides(args, [args.controller])
     prefix = "" if args.arm.is_paper else f"{args.arm.name}-"
     out = Path(args.out or f"results/{prefix}{args.scenario}-{args.controller}")
+    check_output(out, "--out")
     reference = _reference(args, args.arm.n)
     if reference is not None and reference.end_time() < args.stop_time:
         raise UsageError(f"--reference {args.reference}: ends at t = {reference.end_time():g} s, "
                          f"before --stop-time {args.stop_time:g}")
+    _fmus(args, _loop_fmus(args, [args.controller]))
+    overrides = _overrides(args, [args.controller])
     run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
                        args.master, out=out, progress=_progress(args), overrides=overrides, arm=args.arm,
                        reference=reference)
@@ -203,10 +301,11 @@ def _cmd_report(args) -> int:
     check_horizon(args.stop_time, args.step)
     scenarios = unique(args.scenario) if args.scenario else None
     controllers = unique(args.controller) if args.controller else None
-    _ensure_fmus(args.fmu_dir, args.arm)
-    overrides = _overrides(args, controllers or list(args.arm.controllers()))
     out = Path(args.out if args.out is not None else
                "results/report" if args.arm.is_paper else f"results/report-{args.arm.name}")
+    check_output(out, "--out")
+    _fmus(args, _loop_fmus(args, controllers or list(args.arm.controllers())))
+    overrides = _overrides(args, controllers or list(args.arm.controllers()))
     report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
            args.step, args.master, overrides=overrides, progress=_progress(args), arm=args.arm)
     table = (out / "report.md").read_text()
@@ -224,7 +323,8 @@ _LEARNING_MARKERS = ("<!-- learning:begin (written by flexcosim learn --readme) 
 def _cmd_ssp(args) -> int:
     from ..experiments.runs import write_loop_ssp
 
-    _ensure_fmus(args.fmu_dir, args.arm)
+    check_output(args.out, "--out", "file")
+    _fmus(args, _loop_fmus(args, [args.controller]))
     overrides = _overrides(args, [args.controller])
     path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
                           overrides=overrides, arm=args.arm)
@@ -235,11 +335,17 @@ def _cmd_ssp(args) -> int:
 def _cmd_simulate(args) -> int:
     from ..engine import CosimulationError, simulate, write_csv
     from ..engine.master import step_count
-    from ..engine.ssp import read_ssp
+    from ..engine.ssp import SSPError, read_ssp
 
     if not Path(args.file).is_file():
         raise UsageError(f"{args.file}: no such file")
-    system, experiment = read_ssp(args.file)
+    check_output(args.out, "--out")
+    try:
+        system, experiment = read_ssp(args.file)
+    except SSPError as exc:
+        raise UsageError(str(exc)) from None
+    except (zipfile.BadZipFile, KeyError) as exc:
+        raise UsageError(f"{args.file} is not an SSP archive: {one_line(exc)}") from None
     stop = args.stop_time if args.stop_time is not None else experiment.stop_time
     step = args.step if args.step is not None else experiment.step_size
     if stop is None or step is None:
@@ -269,15 +375,56 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    from .bench import BEGIN, CTRL_ID, END, H, PLANT_ID
     from .bench import main as bench_main
 
     if args.robots and args.readme:
         raise UsageError("--readme writes the two-link speed table; with --robot use --markdown")
+    if args.build and args.fmu_dir is None:
+        raise UsageError("--build builds the FMUs into --fmu-dir: give the folder too")
     for robot in args.robots or ():
         args.robot = robot
         _arm(args)  # a robot that cannot be used fails before anything is built
-
+    for dest in ("stop_time", "accuracy_stop_time"):
+        value, steps = getattr(args, dest), round(getattr(args, dest) / H)
+        if steps < 1 or abs(value / H - steps) > 1e-9 * steps:
+            raise UsageError(f"--{dest.replace('_', '-')} {value!r} must be a whole number of the bench's "
+                             f"{H * 1e3:g} ms steps")
+    check_output(args.json, "--json", "file")
+    check_output(args.markdown, "--markdown", "file")
+    _check_readme(args.readme, BEGIN, END)
+    if args.fmu_dir is not None and not args.robots:
+        _fmus(args, {PLANT_ID: "plant", CTRL_ID: "ctrl, controller composite"})
     return bench_main(args)
+
+
+def _sweep_grid_and_plants(args, gs):
+    """``--grid`` parsed and ``--plant``/``--select`` checked, each bad value naming its option."""
+    grid = None
+    if args.grid:
+        for item in args.grid:
+            try:
+                gs.parse_grid([item])
+            except ValueError as exc:
+                text = one_line(exc)
+                raise UsageError(text if text.startswith("--grid") else f"--grid {item}: {text}") from None
+        try:
+            grid = gs.parse_grid(args.grid) or None
+        except ValueError as exc:
+            raise UsageError(one_line(exc)) from None
+    for spec in args.plant or ():
+        try:
+            gs.plant_parameters(spec)
+        except ValueError as exc:
+            text = one_line(exc)
+            prefix = f"plant {spec!r}: "
+            raise UsageError(f"--plant {spec}: {text[len(prefix):] if text.startswith(prefix) else text}") from None
+    plants = list(args.plant or gs.DEFAULT_PLANTS)
+    for name in args.select or ():
+        if name not in plants:
+            raise UsageError(f"--select {name} is not among the plants run ({', '.join(plants)}); "
+                             f"add it with --plant {name}")
+    return grid
 
 
 def _cmd_sweep(args) -> int:
@@ -286,16 +433,23 @@ def _cmd_sweep(args) -> int:
     from ..experiments.scenarios import STOP_TIME
     from ..experiments.sweep import DEFAULT_CONTROLLERS, format_summary, sweep
 
-    try:
-        grid = gs.parse_grid(args.grid or []) or None
-        for spec in args.plant or ():
-            gs.plant_parameters(spec)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    if args.kind != "gains":
+        given = [opt for opt, value in (("--grid", args.grid), ("--plant", args.plant), ("--select", args.select),
+                                        ("--periods", args.periods)) if value is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)} belong{'s' if len(given) == 1 else ''} to sweep gains")
+    if args.kind != "stiffness" and args.inertia:
+        raise UsageError("--inertia belongs to sweep stiffness")
+    if args.k_range[0] > args.k_range[1]:
+        raise UsageError(f"--k-range {args.k_range[0]:g} {args.k_range[1]:g}: KMIN must be <= KMAX")
+    if args.speedup and (args.scheduler is not None or (args.workers is not None and args.workers < 2)):
+        raise UsageError("--speedup compares 1 worker with a local cluster: give --workers 2 or more "
+                         "(and no --scheduler)")
+    grid = _sweep_grid_and_plants(args, gs)
     if args.kind == "gains":
         periods = gs.DEFAULT_PERIODS if args.periods is None else args.periods
         check_horizon(horizon(periods), args.step, f"--periods {periods} ({horizon(periods):g} s)")
-        controllers = [args.base]
+        controllers = [args.base, gs.BASELINE]
     elif args.kind == "payload" and args.arm.is_paper:
         raise UsageError("sweep payload is for a robot: give --robot (ur5, panda or a URDF file)")
     else:
@@ -305,13 +459,16 @@ def _cmd_sweep(args) -> int:
         raise UsageError(f"sweep {args.kind} varies the paper's arm; on --robot {args.robot}, sweep payload")
     if args.kind != "payload" and (args.payload or args.k_scale):
         raise UsageError("--payload and --k-scale belong to sweep payload")
-    _ensure_fmus(args.fmu_dir, args.arm)
-    overrides = _overrides(args, controllers)
+    reference = _reference(args, args.arm.n)
+    out = Path(args.out or f"results/sweep-{args.kind}{'' if args.arm.is_paper else '-' + args.arm.name}")
+    check_output(out, "--out")
+    _fmus(args, _loop_fmus(args, controllers))
+    # the gains study's PD baseline takes the plant's values only (gains.baseline_overrides)
+    overrides = _overrides(args, [args.base] if args.kind == "gains" else controllers)
     if args.kind == "gains" and overrides:
         clash = gs.override_clash(overrides, grid)
         if clash:
             raise UsageError(clash)
-    out = Path(args.out or f"results/sweep-{args.kind}{'' if args.arm.is_paper else '-' + args.arm.name}")
     info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
                  controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
@@ -319,7 +476,7 @@ def _cmd_sweep(args) -> int:
                  select=args.select, grid=grid, base=args.base, periods=args.periods,
                  overrides=overrides, resume=args.resume, arm=None if args.arm.is_paper else args.arm,
                  payloads=args.payload, k_scales=args.k_scale,
-                 reference=None if _reference(args, args.arm.n) is None else args.reference)
+                 reference=None if reference is None else args.reference)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -339,9 +496,10 @@ def _cmd_learn(args) -> int:
                          f"before the {args.periods} periods ({stop:g} s)")
     scenarios = list(SCENARIOS) if "all" in args.scenario else unique(args.scenario)
     controllers = unique(args.controller) if args.controller else list(DEFAULT_CONTROLLERS)
-    _ensure_fmus(args.fmu_dir)
-    overrides = _overrides(args, controllers)
     out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
+    check_output(out, "--out")
+    _fmus(args, _loop_fmus(args, controllers))
+    overrides = _overrides(args, controllers)
     done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                            args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
                            progress=_progress(args), overrides=overrides, reference=args.reference)
@@ -365,6 +523,7 @@ def _cmd_longrun(args) -> int:
         raise UsageError(f"--workers {args.workers}: must be >= 0")
     plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
     out = Path(args.out)
+    check_output(out, "--out")
     info = study(out, plan, workers=args.workers, progress=_progress(args))
     print((out / "ranking.md").read_text())
     print((out / "heldout.md").read_text().split("\n\n")[2])
@@ -374,21 +533,38 @@ def _cmd_longrun(args) -> int:
     return 0
 
 
+def _check_paths(names: Sequence[str]) -> List[Path]:
+    """The FMU files of ``check FMU...``: files as given, folders by their ``*.fmu``."""
+    paths: List[Path] = []
+    for name in names:
+        path = Path(name)
+        if path.is_dir():
+            found = sorted(path.glob("*.fmu"))
+            if not found:
+                raise UsageError(f"{name}: a folder without .fmu files")
+            paths += found
+        elif path.is_file():
+            paths.append(path)
+        else:
+            raise UsageError(f"{name}: no such file or folder")
+    return unique(paths)
+
+
 def _cmd_check(args) -> int:
     from .check import check_fmus
     from ..fmi.specs import FMUS
 
     if args.fmu:
-        missing = [f for f in args.fmu if not Path(f).is_file()]
-        if missing:
-            raise UsageError(f"{', '.join(missing)}: no such file")
-        paths = args.fmu
+        if args.build or args.fmu_dir_given:
+            raise UsageError("--fmu-dir and --build are for the project's FMUs: give either FMU files or --fmu-dir")
+        paths = _check_paths(args.fmu)
     else:
-        _require_fmus(args.fmu_dir, [spec.model_identifier for spec in FMUS], args)
-        paths = [Path(args.fmu_dir) / f"{spec.model_identifier}.fmu" for spec in FMUS]
+        models = [spec.model_identifier for spec in FMUS]
+        _fmus(args, models, read=False)  # a corrupt one is a problem check reports
+        paths = [Path(args.fmu_dir) / f"{m}.fmu" for m in models]
     problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
-    # The exit status is the number of problems; a shell keeps only 8 bits of it.
-    return min(255, len(problems))
+    # 1, not the count (which check_fmus prints): 2 is bad input in every command
+    return 1 if problems else 0
 
 
 def _reference_option(p) -> None:
@@ -411,14 +587,16 @@ def _reference(args, n: int = 2):
     try:
         return parse_reference(args.reference, n)
     except ReferenceError as exc:
-        raise UsageError(f"--reference: {exc}") from None
+        text = one_line(exc)
+        raise UsageError(text if text.startswith("--reference") else f"--reference {args.reference}: {text}") from None
 
 
 def _set_option(p) -> None:
     """``--set NAME=VALUE`` of the commands that run (or write) the loop."""
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="an FMU parameter or unconnected input, set on top of the scenario's and the "
-                        "controller's values, e.g. ctrl.k=0.01 or plant.K[1]=300 (repeatable)")
+                        "controller's values, e.g. ctrl.k=0.01 or plant.K[1]=300; an array's bare name sets "
+                        "every joint (ctrl.Kv=35: Kv[1], Kv[2], ...) (repeatable; a later one wins)")
 
 
 def _loop_options(p, scenario=True):
@@ -431,23 +609,39 @@ def _loop_options(p, scenario=True):
     scenarios = sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS))
     controllers = sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS))
     if scenario:
-        p.add_argument("scenario", choices=scenarios)
-    if scenario:
-        p.add_argument("--controller", default="composite", choices=controllers)
+        p.add_argument("scenario", choices=scenarios, metavar="SCENARIO",
+                       help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
+        p.add_argument("--controller", default="composite", choices=controllers, metavar="CONTROLLER",
+                       help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
     else:
-        p.add_argument("--controller", action="append", choices=controllers,
-                       help="only these controllers (repeatable)")
-    p.add_argument("--stop-time", type=float, default=STOP_TIME, help="horizon [s] (default: %(default)s)")
-    p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
-    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
-    p.add_argument("--fmu-dir", default=None,
-                   help=f"where the built FMUs are (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
+        p.add_argument("--controller", action="append", choices=controllers, metavar="CONTROLLER",
+                       help=f"only these controllers (repeatable; default: every one of the arm: "
+                            f"{_names(CONTROLLERS, ROBOT_CONTROLLERS)})")
+    p.add_argument("--stop-time", type=float, default=STOP_TIME, help="horizon [s]")
+    p.add_argument("--step", type=float, default=STEP, help="communication step [s]")
+    _master_option(p)
+    _fmu_dir_option(p)
+    _build_option(p)
     _robot_option(p)
     _set_option(p)
 
 
+def _master_option(p) -> None:
+    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"],
+                   help="co-simulation algorithm: gauss-seidel (the FMUs stepped in turn, each taking the "
+                        "outputs just computed) or jacobi (every FMU takes those of the last communication point)")
+
+
+def _fmu_dir_option(p) -> None:
+    p.add_argument("--fmu-dir", default=None,
+                   help=f"where the built FMUs are (default: {DEFAULT_FMU_DIR}, for a robot "
+                        f"{DEFAULT_FMU_DIR}/ROBOT, built there when one is missing)")
+
+
 def _parser() -> Parser:
-    parser = Parser(prog="flexcosim", description=__doc__.splitlines()[0].strip())
+    # the docstring's first line without its reStructuredText markup
+    parser = Parser(prog="flexcosim", description=__doc__.splitlines()[0].replace("``", "").strip(),
+                    epilog=EPILOG)
     parser.add_argument("--version", action="version", version=f"flexcosim {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -463,7 +657,9 @@ def _parser() -> Parser:
     p.add_argument("--fmu-dir", default=None,
                    help=f"where the FMUs are built (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
     _robot_option(p)
-    p.add_argument("--stop-time", type=float, default=None, help="horizon [s]")
+    from ..experiments.scenarios import STOP_TIME
+
+    p.add_argument("--stop-time", type=float, default=None, help=f"horizon [s] (default: {STOP_TIME:g})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
 
@@ -477,35 +673,40 @@ def _parser() -> Parser:
 
     from ..experiments.scenarios import CONTROLLERS, SCENARIOS
 
+    from ..experiments.arms import ROBOT_CONTROLLERS, ROBOT_SCENARIOS
+
     p = sub.add_parser("report", help="every scenario x controller: Markdown table and figures")
     _loop_options(p, scenario=False)
-    p.add_argument("--scenario", action="append", choices=sorted(SCENARIOS),
-                   help="only these scenarios (repeatable)")
+    p.add_argument("--scenario", action="append", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
+                   metavar="SCENARIO", help="only these scenarios (repeatable; default: every one of the arm: "
+                                            f"{_names(SCENARIOS, ROBOT_SCENARIOS)})")
     p.add_argument("--out", default=None,
                    help="output folder (default: results/report, for a robot results/report-ROBOT)")
-    p.add_argument("--readme", default=None, help="also write the table into this README's results section")
+    p.add_argument("--readme", default=None,
+                   help="also write the table between the report markers of this Markdown file (docs/results.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
                                                             "stderr is a terminal)")
     p.set_defaults(func=_cmd_report)
 
-    from ..experiments.arms import ROBOT_CONTROLLERS, ROBOT_SCENARIOS
-
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
-    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)))
-    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)))
-    p.add_argument("--fmu-dir", default=None,
-                   help=f"where the built FMUs are, built if missing (default: {DEFAULT_FMU_DIR}, for a robot "
-                        f"{DEFAULT_FMU_DIR}/ROBOT)")
+    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)),
+                   metavar="CONTROLLER", help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
+    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
+                   metavar="SCENARIO", help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
+    _fmu_dir_option(p)
+    _build_option(p)
     _robot_option(p)
     p.add_argument("--out", required=True, help="the .ssp file to write (its folder is created)")
     _set_option(p)
     p.set_defaults(func=_cmd_ssp)
 
     p = sub.add_parser("simulate", help="co-simulate any SSP 1.0 file with our master")
-    p.add_argument("file")
-    p.add_argument("--stop-time", type=float, default=None, help="default: the SSP's default experiment")
-    p.add_argument("--step", type=float, default=None, help="default: the SSP's default experiment")
-    p.add_argument("--master", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    p.add_argument("file", metavar="FILE", help="the .ssp archive")
+    p.add_argument("--stop-time", type=float, default=None, help="horizon [s] (default: the SSP's default "
+                                                                   "experiment)")
+    p.add_argument("--step", type=float, default=None, help="communication step [s] (default: the SSP's "
+                                                              "default experiment)")
+    _master_option(p)
     p.add_argument("--loop-tolerance", type=float, default=1e-10,
                    help="algebraic loops: largest change of a torn variable in a pass, relative to "
                         "max(1, |value|), accepted as converged (default: %(default)g)")
@@ -519,20 +720,24 @@ def _parser() -> Parser:
 
     p = sub.add_parser("bench", help="time a macro step: FMI floor, in-process loop, our master, Ecos")
     p.add_argument("--fmu-dir", default=None,
-                   help="use the FMUs in this folder (built if missing); default: build them afresh")
+                   help="time the FMUs in this folder (default: build them afresh from this code, into a "
+                        "temporary folder)")
+    _build_option(p)
     p.add_argument("--stop-time", type=float, default=2.0, help="simulated seconds per repeat (default: %(default)s)")
     p.add_argument("--repeats", type=int, default=5, help="repeats; medians are reported (default: %(default)s)")
     p.add_argument("--memory-steps", type=int, default=10 ** 6,
                    help="steps of the memory-flatness check, 0 to skip (default: %(default)s)")
     p.add_argument("--accuracy-stop-time", type=float, default=40.0,
                    help="horizon of the nominal tracking check [s] (default: %(default)s)")
-    p.add_argument("--no-ecos", action="store_true", help="skip the Ecos measurements")
+    p.add_argument("--no-ecos", action="store_true",
+                   help="skip the Ecos measurements (skipped anyway, with a note, when ecospy is not installed)")
     p.add_argument("--robot", dest="robots", action="append", default=None, metavar="ROBOT",
                    help="instead: time the loop of this robot (ur5, panda, a URDF file) against the two-link "
                         "loop in one run, with each loop's peak RSS (repeatable)")
     p.add_argument("--json", default=None, help="write every figure to this JSON file")
     p.add_argument("--markdown", default=None, help="write the Markdown table to this file")
-    p.add_argument("--readme", default=None, help="also write the table into this README's speed section")
+    p.add_argument("--readme", default=None,
+                   help="also write the table between the bench markers of this Markdown file (docs/studies/speed.md)")
     p.set_defaults(func=_cmd_bench)
 
     from ..experiments.gains import DEFAULT_PERIODS as STUDY_PERIODS
@@ -557,9 +762,11 @@ def _parser() -> Parser:
     where.add_argument("--workers", type=int, default=None,
                        help="worker processes of a local cluster (default: one per CPU; 0: serial)")
     where.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
-    p.add_argument("--fmu-dir", default=str(DEFAULT_FMU_DIR), help="where the built FMUs are (built if missing)")
+    _fmu_dir_option(p)
+    _build_option(p)
     p.add_argument("--readme", default=None,
-                   help="also write the first-against-last-period table into this README's learning section")
+                   help="also write the first-against-last-period table between the learning markers of this "
+                        "Markdown file (docs/studies/learning.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--out", default=None, help="output folder (default: results/learn-SCENARIO)")
     _set_option(p)
@@ -587,9 +794,8 @@ def _parser() -> Parser:
     p.add_argument("--stop-time", type=float, default=None,
                    help=f"horizon [s] (default: {STOP_TIME:g}; the gains study runs --periods instead)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
-    p.add_argument("--fmu-dir", default=None,
-                   help=f"where the built FMUs are, built if missing (default: {DEFAULT_FMU_DIR}, for a robot "
-                        f"{DEFAULT_FMU_DIR}/ROBOT)")
+    _fmu_dir_option(p)
+    _build_option(p)
     _robot_option(p)
     robot = p.add_argument_group("payload sweep (a robot's)")
     robot.add_argument("--payload", type=float, nargs="+", default=None, metavar="KG",
@@ -632,10 +838,13 @@ def _parser() -> Parser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_longrun)
 
-    p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status = problems")
-    p.add_argument("fmu", nargs="*", help="FMU files (default: every FMU of the project in --fmu-dir)")
-    p.add_argument("--fmu-dir", default=None,
-                   help=f"where the built FMUs are (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
+    p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status 1 if it "
+                                     "found problems")
+    p.add_argument("fmu", nargs="*", metavar="FMU",
+                   help="FMU files, or folders whose *.fmu are checked (default: every FMU of the project "
+                        "in --fmu-dir)")
+    _build_option(p)
+    _fmu_dir_option(p)
     _robot_option(p)
     p.add_argument("--no-c-host", action="store_true", help="skip the run in the ecos C host")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds per FMU run (default: %(default)s)")
@@ -646,7 +855,7 @@ def _parser() -> Parser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input) or 130 (Ctrl-C).
 
-    ``check`` returns the number of problems it found instead of 1.
+    ``check`` returns 1 when it found problems (it prints how many).
     """
     args = _parser().parse_args(argv)
     try:
@@ -659,7 +868,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, KeyError, RuntimeError, OSError, MemoryError) as exc:
+    except (ValueError, KeyError, RuntimeError, OSError, MemoryError, zipfile.BadZipFile) as exc:
         print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 1
 
