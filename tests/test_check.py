@@ -6,7 +6,9 @@ import io
 import pytest
 
 from cosim.fmi.specs import FMUS
+from cosim.tools import hosts
 from cosim.tools.check import CHECKS, FAILED, NOT_RUN, OK, SKIPPED, check_fmu, check_fmus, read_info
+from cosim.tools.hosts import compare, find_hosts, format_hosts
 from cosim.tools.cli import main
 
 import tinyfmus
@@ -45,13 +47,40 @@ def test_every_project_fmu_passes_every_check(fmu_dir):
     assert [str(p) for p in problems] == []
 
 
-def test_plant_outcomes_are_all_ok_including_the_c_host(plant_fmu):
+def test_plant_outcomes_are_all_ok_in_every_host(plant_fmu):
+    """The test extras bring Ecos and libcosim, the machine a C compiler: every host is found and runs it."""
+    assert all(host.found for host in find_hosts().values()), format_hosts(find_hosts())
     outcomes = {}
     assert check_fmu(plant_fmu, outcomes=outcomes) == []
     ran = {name: o.status for name, o in outcomes.items()}
-    if outcomes["c-host"].status == SKIPPED:
-        pytest.skip(f"no C host here: {outcomes['c-host'].note}")
     assert ran == {name: OK for name in CHECKS}
+
+
+def test_the_table_says_which_hosts_were_found(plant_fmu, monkeypatch):
+    out = io.StringIO()
+    check_fmus([plant_fmu], out=out)
+    assert ("hosts found: fmpy (fmpy " in out.getvalue() and "libcosim (libcosimpy " in out.getvalue()
+            and "c (fmi2_runner, compiled with " in out.getvalue())
+    # a host that is not installed is named with what installs it, and skips rather than fails
+    real_find_spec = hosts.importlib.util.find_spec
+    monkeypatch.setattr(hosts.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "libcosimpy" else real_find_spec(name, *a))
+    outcomes = {}
+    assert check_fmu(plant_fmu, outcomes=outcomes) == []
+    assert outcomes["libcosim"].status == SKIPPED
+    assert outcomes["libcosim"].note == "not found: pip install libcosimpy"
+    assert "; not found: libcosim: pip install libcosimpy" in format_hosts(find_hosts())
+
+
+def test_host_comparison_names_the_first_difference():
+    reference = [[0.0, 1.0], [0.5, 2.0], [1.0, 3.0]]
+    assert compare("the C host", reference, [[0.0, 1.0], [0.5, 2.0], [1.0, 3.0]], ["a", "b"]) == []
+    assert compare("the C host", reference, [[0.0, 1.0], [0.5, 2.0 + 1e-15], [1.0, 3.0]], ["a", "b"]) == [
+        f"b at step 1: the C host {2.0 + 1e-15!r}, fmpy 2.0"]
+    # libcosim's rows start after the first step; relative tolerance on top
+    assert compare("libcosim", reference, [[0.5, 2.0 + 1e-15], [1.0, 3.0]], ["a", "b"], first_row=1,
+                   rtol=1e-12) == []
+    assert compare("ecos", reference, [[0.0, 1.0]], ["a", "b"], decimals=6) == ["ecos gave 1 rows, expected 3"]
 
 
 def test_cli_exit_status_is_the_number_of_problems(fmu_dir, capsys):
@@ -93,11 +122,15 @@ def test_third_party_integrator_over_declared_and_without_a_c_host_binary_of_our
     for name in ("state", "serialize"):
         assert outcomes[name].status == SKIPPED and "FMUstate" in outcomes[name].note, outcomes[name]
     assert outcomes["reset"].status == OK, outcomes["reset"]
-    # Ecos crashes on a plain pythonfmu binary (it needs the host's Python): a problem, not a crash here.
-    if outcomes["c-host"].status == SKIPPED:
-        pytest.skip(f"no C host here: {outcomes['c-host'].note}")
+    # Plain pythonfmu binaries need the host's Python: Ecos and our C host crash on it (a problem, not
+    # a crash here); libcosim, in a Python process, runs it.
+    assert outcomes["ecos"].status == FAILED
+    assert outcomes["ecos"].problems[0].startswith("ecos exited with")
     assert outcomes["c-host"].status == FAILED
-    assert outcomes["c-host"].problems[0].startswith("ecos exited with")
+    # (a C host loads a plain pythonfmu binary without the Python symbols it expects)
+    assert outcomes["c-host"].problems[0].startswith("the C host ended with exit status 2: cannot load ")
+    assert "undefined symbol: _Py" in outcomes["c-host"].problems[0]
+    assert outcomes["libcosim"].status == OK, outcomes["libcosim"]
 
 
 def test_an_fmu_that_kills_its_host_is_reported(tiny, empty_tempdir):

@@ -50,11 +50,11 @@ class LibcosimUnavailableError(LibcosimError, ImportError):
 
 def _libcosimpy():
     try:
-        from libcosimpy import CosimEnums, CosimExecution, CosimLogging, CosimObserver
+        from libcosimpy import CosimEnums, CosimExecution, CosimLogging, CosimObserver, CosimSlave
     except ImportError as exc:
         raise LibcosimUnavailableError(
             f"OSP libcosim needs the package libcosimpy (pip install libcosimpy): {exc}") from None
-    return CosimEnums, CosimExecution, CosimLogging, CosimObserver
+    return CosimEnums, CosimExecution, CosimLogging, CosimObserver, CosimSlave
 
 
 def available() -> bool:
@@ -125,25 +125,61 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step_size: float,
     LibcosimError
         libcosim could not read the file or failed a step.
     """
-    CosimEnums, CosimExecution, CosimLogging, CosimObserver = _libcosimpy()
-    output = CosimEnums.CosimVariableCausality.OUTPUT.value
-    real = CosimEnums.CosimVariableType.REAL.value
+    lib = _libcosimpy()
     path = Path(ssp_path)
     if not path.is_file():
         raise ValueError(f"{path}: no such SSP file")
+    h, steps = _steps(stop_time, step_size)
+    _set_log_level(lib, log_level)
+    try:
+        execution = lib[1].CosimExecution.from_ssp_file(str(path), step_size=h)
+    except AssertionError:
+        raise LibcosimError(f"libcosim could not build an execution from {path} "
+                            "(its log, at level 'info' or lower, says why)") from None
+    return _record(lib, execution, path, steps, step_size, variables)
+
+
+def run_libcosim_fmu(fmu_path: PathLike, stop_time: float, step_size: float,
+                     variables: Optional[Sequence[str]] = None, log_level: str = "warning") -> np.ndarray:
+    """Run one FMU alone in libcosim, its inputs at their start values; return its rows.
+
+    As :func:`run_libcosim`; the FMU's component is named ``instance``, so
+    columns are ``instance.<variable>``.
+    """
+    lib = _libcosimpy()
+    path = Path(fmu_path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such FMU file")
+    h, steps = _steps(stop_time, step_size)
+    _set_log_level(lib, log_level)
+    execution = lib[1].CosimExecution.from_step_size(h)
+    slave = lib[4].CosimLocalSlave(fmu_path=str(path.resolve()), instance_name="instance")
+    if execution.add_local_slave(slave) < 0:
+        raise LibcosimError(f"libcosim could not load {path} (its log, at level 'info' or lower, says why)")
+    return _record(lib, execution, path, steps, step_size, variables)
+
+
+def _steps(stop_time: float, step_size: float) -> Tuple[int, int]:
     h = to_nanoseconds(step_size)
     steps = round(stop_time / step_size)
     if steps < 1 or abs(steps * step_size - stop_time) > 1e-9 * max(1.0, stop_time):
         raise ValueError(f"stop_time={stop_time!r} is not a whole number (>= 1) of steps of {step_size!r} s")
-    levels = {level.name.lower(): level for level in CosimLogging.CosimLogLevel}
+    return h, steps
+
+
+def _set_log_level(lib, log_level: str) -> None:
+    levels = {level.name.lower(): level for level in lib[2].CosimLogLevel}
     if log_level not in levels:
         raise ValueError(f"log_level={log_level!r}: choose from {', '.join(levels)}")
-    CosimLogging.log_output_level(levels[log_level])
-    try:
-        execution = CosimExecution.CosimExecution.from_ssp_file(str(path), step_size=h)
-    except AssertionError:
-        raise LibcosimError(f"libcosim could not build an execution from {path} "
-                            "(its log, at level 'info' or lower, says why)") from None
+    lib[2].log_output_level(levels[log_level])
+
+
+def _record(lib, execution, path: Path, steps: int, step_size: float,
+            variables: Optional[Sequence[str]]) -> np.ndarray:
+    """Step ``execution`` ``steps`` times, reading ``variables`` (default every Real output) after each."""
+    enums = lib[0]
+    output = enums.CosimVariableCausality.OUTPUT.value
+    real = enums.CosimVariableType.REAL.value
     components = {_decode(s.name): s.index for s in execution.slave_infos()}
     refs: Dict[str, Tuple[int, Dict[str, int]]] = {}
     outputs: List[str] = []
@@ -164,15 +200,15 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step_size: float,
         refs_of, columns = plan.setdefault(index, ([], []))
         refs_of.append(table[var])
         columns.append(column)
-    observer = CosimObserver.CosimObserver.create_last_value()
+    observer = lib[3].CosimObserver.create_last_value()
     execution.add_observer(observer)
-    rows = np.zeros(steps, dtype=[("time", "f8")] + [(n, "f8") for n in wanted])
     values = np.zeros((steps, len(wanted)))
     for k in range(steps):
         if not execution.step(1):
             raise LibcosimError(f"libcosim failed step {k + 1} of {steps} (t = {k * step_size:g} s) of {path}")
         for index, (refs_of, columns) in plan.items():
             values[k, columns] = observer.last_real_values(index, refs_of)
+    rows = np.zeros(steps, dtype=[("time", "f8")] + [(n, "f8") for n in wanted])
     rows["time"] = (np.arange(steps) + 1) * step_size
     for column, name in enumerate(wanted):
         rows[name] = values[:, column]

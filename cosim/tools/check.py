@@ -23,10 +23,14 @@ For each FMU, :func:`check_fmu` runs
 ``reset``
     after ``fmi2Reset`` (of an instance run with a changed parameter) a run
     equals a fresh instance's run bit for bit.
-``c-host``
-    a run in the ``ecos`` command-line engine, a C++ program without Python
-    and without ``LD_PRELOAD``, agrees with fmpy's run (to the six decimals
-    Ecos prints); skipped when the engine is not installed.
+``fmpy``, ``ecos``, ``libcosim``, ``c-host``
+    the FMU runs in each FMI host found on this machine, its inputs at their
+    start values, and each host's outputs agree with fmpy's run: the Ecos
+    C++ engine's command-line program (a process without Python and without
+    ``LD_PRELOAD``; to the six decimals it prints), OSP libcosim and a C
+    program of ours (bit-exact); see :mod:`cosim.tools.hosts`. A host that
+    is not installed is skipped, and :func:`check_fmus` says which were
+    found.
 
 Everything is inferred from the modelDescription (inputs, outputs, their
 dependencies, the default experiment, capability flags), so third-party FMUs
@@ -51,9 +55,11 @@ from typing import Dict, Iterable, List, Optional, Sequence, TextIO, Tuple
 from xml.etree import ElementTree as ET
 
 #: The checks, in table order.
-CHECKS = ("validate", "units", "dependencies", "state", "serialize", "reset", "c-host")
-#: Checks that load the FMU's binary (run in a child process).
-DYNAMIC = ("dependencies", "state", "serialize", "reset", "c-host")
+CHECKS = ("validate", "units", "dependencies", "state", "serialize", "reset", "fmpy", "ecos", "libcosim", "c-host")
+#: Checks that load the FMU's binary (run in a child process); "fmpy" is the run the hosts are compared with.
+DYNAMIC = ("dependencies", "state", "serialize", "reset", "fmpy")
+#: The other hosts, run after the child (cosim.tools.hosts).
+OTHER_HOSTS = ("ecos", "libcosim", "c-host")
 
 OK, SKIPPED, FAILED, NOT_RUN = "ok", "skipped", "FAIL", "not run"
 
@@ -620,10 +626,10 @@ def _reset(info: Info, unzipdir: str, fresh) -> List[str]:
     return []
 
 
-def _c_host_reference(info: Info, unzipdir: str, fresh) -> List[list]:
-    """What Ecos should write: outputs after initialisation and after each step, inputs at start."""
+def _host_reference(info: Info, unzipdir: str, fresh) -> List[list]:
+    """What every host should give: outputs after initialisation and after each step, inputs at start."""
     names = [v.name for v in info.outputs]
-    with _initialised(fresh, "c_host_reference") as inst:
+    with _initialised(fresh, "host_reference") as inst:
         rows = [inst.get(names)]
         for k in range(C_HOST_STEPS):
             inst.step(k)
@@ -632,7 +638,7 @@ def _c_host_reference(info: Info, unzipdir: str, fresh) -> List[list]:
 
 
 _DYNAMIC_BODIES = {"dependencies": _dependencies, "state": _state, "serialize": _serialize, "reset": _reset,
-                   "c-host": _c_host_reference}
+                   "fmpy": _host_reference}
 
 
 def _skip_reason(info: Info, name: str) -> str:
@@ -665,7 +671,7 @@ def _child_main(path: str) -> None:
             else:
                 try:
                     value = _DYNAMIC_BODIES[name](info, unzipdir, fresh)
-                    if name == "c-host":
+                    if name == "fmpy":
                         result["reference"] = [[float(x) for x in row] for row in value]
                     else:
                         result["problems"] = value
@@ -721,22 +727,19 @@ def _ecos_env() -> Dict[str, str]:
             if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH", "FLEXCOSIM_LIBPYTHON")}
 
 
-def _check_c_host(path: Path, info: Info, reference: Optional[List[list]], timeout: float) -> Outcome:
+def _check_ecos(path: Path, info: Info, reference: Optional[List[list]], timeout: float) -> Outcome:
     from ..engine.ecos import EcosUnavailableError, read_ecos_csv, run_ecos_cli
 
     if not sys.platform.startswith("linux"):
         return Outcome(SKIPPED, note="the ecos check runs on Linux only")
-    with zipfile.ZipFile(path) as z:
-        if f"binaries/linux64/{info.model_identifier}.so" not in z.namelist():
-            return Outcome(SKIPPED, note="the FMU has no linux64 binary")
-    if reference is None:
-        return Outcome(FAILED, ["no fmpy run to compare with"])
+    if not _linux_binary(path, info):
+        return Outcome(SKIPPED, note="the FMU has no linux64 binary")
     with tempfile.TemporaryDirectory(prefix="flexcosim_ecos_") as out:
         try:
             run = run_ecos_cli(path, step_size=info.step_size, stop_time=C_HOST_STEPS * info.step_size,
                                out_dir=out, env=_ecos_env(), timeout=timeout)
         except EcosUnavailableError as exc:
-            return Outcome(SKIPPED, note=f"no C host: {exc}")
+            return Outcome(SKIPPED, note=f"not found: {exc}")
         except subprocess.TimeoutExpired:
             return Outcome(FAILED, [f"ecos did not finish within {timeout:g} s"])
         if run.returncode != 0 or not run.csv_paths:
@@ -771,7 +774,8 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
     path : path-like
         The ``.fmu`` file (ours or a third party's).
     c_host : bool
-        Run the ``ecos`` C-host check (skipped anyway when Ecos is missing).
+        Run the FMU in the hosts other than fmpy (Ecos, libcosim, our C
+        host; each skipped anyway when it is not installed).
     timeout : float
         Seconds allowed for the child process and for the Ecos run each.
     outcomes : dict, optional
@@ -808,18 +812,90 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
             outcomes[name] = Outcome(NOT_RUN, note=crash or "not run")
         elif "skipped" in item:
             outcomes[name] = Outcome(SKIPPED, note=item["skipped"])
-        elif name == "c-host" and "reference" in item:
+        elif name == "fmpy" and "reference" in item:
             reference = item["reference"]
+            outcomes[name] = Outcome(OK)
         else:
             problems = item.get("problems", [])
             outcomes[name] = Outcome(FAILED if problems else OK, problems)
-    if crash:
-        outcomes["c-host"] = Outcome(NOT_RUN, note=f"the fmpy run it is compared with crashed: {crash}")
-    elif not c_host:
-        outcomes["c-host"] = Outcome(SKIPPED, note="switched off")
-    elif reference is not None:
-        outcomes["c-host"] = _check_c_host(path, info, reference, timeout)
+    for host in OTHER_HOSTS:
+        if crash:
+            outcomes[host] = Outcome(NOT_RUN, note=f"the fmpy run it is compared with crashed: {crash}")
+        elif not c_host:
+            outcomes[host] = Outcome(SKIPPED, note="switched off")
+        elif reference is None:
+            outcomes[host] = Outcome(NOT_RUN, note="no fmpy run to compare with")
+        else:
+            outcomes[host] = _RUN_HOST[host](path, info, reference, timeout)
     return _problems(path, outcomes)
+
+
+def _real_outputs(info: Info) -> List[Tuple[int, Var]]:
+    """The Real outputs with their column in the reference rows (the hosts read Reals)."""
+    return [(j, v) for j, v in enumerate(info.outputs) if v.type == "Real"]
+
+
+def _linux_binary(path: Path, info: Info) -> bool:
+    with zipfile.ZipFile(path) as z:
+        return f"binaries/linux64/{info.model_identifier}.so" in z.namelist()
+
+
+def _check_libcosim(path: Path, info: Info, reference: List[list], timeout: float) -> Outcome:
+    from ..engine.libcosim import to_nanoseconds
+    from . import hosts
+
+    found = hosts.find_hosts()["libcosim"]
+    if not found.found:
+        return Outcome(SKIPPED, note=f"not found: {found.detail}")
+    if not _linux_binary(path, info):
+        return Outcome(SKIPPED, note="the FMU has no linux64 binary")
+    if info.start_time != 0.0:
+        return Outcome(SKIPPED, note=f"libcosimpy starts every run at t = 0, the FMU at {info.start_time!r}")
+    try:
+        to_nanoseconds(info.step_size)
+    except ValueError as exc:
+        return Outcome(SKIPPED, note=str(exc))
+    columns = _real_outputs(info)
+    try:
+        rows = hosts.run_in_libcosim(path, info.step_size, C_HOST_STEPS, [v.name for _, v in columns], timeout)
+    except subprocess.TimeoutExpired:
+        return Outcome(FAILED, [f"libcosim did not finish within {timeout:g} s"])
+    except RuntimeError as exc:
+        return Outcome(FAILED, [str(exc)])
+    reals = [[row[j] for j, _ in columns] for row in reference]
+    # libcosim's observer has values only after a step: its rows are reference rows 1..N
+    problems = hosts.compare("libcosim", reals, rows, [v.name for _, v in columns], first_row=1,
+                             rtol=hosts.LIBCOSIM_RTOL)
+    return Outcome(FAILED if problems else OK, problems)
+
+
+def _check_our_c_host(path: Path, info: Info, reference: List[list], timeout: float) -> Outcome:
+    from fmpy import extract
+
+    from . import hosts
+
+    found = hosts.find_hosts()["c"]
+    if not found.found:
+        return Outcome(SKIPPED, note=f"not found: {found.detail}")
+    if not _linux_binary(path, info):
+        return Outcome(SKIPPED, note="the FMU has no linux64 binary")
+    columns = _real_outputs(info)
+    with tempfile.TemporaryDirectory(prefix="flexcosim_c_host_") as tmp:
+        try:
+            runner = hosts.compile_runner(Path(tmp))
+            unzipdir = extract(str(path), unzipdir=str(Path(tmp) / "fmu"))
+            rows = hosts.run_in_c_host(runner, unzipdir, info.model_identifier, info.guid, info.start_time,
+                                       info.step_size, C_HOST_STEPS, [v.vr for _, v in columns], timeout)
+        except subprocess.TimeoutExpired:
+            return Outcome(FAILED, [f"the C host did not finish within {timeout:g} s"])
+        except RuntimeError as exc:
+            return Outcome(FAILED, [str(exc)])
+    reals = [[row[j] for j, _ in columns] for row in reference]
+    problems = hosts.compare("the C host", reals, rows, [v.name for _, v in columns])
+    return Outcome(FAILED if problems else OK, problems)
+
+
+_RUN_HOST = {"ecos": _check_ecos, "libcosim": _check_libcosim, "c-host": _check_our_c_host}
 
 
 def _problems(path: Path, outcomes: Dict[str, Outcome]) -> List[Problem]:
@@ -866,6 +942,10 @@ def check_fmus(paths: Iterable, *, out: TextIO = None, c_host: bool = True,
         all_outcomes.append(outcomes)
     names = [p.stem for p in paths]
     print(format_table(names, all_outcomes), file=out)
+    if c_host:
+        from .hosts import find_hosts, format_hosts
+
+        print(format_hosts(find_hosts()), file=out)
     for name, outcomes in zip(names, all_outcomes):
         for check in CHECKS:
             o = outcomes[check]
