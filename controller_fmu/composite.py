@@ -71,11 +71,11 @@ _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
 #: Settings of the robust adaptation laws (docs/model.md, section 3.7); 0 switches each off.
 ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead")
-#: The open settings chosen by ``flexcosim sweep gains`` (README, "Learning"): the best of 30
+#: The open settings chosen by ``flexcosim sweep gains`` (docs/studies/gains.md): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
 TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
                "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
-#: The adaptation law chosen by ``flexcosim longrun`` (README, "Adaptation that stays bounded"):
+#: The adaptation law chosen by ``flexcosim longrun`` (docs/studies/longrun.md):
 #: with those gains alone (k = 1.08e-4, e-modification only) the weights drift and the loop
 #: diverges after 100-490 s; a sigma-modification of 0.005 /s with the projection onto
 #: |W0| <= 28, |W1| <= 14 kept every run of the study bounded over 1000 s.
@@ -151,7 +151,7 @@ class CompositeParams(ControllerParams):
 
     #: Named variants; every one is the same law with some gains changed.
     #: ``composite-tuned`` holds the open settings chosen by the gains study
-    #: (README, "Learning"; Kv and Lambda stay the paper's) and the norm bounds
+    #: (docs/studies/gains.md; Kv and Lambda stay the paper's) and the norm bounds
     #: chosen by the long-run study, ``rigid-tuned`` the same without the
     #: corrective torque.
     PRESETS = {

@@ -197,7 +197,7 @@ def test_tuned_presets_change_only_the_open_settings():
 
     model, tuned = sc.controller("composite-tuned")
     assert model == "CompositeNNController"
-    # the studies' values (README, "Learning"), documented in docs/model.md
+    # the studies' values (docs/studies/gains.md, docs/studies/longrun.md), documented in docs/model.md
     assert tuned == sc.composite_parameters(TUNED)
     doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
     for name, value in TUNED.items():

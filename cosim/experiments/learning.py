@@ -38,7 +38,7 @@ MONOTONE_TOLERANCE = 0.01
 NORMS = ("W0_norm", "W1_norm", "theta_norm")
 #: Band [Hz] and window [s] of the burst measure: the arm's motor-on-spring mode, 12-16 Hz at
 #: the nominal stiffness, that the paper's feedback gains destabilise while the second link
-#: is stretched out (README, "Bursts").
+#: is stretched out (docs/studies/bursts.md).
 BURST_BAND = (8.0, 20.0)
 BURST_WINDOW = 1.0
 #: Controllers of ``flexcosim learn`` when none is given: the NN controllers at the paper's and

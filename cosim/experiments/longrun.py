@@ -1,7 +1,7 @@
 """The long-run adaptation study: configurations ranked on their worst case over hours of operation.
 
 Why it exists: the gains study ranked on three periods of one reference and chose settings whose
-weights drift without bound (README, "Learning"). This study cannot be fooled that way:
+weights drift without bound (docs/studies/longrun.md). This study cannot be fooled that way:
 
 * every run is long (``horizon``, 1000 s by default, at the FMUs' 1 ms step);
 * every configuration runs on a **family** of references (the paper's sine and random

@@ -91,7 +91,7 @@ CONTROLLERS: Dict[str, Tuple[str, Dict[str, float]]] = {
         "theta0[1]": 5.41, "theta0[2]": 4.6, "theta0[3]": 2.3, "theta0[4]": 30.38, "theta0[5]": 22.54,
         "theta0[6]": 0.01, "theta0[7]": 0.1, "theta0[8]": 0.1, "theta0[9]": 35.9, "theta0[10]": 38.95,
         "theta0[11]": 0.0, "theta0[12]": 0.0}),
-    # the presets chosen by the gains study (README, "Learning")
+    # the presets chosen by the gains and long-run studies (docs/studies/gains.md, docs/studies/longrun.md)
     **{name: ("CompositeNNController", composite_parameters(CompositeParams.PRESETS[name]))
        for name in ("composite-tuned", "rigid-tuned")},
 }

@@ -2,5 +2,5 @@
 
 ``cli`` is the command line; ``check`` the FMI compliance checks of any FMU;
 ``bench`` the speed measurements; ``readme`` writes generated tables into
-README.md.
+the documentation's Markdown pages.
 """

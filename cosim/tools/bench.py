@@ -425,7 +425,7 @@ def _median(values: Sequence[float]) -> float:
 
 
 def markdown(res: Dict[str, object]) -> str:
-    """The table the README includes."""
+    """The table docs/studies/speed.md includes."""
     rows = [("bare FMI floor: two trivial pythonfmu FMUs, our master", "floor_us"),
             ("in-process loop: plant and controller objects, no FMI", "inprocess_us"),
             ("our master, Gauss-Seidel", "gauss_seidel_us"),

@@ -1,7 +1,9 @@
 """Generated sections of a Markdown file: text between two marker comments.
 
-``flexcosim report --readme`` and ``flexcosim bench --readme`` write their
-tables into README.md this way, so the tables are never typed by hand.
+``flexcosim report --readme``, ``flexcosim bench --readme`` and ``flexcosim
+learn --readme`` write their tables into the documentation's pages this way
+(docs/results.md, docs/studies/speed.md, docs/studies/learning.md), so the
+tables are never typed by hand.
 """
 from __future__ import annotations
 
