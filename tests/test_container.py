@@ -101,3 +101,25 @@ def test_bad_container_requests_are_refused(fmu_dir, tmp_path):
         write_loop_container(tmp_path / "loop.fmu", fmu_dir=tmp_path / "empty")
     assert not (tmp_path / "loop.fmu").exists()
     assert issubclass(ContainerError, RuntimeError)
+
+
+def test_flexcosim_container_writes_the_loop_and_refuses_bad_input(fmu_dir, tmp_path, capsys):
+    from cosim.tools.cli import main
+
+    out = tmp_path / "made" / "stiff_loop.fmu"
+    assert main(["container", "--scenario", "stiff", "--fmu-dir", str(fmu_dir), "--out", str(out),
+                 "--stop-time", str(T), "--set", "ctrl.k=0.01"]) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    system = loop_system("stiff", "composite", fmu_dir, {"ctrl.k": 0.01})
+    jacobi = simulate(system, T, H, algorithm="jacobi", progress=False)
+    assert _difference(_container_rows(out), jacobi) <= 1e-9
+    for argv, message in [
+        (["--out", str(tmp_path / "closed-loop.fmu")], "the container's file name must be <identifier>.fmu"),
+        (["--out", str(tmp_path / "loop.fmu"), "--step", "0"], "--step 0.0 must be > 0"),
+        (["--out", str(tmp_path / "loop.fmu"), "--stop-time", "0.0105"], "is not a whole number of steps"),
+        (["--out", str(tmp_path / "loop.fmu"), "--set", "ctrl.nope=1"], "nope"),
+    ]:
+        assert main(["container", "--fmu-dir", str(fmu_dir), *argv]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "loop.fmu").exists()

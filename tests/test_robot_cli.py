@@ -150,3 +150,22 @@ def test_robot_fmus_run_where_the_project_is_not_importable(ur5_fmus, model):
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[-1] == "11"
+
+
+def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
+    """Six joints: the plant's 24 states and 6 torques as outputs, equal to our Jacobi master."""
+    from fmpy import simulate_fmu
+
+    from cosim.experiments.arms import arm
+    from cosim.experiments.runs import loop_system
+
+    out = tmp_path / "ur5_loop.fmu"
+    assert main(["container", "--robot", "ur5", "--fmu-dir", str(ur5_fmus), "--out", str(out),
+                 "--stop-time", "0.1"]) == 0
+    rows = simulate_fmu(str(out), stop_time=0.1, step_size=1e-3, output_interval=1e-3)
+    assert len(rows.dtype.names) == 1 + 5 * 6
+    ours = simulate(loop_system("nominal", "composite", ur5_fmus, arm=arm("ur5")), 0.1, 1e-3, algorithm="jacobi",
+                    progress=False)
+    for name in rows.dtype.names[1:]:
+        column = f"ctrl.{name}" if name.startswith("tau") else f"plant.{name}"
+        assert np.max(np.abs(rows[name] - ours[column])) <= 1e-9, name

@@ -332,6 +332,27 @@ def _cmd_ssp(args) -> int:
     return 0
 
 
+def _cmd_container(args) -> int:
+    from ..experiments.container import ContainerError, write_loop_container
+
+    check_output(args.out, "--out", "file")
+    if Path(args.out).suffix != ".fmu" or not Path(args.out).stem.isidentifier():
+        raise UsageError(f"--out {args.out}: the container's file name must be <identifier>.fmu "
+                         "(its stem becomes the model identifier)")
+    check_horizon(args.stop_time, args.step)
+    _fmus(args, _loop_fmus(args, [args.controller]))
+    overrides = _overrides(args, [args.controller])
+    try:
+        path = write_loop_container(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
+                                    step=args.step, stop_time=args.stop_time, overrides=overrides, arm=args.arm,
+                                    scheduling=args.scheduling)
+    except ContainerError as exc:
+        print(f"flexcosim container: {one_line(exc)}", file=sys.stderr)
+        return 1
+    print(path)
+    return 0
+
+
 def _cmd_simulate(args) -> int:
     from ..engine import CosimulationError, simulate, write_csv
     from ..engine.master import step_count
@@ -700,6 +721,29 @@ def _parser() -> Parser:
     _set_option(p)
     p.set_defaults(func=_cmd_ssp)
 
+    from ..experiments.scenarios import STEP as loop_step, STOP_TIME as loop_stop
+
+    p = sub.add_parser("container", help="write the closed loop of a scenario as one FMI 2.0 Co-Simulation FMU "
+                                          "(needs the [container] extra)")
+    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)),
+                   metavar="CONTROLLER", help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
+    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
+                   metavar="SCENARIO", help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
+    _fmu_dir_option(p)
+    _build_option(p)
+    _robot_option(p)
+    p.add_argument("--out", required=True, help="the container FMU to write, <identifier>.fmu (its folder is "
+                                                "created)")
+    p.add_argument("--step", type=float, default=loop_step,
+                   help=f"the container's communication step [s] (default: {loop_step:g})")
+    p.add_argument("--stop-time", type=float, default=loop_stop,
+                   help=f"its default experiment's stop time [s] (default: {loop_stop:g})")
+    p.add_argument("--scheduling", default="parallel", choices=("parallel", "sequential"),
+                   help="parallel: every FMU steps on the previous point's values, our --master jacobi exactly; "
+                        "sequential: plant, then controller, neither of our masters (default: parallel)")
+    _set_option(p)
+    p.set_defaults(func=_cmd_container)
+
     p = sub.add_parser("simulate", help="co-simulate any SSP 1.0 file with our master")
     p.add_argument("file", metavar="FILE", help="the .ssp archive")
     p.add_argument("--stop-time", type=float, default=None, help="horizon [s] (default: the SSP's default "
@@ -846,7 +890,8 @@ def _parser() -> Parser:
     _build_option(p)
     _fmu_dir_option(p)
     _robot_option(p)
-    p.add_argument("--no-c-host", action="store_true", help="skip the run in the ecos C host")
+    p.add_argument("--no-c-host", action="store_true",
+                   help="run the FMUs in fmpy only: skip the runs in Ecos, OSP libcosim and our C host")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds per FMU run (default: %(default)s)")
     p.set_defaults(func=_cmd_check)
     return parser
