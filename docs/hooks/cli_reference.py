@@ -36,8 +36,11 @@ def _columns(width: int) -> Iterator[None]:
 
 
 def _cell(text: str) -> str:
-    """Text safe inside a Markdown table cell."""
-    return " ".join(str(text).split()).replace("|", "\\|")
+    """Plain text safe inside a Markdown table cell: shown as written, never as markup."""
+    text = " ".join(str(text).split())
+    for char in "\\`*_[]|":
+        text = text.replace(char, "\\" + char)
+    return text.replace("<", "&lt;")
 
 
 def _code(text: str) -> str:
@@ -82,6 +85,9 @@ def _default(action: argparse.Action) -> str:
         return "off" if isinstance(action, argparse._StoreTrueAction) else "on"
     default = action.default
     if default is None or default is argparse.SUPPRESS:
+        # a positional is required unless it may be left out (nargs "?" or "*")
+        if not action.option_strings:
+            return "" if action.nargs in ("?", "*", argparse.REMAINDER) else "required"
         return "required" if action.required else ""
     if isinstance(default, (list, tuple)):
         if not default:
