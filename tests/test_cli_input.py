@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import subprocess
 import sys
 import zipfile
@@ -351,3 +352,415 @@ def test_demo_passes_a_bar_to_its_runs_in_a_terminal(tmp_path, monkeypatch, tty,
     monkeypatch.setattr(sys, "stderr", stderr)
     assert cli.main(["demo", "--out", str(tmp_path), *flags]) == 0
     assert seen["progress"] is expected
+
+
+# -- corrupt FMUs ----------------------------------------------------------------------------------
+def fmu_copies(fmu_dir, folder, junk=()):
+    """``folder`` holding the session's FMUs, the models in ``junk`` replaced by a text file."""
+    import shutil
+
+    folder.mkdir()
+    for fmu in fmu_dir.glob("*.fmu"):
+        if fmu.stem in junk:
+            (folder / fmu.name).write_text("junk\n")
+        else:
+            shutil.copy(fmu, folder / fmu.name)
+    return folder
+
+
+@pytest.mark.parametrize("command", [
+    ("run", "nominal", "--stop-time", 0.01),
+    ("run", "nominal", "--stop-time", 0.01, "--set", "plant.K[1]=300"),
+    ("report", "--scenario", "nominal", "--controller", "pd", "--stop-time", 0.01),
+    ("ssp",),
+    ("sweep", "robustness", "--samples", 1, "--workers", 0, "--stop-time", 0.01),
+    ("learn", "nominal", "--controller", "pd", "--periods", 1, "--workers", 0),
+])
+def test_a_corrupt_fmu_is_named_with_its_component_before_anything_runs(fmu_dir, tmp_path, capsys,
+                                                                         empty_tempdir, command):
+    bad = fmu_copies(fmu_dir, tmp_path / "bad", junk=("FlexibleJointRobot",))
+    out = tmp_path / ("loop.ssp" if command[0] == "ssp" else "out")
+    err = usage_error(capsys, *command, "--fmu-dir", bad, "--out", out)
+    assert err == (f"flexcosim {command[0]}: error: {bad / 'FlexibleJointRobot.fmu'} (component plant) "
+                   f"is not an FMU: not a ZIP archive")
+    assert not out.exists()
+    assert list(empty_tempdir.iterdir()) == []
+
+
+def test_a_corrupt_controller_fmu_names_the_controllers_it_is_for(fmu_dir, tmp_path, capsys):
+    bad = fmu_copies(fmu_dir, tmp_path / "bad", junk=("CompositeNNController",))
+    err = usage_error(capsys, "report", "--controller", "pd", "--controller", "composite", "--controller", "aim",
+                      "--fmu-dir", bad, "--out", tmp_path / "out")
+    assert err.endswith(f"{bad / 'CompositeNNController.fmu'} (component ctrl, controllers pd, composite) "
+                        f"is not an FMU: not a ZIP archive")
+    # an FMU whose archive lacks the modelDescription is refused the same way
+    with zipfile.ZipFile(bad / "CompositeNNController.fmu", "w") as archive:
+        archive.writestr("binaries/readme.txt", "no model description")
+    err = usage_error(capsys, "run", "nominal", "--fmu-dir", bad, "--out", tmp_path / "out")
+    assert err.endswith("(component ctrl, controller composite) is not an FMU: a ZIP archive without "
+                        "modelDescription.xml")
+
+
+def test_a_corrupt_fmu_inside_an_ssp_is_named(fmu_dir, tmp_path, capsys, empty_tempdir):
+    good = tmp_path / "loop.ssp"
+    assert main(capsys, "ssp", "--fmu-dir", fmu_dir, "--out", good)[0] == 0
+    bad = tmp_path / "junk.ssp"
+    with zipfile.ZipFile(good) as src, zipfile.ZipFile(bad, "w") as dst:
+        for item in src.infolist():
+            data = b"junk\n" if item.filename == "resources/FlexibleJointRobot.fmu" else src.read(item)
+            dst.writestr(item, data)
+    err = usage_error(capsys, "simulate", bad, "--stop-time", 0.01, "--out", tmp_path / "out")
+    assert err == ("flexcosim simulate: error: junk.ssp: resources/FlexibleJointRobot.fmu (component plant) "
+                   "is not an FMU: not a ZIP archive")
+    assert not (tmp_path / "out").exists()
+    assert list(empty_tempdir.iterdir()) == []
+
+
+def test_the_master_refuses_a_corrupt_fmu_and_leaves_no_folder(fmu_dir, tmp_path, empty_tempdir):
+    from cosim.engine import UnsupportedFMUError
+    from cosim.experiments.runs import run_scenario
+
+    bad = fmu_copies(fmu_dir, tmp_path / "bad", junk=("CompositeNNController",))
+    # the plant, instantiated first, is freed and its unpacked folder removed too
+    with pytest.raises(UnsupportedFMUError, match=r"CompositeNNController.fmu \(component ctrl\) is not an "
+                                                  r"FMU: not a ZIP archive"):
+        run_scenario("nominal", "composite", bad, stop_time=0.01)
+    assert list(empty_tempdir.iterdir()) == []
+
+
+# -- missing FMUs: one rule ------------------------------------------------------------------------
+def test_a_users_fmu_dir_is_never_written_without_build(fmu_dir, tmp_path, capsys):
+    import shutil
+
+    part = tmp_path / "part"
+    part.mkdir()
+    shutil.copy(fmu_dir / "FlexibleJointRobot.fmu", part)
+    before = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in part.iterdir()}
+    for command in (("report", "--stop-time", 0.01), ("ssp",), ("sweep", "stiffness", "--samples", 1),
+                    ("learn", "nominal"), ("run", "nominal")):
+        out = tmp_path / ("x.ssp" if command[0] == "ssp" else "out")
+        err = usage_error(capsys, *command, "--fmu-dir", part, "--out", out)
+        assert "CompositeNNController.fmu" in err and f"not found in {part}: run `flexcosim build --out {part}` " \
+                                                       "first (or add --build to build" in err, err
+        assert not out.exists()
+    assert {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in part.iterdir()} == before
+
+    # --build adds what is missing and leaves the plant FMU as it was
+    code, out, err = main(capsys, "ssp", "--fmu-dir", part, "--build", "--out", tmp_path / "loop.ssp")
+    assert code == 0, err
+    assert err == f"flexcosim ssp: CompositeNNController.fmu not in {part}: building it there\n"
+    assert (part / "FlexibleJointRobot.fmu").stat().st_mtime_ns == before["FlexibleJointRobot.fmu"][0]
+    assert (part / "FlexibleJointRobot.fmu").read_bytes() == before["FlexibleJointRobot.fmu"][1]
+    assert zipfile.is_zipfile(part / "CompositeNNController.fmu")
+    assert not (part / "AdaptiveManifoldController.fmu").exists()  # not needed by this loop
+
+
+def test_without_fmu_dir_the_default_folder_gets_what_is_missing(fmu_dir, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    monkeypatch.chdir(tmp_path)
+    default = tmp_path / "build" / "fmus"
+    default.mkdir(parents=True)
+    for name in ("FlexibleJointRobot", "AdaptiveManifoldController"):
+        shutil.copy(fmu_dir / f"{name}.fmu", default)
+    code, out, err = main(capsys, "ssp", "--out", "loop.ssp")
+    assert code == 0, err
+    assert err == "flexcosim ssp: CompositeNNController.fmu not in build/fmus: building it there\n"
+    assert zipfile.is_zipfile(default / "CompositeNNController.fmu") and zipfile.is_zipfile("loop.ssp")
+    # nothing missing, nothing said
+    assert main(capsys, "ssp", "--out", "loop.ssp") == (0, "loop.ssp\n", "")
+
+
+# -- --set and arrays ------------------------------------------------------------------------------
+def test_set_with_an_array_name_sets_every_joint_and_records_each(fmu_dir, tmp_path, capsys):
+    from fmpy.util import read_csv
+
+    code, _, err = main(capsys, "run", "nominal", "--stop-time", 0.2, "--fmu-dir", fmu_dir, "--out", tmp_path / "r",
+                        "--set", "plant.K=30", "--set", "ctrl.Kv=35", "--set", "ctrl.Kv[2]=40")
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["overrides"] == {"plant.K[1]": 30.0, "plant.K[2]": 30.0, "ctrl.Kv[1]": 35.0, "ctrl.Kv[2]": 40.0}
+    result = read_csv(str(tmp_path / "r" / "results.csv"))
+    # both springs are the ones set (fitted to the motor equation (2))
+    assert spring_stiffness(result, 1) == pytest.approx(30.0, rel=2e-3)
+    assert spring_stiffness(result, 2) == pytest.approx(30.0, rel=2e-3)
+
+    # a later bare name wins over an earlier element
+    path = tmp_path / "loop.ssp"
+    assert main(capsys, "ssp", "--fmu-dir", fmu_dir, "--out", path, "--set", "ctrl.Kv[2]=40",
+                "--set", "ctrl.Kv=35")[0] == 0
+    with zipfile.ZipFile(path) as z:
+        ctrl = z.read("resources/ctrl.ssv").decode()
+    for i in (1, 2):
+        assert f'<ssv:Parameter name="Kv[{i}]">\n      <ssv:Real value="35.0" />' in ctrl
+
+    code, _, err = main(capsys, "report", "--scenario", "nominal", "--controller", "pd", "--stop-time", 0.05,
+                        "--fmu-dir", fmu_dir, "--out", tmp_path / "rep", "--set", "ctrl.Lambda=6")
+    assert code == 0, err
+    assert "`ctrl.Lambda[1] = 6.0`, `ctrl.Lambda[2] = 6.0`" in (tmp_path / "rep" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ("ctrl.Kvv=1", "has no variable 'Kvv'; did you mean Kv?"),
+    ("ctrl.qdd=1", "has no variable 'qdd'; did you mean qd, dqd?"),  # unconnected inputs, by array
+    ("ctrl.Lambda=0", "ctrl.Lambda=0: Lambda[1] of CompositeNNController must be > 0.0, got 0.0"),
+    ("ctrl.tau=1", "tau[1] of CompositeNNController is an output; only parameters and inputs can be set"),
+    ("ctrl.dq=1", "dq[1] of CompositeNNController is an input connected to plant.dq[1]"),
+    ("Kv=1", "no instance in 'Kv'; names are plant.<variable> (FlexibleJointRobot) and ctrl.<variable> "
+             "(CompositeNNController); did you mean ctrl.Kv?"),
+])
+def test_set_checks_every_element_of_an_array(fmu_dir, tmp_path, capsys, assignment, message):
+    err = usage_error(capsys, "run", "nominal", "--fmu-dir", fmu_dir, "--out", tmp_path / "out", "--set", assignment)
+    assert message in err, err
+
+
+@pytest.mark.parametrize("assignment", ["ctrl.W0norm=1", "ctrl.ta=1", "plant.dq0=1"])
+def test_set_suggests_only_what_it_can_set(fmu_dir, capsys, tmp_path, assignment):
+    # W0_norm and tau[i] are outputs, dq[i] the plant's outputs: none of them can be set
+    err = usage_error(capsys, "run", "nominal", "--fmu-dir", fmu_dir, "--out", tmp_path / "out", "--set", assignment)
+    assert "has no variable" in err
+    for output in ("W0_norm", "tau[1]", "dq[1]", "dqf[1]"):
+        assert output not in err, err
+
+
+# -- outputs checked first -------------------------------------------------------------------------
+@pytest.mark.parametrize("command, kind", [
+    (("run", "nominal"), "folder"), (("report",), "folder"), (("ssp",), "file"),
+    (("sweep", "stiffness"), "folder"), (("learn", "nominal"), "folder"), (("simulate", "loop.ssp"), "folder"),
+    (("demo",), "folder"), (("build",), "folder"), (("longrun",), "folder"),
+])
+def test_out_is_checked_before_running(fmu_dir, tmp_path, capsys, monkeypatch, command, kind):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "loop.ssp").write_text("")  # exists, and is checked only after --out
+    taken = tmp_path / "taken"
+    if kind == "folder":
+        taken.write_text("")
+    else:
+        taken.mkdir()
+    err = usage_error(capsys, *command, "--out", taken)
+    assert err == f"flexcosim {command[0]}: error: --out {taken}: is " + (
+        "a file, not a folder" if kind == "folder" else "a folder, not a file")
+    err = usage_error(capsys, *command, "--out", tmp_path / "loop.ssp" / "x")
+    assert err.endswith(f"--out {tmp_path / 'loop.ssp' / 'x'}: is inside {tmp_path / 'loop.ssp'}, which is a file")
+    assert not (tmp_path / "build").exists() and not (tmp_path / "results").exists()
+
+
+def test_an_unwritable_out_folder_is_refused_before_running(fmu_dir, tmp_path, capsys, monkeypatch):
+    from cosim.tools import arguments
+
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    if os.geteuid() == 0:
+        # root writes whatever the mode bits say: answer as the kernel does for everyone else
+        real = os.access
+        monkeypatch.setattr(arguments.os, "access",
+                            lambda p, mode: False if (mode & os.W_OK and os.path.samefile(p, locked))
+                            else real(p, mode))
+    try:
+        for command in (("run", "nominal", "--fmu-dir", fmu_dir, "--out", locked / "run"),
+                        ("ssp", "--fmu-dir", fmu_dir, "--out", locked / "a" / "loop.ssp"),
+                        ("bench", "--json", locked / "bench.json"),
+                        ("bench", "--markdown", locked / "bench.md")):
+            err = usage_error(capsys, *command)
+            assert err.endswith(f": cannot write into {locked}"), err
+    finally:
+        locked.chmod(0o755)
+    assert list(locked.iterdir()) == []
+
+
+# -- exit statuses ---------------------------------------------------------------------------------
+def test_check_exits_1_on_problems_and_takes_folders(tmp_path, capsys):
+    folder = tmp_path / "fmus"
+    folder.mkdir()
+    (folder / "a.fmu").write_text("junk\n")
+    (folder / "b.fmu").write_text("junk\n")
+    (folder / "notes.txt").write_text("not an FMU, not looked at\n")
+    code, out, err = main(capsys, "check", folder / "a.fmu")
+    assert (code, err) == (1, "")
+    assert out.splitlines()[-1] == "2 problems in 1 FMU"
+    assert "problem: a.fmu: validate: " in out
+    code, out, _ = main(capsys, "check", folder)
+    assert code == 1 and out.splitlines()[-1] == "4 problems in 2 FMUs"
+    assert out.splitlines()[0].split() == ["check", "a", "b"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert usage_error(capsys, "check", empty) == f"flexcosim check: error: {empty}: a folder without .fmu files"
+    assert usage_error(capsys, "check", tmp_path / "nothing") == (
+        f"flexcosim check: error: {tmp_path / 'nothing'}: no such file or folder")
+
+
+def test_the_exit_statuses_are_in_the_help():
+    text = cli._parser().format_help()
+    assert "``" not in text
+    assert "exit status: 0 done; 1 a failure while running, or problems found by `check`" in text
+    assert "2 bad input" in text and "130 interrupted" in text
+    from cosim.tools import arguments
+
+    assert "130  interrupted (Ctrl-C)" in arguments.__doc__
+
+
+# -- short runs ------------------------------------------------------------------------------------
+def test_learn_over_one_period_shows_one_column_and_no_ratio(fmu_dir, tmp_path, capsys):
+    # a reference of period 0.5 s keeps the run short; one period is one period whatever its length
+    code, out, err = main(capsys, "learn", "nominal", "--controller", "pd", "--periods", 1, "--workers", 0,
+                          "--fmu-dir", fmu_dir, "--out", tmp_path / "l", "--no-progress",
+                          "--reference", f"sine:A=0.2,0.2;omega={4 * np.pi!r};offset=0,0")
+    assert code == 0, err
+    head, table = out.split("\n\n")[:2]
+    assert head.startswith("One period (0.5 s, 1 ms communication step): nothing to compare it with")
+    columns = [c.strip() for c in table.splitlines()[0].strip("|").split("|")]
+    assert columns == ["scenario", "controller", "RMS e1, P1", "RMS e2, P1", "RMS tau1, P1", "RMS tau2, P1",
+                       "burst tau1/tau2, P1", "W0, W1, P1", "status"]
+    assert "P1/P1" not in out and "nan" not in out.lower() and "1 periods" not in out
+    row = [c.strip() for c in table.splitlines()[2].strip("|").split("|")]
+    assert row[:2] == ["nominal", "pd"] and float(row[2]) > 0 and row[-1] == "ok"
+
+
+def test_plot_of_one_period_has_whole_number_ticks(tmp_path):
+    from cosim.experiments.learning import plot_curves
+
+    rows = [{"controller": "pd", "status": "ok", "period_rows": [
+        {"period": 1, "rms_e_1": 0.04, "rms_e_2": 0.03, "rms_tau_1": 40.0, "rms_tau_2": 30.0, "W0_norm": 2.0}]}]
+    import matplotlib.pyplot as plt
+
+    captured = {}
+    real_close = plt.close
+
+    def keep(fig=None):
+        captured["fig"] = fig
+        return real_close(fig)
+
+    plt.close = keep
+    try:
+        plot_curves(rows, tmp_path / "one.png", "one period")
+    finally:
+        plt.close = real_close
+    axis = captured["fig"].axes[-1]
+    ticks = [t for t in axis.get_xticks() if axis.get_xlim()[0] <= t <= axis.get_xlim()[1]]
+    assert ticks == [1.0]
+    # the weight norm of a single period is drawn (a marker, not a line of one point)
+    assert any(line.get_marker() == "o" and list(line.get_ydata()) == [2.0] for line in axis.get_lines())
+
+
+def test_a_sweep_shorter_than_the_metric_window_reports_the_whole_run(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "mc"
+    code, printed, err = main(capsys, "sweep", "robustness", "--samples", 2, "--workers", 0, "--stop-time", 1,
+                              "--fmu-dir", fmu_dir, "--out", out, "--no-progress")
+    assert code == 0, err
+    assert "nan" not in printed.lower()
+    lines = [line for line in printed.splitlines() if "RMS |e|" in line]
+    assert len(lines) == 2
+    for line in lines:
+        assert "RMS |e| (whole run; the runs end before t = 5 s) mean " in line and "(2/2 bounded)" in line
+    info = json.loads((out / "summary.json").read_text())
+    assert info["error_window"] == "whole run; the runs end before t = 5 s"
+    assert all(s["metric"] == "rms_e" and s["mean"] > 0 for s in info["spread"])
+
+
+def test_bench_without_ecos_prints_no_ecos_ratio_and_rounded_figures(fmu_dir, tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    code, out, err = main(capsys, "bench", "--fmu-dir", fmu_dir, "--no-ecos", "--stop-time", 0.02, "--repeats", 1,
+                          "--memory-steps", 0, "--accuracy-stop-time", 0.05, "--json", path)
+    assert code == 0, err
+    assert "nan" not in out.lower() and "ecos" not in out.lower()
+    assert not re.search(r"\d\.\d{5,}", out), out  # every figure rounded
+    assert "nominal tracking (0.05 s, ok): RMS e over the whole run " in out
+    res = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"bench.json holds {c}"))
+    assert "ecos_us" not in res and "ratio_gs_ecos" not in res and res["ratio_gs_floor"] > 0
+
+
+def test_bench_skips_ecos_with_a_note_when_ecospy_is_missing(fmu_dir, tmp_path):
+    # sys.modules[name] = None is Python's own way of making a module unimportable: find_spec
+    # answers None and import raises ModuleNotFoundError, as on an install without the test extras
+    blocker = tmp_path / "no_ecospy"
+    blocker.mkdir()
+    (blocker / "sitecustomize.py").write_text('import sys\nsys.modules["ecospy"] = None\n')
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(blocker), os.environ.get("PYTHONPATH")])))
+    proc = subprocess.run([sys.executable, "-m", "cosim.tools.cli", "bench", "--fmu-dir", str(fmu_dir),
+                           "--stop-time", "0.02", "--repeats", "1", "--memory-steps", "0",
+                           "--accuracy-stop-time", "0.05", "--json", "bench.json"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert "note: Ecos is not timed: ecospy is not installed (`pip install ecospy`)" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "ratio GS/ecos" not in proc.stdout and "nan" not in proc.stdout.lower()
+    assert "Ecos not timed: ecospy is not installed" in proc.stdout
+    res = json.loads((tmp_path / "bench.json").read_text())
+    assert res["ecos_skipped"] == "ecospy is not installed (`pip install ecospy`)" and "ecos_us" not in res
+
+
+# -- help and option names -------------------------------------------------------------------------
+def test_run_help_names_the_positional_and_what_each_arm_takes(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "SCENARIO the scenario: the paper's arm: nominal, robustness, stiff, soft, lambda-literal; " \
+           "a robot (--robot): nominal, stiff, soft, payload" in text
+    assert "--controller CONTROLLER the controller: the paper's arm: composite, rigid, pd," in text
+    assert "(default: composite)" in text and "(default: gauss-seidel)" in text
+    assert "pip install 'flexjoint-cosim[robots]' (from a clone: pip install -e '.[robots]')" in text
+
+
+def test_every_option_with_a_default_shows_it():
+    import argparse
+
+    parser = cli._parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    for name, sub in commands.items():
+        formatter = sub._get_formatter()
+        for action in sub._actions:
+            default = action.default
+            if not action.option_strings or action.nargs == 0 or default is None or default == []:
+                continue
+            shown = formatter._expand_help(action) if action.help else ""
+            assert "default" in shown, f"flexcosim {name} {action.option_strings[0]}: {shown!r}"
+
+
+def test_a_paper_scenario_of_a_robot_is_named_as_the_positional(capsys):
+    assert usage_error(capsys, "run", "payload") == (
+        "flexcosim run: error: scenario payload does not exist for --robot paper; "
+        "choose from nominal, robustness, stiff, soft, lambda-literal")
+
+
+def test_the_robots_hint_says_how_to_install_from_a_clone(monkeypatch):
+    import importlib.metadata
+
+    from cosim import robots
+
+    real = importlib.metadata.distribution
+
+    def without_robot_data(name):
+        if name == "example-robot-data":
+            raise importlib.metadata.PackageNotFoundError(name)
+        return real(name)
+
+    monkeypatch.setattr(robots.importlib.metadata, "distribution", without_robot_data)
+    with pytest.raises(robots.RobotError) as info:
+        robots.example_robot_data_file("robots/ur_description/urdf/ur5_robot.urdf")
+    assert str(info.value) == ("this robot needs example-robot-data: pip install 'flexjoint-cosim[robots]' "
+                               "(from a clone: pip install -e '.[robots]')")
+
+
+@pytest.mark.parametrize("args, message", [
+    (("sweep", "stiffness", "--k-range", "100", "10"), "--k-range 100 10: KMIN must be <= KMAX"),
+    (("sweep", "robustness", "--inertia", "0.02"), "--inertia belongs to sweep stiffness"),
+    (("sweep", "stiffness", "--periods", "2"), "--periods belongs to sweep gains"),
+    (("sweep", "gains", "--grid", "foo=1"), "--grid foo=1: unknown setting 'foo'; choose from Lambda, Kv,"),
+    (("sweep", "gains", "--plant", "foo"), "--plant foo: expected a scenario (nominal, robustness,"),
+    (("sweep", "gains", "--select", "soft"), "--select soft is not among the plants run (nominal, stiff, "
+                                             "robustness, K=50); add it with --plant soft"),
+    (("sweep", "stiffness", "--speedup", "--workers", "0"), "--speedup compares 1 worker with a local cluster"),
+    (("sweep", "robustness", "--seed", "-1"), "--seed -1 must be >= 0"),
+    (("sweep", "payload", "--payload", "-1"), "--payload -1.0 must be >= 0"),
+    (("longrun", "--finalists", "0"), "--finalists 0 must be >= 1"),
+    (("bench", "--stop-time", "0.0005"), "--stop-time 0.0005 must be a whole number of the bench's 1 ms steps"),
+    (("bench", "--build"), "--build builds the FMUs into --fmu-dir: give the folder too"),
+    (("run", "nominal", "--reference", "foo"), "--reference 'foo': give sine:..., multisine:..., random:SEED "
+                                               "or a .csv file"),
+])
+def test_a_bad_value_names_its_option(tmp_path, capsys, args, message):
+    out = () if args[0] == "bench" else ("--out", tmp_path / "out")  # bench writes --json, --markdown
+    err = usage_error(capsys, *args, *out)
+    assert err.startswith(f"flexcosim {args[0]}: error: {message}"), err
+    assert not (tmp_path / "out").exists()

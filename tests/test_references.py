@@ -188,4 +188,4 @@ def test_run_and_learn_take_a_reference_from_the_command_line(fmu_dir, tmp_path,
     assert main(["learn", "nominal", "--controller", "pd", "--periods", "1", "--workers", "0",
                  "--reference", "sine:A=0.5,0.5;omega=6.283185307179586", "--fmu-dir", str(fmu_dir),
                  "--out", str(out), "--no-progress"]) == 0
-    assert "(1 s each" in (out / "ablation.md").read_text()       # the reference's period
+    assert "One period (1 s," in (out / "ablation.md").read_text()       # the reference's period

@@ -84,7 +84,7 @@ def test_a_robot_that_cannot_be_used_is_a_one_line_usage_error(args, message, tm
 
 def test_scenario_or_controller_of_the_other_arm_is_refused(ur5_fmus, capsys):
     assert main(["run", "robustness", "--robot", "ur5", "--fmu-dir", str(ur5_fmus)]) == 2
-    assert "--scenario robustness does not exist for --robot ur5" in capsys.readouterr().err
+    assert "scenario robustness does not exist for --robot ur5" in capsys.readouterr().err
     assert main(["run", "payload", "--fmu-dir", str(ur5_fmus)]) == 2
     assert main(["run", "nominal", "--robot", "ur5", "--controller", "aim-true", "--fmu-dir", str(ur5_fmus)]) == 2
 
