@@ -21,7 +21,7 @@ How to run it
     ::
 
         python examples/parameter_change.py --stop-time 10
-        python examples/parameter_change.py --stop-time 20 --set plant.m[2]=3.0 --set ctrl.Kv[1]=80
+        python examples/parameter_change.py --stop-time 20 --set 'plant.m[2]=3.0' --set 'ctrl.Kv[1]=80'
 
     FMUs as in examples/master_loop.py (``--fmu-dir``, else build/fmus, else
     built into a temporary folder). ``--out DIR`` writes one CSV per case

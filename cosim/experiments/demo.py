@@ -34,6 +34,7 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
         0, the exit status of ``flexcosim demo``.
     """
     from .arms import arm as paper_arm
+    from .metrics import SETTLED_FROM
     from .runs import markdown_table, plot_runs, plot_torques, run_scenario
 
     arm = arm or paper_arm()
@@ -56,8 +57,11 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     plot_runs(runs, out / "nominal_tracking_error.png", f"{where}: tracking error q - q_d, {versus}")
     plot_torques(runs, out / "nominal_torque.png", f"{where}: motor torque, {versus}")
     table = markdown_table(runs)
-    (out / "table.md").write_text(table)
+    units = (f"of {horizon:g} s runs: RMS and max of |e| = |q - q_d| over t >= {SETTLED_FROM:g} s [rad], "
+             "peak |tau| over the whole run [N.m], per joint")
+    (out / "table.md").write_text(f"Metrics {units}.\n\n{table}")
     print()
+    print(f"Metrics {units}:")
     print(table)
     print(f"results, metrics and figures in {out}/")
     return 0

@@ -310,8 +310,8 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
                                                          f"{s}{where}: q - q_d")
         plot_torques(mine, out / f"{s}_torque.png", f"{s}: motor torque")
     table = markdown_table(runs)
-    header = (f"Metrics over t >= 5 s of {stop_time:g} s runs at a {step * 1e3:g} ms communication step "
-              f"({master}); |e| in rad, |tau| in N.m.\n\n")
+    header = (f"Metrics of {stop_time:g} s runs at a {step * 1e3:g} ms communication step ({master}): RMS and "
+              f"max of |e| over t >= 5 s [rad], peak |tau| over the whole run [N.m].\n\n")
     if overrides:
         header += ("Set on top of the scenarios' and controllers' values: "
                    + ", ".join(f"`{name} = {value}`" for name, value in overrides.items()) + ".\n\n")
