@@ -83,7 +83,7 @@ def test_host_comparison_names_the_first_difference():
     assert compare("ecos", reference, [[0.0, 1.0]], ["a", "b"], decimals=6) == ["ecos gave 1 rows, expected 3"]
 
 
-def test_cli_exit_status_is_the_number_of_problems(fmu_dir, capsys):
+def test_cli_exits_0_when_it_finds_no_problems(fmu_dir, capsys):
     code = main(["check", "--no-c-host", str(fmu_dir / "FlexibleJointRobot.fmu"),
                  str(fmu_dir / "CompositeNNController.fmu")])
     out = capsys.readouterr().out

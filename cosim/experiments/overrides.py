@@ -4,7 +4,10 @@
 :func:`~cosim.experiments.runs.run_scenario`, :func:`~cosim.experiments.runs.report`,
 :func:`~cosim.experiments.runs.write_loop_ssp`, :func:`~cosim.experiments.sweep.sweep`
 and :func:`~cosim.experiments.learning.learning_curves`, and what
-``flexcosim ... --set NAME=VALUE`` gives them.
+``flexcosim ... --set NAME=VALUE`` gives them. :func:`check_overrides` expands a
+bare array name to every element (``ctrl.Kv`` to ``ctrl.Kv[1]``,
+``ctrl.Kv[2]``, ..., one per joint), so what runs, reports and SSP parameter
+sets record names each element the FMU has.
 
 :func:`check_overrides` is the one place such values are checked: against the
 modelDescription of the FMU that runs the instance (``plant``: the plant FMU;

@@ -653,10 +653,10 @@ def _master_option(p) -> None:
                         "outputs just computed) or jacobi (every FMU takes those of the last communication point)")
 
 
-def _fmu_dir_option(p) -> None:
+def _fmu_dir_option(p, robot: bool = True) -> None:
+    where = f"{DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT" if robot else f"{DEFAULT_FMU_DIR}"
     p.add_argument("--fmu-dir", default=None,
-                   help=f"where the built FMUs are (default: {DEFAULT_FMU_DIR}, for a robot "
-                        f"{DEFAULT_FMU_DIR}/ROBOT, built there when one is missing)")
+                   help=f"where the built FMUs are (default: {where}, built there when one is missing)")
 
 
 def _parser() -> Parser:
@@ -806,7 +806,7 @@ def _parser() -> Parser:
     where.add_argument("--workers", type=int, default=None,
                        help="worker processes of a local cluster (default: one per CPU; 0: serial)")
     where.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
-    _fmu_dir_option(p)
+    _fmu_dir_option(p, robot=False)
     _build_option(p)
     p.add_argument("--readme", default=None,
                    help="also write the first-against-last-period table between the learning markers of this "
