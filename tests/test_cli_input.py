@@ -414,6 +414,9 @@ def test_a_corrupt_fmu_inside_an_ssp_is_named(fmu_dir, tmp_path, capsys, empty_t
                    "is not an FMU: not a ZIP archive")
     assert not (tmp_path / "out").exists()
     assert list(empty_tempdir.iterdir()) == []
+    (tmp_path / "text.ssp").write_text("junk\n")
+    assert usage_error(capsys, "simulate", tmp_path / "text.ssp", "--out", tmp_path / "out") == (
+        f"flexcosim simulate: error: {tmp_path / 'text.ssp'} is not an SSP archive: not a ZIP archive")
 
 
 def test_the_master_refuses_a_corrupt_fmu_and_leaves_no_folder(fmu_dir, tmp_path, empty_tempdir):

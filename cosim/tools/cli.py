@@ -361,6 +361,8 @@ def _cmd_simulate(args) -> int:
     if not Path(args.file).is_file():
         raise UsageError(f"{args.file}: no such file")
     check_output(args.out, "--out")
+    if not zipfile.is_zipfile(args.file):
+        raise UsageError(f"{args.file} is not an SSP archive: not a ZIP archive")
     try:
         system, experiment = read_ssp(args.file)
     except SSPError as exc:
