@@ -149,9 +149,11 @@ def test_not_an_fmu(tmp_path):
     bad.write_bytes(b"not a zip")
     outcomes = {}
     problems = check_fmu(bad, outcomes=outcomes)
-    assert outcomes["validate"].status == FAILED and outcomes["units"].status == FAILED
-    assert all(outcomes[name].status == NOT_RUN for name in ("dependencies", "state", "serialize", "reset"))
-    assert problems and all(p.fmu == "Broken.fmu" for p in problems)
+    assert outcomes["validate"].status == FAILED
+    # one problem: every other check needs the modelDescription it could not read
+    assert all(outcomes[name].status == NOT_RUN for name in CHECKS if name != "validate")
+    assert [(p.fmu, p.check) for p in problems] == [("Broken.fmu", "validate")]
+    assert "File is not a zip file" in problems[0].message
 
 
 def test_read_info_of_the_plant(plant_fmu):

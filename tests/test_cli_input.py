@@ -581,10 +581,10 @@ def test_check_exits_1_on_problems_and_takes_folders(tmp_path, capsys):
     (folder / "notes.txt").write_text("not an FMU, not looked at\n")
     code, out, err = main(capsys, "check", folder / "a.fmu")
     assert (code, err) == (1, "")
-    assert out.splitlines()[-1] == "2 problems in 1 FMU"
+    assert out.splitlines()[-1] == "1 problem in 1 FMU"
     assert "problem: a.fmu: validate: " in out
     code, out, _ = main(capsys, "check", folder)
-    assert code == 1 and out.splitlines()[-1] == "4 problems in 2 FMUs"
+    assert code == 1 and out.splitlines()[-1] == "2 problems in 2 FMUs"
     assert out.splitlines()[0].split() == ["check", "a", "b"]
     empty = tmp_path / "empty"
     empty.mkdir()

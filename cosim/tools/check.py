@@ -794,13 +794,15 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
     try:
         info = read_info(path)
     except ValueError as exc:
-        outcomes["units"] = Outcome(FAILED, [str(exc)])
-        for name in DYNAMIC:
+        # one problem, not one per check: validate already failed on the same file
+        if outcomes["validate"].status != FAILED:
+            outcomes["validate"] = Outcome(FAILED, [str(exc)])
+        for name in ("units",) + DYNAMIC + OTHER_HOSTS:
             outcomes[name] = Outcome(NOT_RUN, note="the modelDescription cannot be read")
         return _problems(path, outcomes)
     outcomes["units"] = _check_units(info)
     if info.model_identifier is None:
-        for name in DYNAMIC:
+        for name in DYNAMIC + OTHER_HOSTS:
             outcomes[name] = Outcome(SKIPPED, note="no Co-Simulation interface")
         return _problems(path, outcomes)
 
