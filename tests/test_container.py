@@ -23,8 +23,20 @@ H = 1e-3
 T = 0.3
 
 
-def _container_rows(path: Path, stop_time: float = T) -> np.ndarray:
-    return simulate_fmu(str(path), stop_time=stop_time, step_size=H, output_interval=H)
+def quiet(*args) -> None:
+    """A logger of our own for fmpy (see ``simulate_container``)."""
+
+
+def simulate_container(path: Path, stop_time: float = T) -> np.ndarray:
+    """fmpy's ``simulate_fmu`` on a container, with a logger given.
+
+    Without one, fmpy instantiates with its shared default callbacks, and the
+    toolbox's runtime (2.0) can crash in ``fmi2Instantiate`` while it logs,
+    in a process that has done other work first (two matplotlib figures are
+    enough); with a logger, fmpy's logger proxy formats the messages and the
+    runtime runs (cosim.experiments.container).
+    """
+    return simulate_fmu(str(path), stop_time=stop_time, step_size=H, output_interval=H, logger=quiet)
 
 
 def _difference(rows: np.ndarray, ours: np.ndarray, n: int = 2) -> float:
@@ -43,7 +55,7 @@ def stiff_container(fmu_dir, tmp_path_factory):
 
 def test_parallel_container_is_our_jacobi_master(stiff_container, fmu_dir):
     """The stiff scenario (K = 300, so the start values reach the plant): equal to 1e-9 rad, every output."""
-    rows = _container_rows(stiff_container)
+    rows = simulate_container(stiff_container)
     system = loop_system("stiff", "composite", fmu_dir)
     jacobi = simulate(system, T, H, algorithm="jacobi", progress=False)
     assert _difference(rows, jacobi) <= 1e-9
@@ -58,7 +70,7 @@ def test_set_values_reach_the_container(fmu_dir, tmp_path):
                                 overrides=overrides)
     jacobi = simulate(loop_system("nominal", "composite", fmu_dir, overrides), T, H, algorithm="jacobi",
                       progress=False)
-    assert _difference(_container_rows(path), jacobi) <= 1e-9
+    assert _difference(simulate_container(path), jacobi) <= 1e-9
 
 
 def test_sequential_container_is_neither_of_our_masters(fmu_dir, tmp_path):
@@ -66,7 +78,7 @@ def test_sequential_container_is_neither_of_our_masters(fmu_dir, tmp_path):
     controller's step, where our Gauss-Seidel master reads it before (module docstring)."""
     path = write_loop_container(tmp_path / "loop.fmu", "nominal", "composite", fmu_dir, step=H, stop_time=T,
                                 scheduling="sequential")
-    rows = _container_rows(path)
+    rows = simulate_container(path)
     system = loop_system("nominal", "composite", fmu_dir)
     gauss_seidel = simulate(system, T, H, algorithm="gauss-seidel", progress=False)
     jacobi = simulate(system, T, H, algorithm="jacobi", progress=False)
@@ -112,7 +124,7 @@ def test_flexcosim_container_writes_the_loop_and_refuses_bad_input(fmu_dir, tmp_
     assert capsys.readouterr().out.strip() == str(out)
     system = loop_system("stiff", "composite", fmu_dir, {"ctrl.k": 0.01})
     jacobi = simulate(system, T, H, algorithm="jacobi", progress=False)
-    assert _difference(_container_rows(out), jacobi) <= 1e-9
+    assert _difference(simulate_container(out), jacobi) <= 1e-9
     for argv, message in [
         (["--out", str(tmp_path / "closed-loop.fmu")], "the container's file name must be <identifier>.fmu"),
         (["--out", str(tmp_path / "loop.fmu"), "--step", "0"], "--step 0.0 must be > 0"),

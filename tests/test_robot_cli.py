@@ -162,7 +162,8 @@ def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
     out = tmp_path / "ur5_loop.fmu"
     assert main(["container", "--robot", "ur5", "--fmu-dir", str(ur5_fmus), "--out", str(out),
                  "--stop-time", "0.1"]) == 0
-    rows = simulate_fmu(str(out), stop_time=0.1, step_size=1e-3, output_interval=1e-3)
+    # with a logger of its own, as tests/test_container.py explains
+    rows = simulate_fmu(str(out), stop_time=0.1, step_size=1e-3, output_interval=1e-3, logger=lambda *args: None)
     assert len(rows.dtype.names) == 1 + 5 * 6
     ours = simulate(loop_system("nominal", "composite", ur5_fmus, arm=arm("ur5")), 0.1, 1e-3, algorithm="jacobi",
                     progress=False)

@@ -19,6 +19,15 @@ Scheduling (measured, tests/test_container.py)
     controller's torque after giving it the plant's outputs of the same
     point and before stepping it (the sampled-data loop of docs/model.md).
 
+A crash of the toolbox's runtime, and how to avoid it
+    With fmpy's shared default callbacks (``simulate_fmu`` without
+    ``logger=``, ``FMU2Slave.instantiate()`` without ``callbacks``), the
+    runtime of FMU Manipulation Toolbox 2.0 can crash in ``fmi2Instantiate``
+    as it logs its first message, in a process that has done other work
+    before (drawing two matplotlib figures is enough). Pass a logger
+    (``simulate_fmu(..., logger=print)``) or use our master, whose callbacks
+    go through fmpy's logger proxy: no crash then.
+
 What the toolbox leaves out, added here
     Its modelDescription declares no units; the container's variables take
     those of the embedded variables they expose (with their unit
