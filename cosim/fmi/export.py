@@ -59,7 +59,8 @@ class BuildError(RuntimeError):
 
 # The only modules of `cosim` an FMU needs (paths from the project root): the
 # rest (the engine, fmpy, numpy) must not ride along into FMI hosts.
-_GLUE = ("cosim/__init__.py", "cosim/fmi/__init__.py", "cosim/fmi/adapter.py", "cosim/fmi/robot.py")
+_GLUE = ("cosim/__init__.py", "cosim/fmi/__init__.py", "cosim/fmi/adapter.py", "cosim/fmi/robot.py",
+         "cosim/fmi/jit.py")
 
 
 # --------------------------------------------------------------------- bundle
