@@ -842,33 +842,52 @@ def _linux_binary(path: Path, info: Info) -> bool:
         return f"binaries/linux64/{info.model_identifier}.so" in z.namelist()
 
 
-def _check_libcosim(path: Path, info: Info, reference: List[list], timeout: float) -> Outcome:
-    from ..engine.libcosim import to_nanoseconds
+def _unavailable(host: str, path: Path, info: Info) -> Optional[Outcome]:
+    """The skip of a host that is not installed or cannot load this FMU; None when it can run it."""
     from . import hosts
 
-    found = hosts.find_hosts()["libcosim"]
+    found = hosts.find_hosts()[host]
     if not found.found:
         return Outcome(SKIPPED, note=f"not found: {found.detail}")
     if not _linux_binary(path, info):
         return Outcome(SKIPPED, note="the FMU has no linux64 binary")
+    return None
+
+
+def _compared(host: str, run, reference: List[list], info: Info, timeout: float, **how) -> Outcome:
+    """``run(names, vrs)`` gives the host's rows of the Real outputs; compare them with fmpy's."""
+    from . import hosts
+
+    columns = _real_outputs(info)
+    names = [v.name for _, v in columns]
+    try:
+        rows = run(names, [v.vr for _, v in columns])
+    except subprocess.TimeoutExpired:
+        return Outcome(FAILED, [f"{host} did not finish within {timeout:g} s"])
+    except RuntimeError as exc:
+        return Outcome(FAILED, [str(exc)])
+    reals = [[row[j] for j, _ in columns] for row in reference]
+    problems = hosts.compare(host, reals, rows, names, **how)
+    return Outcome(FAILED if problems else OK, problems)
+
+
+def _check_libcosim(path: Path, info: Info, reference: List[list], timeout: float) -> Outcome:
+    from ..engine.libcosim import to_nanoseconds
+    from . import hosts
+
+    skip = _unavailable("libcosim", path, info)
+    if skip is not None:
+        return skip
     if info.start_time != 0.0:
         return Outcome(SKIPPED, note=f"libcosimpy starts every run at t = 0, the FMU at {info.start_time!r}")
     try:
         to_nanoseconds(info.step_size)
     except ValueError as exc:
         return Outcome(SKIPPED, note=str(exc))
-    columns = _real_outputs(info)
-    try:
-        rows = hosts.run_in_libcosim(path, info.step_size, C_HOST_STEPS, [v.name for _, v in columns], timeout)
-    except subprocess.TimeoutExpired:
-        return Outcome(FAILED, [f"libcosim did not finish within {timeout:g} s"])
-    except RuntimeError as exc:
-        return Outcome(FAILED, [str(exc)])
-    reals = [[row[j] for j, _ in columns] for row in reference]
     # libcosim's observer has values only after a step: its rows are reference rows 1..N
-    problems = hosts.compare("libcosim", reals, rows, [v.name for _, v in columns], first_row=1,
-                             rtol=hosts.LIBCOSIM_RTOL)
-    return Outcome(FAILED if problems else OK, problems)
+    return _compared("libcosim", lambda names, vrs: hosts.run_in_libcosim(path, info.step_size, C_HOST_STEPS, names,
+                                                                          timeout),
+                     reference, info, timeout, first_row=1, rtol=hosts.LIBCOSIM_RTOL)
 
 
 def _check_our_c_host(path: Path, info: Info, reference: List[list], timeout: float) -> Outcome:
@@ -876,25 +895,17 @@ def _check_our_c_host(path: Path, info: Info, reference: List[list], timeout: fl
 
     from . import hosts
 
-    found = hosts.find_hosts()["c"]
-    if not found.found:
-        return Outcome(SKIPPED, note=f"not found: {found.detail}")
-    if not _linux_binary(path, info):
-        return Outcome(SKIPPED, note="the FMU has no linux64 binary")
-    columns = _real_outputs(info)
+    skip = _unavailable("c", path, info)
+    if skip is not None:
+        return skip
     with tempfile.TemporaryDirectory(prefix="flexcosim_c_host_") as tmp:
-        try:
+        def run(names, vrs):
             runner = hosts.compile_runner(Path(tmp))
             unzipdir = extract(str(path), unzipdir=str(Path(tmp) / "fmu"))
-            rows = hosts.run_in_c_host(runner, unzipdir, info.model_identifier, info.guid, info.start_time,
-                                       info.step_size, C_HOST_STEPS, [v.vr for _, v in columns], timeout)
-        except subprocess.TimeoutExpired:
-            return Outcome(FAILED, [f"the C host did not finish within {timeout:g} s"])
-        except RuntimeError as exc:
-            return Outcome(FAILED, [str(exc)])
-    reals = [[row[j] for j, _ in columns] for row in reference]
-    problems = hosts.compare("the C host", reals, rows, [v.name for _, v in columns])
-    return Outcome(FAILED if problems else OK, problems)
+            return hosts.run_in_c_host(runner, unzipdir, info.model_identifier, info.guid, info.start_time,
+                                       info.step_size, C_HOST_STEPS, vrs, timeout)
+
+        return _compared("the C host", run, reference, info, timeout)
 
 
 _RUN_HOST = {"ecos": _check_ecos, "libcosim": _check_libcosim, "c-host": _check_our_c_host}

@@ -622,6 +622,20 @@ def _set_option(p) -> None:
                         "every joint (ctrl.Kv=35: Kv[1], Kv[2], ...) (repeatable; a later one wins)")
 
 
+def _closed_loop_options(p) -> None:
+    """What ``ssp`` and ``container`` write: one scenario x controller of an arm, from an FMU folder."""
+    from ..experiments.arms import ROBOT_CONTROLLERS, ROBOT_SCENARIOS
+    from ..experiments.scenarios import CONTROLLERS, SCENARIOS
+
+    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)),
+                   metavar="CONTROLLER", help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
+    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
+                   metavar="SCENARIO", help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
+    _fmu_dir_option(p)
+    _build_option(p)
+    _robot_option(p)
+
+
 def _loop_options(p, scenario=True):
     """Options shared by `run` (one scenario) and `report` (all, or repeated --scenario/--controller)."""
     from ..experiments.scenarios import CONTROLLERS, SCENARIOS, STEP, STOP_TIME
@@ -712,13 +726,7 @@ def _parser() -> Parser:
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
-    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)),
-                   metavar="CONTROLLER", help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
-    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
-                   metavar="SCENARIO", help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
-    _fmu_dir_option(p)
-    _build_option(p)
-    _robot_option(p)
+    _closed_loop_options(p)
     p.add_argument("--out", required=True, help="the .ssp file to write (its folder is created)")
     _set_option(p)
     p.set_defaults(func=_cmd_ssp)
@@ -727,13 +735,7 @@ def _parser() -> Parser:
 
     p = sub.add_parser("container", help="write the closed loop of a scenario as one FMI 2.0 Co-Simulation FMU "
                                           "(needs the [container] extra)")
-    p.add_argument("--controller", default="composite", choices=sorted(set(CONTROLLERS) | set(ROBOT_CONTROLLERS)),
-                   metavar="CONTROLLER", help=f"the controller: {_names(CONTROLLERS, ROBOT_CONTROLLERS)}")
-    p.add_argument("--scenario", default="nominal", choices=sorted(set(SCENARIOS) | set(ROBOT_SCENARIOS)),
-                   metavar="SCENARIO", help=f"the scenario: {_names(SCENARIOS, ROBOT_SCENARIOS)}")
-    _fmu_dir_option(p)
-    _build_option(p)
-    _robot_option(p)
+    _closed_loop_options(p)
     p.add_argument("--out", required=True, help="the container FMU to write, <identifier>.fmu (its folder is "
                                                 "created)")
     p.add_argument("--step", type=float, default=loop_step,
