@@ -34,6 +34,15 @@ class _Instance:
     ``"freed"``.
     """
 
+    def __new__(cls, name: str, path: str | os.PathLike, *args, **kwargs):
+        # An FMI 3.0 FMU is driven through the same interface (see instance3).
+        if cls is _Instance:
+            from .instance3 import _Instance3, fmi_version
+
+            if fmi_version(path).startswith("3."):
+                return _Instance3(name, path, *args, **kwargs)
+        return super().__new__(cls)
+
     def __init__(self, name: str, path: str | os.PathLike, callbacks,
                  validate: bool = True, logging_on: bool = True):
         self.name = name

@@ -374,13 +374,19 @@ def attach_front_binary(fmu_path, proxy: Optional[Path] = None) -> None:
 
 
 def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None,
-              robot: str = "paper") -> List[Path]:
+              robot: str = "paper", fmi: Iterable[int] = (2,)) -> List[Path]:
     """Build every FMU of the project (or ``specs``) into ``out_dir``.
 
     ``robot`` other than ``"paper"`` (a name of :mod:`cosim.robots` or a URDF
     file) builds that robot's n-joint plant and controllers instead
     (:func:`cosim.fmi.specs.robot_fmus`); ``"paper"`` builds the two-link FMUs.
+    ``fmi`` names the FMI versions to build: 2 into ``out_dir``, 3 into its
+    subfolder ``fmi3`` (:func:`cosim.fmi.export3.build_fmu3`); the FMI 2.0
+    paths come first in the list returned.
     """
+    fmi = tuple(fmi)
+    if not fmi or set(fmi) - {2, 3}:
+        raise ValueError(f"fmi = {fmi!r}: the FMI versions built are 2 and 3")
     if specs is None and robot != "paper":
         from ..robots import robot_spec, urdf_path
         from .specs import robot_fmus
@@ -388,10 +394,18 @@ def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None,
         spec, text = robot_spec(robot)
         specs = robot_fmus(spec, text, str(urdf_path(robot)))
     specs = list(FMUS if specs is None else specs)
-    with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
-        proxy = compile_proxy(Path(tmp))
-        paths = [build_fmu(spec, out_dir, proxy) for spec in specs]
-    for spec, path in zip(specs, paths):
-        write_crosscheck(spec, path)
+    paths: List[Path] = []
+    if 2 in fmi:
+        with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
+            proxy = compile_proxy(Path(tmp))
+            paths = [build_fmu(spec, out_dir, proxy) for spec in specs]
+        for spec, path in zip(specs, paths):
+            write_crosscheck(spec, path)
+    if 3 in fmi:
+        from .export3 import build_fmu3, compile_proxy3
+
+        with tempfile.TemporaryDirectory(prefix="flexcosim_proxy3_") as tmp:
+            proxy3 = compile_proxy3(Path(tmp))
+            paths += [build_fmu3(spec, Path(out_dir) / "fmi3", proxy3) for spec in specs]
     return paths
 

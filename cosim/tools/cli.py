@@ -141,8 +141,11 @@ def _paper_controller_model(name: str) -> str:
     return controller(name)[0]
 
 
-def _build_missing(arm, fmu_dir: Path, missing: Sequence[str]) -> None:
-    """Build the FMUs ``missing`` (model identifiers) of ``arm`` into ``fmu_dir``; leave the others."""
+def _build_missing(arm, fmu_dir: Path, missing: Sequence[str], fmi: int = 2) -> None:
+    """Build the FMUs ``missing`` (model identifiers) of ``arm`` into ``fmu_dir``; leave the others.
+
+    ``fmi`` 3 builds FMI 3.0 FMUs, into ``fmu_dir`` itself.
+    """
     from ..fmi.export import build_all
 
     if arm is None or arm.is_paper:
@@ -156,6 +159,12 @@ def _build_missing(arm, fmu_dir: Path, missing: Sequence[str]) -> None:
         name = arm.urdf or arm.name
         spec, text = robot_spec(name)
         specs = robot_fmus(spec, text, str(urdf_path(name)))
+    if fmi == 3:
+        from ..fmi.export3 import build_fmu3
+
+        for spec in [s for s in specs if s.model_identifier in missing]:
+            build_fmu3(spec, fmu_dir)
+        return
     build_all(fmu_dir, [s for s in specs if s.model_identifier in missing])
 
 
@@ -183,7 +192,7 @@ def _fmus(args, models, read: bool = True) -> Path:
                              f"(or add --build to build {'them' if len(missing) > 1 else 'it'} there)")
         print(f"flexcosim {args.command}: {names} not in {fmu_dir}: building "
               f"{'them' if len(missing) > 1 else 'it'} there", file=sys.stderr, flush=True)
-        _build_missing(getattr(args, "arm", None), fmu_dir, missing)
+        _build_missing(getattr(args, "arm", None), fmu_dir, missing, getattr(args, "fmi", 2))
     for model, component in components.items() if read else ():
         try:
             read_description(fmu_dir / f"{model}.fmu", component)
@@ -252,9 +261,22 @@ def _run_lines(m: dict) -> List[str]:
     return lines
 
 
+def _fmi_versions(text: str) -> tuple:
+    """``--fmi`` of `build`: "2", "3" or "2,3"."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if not parts or any(p not in ("2", "3") for p in parts):
+        raise UsageError(f"--fmi {text}: choose 2, 3 or 2,3")
+    return tuple(sorted({int(p) for p in parts}))
+
+
 def _cmd_build(args) -> int:
+    from ..fmi.export import build_all
+
     check_output(args.out, "--out")
-    for path in args.arm.build(Path(args.out)):
+    fmi = _fmi_versions(args.fmi)
+    robot = "paper" if args.arm.is_paper else (args.arm.urdf or args.arm.name)
+    paths = args.arm.build(Path(args.out)) if fmi == (2,) else build_all(Path(args.out), robot=robot, fmi=fmi)
+    for path in paths:
         print(path)
     return 0
 
@@ -283,6 +305,8 @@ def _cmd_run(args) -> int:
     if reference is not None and reference.end_time() < args.stop_time:
         raise UsageError(f"--reference {args.reference}: ends at t = {reference.end_time():g} s, "
                          f"before --stop-time {args.stop_time:g}")
+    if args.fmi == 3 and not args.fmu_dir_given:
+        args.fmu_dir = str(Path(args.fmu_dir) / "fmi3")
     _fmus(args, _loop_fmus(args, [args.controller]))
     overrides = _overrides(args, [args.controller])
     run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
@@ -685,6 +709,8 @@ def _parser() -> Parser:
     p = sub.add_parser("build", help="build every FMU of the project (of one arm)")
     p.add_argument("--out", default=None,
                    help=f"output folder (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
+    p.add_argument("--fmi", default="2", metavar="VERSIONS",
+                   help="FMI versions: 2 (default), 3, or 2,3; FMI 3.0 FMUs go into the subfolder fmi3 of --out")
     _robot_option(p)
     p.set_defaults(func=_cmd_build)
 
@@ -702,6 +728,9 @@ def _parser() -> Parser:
 
     p = sub.add_parser("run", help="co-simulate one scenario with one controller")
     _loop_options(p)
+    p.add_argument("--fmi", type=int, default=2, choices=(2, 3),
+                   help="FMI version of the FMUs: 2 (default) or 3 (then the default --fmu-dir is "
+                        "the subfolder fmi3 of the usual one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
                                                                "stderr is a terminal)")
     p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
@@ -779,6 +808,12 @@ def _parser() -> Parser:
                    help="horizon of the nominal tracking check [s] (default: %(default)s)")
     p.add_argument("--no-ecos", action="store_true",
                    help="skip the Ecos measurements (skipped anyway, with a note, when ecospy is not installed)")
+    p.add_argument("--no-peers", action="store_true",
+                   help="skip the whole-process runs of every host on one SSP and the FMU instantiation times")
+    p.add_argument("--peer-stop-time", type=float, default=20.0,
+                   help="horizon of each whole-process run [s] (default: %(default)s)")
+    p.add_argument("--no-robots", action="store_true",
+                   help="skip the UR5 and Panda loops (skipped anyway, with a note, without Pinocchio)")
     p.add_argument("--robot", dest="robots", action="append", default=None, metavar="ROBOT",
                    help="instead: time the loop of this robot (ur5, panda, a URDF file) against the two-link "
                         "loop in one run, with each loop's peak RSS (repeatable)")

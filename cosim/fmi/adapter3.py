@@ -1,0 +1,298 @@
+"""The FMI 3.0 side of every FMU of the project, written once.
+
+An FMI 3.0 FMU of the project is the FMI 2.0 adapter of the same model
+(:class:`cosim.fmi.adapter.FmuAdapter` subclass: its variable table, its
+hooks, its model objects) seen through :class:`Fmi3Adapter`, which only
+translates the FMI 3.0 interface onto it:
+
+* variables ``name[1]``, ..., ``name[n]`` of the FMI 2.0 table that agree in
+  causality, type, variability, unit and range become one FMI 3.0 array
+  variable ``name`` of dimension ``n`` (see :func:`layout`); other variables
+  stay scalars; value reference 0 is the independent variable ``time``;
+* Real, Integer, Boolean, String map to Float64, Int32, Boolean, String;
+* every call goes to the FMI 2.0 adapter's entry point, so the call
+  sequence, the checks of bad input with their messages, ``doStep``'s
+  checks, lazy feedthrough outputs and the bit-exact FMU state are the same;
+* what that adapter logs is logged here with the same status; a ``doStep``
+  during which an error was logged returns fmi3Error, and the project's FMI
+  3.0 front binary (``cosim/fmi/native/fmu3_proxy.c``) turns any other call
+  during which an error was logged into an fmi3Error return.
+
+Like :mod:`cosim.fmi.adapter`, this module imports only the standard library
+and pythonfmu3 (no numpy), because it runs inside FMI hosts whose Python has
+nothing else installed.
+"""
+from __future__ import annotations
+
+import re
+from typing import List, NamedTuple, Optional, Sequence, Tuple
+
+from pythonfmu3 import Fmi3Slave
+from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
+from pythonfmu3.fmi3slave import Fmi3StepResult
+from pythonfmu3.variables import Boolean, Dimension, Float64, Int32, String
+
+from .adapter import FmuAdapter
+
+#: FMI 2.0 type of the adapter's table -> FMI 3.0 type.
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+_CLASSES = {"Float64": Float64, "Int32": Int32, "Boolean": Boolean, "String": String}
+_ELEMENT = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_]*)\[(?P<index>[0-9]+)\]$")
+_JOINT_SUFFIX = re.compile(r", (joint|element|weight) [0-9]+$")
+
+
+class Port(NamedTuple):
+    """One FMI 3.0 variable of an FMU: a scalar or an array of the FMI 2.0 table.
+
+    Attributes
+    ----------
+    name : str
+        FMI 3.0 name (``"q"`` for the array of ``q[1]``, ``q[2]``).
+    value_reference : int
+    type : str
+        ``"Float64"``, ``"Int32"``, ``"Boolean"`` or ``"String"``.
+    scalars : tuple of int
+        Indices into the FMI 2.0 table (its value references), element order.
+    dimension : int or None
+        Array size, None for a scalar.
+    """
+
+    name: str
+    value_reference: int
+    type: str
+    scalars: Tuple[int, ...]
+    dimension: Optional[int]
+
+
+def _same_kind(a, b) -> bool:
+    return (a.causality, a.type, a.variability, a.unit, a.min, a.max, a.strict_min) == \
+           (b.causality, b.type, b.variability, b.unit, b.min, b.max, b.strict_min)
+
+
+def layout(variables: Sequence) -> List[Port]:
+    """The FMI 3.0 variables of an FMI 2.0 variable table, ``time`` first.
+
+    A run ``x[1]``, ``x[2]``, ..., ``x[n]`` (consecutive in the table, indices
+    from 1 without gap, all of one kind) is the array ``x``; any other
+    variable keeps its name and is a scalar. The same table always gives
+    the same layout, so value references are stable across builds.
+    """
+    ports = [Port("time", 0, "Float64", (), None)]
+    i, variables = 0, list(variables)
+    while i < len(variables):
+        match = _ELEMENT.match(variables[i].name)
+        if match and match["index"] == "1":
+            base, j = match["base"], i + 1
+            while j < len(variables) and variables[j].name == f"{base}[{j - i + 1}]" \
+                    and _same_kind(variables[i], variables[j]):
+                j += 1
+            ports.append(Port(base, len(ports), FMI3_TYPES[variables[i].type], tuple(range(i, j)), j - i))
+            i = j
+        else:
+            ports.append(Port(variables[i].name, len(ports), FMI3_TYPES[variables[i].type], (i,), None))
+            i += 1
+    names = [p.name for p in ports]
+    if len(set(names)) != len(names):
+        raise ValueError(f"the FMI 3.0 names of the table are not unique: {sorted(names)}")
+    return ports
+
+
+def port_description(variables: Sequence, port: Port) -> str:
+    """A port's description: its first element's, without the per-element suffix."""
+    if not port.scalars:
+        return "Simulation time"
+    text = variables[port.scalars[0]].description or ""
+    return _JOINT_SUFFIX.sub("", text) if port.dimension is not None else text
+
+
+def element_names(port: Port) -> List[str]:
+    """The FMI 2.0-style scalar names of a port's elements (``q[1]``, ``q[2]``)."""
+    if port.dimension is None:
+        return [port.name]
+    return [f"{port.name}[{k}]" for k in range(1, port.dimension + 1)]
+
+
+class Fmi3Adapter(Fmi3Slave):
+    """Base class of the project's FMI 3.0 FMUs (see the module docstring).
+
+    Subclasses set ``MODEL``, the FMI 2.0 adapter class of the same model;
+    :func:`fmi3_class` makes them.
+    """
+
+    MODEL: type = None
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        model = self.MODEL
+        self.modelName = model.__name__
+        self.description = model.DESCRIPTION
+        self.author = "flexjoint-cosim"
+        self.license = "MIT"
+        self._core = model(instance_name=kwargs["instance_name"], resources=kwargs.get("resources"),
+                           visible=kwargs.get("visible", False))
+        self._ports = layout(model.VARIABLES)
+        self._errors = False
+        for port in self._ports:
+            var = self._declaration(port)
+            self.register_variable(var, nested=False)
+        self._drain()
+
+    def _declaration(self, port: Port):
+        cls = _CLASSES[port.type]
+        if not port.scalars:
+            return Float64("time", causality=Fmi3Causality.independent,
+                           variability=Fmi3Variability.continuous, description="Simulation time",
+                           getter=lambda: self._core._time)
+        first = self.MODEL.VARIABLES[port.scalars[0]]
+        var = cls(port.name, causality=getattr(Fmi3Causality, first.causality),
+                  variability=getattr(Fmi3Variability, first.variability),
+                  description=port_description(self.MODEL.VARIABLES, port) or None,
+                  getter=lambda p=port: self._read(p), setter=lambda v, p=port: self._write(p, v))
+        if port.dimension is not None:
+            # set after construction: pythonfmu3 demands numpy for arrays
+            # only to reshape values, which this class does not use
+            var._dimensions = [Dimension(start=str(port.dimension))]
+        return var
+
+    # ------------------------------------------------------------ plumbing
+    def _drain(self) -> bool:
+        """Move the FMI 2.0 adapter's log messages here; True if one was an error."""
+        queue = self._core.log_queue
+        failed = False
+        for message in queue:
+            status = Fmi3Status(min(int(message.status), int(Fmi3Status.fatal)))
+            failed |= status >= Fmi3Status.error
+            self.log(message.msg, status)
+        queue.clear()
+        self._errors |= failed
+        return failed
+
+    def _error(self, message: str) -> None:
+        self.log(message, Fmi3Status.error)
+        self._errors = True
+
+    def _flat(self, vrs, kind: str) -> Optional[List[int]]:
+        ports, flat = self._ports, []
+        for vr in vrs:
+            if not 0 < vr < len(ports):
+                self._error(f"no variable with valueReference {vr}" + (" (time is read-only)" if vr == 0 else ""))
+                return None
+            port = ports[vr]
+            if port.type != kind:
+                self._error(f"{port.name} (valueReference {vr}) is a {port.type}, not a {kind}")
+                return None
+            flat.extend(port.scalars)
+        return flat
+
+    def _sizes(self, vrs) -> int:
+        ports = self._ports
+        return sum(len(ports[vr].scalars) if 0 < vr < len(ports) else 1 for vr in vrs)
+
+    def _get(self, vrs, kind: str, getter, zero):
+        if len(vrs) == 1 and vrs[0] == 0 and kind == "Float64":
+            return [float(self._core._time)]
+        flat = self._flat(vrs, kind)
+        if flat is None:
+            return [zero] * self._sizes(vrs)
+        values = getter(flat)
+        self._drain()
+        return list(values)
+
+    def _set(self, vrs, values, kind: str, setter):
+        flat = self._flat(vrs, kind)
+        if flat is None:
+            return
+        values = list(values)
+        if len(values) != len(flat):
+            self._error(f"{len(values)} values for {len(flat)} elements of valueReferences {list(vrs)}")
+            return
+        setter(flat, values)
+        self._drain()
+
+    def _read(self, port: Port):
+        values = self._core.values(*(self.MODEL.VARIABLES[i].name for i in port.scalars))
+        return values if port.dimension is not None else values[0]
+
+    def _write(self, port: Port, value):
+        values = value if port.dimension is not None else [value]
+        self._set([port.value_reference], values, port.type, self._setter(port.type))
+
+    def _setter(self, kind: str):
+        core = self._core
+        return {"Float64": core.set_real, "Int32": core.set_integer, "Boolean": core.set_boolean,
+                "String": core.set_string}[kind]
+
+    # ------------------------------------------------------- FMI entry points
+    def enter_initialization_mode(self):
+        # pythonfmu3's binary passes no start time: the FMU starts at t = 0
+        self._core.setup_experiment(0.0)
+        self._core.enter_initialization_mode()
+        self._drain()
+
+    def exit_initialization_mode(self):
+        self._core.exit_initialization_mode()
+        self._drain()
+
+    def do_step(self, current_time: float, step_size: float):
+        ok = self._core.do_step(current_time, step_size)
+        failed = self._drain()
+        return Fmi3StepResult(status=Fmi3Status.error if (failed or not ok) else Fmi3Status.ok)
+
+    def terminate(self):
+        self._core.terminate()
+        self._drain()
+
+    def get_float64(self, vrs):
+        return self._get(vrs, "Float64", self._core.get_real, 0.0)
+
+    def get_int32(self, vrs):
+        return self._get(vrs, "Int32", self._core.get_integer, 0)
+
+    def get_boolean(self, vrs):
+        return self._get(vrs, "Boolean", self._core.get_boolean, False)
+
+    def get_string(self, vrs):
+        return self._get(vrs, "String", self._core.get_string, "")
+
+    def set_float64(self, vrs, values):
+        self._set(vrs, values, "Float64", self._core.set_real)
+
+    def set_int32(self, vrs, values):
+        self._set(vrs, values, "Int32", self._core.set_integer)
+
+    def set_boolean(self, vrs, values):
+        self._set(vrs, values, "Boolean", self._core.set_boolean)
+
+    def set_string(self, vrs, values):
+        self._set(vrs, values, "String", self._core.set_string)
+
+    def _get_fmu_state(self):
+        state = self._core._get_fmu_state()
+        self._drain()
+        return state
+
+    def _set_fmu_state(self, state):
+        self._core._set_fmu_state(state)
+        self._drain()
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return FmuAdapter._fmu_state_to_bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        return FmuAdapter._fmu_state_from_bytes(data)
+
+    def _take_errors(self) -> bool:
+        """Whether an error was logged since the last call of this method (front binary)."""
+        errors, self._errors = self._errors, False
+        return errors
+
+
+def fmi3_class(model: type) -> type:
+    """The FMI 3.0 adapter class of an FMI 2.0 adapter class (same name)."""
+    return type(model.__name__, (Fmi3Adapter,), {"MODEL": model, "__module__": __name__,
+                                                 "__doc__": model.__doc__})
+
+
+__all__ = ["Fmi3Adapter", "Port", "layout", "fmi3_class", "element_names", "port_description", "FMI3_TYPES"]

@@ -1,0 +1,288 @@
+"""The FMI 3.0 Co-Simulation FMUs (``flexcosim build --fmi 3``) against the FMI 2.0 ones.
+
+Built once per session from the same model modules as the FMI 2.0 FMUs of
+``fmu_dir``: fmpy validates them, simulates them (FMU3Slave and
+simulate_fmu) to the FMI 2.0 plant's numbers, our master runs them alone and
+mixed with FMI 2.0 FMUs, and bad calls are rejected with a logged error.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+from fmpy import read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
+from fmpy.validation import validate_fmu
+
+from cosim.engine import System
+from cosim.engine.master import Master, simulate
+from cosim.experiments.runs import loop_system
+from cosim.fmi.adapter3 import layout
+from cosim.fmi.export import build_all
+from cosim.fmi.specs import FMUS
+from cosim.tools.cli import main
+
+MODELS = [spec.model_identifier for spec in FMUS]
+
+
+@pytest.fixture(scope="session")
+def fmu3_dir(fmu_dir):
+    """The FMI 3.0 FMUs of the project, built once per session beside the FMI 2.0 ones."""
+    build_all(fmu_dir, fmi=(3,))
+    return fmu_dir / "fmi3"
+
+
+def _open(path, cls, name, messages=None):
+    from fmpy import extract
+
+    folder = extract(str(path))
+    md = read_model_description(folder)
+    slave = cls(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=name)
+    if cls is FMU3Slave:
+        log = (lambda env, status, category, message: messages.append((status, message.decode()))) \
+            if messages is not None else None
+        slave.instantiate(loggingOn=True, logMessage=log)
+    else:
+        slave.instantiate()
+    return slave, md, folder
+
+
+def _close(slave, folder):
+    import shutil
+
+    slave.freeInstance()
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmpy_validates_every_fmi3_fmu_without_problems(fmu3_dir, model):
+    assert validate_fmu(str(fmu3_dir / f"{model}.fmu")) == []
+
+
+def test_plant_ports_are_arrays_with_units_starts_and_dependencies(fmu_dir, fmu3_dir):
+    with zipfile.ZipFile(fmu3_dir / "FlexibleJointRobot.fmu") as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    assert root.get("fmiVersion") == "3.0"
+    variables = {v.get("name"): v for v in root.find("ModelVariables")}
+    for name, unit in (("tau", "N.m"), ("q", "rad"), ("dq", "rad/s"), ("qf", "rad"), ("dqf", "rad/s")):
+        assert variables[name].find("Dimension").get("start") == "2"
+        assert variables[name].get("unit") == unit
+    assert variables["tau"].get("start") == "0.0 0.0"
+    fmi2 = {v.name: v for v in read_model_description(str(fmu_dir / "FlexibleJointRobot.fmu")).modelVariables}
+    for name in ("l", "K", "J", "q0"):
+        assert [float(x) for x in variables[name].get("start").split()] == \
+            [float(fmi2[f"{name}[{i}]"].start) for i in (1, 2)]
+        assert variables[name].get("initial") == "exact"
+        assert variables[name].get("unit") == fmi2[f"{name}[1]"].unit
+    assert variables["time"].get("causality") == "independent"
+    structure = root.find("ModelStructure")
+    vr = {v.get("name"): v.get("valueReference") for v in variables.values()}
+    outputs = {u.get("valueReference"): u.get("dependencies") for u in structure.findall("Output")}
+    assert outputs == {vr[n]: "" for n in ("q", "dq", "qf", "dqf")}  # the state: no feedthrough
+    initial = {u.get("valueReference"): u.get("dependencies") for u in structure.findall("InitialUnknown")}
+    assert initial[vr["q"]] == vr["q0"] and initial[vr["qf"]] == vr["qf0"] and initial[vr["dq"]] == ""
+
+
+def test_controller_tau_depends_on_its_inputs(fmu3_dir):
+    md = read_model_description(str(fmu3_dir / "CompositeNNController.fmu"))
+    tau = next(u for u in md.outputs if u.variable.name == "tau")
+    assert {v.name for v in tau.dependencies} >= {"q", "dq", "qd", "dqd", "ddqd"}
+    assert all(v.causality == "input" for v in tau.dependencies)
+
+
+def test_layout_groups_elements_into_arrays():
+    from cosim.fmi.adapter import Variable
+
+    table = [Variable("u[1]", "input", 0.0), Variable("u[2]", "input", 0.0), Variable("k", "parameter", 1.0),
+             Variable("y[1]", "output", 0.0), Variable("y[3]", "output", 0.0)]
+    ports = layout(table)
+    assert [(p.name, p.value_reference, p.dimension, p.scalars) for p in ports] == [
+        ("time", 0, None, ()), ("u", 1, 2, (0, 1)), ("k", 2, None, (2,)), ("y", 3, 1, (3,)), ("y[3]", 4, None, (4,))]
+
+
+def _drive(slave, set_tau, get_q, n=200, h=1e-3):
+    out = []
+    for k in range(n):
+        t = k * h
+        set_tau([math.sin(7.0 * t), 0.5 * math.cos(3.0 * t)])
+        slave.doStep(t, h)
+        out.append(get_q())
+    return np.array(out)
+
+
+def test_fmpy_fmu3slave_plant_equals_the_fmi2_plant(fmu_dir, fmu3_dir):
+    s3, md3, f3 = _open(fmu3_dir / "FlexibleJointRobot.fmu", FMU3Slave, "p3")
+    s2, md2, f2 = _open(fmu_dir / "FlexibleJointRobot.fmu", FMU2Slave, "p2")
+    try:
+        vr3 = {v.name: v.valueReference for v in md3.modelVariables}
+        vr2 = {v.name: v.valueReference for v in md2.modelVariables}
+        s3.enterInitializationMode(startTime=0.0)
+        s3.setFloat64([vr3["q0"]], [0.1, -0.2])
+        s3.exitInitializationMode()
+        s2.setupExperiment(startTime=0.0)
+        s2.enterInitializationMode()
+        s2.setReal([vr2["q0[1]"], vr2["q0[2]"]], [0.1, -0.2])
+        s2.exitInitializationMode()
+        q3 = _drive(s3, lambda tau: s3.setFloat64([vr3["tau"]], tau),
+                    lambda: s3.getFloat64([vr3["q"], vr3["dqf"]], nValues=4))
+        names = ["q[1]", "q[2]", "dqf[1]", "dqf[2]"]
+        q2 = _drive(s2, lambda tau: s2.setReal([vr2["tau[1]"], vr2["tau[2]"]], tau),
+                    lambda: s2.getReal([vr2[n] for n in names]))
+    finally:
+        _close(s3, f3)
+        _close(s2, f2)
+    assert np.max(np.abs(q3[:, :2] - q2[:, :2])) <= 1e-12
+    assert np.max(np.abs(q3 - q2)) <= 1e-12
+    assert abs(q3[-1, 0] - 0.1) > 1e-3  # the inputs moved the arm
+
+
+def test_fmpy_simulate_fmu_plant_equals_the_fmi2_plant(fmu_dir, fmu3_dir):
+    r3 = simulate_fmu(str(fmu3_dir / "FlexibleJointRobot.fmu"), stop_time=0.2, output_interval=1e-3,
+                      start_values={"q0": [0.3, -0.1], "K": [80.0, 120.0]}, output=["q", "qf"])
+    r2 = simulate_fmu(str(fmu_dir / "FlexibleJointRobot.fmu"), stop_time=0.2, output_interval=1e-3,
+                      start_values={"q0[1]": 0.3, "q0[2]": -0.1, "K[1]": 80.0, "K[2]": 120.0},
+                      output=["q[1]", "q[2]", "qf[1]", "qf[2]"])
+    assert len(r3) == len(r2)
+    for k, name in enumerate(("q", "qf")):
+        for i in (1, 2):
+            assert np.max(np.abs(r3[name][:, i - 1] - r2[f"{name}[{i}]"])) <= 1e-12
+    assert abs(r3["q"][-1, 0] - 0.3) > 1e-3
+
+
+OUTPUTS = ["plant.q[1]", "plant.q[2]", "plant.dq[1]", "ctrl.tau[1]", "ctrl.tau[2]"]
+
+
+@pytest.mark.parametrize("controller", ["composite", "aim"])
+def test_closed_loop_fmi3_equals_fmi2_through_our_master(fmu_dir, fmu3_dir, controller):
+    r2 = simulate(loop_system("nominal", controller, fmu_dir), 0.3, 1e-3, outputs=OUTPUTS)
+    r3 = simulate(loop_system("nominal", controller, fmu3_dir), 0.3, 1e-3, outputs=OUTPUTS)
+    for name in OUTPUTS[:3]:
+        assert np.max(np.abs(r3[name] - r2[name])) <= 1e-9
+    assert np.max(np.abs(r3["ctrl.tau[1]"] - r2["ctrl.tau[1]"])) <= 1e-9 * max(1.0, np.max(np.abs(r2["ctrl.tau[1]"])))
+    assert np.max(np.abs(r2["plant.q[1]"])) > 1e-3  # the loop moved the arm
+
+
+@pytest.mark.parametrize("fmi3_part", ["plant", "ctrl"])
+def test_mixed_system_of_fmi3_and_fmi2_fmus(fmu_dir, fmu3_dir, fmi3_part):
+    reference = loop_system("nominal", "composite", fmu_dir)
+    fmi3 = loop_system("nominal", "composite", fmu3_dir)
+    components = dict(reference.components)
+    components[fmi3_part] = fmi3.components[fmi3_part]
+    mixed = System(components=components, connections=reference.connections, parameters=reference.parameters)
+    r2 = simulate(reference, 0.2, 1e-3, outputs=OUTPUTS)
+    rm = simulate(mixed, 0.2, 1e-3, outputs=OUTPUTS)
+    for name in OUTPUTS[:3]:
+        assert np.max(np.abs(rm[name] - r2[name])) <= 1e-9
+
+
+def test_master_sees_fmi3_arrays_as_elements(fmu3_dir):
+    system = loop_system("nominal", "composite", fmu3_dir)
+    with Master(system) as master:
+        plant = master.instances["plant"]
+        assert plant.model_identifier == "FlexibleJointRobot"
+        assert [n for n in plant.outputs] == ["q[1]", "q[2]", "dq[1]", "dq[2]", "qf[1]", "qf[2]",
+                                              "dqf[1]", "dqf[2]"]
+        assert plant.dependencies["q[1]"] == frozenset()
+        ctrl = master.instances["ctrl"]
+        assert {"q[1]", "q[2]", "qd[2]"} <= ctrl.dependencies["tau[1]"]
+        result = master.run(0.05, 1e-3, outputs=["plant.q[1]"], parameters={"plant.K[1]": 300.0})
+    assert result["plant.q[1]"].shape == (51,)
+
+
+def test_bad_calls_get_an_error_with_a_log_message(fmu3_dir):
+    messages = []
+    slave, md, folder = _open(fmu3_dir / "FlexibleJointRobot.fmu", FMU3Slave, "bad", messages)
+    try:
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        for step in (-1e-3, float("nan"), 1e6):
+            with pytest.raises(FMICallException) as info:
+                slave.doStep(0.0, step)
+            assert info.value.status == 3  # fmi3Error, not fmi3Fatal
+            assert "communicationStepSize" in messages[-1][1] and messages[-1][0] == 3
+        messages.clear()
+        slave.dll.fmi3SetFloat64(slave.component, (ctypes.c_uint32 * 1)(vr["l"]), 1,
+                                 (ctypes.c_double * 2)(1.0, 1.0), 2)
+        assert messages and messages[-1][0] == 3 and "fixed parameter" in messages[-1][1]
+        slave.doStep(0.0, 1e-3)  # still usable
+        assert slave.getFloat64([vr["time"]]) == [pytest.approx(1e-3)]
+    finally:
+        _close(slave, folder)
+
+
+def test_state_save_restore_and_serialize_are_bit_exact(fmu3_dir):
+    slave, md, folder = _open(fmu3_dir / "FlexibleJointRobot.fmu", FMU3Slave, "state")
+    try:
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        slave.setFloat64([vr["tau"]], [2.0, -1.0])
+        for k in range(20):
+            slave.doStep(k * 1e-3, 1e-3)
+        state = slave.getFMUState()
+        blob = slave.serializeFMUState(state)
+        run = lambda: [tuple(slave.doStep((20 + k) * 1e-3, 1e-3) and slave.getFloat64([vr["q"]], nValues=2))
+                       or slave.getFloat64([vr["q"]], nValues=2) for k in range(10)]
+        first = run()
+        slave.setFMUState(state)
+        again = run()
+        slave.setFMUState(slave.deserializeFMUState(blob))
+        third = run()
+        slave.freeFMUState(state)
+    finally:
+        _close(slave, folder)
+    assert first == again == third
+    assert first[0] != first[-1]
+
+
+def _interleaved(fmu, taus):
+    """qf[1] after 50 steps of one instance per torque, stepped in turn in this process."""
+    opened = [_open(fmu, FMU3Slave, f"i{k}") for k in range(len(taus))]
+    try:
+        vr = {v.name: v.valueReference for v in opened[0][1].modelVariables}
+        for (s, _, _), tau in zip(opened, taus):
+            s.enterInitializationMode()
+            s.exitInitializationMode()
+            s.setFloat64([vr["tau"]], tau)
+        for k in range(50):
+            for s, _, _ in opened:
+                s.doStep(k * 1e-3, 1e-3)
+        return [s.getFloat64([vr["qf"]], nValues=2)[0] for s, _, _ in opened]
+    finally:
+        for s, _, folder in opened:
+            _close(s, folder)
+
+
+def test_two_instances_in_one_process_are_independent(fmu3_dir):
+    fmu = fmu3_dir / "FlexibleJointRobot.fmu"
+    both = _interleaved(fmu, [[1.0, 0.0], [-1.0, 0.0]])
+    alone = _interleaved(fmu, [[1.0, 0.0]]) + _interleaved(fmu, [[-1.0, 0.0]])
+    assert both == alone
+    assert both[0] > 0 > both[1]
+
+
+def test_cli_run_fmi3_equals_fmi2(fmu_dir, fmu3_dir, tmp_path, capsys):
+    lines = {}
+    for fmi, folder in ((2, fmu_dir), (3, fmu3_dir)):
+        out = tmp_path / f"r{fmi}"
+        assert main(["run", "nominal", "--fmi", str(fmi), "--fmu-dir", str(folder), "--stop-time", "0.2",
+                     "--out", str(out)]) == 0
+        lines[fmi] = capsys.readouterr().out.splitlines()[:2]
+        data = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+        lines[f"q{fmi}"] = data[data.dtype.names[1]]
+    assert lines[2] == lines[3]
+    assert np.max(np.abs(lines["q2"] - lines["q3"])) <= 1e-9
+
+
+def test_cli_fmi_option_is_checked(capsys):
+    assert main(["build", "--fmi", "4", "--out", "unused-folder"]) == 2
+    assert "--fmi 4" in capsys.readouterr().err
