@@ -210,9 +210,15 @@ def test_bad_calls_get_an_error_with_a_log_message(fmu3_dir):
             assert info.value.status == 3  # fmi3Error, not fmi3Fatal
             assert "communicationStepSize" in messages[-1][1] and messages[-1][0] == 3
         messages.clear()
-        slave.dll.fmi3SetFloat64(slave.component, (ctypes.c_uint32 * 1)(vr["l"]), 1,
-                                 (ctypes.c_double * 2)(1.0, 1.0), 2)
-        assert messages and messages[-1][0] == 3 and "fixed parameter" in messages[-1][1]
+        status = slave.dll.fmi3SetFloat64(slave.component, (ctypes.c_uint32 * 1)(vr["l"]), 1,
+                                          (ctypes.c_double * 2)(1.0, 1.0), 2)
+        assert status == 3 and messages[-1][0] == 3 and "fixed parameter" in messages[-1][1]
+        status = slave.dll.fmi3SetFloat64(slave.component, (ctypes.c_uint32 * 1)(vr["tau"]), 1,
+                                          (ctypes.c_double * 2)(1.0, float("nan")), 2)
+        assert status == 3 and "tau[2] = nan is not a finite number" in messages[-1][1]
+        status = slave.dll.fmi3GetFloat64(slave.component, (ctypes.c_uint32 * 1)(99), 1,
+                                          (ctypes.c_double * 1)(), 1)
+        assert status == 3 and "no variable with valueReference 99" in messages[-1][1]
         slave.doStep(0.0, 1e-3)  # still usable
         assert slave.getFloat64([vr["time"]]) == [pytest.approx(1e-3)]
     finally:
@@ -286,3 +292,63 @@ def test_cli_run_fmi3_equals_fmi2(fmu_dir, fmu3_dir, tmp_path, capsys):
 def test_cli_fmi_option_is_checked(capsys):
     assert main(["build", "--fmi", "4", "--out", "unused-folder"]) == 2
     assert "--fmi 4" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ the front binary in a C host
+@pytest.fixture(scope="module")
+def runner3(tmp_path_factory):
+    """The FMI 3.0 C host (cosim/fmi/native/fmi3_runner.c): no Python in the process."""
+    from cosim.tools.hosts3 import compile_runner3
+
+    return compile_runner3(tmp_path_factory.mktemp("runner3"))
+
+
+@pytest.fixture(scope="module")
+def venv_without_numpy3(tmp_path_factory):
+    import subprocess
+    import sys
+
+    venv = tmp_path_factory.mktemp("venv3") / "no-numpy"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    return venv
+
+
+def _c_rows(runner3, fmu, tmp_path, variable, **kw):
+    from fmpy import extract
+
+    from cosim.tools.hosts3 import run_in_c_host3
+
+    md = read_model_description(str(fmu))
+    vr = next(v.valueReference for v in md.modelVariables if v.name == variable)
+    folder = extract(str(fmu), unzipdir=str(tmp_path / fmu.stem))
+    return run_in_c_host3(runner3, folder, md.coSimulation.modelIdentifier, md.guid, 0.0, 1e-3, 20, [(vr, 2)],
+                          120, **kw)
+
+
+@pytest.mark.parametrize("model, variable", [("FlexibleJointRobot", "q"), ("CompositeNNController", "tau")])
+def test_c_host_without_python_runs_the_fmi3_fmus_as_fmpy_does(runner3, fmu3_dir, tmp_path, model, variable):
+    """The C host has no libpython and no LD_PRELOAD (bare environment): the front binary brings Python."""
+    fmu = fmu3_dir / f"{model}.fmu"
+    rows = _c_rows(runner3, fmu, tmp_path, variable)
+    reference = simulate_fmu(str(fmu), stop_time=0.02, step_size=1e-3, output_interval=1e-3, output=[variable])
+    assert len(rows) == 21
+    # to rounding: optional compiled kernels may serve one process and not the other
+    assert np.max(np.abs(np.array(rows) - reference[variable])) <= 1e-12 * max(1.0, np.max(np.abs(rows)))
+    assert np.max(np.abs(rows[-1])) > 0
+
+
+def test_c_host_that_exits_with_the_instance_alive_ends_cleanly(runner3, fmu3_dir, tmp_path):
+    rows = _c_rows(runner3, fmu3_dir / "CompositeNNController.fmu", tmp_path, "tau", keep_alive=True)
+    assert len(rows) == 21  # exit status 0: no crash at exit
+
+
+def test_python_without_numpy_gets_one_message_and_no_instance(runner3, fmu3_dir, tmp_path, venv_without_numpy3):
+    from cosim.tools.hosts import bare_env
+
+    env = dict(bare_env(), FLEXCOSIM_PYTHON=str(venv_without_numpy3))
+    with pytest.raises(RuntimeError) as info:
+        _c_rows(runner3, fmu3_dir / "CompositeNNController.fmu", tmp_path, "tau", env=env)
+    message = str(info.value)
+    assert "exit status 1" in message  # not a signal
+    assert "imports the module 'numpy'" in message and str(venv_without_numpy3 / "bin" / "python") in message
+    assert "FLEXCOSIM_PYTHON" in message and "fmi3InstantiateCoSimulation returned NULL" in message

@@ -49,19 +49,10 @@
 
 #include "fmi2Functions.h"
 
-#ifndef FLEXCOSIM_LIBPYTHON_SONAME
-#define FLEXCOSIM_LIBPYTHON_SONAME ""
-#endif
-#ifndef FLEXCOSIM_LIBPYTHON_PATH
-#define FLEXCOSIM_LIBPYTHON_PATH ""
-#endif
-#ifndef FLEXCOSIM_PYTHON_EXECUTABLE
-#define FLEXCOSIM_PYTHON_EXECUTABLE ""
-#endif
+#include "fmu_python.h"
 
 #define EXPORT __attribute__((visibility("default")))
 
-typedef void PyThreadStateLike; /* only ever held, never looked into */
 
 /* ------------------------------------------------------------------ core */
 
@@ -94,7 +85,6 @@ typedef struct {
 } Core;
 
 static Core core;
-static char core_error[PATH_MAX + 512];
 /* pythonfmu's binary keeps its interpreter guard in a global shared_ptr that
  * two things release at process exit: the C++ exit handler of the global and
  * the library's finaliser (finalizePythonInterpreter). The handler runs first
@@ -106,222 +96,9 @@ static char core_error[PATH_MAX + 512];
 static pthread_mutex_t core_lock = PTHREAD_MUTEX_INITIALIZER;
 static void *core_handle = NULL;
 static int core_users = 0;
-/* The interpreter this library started in a host without Python; never
- * finalised, so no FMU can pull it away from another. */
-static PyThreadStateLike *own_thread_state = NULL;
-/* The attribute of `sys` that names the FMU binary which started Python. */
-#define STARTER_ATTRIBUTE "_flexcosim_python_started_by"
 /* Set once the process has begun to exit (see note_exit). */
 static volatile int process_exiting = 0;
 
-static int python_is_global(void)
-{
-    return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
-}
-
-/* "3.11" of the libpython whose symbols are global (callable before the
- * interpreter starts); "" if it cannot say. */
-static void libpython_version(char *out, size_t n)
-{
-    typedef const char *(*version_t)(void);
-    version_t version = (version_t)dlsym(RTLD_DEFAULT, "Py_GetVersion");
-    int major, minor;
-    out[0] = '\0';
-    if (version != NULL && sscanf(version(), "%d.%d", &major, &minor) == 2)
-        snprintf(out, n, "%d.%d", major, minor);
-}
-
-/* The file of the libpython in use, for messages: the one the host provided
- * or the one make_python_global opened. */
-static const char *libpython_file(void)
-{
-    Dl_info info;
-    void *symbol = dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (symbol != NULL && dladdr(symbol, &info) != 0 && info.dli_fname != NULL && info.dli_fname[0] != '\0')
-        return info.dli_fname;
-    return "(linked into the host program)";
-}
-
-/* The major.minor version a virtual environment's pyvenv.cfg records for
- * the Python executable `exe` (the file sits beside it or one folder up);
- * "" if `exe` is not in a virtual environment or the file does not say. */
-static void venv_version(const char *exe, char *out, size_t n)
-{
-    char dir[PATH_MAX], cfg[PATH_MAX + 16], line[PATH_MAX + 16];
-    out[0] = '\0';
-    snprintf(dir, sizeof dir, "%s", exe);
-    for (int up = 0; up < 2; up++) {
-        char *slash = strrchr(dir, '/');
-        if (slash == NULL)
-            return;
-        *slash = '\0';
-        snprintf(cfg, sizeof cfg, "%s/pyvenv.cfg", dir);
-        FILE *f = fopen(cfg, "r");
-        if (f == NULL)
-            continue;
-        int major, minor;
-        while (fgets(line, sizeof line, f) != NULL)
-            /* "version" (venv) or "version_info" (virtualenv), "= 3.11.7" */
-            if (sscanf(line, " version = %d.%d", &major, &minor) == 2
-                || sscanf(line, " version_info = %d.%d", &major, &minor) == 2) {
-                snprintf(out, n, "%d.%d", major, minor);
-                break;
-            }
-        fclose(f);
-        return;
-    }
-}
-
-/* The Python to name as the program: FLEXCOSIM_PYTHON (an executable, or a
- * virtual environment's or installation's folder with bin/python), else the
- * Python that built the FMU. 1 with `out` set ("" when there is nothing to
- * name); 0 with core_error set when FLEXCOSIM_PYTHON names no usable Python:
- * falling back to another Python then would hide the user's mistake. */
-static int choose_python(char *out, size_t n)
-{
-    const char *wanted = getenv("FLEXCOSIM_PYTHON");
-    out[0] = '\0';
-    if (wanted == NULL || wanted[0] == '\0') {
-        /* The building Python may be gone; the interpreter then guesses. */
-        if (FLEXCOSIM_PYTHON_EXECUTABLE[0] != '\0' && access(FLEXCOSIM_PYTHON_EXECUTABLE, X_OK) == 0)
-            snprintf(out, n, "%s", FLEXCOSIM_PYTHON_EXECUTABLE);
-        return 1;
-    }
-    char version[16];
-    libpython_version(version, sizeof version);
-    const char *suffixes[3] = {"", "/bin/python", "/bin/python3"};
-    for (int i = 0; i < 3; i++) {
-        snprintf(out, n, "%s%s", wanted, suffixes[i]);
-        struct stat st;
-        if (stat(out, &st) == 0 && S_ISREG(st.st_mode) && access(out, X_OK) == 0)
-            break;
-        out[0] = '\0';
-    }
-    if (out[0] == '\0') {
-        snprintf(core_error, sizeof core_error,
-                 "FLEXCOSIM_PYTHON='%s' is neither a Python executable nor a folder with bin/python "
-                 "or bin/python3 (a virtual environment or a Python installation)", wanted);
-        return 0;
-    }
-    /* An interpreter of one version with another's environment finds neither
-     * its standard library's extension modules nor its packages. */
-    char theirs[16];
-    venv_version(out, theirs, sizeof theirs);
-    if (theirs[0] != '\0' && version[0] != '\0' && strcmp(theirs, version) != 0) {
-        snprintf(core_error, sizeof core_error,
-                 "FLEXCOSIM_PYTHON='%s' is a virtual environment of Python %s, but this FMU runs in "
-                 "Python %s (libpython %s): name a Python %s environment", wanted, theirs, version,
-                 libpython_file(), version);
-        out[0] = '\0';
-        return 0;
-    }
-    return 1;
-}
-
-/* Before pythonfmu's binary starts the interpreter in a host without Python,
- * name a Python as the program, as if that Python were running: its prefix
- * and, for a virtual environment, its pyvenv.cfg then decide sys.prefix and
- * sys.path (standard library, site-packages) the way they do for that
- * executable, before any import. The packages the FMU needs (numpy) are thus
- * those of the Python that built it, or of FLEXCOSIM_PYTHON. Without this the
- * interpreter guesses from the host's executable and may pick another
- * installation's standard library. */
-static int name_the_program(void)
-{
-    char exe[PATH_MAX];
-    if (!choose_python(exe, sizeof exe))
-        return 0;
-    if (exe[0] == '\0')
-        return 1;
-    typedef wchar_t *(*decode_t)(const char *, size_t *);
-    typedef void (*set_name_t)(const wchar_t *);
-    decode_t decode = (decode_t)dlsym(RTLD_DEFAULT, "Py_DecodeLocale");
-    set_name_t set_name = (set_name_t)dlsym(RTLD_DEFAULT, "Py_SetProgramName");
-    if (decode == NULL || set_name == NULL)
-        return 1;
-    wchar_t *wide = decode(exe, NULL);
-    if (wide != NULL)
-        set_name(wide); /* kept for the interpreter's lifetime, as the API requires */
-    return 1;
-}
-
-/* Leave in the interpreter which FMU binary started it, so that a second FMU
- * of the process that finds a module missing can say where its Python came
- * from (the host did not start it, and FLEXCOSIM_PYTHON applied to that FMU).
- * Called with the GIL held, right after the interpreter starts. */
-static void record_starter(void)
-{
-    typedef void *(*from_string_t)(const char *);
-    typedef int (*set_object_t)(const char *, void *);
-    typedef void (*dec_ref_t)(void *);
-    from_string_t from_string = (from_string_t)dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
-    set_object_t set_object = (set_object_t)dlsym(RTLD_DEFAULT, "PySys_SetObject");
-    dec_ref_t dec_ref = (dec_ref_t)dlsym(RTLD_DEFAULT, "Py_DecRef");
-    Dl_info info;
-    if (from_string == NULL || set_object == NULL || dec_ref == NULL
-        || dladdr((void *)&record_starter, &info) == 0 || info.dli_fname == NULL)
-        return;
-    void *name = from_string(info.dli_fname);
-    if (name != NULL) {
-        set_object(STARTER_ATTRIBUTE, name);
-        dec_ref(name);
-    }
-}
-
-/* Start the interpreter here, in a host that has Python's symbols but no
- * running interpreter (a C host, once libpython is loaded). pythonfmu's binary
- * would otherwise start it and own it: it finalises the interpreter when that
- * binary is unloaded, under any other FMU still using it. Started here it is
- * never finalised, so every pythonfmu binary can be unloaded safely. */
-static int start_python(void)
-{
-    typedef int (*is_init_t)(void);
-    typedef void (*init_ex_t)(int);
-    typedef PyThreadStateLike *(*save_t)(void);
-    is_init_t is_initialized = (is_init_t)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    init_ex_t initialize_ex = (init_ex_t)dlsym(RTLD_DEFAULT, "Py_InitializeEx");
-    save_t save_thread = (save_t)dlsym(RTLD_DEFAULT, "PyEval_SaveThread");
-    if (is_initialized == NULL || initialize_ex == NULL || save_thread == NULL) {
-        snprintf(core_error, sizeof core_error, "libpython lacks Py_IsInitialized/Py_InitializeEx/PyEval_SaveThread");
-        return 0;
-    }
-    if (is_initialized())
-        return 1; /* the host's own Python: FLEXCOSIM_PYTHON cannot apply */
-    if (!name_the_program())
-        return 0;
-    initialize_ex(0); /* 0: leave the host's signal handlers alone */
-    record_starter();
-    /* Release the GIL: pythonfmu takes it per call (PyGILState_Ensure), from
-     * whichever thread the host calls on. */
-    own_thread_state = save_thread();
-    return 1;
-}
-
-/* Make libpython's symbols global. The host may already have them (a Python
- * process, or one that loaded libpython itself); otherwise try, in order, the
- * library named by FLEXCOSIM_LIBPYTHON, the file of the Python the FMU was
- * built with, and that library's soname on the loader's path (which may be
- * another installation of the same version). */
-static int make_python_global(void)
-{
-    if (python_is_global())
-        return 1;
-    const char *candidates[3] = {getenv("FLEXCOSIM_LIBPYTHON"), FLEXCOSIM_LIBPYTHON_PATH,
-                                 FLEXCOSIM_LIBPYTHON_SONAME};
-    for (int i = 0; i < 3; i++) {
-        if (candidates[i] == NULL || candidates[i][0] == '\0')
-            continue;
-        /* NODELETE: the interpreter must outlive every FMU that used it, and
-         * unloading it under a second FMU is what crashed hosts at exit. */
-        if (dlopen(candidates[i], RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE) != NULL)
-            return 1;
-    }
-    snprintf(core_error, sizeof core_error,
-             "cannot load libpython: tried $FLEXCOSIM_LIBPYTHON, '%s' and '%s' (%s); "
-             "install that Python's shared library or point FLEXCOSIM_LIBPYTHON at it",
-             FLEXCOSIM_LIBPYTHON_PATH, FLEXCOSIM_LIBPYTHON_SONAME, dlerror());
-    return 0;
-}
 
 /* At exit, before pythonfmu's static objects are destroyed. Instances may
  * still be alive: a host may free them later, from its own exit handler or a
@@ -340,14 +117,6 @@ static void note_exit(void)
     pthread_mutex_unlock(&core_lock);
 }
 
-/* Whether an interpreter runs that the core may still call into: at exit a
- * Python host has already finalised its own. */
-static int python_alive(void)
-{
-    typedef int (*is_init_t)(void);
-    is_init_t is_initialized = (is_init_t)dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    return is_initialized != NULL && is_initialized();
-}
 
 /* Load pythonfmu's binary; 1 on success, else 0 with core_error set. */
 static int load_core(void)
@@ -617,135 +386,6 @@ static void host_log(const fmi2CallbackFunctions *f, fmi2String instance, const 
     to_host(f, instance, fmi2Error, "logStatusError", message);
 }
 
-/* Python run by explain_failed_instantiation, in a dict holding `location`
- * (the resource URI); it leaves `missing` (the module the FMU's code cannot
- * import, "" if that is not why), `stdlib` ("1" if that module belongs to the
- * standard library), `executable` and `version` behind. It repeats the import
- * pythonfmu's constructor does (the module named in slavemodule.txt, from the
- * resources folder), which fails the same way. */
-static const char EXPLAIN_PY[] =
-    "import importlib, os, sys, urllib.parse\n"
-    "missing = ''\n"
-    "executable = sys.executable or '(unknown)'\n"
-    "version = '%d.%d.%d' % sys.version_info[:3]\n"
-    "folder = location\n"
-    "if folder.startswith('file:'):\n"
-    "    folder = urllib.parse.unquote(urllib.parse.urlparse(folder).path)\n"
-    "try:\n"
-    "    with open(os.path.join(folder, 'slavemodule.txt')) as f:\n"
-    "        module = f.readline().strip()\n"
-    "except OSError:\n"
-    "    module = ''\n"
-    "if module:\n"
-    "    added = folder not in sys.path\n"
-    "    if added:\n"
-    "        sys.path.insert(0, folder)\n"
-    "    try:\n"
-    "        importlib.import_module(module)\n"
-    "    except ModuleNotFoundError as e:\n"
-    "        missing = e.name or ''\n"
-    "    except Exception:\n"
-    "        pass\n"
-    "    finally:\n"
-    "        if added and folder in sys.path:\n"
-    "            sys.path.remove(folder)\n"
-    "stdlib = '1' if missing.split('.')[0] in getattr(sys, 'stdlib_module_names', ()) else ''\n"
-    "starter = str(getattr(sys, '" STARTER_ATTRIBUTE "', ''))\n";
-
-/* After the core failed to make an instance: if the reason is a module the
- * FMU's Python code cannot import in this interpreter, write into `out` one
- * message that names it, the interpreter and the way to choose another, and
- * return 1; else return 0 (the core's own messages then stand). */
-static int explain_failed_instantiation(fmi2String location, char *out, size_t n)
-{
-    typedef int (*ensure_t)(void);
-    typedef void (*release_t)(int);
-    typedef void *(*new_dict_t)(void);
-    typedef void *(*from_string_t)(const char *);
-    typedef int (*set_item_t)(void *, const char *, void *);
-    typedef void *(*get_item_t)(void *, const char *);
-    typedef void *(*run_t)(const char *, int, void *, void *);
-    typedef const char *(*as_utf8_t)(void *);
-    typedef void (*dec_ref_t)(void *);
-    typedef void (*clear_t)(void);
-    ensure_t ensure = (ensure_t)dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
-    release_t release = (release_t)dlsym(RTLD_DEFAULT, "PyGILState_Release");
-    new_dict_t new_dict = (new_dict_t)dlsym(RTLD_DEFAULT, "PyDict_New");
-    from_string_t from_string = (from_string_t)dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
-    set_item_t set_item = (set_item_t)dlsym(RTLD_DEFAULT, "PyDict_SetItemString");
-    get_item_t get_item = (get_item_t)dlsym(RTLD_DEFAULT, "PyDict_GetItemString");
-    run_t run = (run_t)dlsym(RTLD_DEFAULT, "PyRun_String");
-    as_utf8_t as_utf8 = (as_utf8_t)dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
-    dec_ref_t dec_ref = (dec_ref_t)dlsym(RTLD_DEFAULT, "Py_DecRef");
-    clear_t clear = (clear_t)dlsym(RTLD_DEFAULT, "PyErr_Clear");
-    if (location == NULL || ensure == NULL || release == NULL || new_dict == NULL || from_string == NULL
-        || set_item == NULL || get_item == NULL || run == NULL || as_utf8 == NULL || dec_ref == NULL
-        || clear == NULL)
-        return 0;
-    const int file_input = 257; /* Py_file_input */
-    int explained = 0;
-    int gil = ensure();
-    void *scope = new_dict();
-    void *where = from_string(location);
-    if (scope != NULL && where != NULL && set_item(scope, "location", where) == 0) {
-        void *done = run(EXPLAIN_PY, file_input, scope, scope);
-        if (done != NULL) {
-            dec_ref(done);
-            void *missing = get_item(scope, "missing"), *stdlib = get_item(scope, "stdlib"),
-                 *exe = get_item(scope, "executable"), *version = get_item(scope, "version"),
-                 *starter = get_item(scope, "starter");
-            const char *m = missing != NULL ? as_utf8(missing) : NULL;
-            const char *lib = stdlib != NULL ? as_utf8(stdlib) : NULL;
-            const char *e = exe != NULL ? as_utf8(exe) : NULL;
-            const char *v = version != NULL ? as_utf8(version) : NULL;
-            const char *by = starter != NULL ? as_utf8(starter) : NULL;
-            if (m != NULL && m[0] != '\0' && lib != NULL && e != NULL && v != NULL && by != NULL) {
-                char short_version[16];
-                libpython_version(short_version, sizeof short_version);
-                int len = snprintf(out, n,
-                                   "cannot instantiate: this FMU's Python code imports the module '%s', "
-                                   "which Python %s (executable %s, libpython %s) does not have. ",
-                                   m, v, e, libpython_file());
-                size_t used = len < 0 ? 0 : (size_t)len < n ? (size_t)len : n - 1;
-                if (own_thread_state == NULL && by[0] != '\0')
-                    /* not the host's: another FMU's front binary started it */
-                    snprintf(out + used, n - used,
-                             "That Python was started in this process by another FMU, whose binary is "
-                             "%s: the first FMU to start Python chooses it, and every later FMU runs in "
-                             "it. Install '%s' into that Python, or set the environment variable "
-                             "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
-                             "that has it (it applies to the first FMU that starts Python) before the "
-                             "host loads its first FMU.", by, m, short_version);
-                else if (own_thread_state == NULL)
-                    snprintf(out + used, n - used,
-                             "Install '%s' into that Python: it is the host's own interpreter, so the "
-                             "environment variable FLEXCOSIM_PYTHON (which chooses the Python of hosts "
-                             "without one) does not apply.", m);
-                else if (lib[0] != '\0')
-                    /* a standard-library module: that executable's library
-                     * belongs to another build of Python than this libpython */
-                    snprintf(out + used, n - used,
-                             "'%s' belongs to the standard library, so %s is not the Python this "
-                             "libpython belongs to: set the environment variable FLEXCOSIM_PYTHON to "
-                             "the executable (or folder) of the one it does, or FLEXCOSIM_LIBPYTHON to "
-                             "the shared libpython of %s.", m, e, e);
-                else
-                    snprintf(out + used, n - used,
-                             "Install '%s' into that Python, or set the environment variable "
-                             "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
-                             "that has it (e.g. a virtual environment's bin/python).", m, short_version);
-                explained = 1;
-            }
-        }
-    }
-    clear(); /* nothing of the explanation may reach the host's Python */
-    if (where != NULL)
-        dec_ref(where);
-    if (scope != NULL)
-        dec_ref(scope);
-    release(gil);
-    return explained;
-}
 
 static fmi2Status finish(Proxy *p, fmi2Status status)
 {
