@@ -53,10 +53,13 @@ module, where the specification is silent:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
+
+from cosim.fmi.jit import load_kernels, use_numba
 
 from .nn import HiddenLayer, deadzone_scale, draw_first_layers, robust_layer_update
 from .params import ControllerParams, StateError
@@ -64,6 +67,28 @@ from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
+
+_KERNEL_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_composite_kernels.py")
+_kernel_text: Optional[bytes] = None
+
+
+def compiled_kernels():
+    """The numba kernels of this law (:mod:`controller_fmu._composite_kernels`), or None.
+
+    None when ``FLEXCOSIM_NUMBA=0`` or numba is missing (:mod:`cosim.fmi.jit`):
+    the law then runs its numpy path, the reference the kernels are tested against.
+    """
+    global _kernel_text
+    if not use_numba():
+        return None
+    if _kernel_text is None:
+        # kept: a host may remove the unpacked FMU (this file's folder) before its next instance
+        try:
+            with open(_KERNEL_SOURCE, "rb") as source:
+                _kernel_text = source.read()
+        except OSError:
+            return None
+    return load_kernels(_KERNEL_SOURCE, _kernel_text)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -304,6 +329,11 @@ class CompositeNNController(SampledController):
 
     STATE_FORMAT = "composite-nn-controller"
     STATE_VERSION = 1
+    #: Where each signal of the sample sits in :attr:`packed_sample`: ``key -> (first, stop)``
+    #: as multiples ``(a, b)`` of n for vectors, ``(offset, None)`` past ``9 n`` for scalars.
+    PACKED_LAYOUT = {"tau": (0, 1), "e": (1, 2), "r": (2, 3), "phi": (3, 4), "tau0": (4, 5), "tau1": (5, 6),
+                     "tauf": (6, 7), "phi_rate": (7, 8), "v1": (8, 9),
+                     "xi": (0, None), "W0_norm": (1, None), "W1_norm": (2, None)}
 
     def __init__(self, params: Optional[CompositeParams] = None) -> None:
         self._configure(CompositeParams() if params is None else params)
@@ -345,6 +375,17 @@ class CompositeNNController(SampledController):
             tuple([float(v) for v in getattr(p, name)]) for name in _VECTOR_GAINS)
         self._reference = SineReference(tuple([float(a) for a in p.A]), float(p.omega),
                                         tuple([float(c) for c in p.offset]))
+        self._kernels = compiled_kernels()
+        if self._kernels is not None:
+            self._gains = np.array([self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom])
+            self._inp = np.zeros((8, n))
+            self._inp_flat = self._inp.reshape(-1)
+            self._ref_rows = np.array([self._reference.A, p.offset], dtype=np.float64)
+            self._has_offset = any(self._reference.offset)
+            # written by every sample: the sample dict keeps a reference, dropped on rollback
+            self._packed = np.zeros(9 * n + 3)
+            self._half_VT0 = self._layer0._half_VT
+            self._half_VT1 = self._layer1._half_VT
 
     def reset(self) -> None:
         """Zero W0, W1 and phi (Remark 2) and forget the last sample and inputs."""
@@ -389,6 +430,11 @@ class CompositeNNController(SampledController):
         return tuple(self._phi)
 
     @property
+    def packed_sample(self) -> Optional[np.ndarray]:
+        """The last sample as one array (:attr:`PACKED_LAYOUT`), when the compiled kernel made it; else None."""
+        return self._sample.get("packed")
+
+    @property
     def diagnostics(self) -> Dict[str, object]:
         """Quantities of the last sample: ``e, r, phi, tau0, tau1, tauf`` ((n,) tuples)
         and the Frobenius norms ``W0_norm, W1_norm`` of the weights used for it."""
@@ -399,6 +445,8 @@ class CompositeNNController(SampledController):
 
     # ------------------------------------------------------------------ the control law
     def _compute(self, t: float) -> Vec:
+        if self._kernels is not None:
+            return self._compute_compiled(t)
         q, dq, qf, dqf, ref = self._inputs
         qd, dqd, ddqd = self._reference.evaluate(t) if ref is None else ref
         n = self.n
@@ -432,6 +480,44 @@ class CompositeNNController(SampledController):
         self._fresh = True
         return tau
 
+    def _compute_compiled(self, t: float) -> Vec:
+        """:meth:`_compute` by the compiled kernel; the sample also keeps its packed form."""
+        q, dq, qf, dqf, ref = self._inputs
+        if ref is None:
+            self._inp_flat[:5 * self.n] = (*q, *dq, *qf, *dqf, *self._phi)
+        else:
+            self._inp_flat[:] = (*q, *dq, *qf, *dqf, *self._phi, *ref[0], *ref[1], *ref[2])
+        packed = self._packed
+        self._kernels.sample(t, ref is None, self._ref_rows, self._reference.omega, self._has_offset,
+                             self._inp, self._gains, self._half_VT0, self._half_VT1, self._W0T,
+                             self._y, self._W1T, self.params.gamma, self._x,
+                             self._layer0.sigma, self._layer1.sigma, packed)
+        n = self.n
+        v = packed.tolist()
+        tau = tuple(v[0:n])
+        self._sample = {
+            "e": tuple(v[n:2 * n]), "r": tuple(v[2 * n:3 * n]), "phi": tuple(v[3 * n:4 * n]),
+            "tau0": tuple(v[4 * n:5 * n]), "tau1": tuple(v[5 * n:6 * n]), "tauf": tuple(v[6 * n:7 * n]),
+            "tau": tau, "phi_rate": tuple(v[7 * n:8 * n]), "v1": tuple(v[8 * n:9 * n]),
+            "xi": v[9 * n], "W0_norm": v[9 * n + 1], "W1_norm": v[9 * n + 2], "packed": packed,
+        }
+        self._time = t
+        self._fresh = True
+        return tau
+
+    def _advance_compiled(self, s: Dict[str, object], h: float, leak0: float, leak1: float,
+                          kappa: float) -> None:
+        packed = s.get("packed")
+        if packed is None:  # a sample restored by set_state() or rollback(): packed again
+            packed = self._packed
+            packed[:] = [*s["tau"], *s["e"], *s["r"], *s["phi"], *s["tau0"], *s["tau1"], *s["tauf"],
+                         *s["phi_rate"], *s["v1"], s["xi"], s["W0_norm"], s["W1_norm"]]
+            s["packed"] = packed
+        p = self.params
+        self._kernels.advance(packed, self._W0T, self._layer0.sigma, self._W1T, self._layer1.sigma,
+                              leak0, leak1, p.Gamma0, p.Gamma1, h, kappa, p.M0, p.M1, p.gamma,
+                              self._before0, self._before1)
+
     def advance(self, h: float) -> None:
         """Integrate W0 (56), W1 (57) and phi (50) over ``[t, t + h]``.
 
@@ -464,6 +550,12 @@ class CompositeNNController(SampledController):
             leak0 += p.Gamma0 * p.sigma_mod
             leak1 += p.Gamma1 * p.sigma_mod
         kappa = deadzone_scale(math.sqrt(sum([v * v for v in s["r"]])), p.r_dead) if p.r_dead else 1.0
+        if self._kernels is not None:
+            self._advance_compiled(s, h, leak0, leak1, kappa)
+            self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
+            self._time = self._time + h
+            self._fresh = False
+            return
         robust_layer_update(self._W0T, self._layer0.sigma, s["r"], leak0, p.Gamma0, h, self._scratch,
                             self._work0, p.M0, kappa, self._before0)
         if p.gamma != 0.0:
@@ -483,7 +575,8 @@ class CompositeNNController(SampledController):
         ``sigma0, sigma1``). Restoring it with :meth:`set_state` reproduces the
         continuation bit for bit.
         """
-        sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in self._sample.items()}
+        sample = {key: (list(v) if isinstance(v, tuple) else float(v)) for key, v in self._sample.items()
+                  if key != "packed"}
         sample["sigma0"] = self._layer0.sigma.tolist()
         sample["sigma1"] = self._layer1.sigma.tolist()
         return {
@@ -561,4 +654,7 @@ class CompositeNNController(SampledController):
         if sigmas is not None:
             self._layer0.sigma[...] = sigmas[0]
             self._layer1.sigma[...] = sigmas[1]
+        if "packed" in sample:
+            # its packed form is the buffer later samples overwrote: rebuilt from the tuples if needed
+            sample = {key: v for key, v in sample.items() if key != "packed"}
         self._sample, self._inputs, self._time, self._fresh = sample, inputs, t, fresh

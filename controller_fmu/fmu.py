@@ -247,6 +247,18 @@ class ControllerAdapter(FmuAdapter):
             elif rest == "1]":
                 self._out_groups.append((key, False))
         self._out_range = (self._outputs[0], self._outputs[-1] + 1)
+        # a law whose sample comes as one array: the outputs are one gather from it
+        layout = getattr(self.ctrl, "PACKED_LAYOUT", None)
+        self._gather = None
+        if layout is not None:
+            import numpy as np
+
+            order = []
+            for key, scalar in self._out_groups:
+                a, b = layout[key]
+                order += [9 * joints + a] if b is None else list(range(a * joints, b * joints))
+            if len(order) == self._out_range[1] - self._out_range[0]:
+                self._gather = np.array(order, dtype=np.intp)
 
     def compute_outputs(self) -> None:
         vals = self._values
@@ -255,6 +267,12 @@ class ControllerAdapter(FmuAdapter):
             tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
         else:
             tau = self.ctrl.output(self._time, q, dq, qf, dqf)
+        a, b = self._out_range
+        if self._gather is not None:
+            packed = self.ctrl.packed_sample
+            if packed is not None:
+                vals[a:b] = packed[self._gather].tolist()
+                return
         signals = self.ctrl.diagnostics
         signals["tau"] = tau
         flat = []
@@ -263,7 +281,6 @@ class ControllerAdapter(FmuAdapter):
                 flat.append(signals[key])
             else:
                 flat.extend(signals[key])
-        a, b = self._out_range
         if len(flat) != b - a:  # a slice assignment must never resize the table
             raise RuntimeError(f"{len(flat)} output values for {b - a} outputs")
         vals[a:b] = flat

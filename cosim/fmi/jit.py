@@ -66,7 +66,7 @@ def cache_dir() -> Path:
     return Path(base) / "flexcosim" / "numba"
 
 
-def load_kernels(source: str) -> Optional[ModuleType]:
+def load_kernels(source: str, text: Optional[bytes] = None) -> Optional[ModuleType]:
     """Import the kernel module ``source`` (a file path) through its cached copy.
 
     Parameters
@@ -74,6 +74,10 @@ def load_kernels(source: str) -> Optional[ModuleType]:
     source : str
         Path of a module that imports numba and defines ``njit(cache=True)``
         functions.
+    text : bytes, optional
+        Its source, if already read: a host may delete an FMU's unpacked
+        files while the process goes on, so a caller keeps the text of
+        its first read for the next instances.
 
     Returns
     -------
@@ -84,10 +88,11 @@ def load_kernels(source: str) -> Optional[ModuleType]:
     """
     if not use_numba():
         return None
-    try:
-        text = Path(source).read_bytes()
-    except OSError:
-        return None
+    if text is None:
+        try:
+            text = Path(source).read_bytes()
+        except OSError:
+            return None
     digest = hashlib.sha256(text).hexdigest()[:16]
     name = f"flexcosim_kernels_{Path(source).stem.lstrip('_')}_{digest}"
     module = sys.modules.get(name)

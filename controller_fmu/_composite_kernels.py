@@ -1,0 +1,162 @@
+"""Compiled kernels of the composite controller's sample and advance (numba).
+
+Loaded only through :func:`cosim.fmi.jit.load_kernels` (never imported as
+part of the package, so the package works without numba). Each kernel does
+what the numpy path of :class:`controller_fmu.composite.CompositeNNController`
+does, operation for operation, in loops: only the order of the sums inside
+the matrix-vector products (and the last bit of ``tanh``) may differ, which
+keeps every result within a few ulps of the numpy path's.
+
+Layouts
+-------
+``inp`` (8, n): rows q, q', qf, qf', phi, q_d, q_d', q_d'' (the last three
+written by :func:`sample` itself for the internal reference).
+``ref`` (2, n): rows A, offset of the internal reference.
+``gains`` (5, n): rows Lambda, Kv, Ku, Kf, K_nom.
+``out`` (9 n + 3,): tau, e, r, phi, tau0, tau1, tauf, phi', v1 (n each),
+then |xi|, |W0|, |W1| -- the sample of one communication point.
+"""
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def _activate(half_vt, x, sigma):
+    for j in range(half_vt.shape[0]):
+        a = 0.0
+        for i in range(half_vt.shape[1]):
+            a += half_vt[j, i] * x[i]
+        sigma[j] = math.tanh(a) * 0.5 + 0.5
+
+
+@njit(cache=True)
+def _norm2(a):
+    s = 0.0
+    for v in a.ravel():
+        s += v * v
+    return s
+
+
+@njit(cache=True)
+def sample(t, internal, ref, omega, offset, inp, gains, half_vt0, half_vt1, w0t, y, w1t, gamma, x,
+           sigma0, sigma1, out):
+    """One sample: the torque (55) and every signal of it, into ``out`` (module docstring).
+
+    With ``internal``, the reference is that of
+    :class:`controller_fmu.reference.SineReference` at ``t`` (``offset``:
+    whether it has centres). Writes the activations into ``sigma0``,
+    ``sigma1`` and the network inputs into ``x`` and ``y[:3n]``.
+    """
+    n = inp.shape[1]
+    if internal:
+        s = math.sin(omega * t)
+        c = math.cos(omega * t)
+        w2 = omega * omega
+        for i in range(n):
+            a = ref[0, i]
+            # no "+ 0.0" without centres: it would turn a -0.0 into +0.0
+            inp[5, i] = ref[1, i] + a * s if offset else a * s
+            inp[6, i] = a * omega * c
+            inp[7, i] = -a * w2 * s
+    for i in range(n):
+        q, dq, qd, dqd, ddqd = inp[0, i], inp[1, i], inp[5, i], inp[6, i], inp[7, i]
+        x[i] = ddqd
+        x[n + i] = dqd
+        x[2 * n + i] = dq
+        x[3 * n + i] = q
+        x[4 * n + i] = 1.0 if dq > 0.0 else (-1.0 if dq < 0.0 else 0.0)
+        e = qd - q
+        out[n + i] = e
+        out[2 * n + i] = (dqd - dq) + gains[0, i] * e
+    x[5 * n] = 1.0
+    _activate(half_vt0, x, sigma0)
+    for i in range(n):
+        f = 0.0
+        for j in range(sigma0.shape[0]):
+            f += w0t[i, j] * sigma0[j]
+        tau0 = f + gains[1, i] * out[2 * n + i]
+        out[4 * n + i] = tau0
+        y[i] = tau0
+        y[n + i] = inp[0, i]
+        y[2 * n + i] = inp[1, i]
+    _activate(half_vt1, y, sigma1)
+    xi = 0.0
+    for i in range(n):
+        r = out[2 * n + i]
+        xi += r * r
+    for i in range(n):
+        f = 0.0
+        for j in range(sigma1.shape[0]):
+            f += w1t[i, j] * sigma1[j]
+        phi = inp[4, i]
+        tau0 = out[4 * n + i]
+        tau1 = f + gains[2, i] * phi
+        tauf = -gains[3, i] * (inp[3, i] - inp[1, i])
+        out[3 * n + i] = phi
+        out[5 * n + i] = tau1
+        out[6 * n + i] = tauf
+        out[i] = tau0 + tauf if gamma == 0.0 else tau0 + gamma * tau1 + tauf
+        out[7 * n + i] = tau0 - gains[4, i] * (inp[2, i] - inp[0, i])
+        out[8 * n + i] = phi + out[2 * n + i]
+        if gamma != 0.0:
+            xi += phi * phi
+    out[9 * n] = math.sqrt(xi)
+    out[9 * n + 1] = math.sqrt(_norm2(w0t))
+    out[9 * n + 2] = math.sqrt(_norm2(w1t))
+
+
+@njit(cache=True)
+def _layer_update(wt, sigma, v, rate, gamma_gain, h, bound, before):
+    """:func:`controller_fmu.nn.robust_layer_update` for a dead-zone factor already in ``h``."""
+    if bound > 0.0:
+        before[:, :] = wt
+    if rate > 0.0:
+        decay = math.exp(-rate * h)
+        gain = -math.expm1(-rate * h) / rate
+    else:
+        decay = 1.0
+        gain = h
+    g = gain * gamma_gain
+    for i in range(wt.shape[0]):
+        gv = g * v[i]
+        for j in range(wt.shape[1]):
+            wt[i, j] = wt[i, j] * decay + gv * sigma[j]
+    if bound > 0.0:
+        w2 = _norm2(before)
+        m2 = bound * bound
+        f = ((1.0 + 0.1) * w2 - m2) / (0.1 * m2)
+        if f > 0.0:
+            outward = 0.0
+            for i in range(wt.shape[0]):
+                for j in range(wt.shape[1]):
+                    d = wt[i, j] - before[i, j]
+                    wt[i, j] = d
+                    outward += d * before[i, j]
+            if outward > 0.0:
+                c = min(f, 1.0) * outward / w2
+                for i in range(wt.shape[0]):
+                    for j in range(wt.shape[1]):
+                        wt[i, j] -= c * before[i, j]
+            for i in range(wt.shape[0]):
+                for j in range(wt.shape[1]):
+                    wt[i, j] += before[i, j]
+        norm2 = _norm2(wt)
+        if norm2 > m2:
+            s = bound / math.sqrt(norm2)
+            for i in range(wt.shape[0]):
+                for j in range(wt.shape[1]):
+                    wt[i, j] *= s
+
+
+@njit(cache=True)
+def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kappa, m0, m1, gamma,
+            before0, before1):
+    """Move W0 (56) and, unless ``gamma == 0``, W1 (57) over ``h`` with the sample ``out`` held."""
+    if kappa <= 0.0:
+        return
+    n = w0t.shape[0]
+    step = h if kappa == 1.0 else kappa * h
+    _layer_update(w0t, sigma0, out[2 * n:3 * n], leak0, gamma0, step, m0, before0)
+    if gamma != 0.0:
+        _layer_update(w1t, sigma1, out[8 * n:9 * n], leak1, gamma1, step, m1, before1)
