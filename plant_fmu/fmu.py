@@ -53,8 +53,9 @@ VARIABLES = (
     + _pair("qf0", (0.0, 0.0), "rad", "Initial motor angle")
     + [Variable("internal_step", "parameter", DEFAULT_INTERNAL_STEP, "s",
                 "Largest internal step of the 6th-order Runge-Kutta method; a communication step is "
-                "split into equal sub-steps no longer than this nor than 0.12 / (fastest natural "
-                "frequency); at least 1 us, so that a step cannot take forever",
+                "split into equal sub-steps no longer than this and than the error and stability "
+                "bound of the fastest mode (docs/model.md, section 1.3); at least 1 us, so that a step "
+                "cannot take forever",
                 min=1e-6)]
 )
 

@@ -33,22 +33,26 @@ Integration
 -----------
 Butcher's seven-stage sixth-order Runge-Kutta method with fixed sub-steps: a
 communication step ``H`` is split into ``ceil(H / h_max)`` equal sub-steps,
-so any ``H`` is accepted, with ``h_max`` the smallest of ``internal_step``,
-``MAX_OMEGA_H / omega`` (``omega`` from
-:func:`plant_fmu.dynamics.fastest_frequency`) and, when the links move fast,
-``MAX_OMEGA_H / rate`` with the Coriolis rate ``rate`` of
+so any ``H`` is accepted, with ``h_max`` the smallest of ``internal_step`` and
+``max_omega_h(lam) / lam`` for the arm's fastest rate ``lam``: its fastest
+natural frequency ``omega`` (:func:`plant_fmu.dynamics.fastest_frequency`)
+or, when the links move fast, the Coriolis rate of
 :func:`plant_fmu.dynamics.coriolis_rate_gain` at the step's initial speed.
-On an oscillator of frequency omega the method's per-step error is
-``6.6e-4 (omega h)^7``, 2.4e-10 at the bound, so the arm's fastest mode (the
-motor on its spring) is resolved as well at any stiffness. With the defaults
-and link speeds below 3.5 rad/s a 1 ms step is one sub-step: seven
-derivative evaluations, against sixteen for the four RK4 sub-steps used
-before, with a trajectory error about five times smaller.
+
+:func:`max_omega_h` comes from the method's stability function on the
+imaginary axis, the lightly damped modes of the arm (docs/model.md, section
+1.3): per step the error on an oscillator of frequency ``lam`` is
+``ERROR_CONSTANT (lam h)^7`` (kept below ``STEP_ERROR``), and because
+``|R(iy)| > 1`` for every ``y > 0`` the method makes an undamped mode grow
+at the rate ``lam GROWTH_CONSTANT (lam h)^7`` [1/s] (kept below
+``GROWTH_RATE``). With the defaults a 1 ms step is one sub-step (seven
+derivative evaluations); at K = 300 it is two.
 """
 from __future__ import annotations
 
 import itertools
 import math
+import os
 from math import cos, exp, sin
 from typing import Dict, List, Optional, Sequence, Tuple
 
@@ -57,12 +61,48 @@ from .friction import breakaway, has_friction
 
 #: Default bound on the sub-step [s]: see :class:`FlexibleJointArm`.
 DEFAULT_INTERNAL_STEP = 1e-3
-#: Largest ``omega h`` of a sub-step, with ``omega`` the fastest natural
-#: frequency of the arm (module docstring, "Integration").
-MAX_OMEGA_H = 0.12
+#: Largest local error per sub-step of the arm's fastest mode, relative to its
+#: amplitude (module docstring, "Integration").
+STEP_ERROR = 1e-9
+#: Largest rate [1/s] at which the integrator may make an undamped mode grow:
+#: 2 % per second, 22 % over a 10 s run of a mode no physical damping holds.
+GROWTH_RATE = 0.02
 #: The frequency bound never takes a sub-step below this [s] (the FMU's
 #: minimum ``internal_step``): an absurd stiffness must not make a step endless.
 MIN_SUBSTEP = 1e-6
+
+#: The plants' compiled kernels (:mod:`plant_fmu._plant_kernels`), loaded by :func:`compiled_kernels`.
+_KERNEL_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_plant_kernels.py")
+_loaded_kernels = None
+
+
+def compiled_kernels(compiled: Optional[bool] = None):
+    """The numba kernels of the plants, or None for their pure-Python arithmetic.
+
+    Parameters
+    ----------
+    compiled : bool, optional
+        None: as :mod:`cosim.fmi.jit` decides (numba importable and
+        ``FLEXCOSIM_NUMBA``); False: None; True: the kernels, or ImportError.
+    """
+    global _loaded_kernels
+    if compiled is False:
+        return None
+    from cosim.fmi.jit import load_kernels, use_numba
+
+    if not use_numba():
+        kernels = None
+    elif _loaded_kernels is not None:
+        kernels = _loaded_kernels
+    else:
+        # kept: a host that instantiates an FMU again reuses this module, whose
+        # folder (and so _KERNEL_SOURCE) its first instance may have removed
+        kernels = _loaded_kernels = load_kernels(_KERNEL_SOURCE)
+    if kernels is None and compiled:
+        raise ImportError("compiled plant kernels need numba (pip install 'flexjoint-cosim[fast]') "
+                          "and FLEXCOSIM_NUMBA=1")
+    return kernels
+
 
 # Event location stops when the bracket on the step length is this small
 # relative to the step: far below anything the trajectory can resolve.
@@ -75,6 +115,49 @@ RK6_A = ((), (1.0 / 3.0,), (0.0, 2.0 / 3.0), (1.0 / 12.0, 1.0 / 3.0, -1.0 / 12.0
          (-1.0 / 16.0, 9.0 / 8.0, -3.0 / 16.0, -3.0 / 8.0), (0.0, 9.0 / 8.0, -3.0 / 8.0, -3.0 / 4.0, 0.5),
          (9.0 / 44.0, -9.0 / 11.0, 63.0 / 44.0, 18.0 / 11.0, 0.0, -16.0 / 11.0))
 RK6_B = (11.0 / 120.0, 0.0, 27.0 / 40.0, 27.0 / 40.0, -4.0 / 15.0, -4.0 / 15.0, 11.0 / 120.0)
+
+
+def _amplification_coefficients() -> Tuple[float, ...]:
+    """Coefficients of the stability polynomial ``R(z) = sum_k b^T A^(k-1) 1 z^k`` of the method."""
+    coeff, stage = [1.0], [1.0] * 7
+    for _ in range(7):
+        coeff.append(sum(b * g for b, g in zip(RK6_B, stage)))
+        stage = [sum(a * g for a, g in zip(row, stage)) for row in RK6_A]
+    return tuple(coeff)
+
+
+#: ``R(z)`` of :data:`RK6_A`, :data:`RK6_B`: ``e^z`` to order 6, then ``-z^7 / 2160``.
+RK6_R = _amplification_coefficients()
+#: ``|R(iy) - e^(iy)| = ERROR_CONSTANT y^7 + O(y^9)``: ``1/7! + 1/2160``.
+ERROR_CONSTANT = 1.0 / math.factorial(7) - RK6_R[7]
+#: ``|R(iy)| - 1 = GROWTH_CONSTANT y^8 + O(y^10)``: ``1/7! - 1/8! + 1/2160``.
+GROWTH_CONSTANT = 1.0 / math.factorial(7) - 1.0 / math.factorial(8) - RK6_R[7]
+
+
+def amplification(y: float) -> complex:
+    """``R(iy)``: what one step of the method makes of ``e^(i omega t)`` with ``y = omega h``."""
+    return sum(c * (1j * y) ** k for k, c in enumerate(RK6_R))
+
+
+def max_omega_h(rate: float) -> float:
+    """Largest ``lam h`` of a sub-step for the fastest rate ``lam = rate`` [1/s] of the arm.
+
+    The smaller of ``(STEP_ERROR / ERROR_CONSTANT)^(1/7)`` (0.147: the local
+    error) and ``(GROWTH_RATE / (GROWTH_CONSTANT rate))^(1/7)`` (the growth of
+    an undamped mode), from the leading terms of :func:`amplification`, which
+    overestimate the exact ones below ``lam h = 0.7``.
+    """
+    accuracy = (STEP_ERROR / ERROR_CONSTANT) ** (1.0 / 7.0)
+    if not rate > 0.0:
+        return accuracy
+    return min(accuracy, (GROWTH_RATE / (GROWTH_CONSTANT * rate)) ** (1.0 / 7.0))
+
+
+def substep_bound(rate: float, internal_step: float) -> float:
+    """Longest sub-step [s] for the fastest rate ``rate`` [1/s]: ``max_omega_h(rate) / rate``, capped."""
+    if not rate > 0.0:
+        return internal_step
+    return min(internal_step, max(max_omega_h(rate) / rate, MIN_SUBSTEP))
 
 
 def substep_count(h: float, bound: float) -> int:
@@ -135,12 +218,13 @@ class FlexibleJointArm:
         Physical parameters (validated here).
     internal_step : float
         Largest sub-step [s] (module docstring, "Integration"); sub-steps are
-        also kept below ``MAX_OMEGA_H / omega``, which for the default arm
-        (omega = 106 rad/s) is 1.14 ms and at K = 300 (180 rad/s) 0.67 ms.
-        The default 1 ms leaves the choice to that bound at 1 ms
-        communication steps and keeps it at longer ones.
+        also kept below ``max_omega_h(omega) / omega``, which for the default
+        arm (omega = 106 rad/s) is 1.39 ms and at K = 300 (180 rad/s) 0.82 ms.
     q0, qf0 : (2,) sequence of float, optional
         Initial link and motor angles [rad]; velocities start at zero.
+    compiled : bool, optional
+        Whether the Runge-Kutta steps run as compiled kernels
+        (:func:`compiled_kernels`); default: as :mod:`cosim.fmi.jit` decides.
 
     Attributes
     ----------
@@ -153,12 +237,14 @@ class FlexibleJointArm:
     """
 
     def __init__(self, params: ArmParameters = ArmParameters(), internal_step: float = DEFAULT_INTERNAL_STEP,
-                 q0: Sequence[float] = (0.0, 0.0), qf0: Optional[Sequence[float]] = None):
+                 q0: Sequence[float] = (0.0, 0.0), qf0: Optional[Sequence[float]] = None,
+                 compiled: Optional[bool] = None):
         if not (math.isfinite(internal_step) and internal_step > 0.0):
             raise ValueError(f"internal_step = {internal_step!r} must be a finite number > 0")
         self.params = params.validate()
         self.internal_step = float(internal_step)
-        self.max_substep = min(self.internal_step, max(MAX_OMEGA_H / fastest_frequency(self.params), MIN_SUBSTEP))
+        self.omega = fastest_frequency(self.params)
+        self.max_substep = substep_bound(self.omega, self.internal_step)
         self._speed_gain = coriolis_rate_gain(self.params)
         self.q0 = (float(q0[0]), float(q0[1]))
         self.qf0 = self.q0 if qf0 is None else (float(qf0[0]), float(qf0[1]))
@@ -173,7 +259,21 @@ class FlexibleJointArm:
         self._frictional = (has_friction(params, 0), has_friction(params, 1))
         self._breakaway = (breakaway(params, 0), breakaway(params, 1))
         self._field_key = self._field_fn = None
+        self._kernels = compiled_kernels(compiled)
+        if self._kernels is not None:
+            import numpy as np
+
+            self._np_array = np.array
+            self._const_array = np.array(self._const)
+            self._tableau = (np.array([list(row) + [0.0] * (7 - len(row)) for row in RK6_A]), np.array(RK6_B))
+            self._sliding_friction = (float(p.alpha0[0] + p.alpha1[0] + p.alpha2[0]) != 0.0,
+                                      float(p.alpha0[1] + p.alpha1[1] + p.alpha2[1]) != 0.0)
         self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the Runge-Kutta steps run as compiled kernels."""
+        return self._kernels is not None
 
     # ------------------------------------------------------------------ state
     def reset(self, time: float = 0.0) -> None:
@@ -346,8 +446,16 @@ class FlexibleJointArm:
                   11/120 0      27/40  27/40  -4/15 -4/15 11/120
 
         Unrolled on the eight state scalars: at this size a loop or a list
-        per stage costs more than the arithmetic.
+        per stage costs more than the arithmetic. With compiled kernels one
+        call does the whole step.
         """
+        if self._kernels is not None:
+            s1, s2 = modes
+            a, b = self._tableau
+            fr1, fr2 = self._sliding_friction
+            return self._kernels.two_link_rk6(self._const_array, a, b, self._np_array(x, dtype=float), h,
+                                              u[0], u[1], u[2], u[3], s1, s2, fr1 and s1 != 0,
+                                              fr2 and s2 != 0).tolist()
         f = self._field(u, tuple(modes))
         x0, x1, x2, x3, x4, x5, x6, x7 = x
         h3, h23, h12, mh12 = h / 3.0, 2.0 * h / 3.0, h / 12.0, -h / 12.0
@@ -482,8 +590,8 @@ class FlexibleJointArm:
         # the Coriolis rate grows with link speed (a diverging loop must
         # meet its bound, not NaN from an integrator that went unstable)
         rate = self._speed_gain * (abs(self.x[2]) + abs(self.x[3]))
-        if rate * bound > MAX_OMEGA_H:
-            bound = max(MAX_OMEGA_H / rate, MIN_SUBSTEP)
+        if rate > self.omega:
+            bound = min(bound, substep_bound(rate, self.internal_step))
         n = substep_count(h, bound)
         dt = h / n
         u = (float(tau[0]), float(tau[1]), float(tau_load[0]), float(tau_load[1]))

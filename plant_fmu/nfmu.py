@@ -71,8 +71,9 @@ def plant_variables(spec: RobotSpec):
                  "Point mass at the tool frame of the last link", min=0.0),
         Variable("internal_step", "parameter", DEFAULT_INTERNAL_STEP, "s",
                  "Largest internal step of the 6th-order Runge-Kutta method; a communication step is "
-                 "split into equal sub-steps no longer than this nor than 0.12 / (fastest natural "
-                 "frequency); at least 1 us, so that a step cannot take forever", min=1e-6),
+                 "split into equal sub-steps no longer than this and than the error and stability "
+                 "bound of the fastest mode (docs/model.md, section 1.3); at least 1 us, so that a step "
+                 "cannot take forever", min=1e-6),
     ]
     return tuple(out)
 

@@ -23,7 +23,9 @@ sections 1.2-1.3), for n joints:
   rest chosen as in the two-link plant (:func:`plant_fmu.model.mode_trials`:
   fewest releases first);
 * Butcher's sixth-order Runge-Kutta method with equal sub-steps no longer
-  than ``internal_step``, ``0.12 / omega`` and ``0.12 / rate``, where
+  than ``internal_step`` and ``max_omega_h(lam) / lam``
+  (:func:`plant_fmu.model.max_omega_h`) for ``lam`` the larger of ``omega``
+  and ``rate``, where
   ``omega`` is the highest natural frequency of the arm linearised at
   sampled postures (:meth:`RigidBodyArm.fastest_frequency`, from M, K, J and
   the gravity stiffness) and ``rate = gain * sum |q'_j|`` the Coriolis rate
@@ -37,8 +39,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .model import (DEFAULT_INTERNAL_STEP, MAX_OMEGA_H, MIN_SUBSTEP, RK6_A, RK6_B, _LOCATE_RTOL,
-                    locate_event, mode_trials, substep_count)
+from .model import (DEFAULT_INTERNAL_STEP, compiled_kernels, RK6_A, RK6_B, _LOCATE_RTOL, locate_event, mode_trials,
+                    substep_bound, substep_count)
 from .rigid_body import RigidBodyArm, require_pinocchio
 
 _RK_A = np.zeros((7, 7))
@@ -121,6 +123,10 @@ class FlexibleJointChain:
     lower, upper : (n,) sequence of float, optional
         Joint ranges [rad] over which the step-size bounds sample postures
         (default one turn).
+    compiled : bool, optional
+        Whether the Runge-Kutta stages run as compiled kernels around
+        Pinocchio's ABA (:func:`plant_fmu.model.compiled_kernels`); default: as
+        :mod:`cosim.fmi.jit` decides.
 
     Attributes
     ----------
@@ -136,7 +142,8 @@ class FlexibleJointChain:
 
     def __init__(self, arm: RigidBodyArm, params: JointParameters, q0: Optional[Sequence[float]] = None,
                  qf0: Optional[Sequence[float]] = None, internal_step: float = DEFAULT_INTERNAL_STEP,
-                 lower: Optional[Sequence[float]] = None, upper: Optional[Sequence[float]] = None):
+                 lower: Optional[Sequence[float]] = None, upper: Optional[Sequence[float]] = None,
+                 compiled: Optional[bool] = None):
         self._pin = require_pinocchio()
         n = self.n = arm.n
         if not (math.isfinite(internal_step) and internal_step > 0.0):
@@ -155,7 +162,7 @@ class FlexibleJointChain:
                                        [math.pi] * n if upper is None else upper)
         self.omega = arm.fastest_frequency(p.K, p.J, postures)
         self.rate_gain = arm.coriolis_rate_gain(postures)
-        self.max_substep = min(self.internal_step, max(MAX_OMEGA_H / self.omega, MIN_SUBSTEP))
+        self.max_substep = substep_bound(self.omega, self.internal_step)
         self._stages = np.empty((7, 4 * n))
         # the part of x' linear in x (module docstring of _field): q' = v, qf' = w,
         # qf'' = (-K (qf - q) - B w) / J, and in the rows of q'' the spring torque K (qf - q)
@@ -170,7 +177,16 @@ class FlexibleJointChain:
         self._zero = np.zeros(n)
         self._field_key = self._field_fn = None
         self._held_key = self._held = None
+        self._mode_key = self._mode = None
+        self._kernels = compiled_kernels(compiled)
+        self._xs = np.empty(4 * n)
+        self._scratch = np.empty((7, 4 * n))
         self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the Runge-Kutta stages run as compiled kernels."""
+        return self._kernels is not None
 
     def _vector(self, name, values) -> np.ndarray:
         out = np.array([float(v) for v in values])
@@ -269,24 +285,22 @@ class FlexibleJointChain:
         """
         n = self.n
         stuck = tuple(i for i in range(n) if modes[i] == 0 and self._frictional[i])
-        key = (u, modes, tuple(x[i] for i in stuck))
+        held = tuple(x[i] for i in stuck)
+        key = (u, modes, held)
         if key == self._field_key:
             return self._field_fn
+        # what depends on the modes only is kept while they last (steps without a switch);
+        # the inputs change every step and enter only through one vector
+        if (modes, held) != self._mode_key:
+            self._mode_key, self._mode = (modes, held), self._mode_constants(modes, stuck, x)
+        (signs, sliding, sliding_const, decay, rates, model, data, free, free_v, stage) = self._mode
         tau, tl = np.array(u[:n]), np.array(u[n:])
         lin = self._linear
-        signs = self._signs(modes)
-        sliding = bool(signs.any())
-        a0, a1, b1, a2, b2 = self._friction
-        # sliding friction (3) = s (alpha0 + alpha2) + s alpha1 e^(-beta1 |v|) - s alpha2 e^(-beta2 |v|):
-        # its constant part joins the load torque, the rest is one product with [e1, e2]
-        const = np.concatenate((self._zero, -tl - signs * (a0 + a2), self._zero, tau * self._iJ))
-        decay = np.hstack((np.diag(signs * a1), -np.diag(signs * a2)))
-        rates = -np.vstack((b1, b2))
+        drive = -tl - sliding_const
+        const = np.concatenate((self._zero, drive, self._zero, tau * self._iJ))
         aba, matmul, exp, absolute = self._pin.aba, np.matmul, np.exp, np.abs
         n2 = 2 * n
-        if not stuck:
-            model, data = self.arm.model, self.arm.data
-
+        if free is None:
             def f(x, out):
                 matmul(lin, x, out=out)
                 out += const
@@ -296,9 +310,6 @@ class FlexibleJointChain:
                 out[n:n2] = aba(model, data, x[:n], x[n:n2], r)
                 return out
         else:
-            model, data, free = self._held_arm(stuck, x)
-            free_v = free + n
-
             def f(x, out):
                 matmul(lin, x, out=out)
                 out += const
@@ -310,8 +321,33 @@ class FlexibleJointChain:
                 out[free_v] = acc
                 return out
 
+        if stage is not None:
+            stage[3] = drive
+            stage[4] = tau * self._iJ
+            f.stage = (stage, sliding, model, data, free, free_v)
         self._field_key, self._field_fn = key, f
         return f
+
+    def _mode_constants(self, modes, stuck, x):
+        """The parts of :meth:`_field` fixed by the modes (and the angles of the stuck joints)."""
+        signs = self._signs(modes)
+        sliding = bool(signs.any())
+        a0, a1, b1, a2, b2 = self._friction
+        # sliding friction (3) = s (alpha0 + alpha2) + s alpha1 e^(-beta1 |v|) - s alpha2 e^(-beta2 |v|):
+        # its constant part joins the load torque, the rest is one product with [e1, e2]
+        decay = np.hstack((np.diag(signs * a1), -np.diag(signs * a2)))
+        rates = -np.vstack((b1, b2))
+        if not stuck:
+            model, data, free, free_v = self.arm.model, self.arm.data, None, None
+        else:
+            model, data, free = self._held_arm(stuck, x)
+            free_v = free + self.n
+        stage = None
+        if self._kernels is not None:
+            # rows of plant_fmu.kernels.chain_stage's constants; 3 and 4 follow the inputs
+            stage = np.array([self._K, self._iJ, self._B * self._iJ, self._zero, self._zero,
+                              signs * a1, b1, signs * a2, b2])
+        return (signs, sliding, signs * (a0 + a2), decay, rates, model, data, free, free_v, stage)
 
     def derivative(self, x, tau: Sequence[float], tau_load: Sequence[float],
                    modes: Optional[Sequence[int]] = None) -> np.ndarray:
@@ -370,11 +406,45 @@ class FlexibleJointChain:
     def _rk6(self, x: np.ndarray, h: float, f) -> np.ndarray:
         """One step of Butcher's sixth-order method (tableau of :mod:`plant_fmu.model`)."""
         k = self._stages
+        stage = getattr(f, "stage", None)
+        if stage is not None:
+            return self._rk6_compiled(x, h, k, *stage)
         ha = h * _RK_A
         f(x, k[0])
         for i in range(1, 7):
             f(x + ha[i, :i] @ k[:i], k[i])
         return x + (h * _RK_B) @ k
+
+    def _rk6_compiled(self, x, h, k, c, sliding, model, data, free, free_v):
+        """:meth:`_rk6` with everything but Pinocchio's ABA in compiled kernels."""
+        kernels, aba, xs = self._kernels, self._pin.aba, self._xs
+        n = self.n
+        n2 = 2 * n
+        x = np.ascontiguousarray(x, dtype=float)
+        for i in range(7):
+            kernels.chain_stage(c, _RK_A, x, k, i, h, sliding, xs)
+            row = k[i]
+            if free is None:
+                row[n:n2] = aba(model, data, xs[:n], xs[n:n2], row[n:n2])
+            else:
+                r = row[n:n2]
+                acc = aba(model, data, xs[free], xs[free_v], r[free]) if model is not None else 0.0
+                r[:] = 0.0
+                row[free_v] = acc
+        return kernels.chain_combine(_RK_B, x, k, h)
+
+    def _holding_compiled(self, x, modes, c, sliding, model, data, free, free_v):
+        """:meth:`holding_torques` at the accelerations of the field, the drive from a compiled kernel."""
+        n = self.n
+        k, x = self._scratch, np.ascontiguousarray(x, dtype=float)
+        self._kernels.chain_stage(c, _RK_A, x, k, 0, 0.0, sliding, self._xs)
+        r = k[0, n:2 * n]
+        acc = np.zeros(n)
+        if model is not None:
+            acc[free] = self._pin.aba(model, data, x[free], x[free_v], r[free])
+        hold = r - self._pin.rnea(self.arm.model, self.arm.data, x[:n], x[n:2 * n], acc)
+        hold[np.array(modes) != 0] = 0.0
+        return hold
 
     # ------------------------------------------------------------ switching
     def _event_values(self, x, u, modes, f) -> List[float]:
@@ -382,7 +452,11 @@ class FlexibleJointChain:
         n = self.n
         out = [1.0] * n
         if 0 in modes:
-            hold = self.holding_torques(x, u, modes, f(x, np.empty(4 * n))[n:2 * n])
+            stage = getattr(f, "stage", None)
+            if stage is not None:
+                hold = self._holding_compiled(x, modes, *stage)
+            else:
+                hold = self.holding_torques(x, u, modes, f(x, np.empty(4 * n))[n:2 * n])
         for i in range(n):
             if not self._frictional[i]:
                 continue
@@ -432,8 +506,8 @@ class FlexibleJointChain:
         n = self.n
         bound = self.max_substep
         rate = self.rate_gain * float(np.sum(np.abs(self.x[n:2 * n])))
-        if rate * bound > MAX_OMEGA_H:
-            bound = max(MAX_OMEGA_H / rate, MIN_SUBSTEP)
+        if rate > self.omega:
+            bound = min(bound, substep_bound(rate, self.internal_step))
         count = substep_count(h, bound)
         dt = h / count
         torques = tuple(float(v) for v in tau)
