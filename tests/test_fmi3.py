@@ -352,3 +352,58 @@ def test_python_without_numpy_gets_one_message_and_no_instance(runner3, fmu3_dir
     assert "exit status 1" in message  # not a signal
     assert "imports the module 'numpy'" in message and str(venv_without_numpy3 / "bin" / "python") in message
     assert "FLEXCOSIM_PYTHON" in message and "fmi3InstantiateCoSimulation returned NULL" in message
+
+
+def test_check_passes_the_fmi3_plant_with_the_c_host(fmu3_dir):
+    from cosim.tools.check import check_fmu
+
+    outcomes = {}
+    problems = check_fmu(fmu3_dir / "FlexibleJointRobot.fmu", outcomes=outcomes, timeout=300)
+    assert problems == []
+    assert {name: o.status for name, o in outcomes.items()} == {
+        "validate": "ok", "units": "ok", "dependencies": "ok", "state": "ok", "serialize": "ok", "reset": "ok",
+        "fmpy": "ok", "ecos": "skipped", "libcosim": "skipped", "c-host": "ok"}
+    assert "FMI 2.0 host" in outcomes["ecos"].note
+
+
+def test_check_sees_an_undeclared_fmi3_dependency(fmu3_dir, tmp_path):
+    """The controller's tau declared independent of its inputs: the array-level probe says so."""
+    from cosim.tools.check import check_fmu
+
+    broken = tmp_path / "CompositeNNController.fmu"
+    with zipfile.ZipFile(fmu3_dir / "CompositeNNController.fmu") as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                root = ET.fromstring(data)
+                tau = next(v for v in root.find("ModelVariables") if v.get("name") == "tau")
+                for out in root.find("ModelStructure").findall("Output"):
+                    if out.get("valueReference") == tau.get("valueReference"):
+                        out.set("dependencies", "")
+                        out.attrib.pop("dependenciesKind", None)
+                data = ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+            dst.writestr(item, data)
+    outcomes = {}
+    problems = check_fmu(broken, outcomes=outcomes, c_host=False, timeout=300)
+    assert outcomes["dependencies"].status == "FAIL"
+    assert any(p.check == "dependencies" and p.message.startswith("tau changes when q, dq")
+               for p in problems), problems
+
+
+@pytest.mark.parametrize("fmi3_part", [("plant", "ctrl"), ("plant",)])
+def test_ssp_with_fmi3_components_runs_as_the_fmi2_loop(fmu_dir, fmu3_dir, tmp_path, fmi3_part):
+    from cosim.engine.ssp import read_ssp, write_ssp
+
+    reference = loop_system("nominal", "composite", fmu_dir)
+    fmi3 = loop_system("nominal", "composite", fmu3_dir)
+    components = {name: (fmi3 if name in fmi3_part else reference).components[name] for name in ("plant", "ctrl")}
+    path = write_ssp(tmp_path / "loop.ssp", components, reference.connections, reference.parameters,
+                     name="loop", stop_time=0.2, step_size=1e-3)
+    with zipfile.ZipFile(path) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert 'name="q[1]"' in ssd and 'name="tau[2]"' in ssd
+    system, _ = read_ssp(path, unzipdir=tmp_path / "unpacked")
+    r = simulate(system, 0.2, 1e-3, outputs=OUTPUTS[:3])
+    r2 = simulate(reference, 0.2, 1e-3, outputs=OUTPUTS[:3])
+    for name in OUTPUTS[:3]:
+        assert np.max(np.abs(r[name] - r2[name])) <= 1e-9

@@ -418,6 +418,28 @@ class _Instance3:
             self.owned_dir = None
 
 
+class _ElementView:
+    """An FMI 3.0 model description whose ``modelVariables`` are its elements."""
+
+    def __init__(self, md):
+        self._md = md
+        self.modelVariables = elements_of(md)
+
+    def __getattr__(self, name):
+        return getattr(self._md, name)
+
+
+def element_view(md):
+    """``md`` itself for FMI 2.0; for FMI 3.0 a view whose ``modelVariables`` are :class:`Element`.
+
+    Lets code written for scalar variables (the SSP writer) name an FMI 3.0
+    FMU's ports as the master does (``q[1]``).
+    """
+    if str(getattr(md, "fmiVersion", "")).startswith("3."):
+        return _ElementView(md)
+    return md
+
+
 def fmi_version(path) -> str:
     """The ``fmiVersion`` of an FMU file or extracted folder ('' if unreadable)."""
     import zipfile
@@ -435,4 +457,4 @@ def fmi_version(path) -> str:
         return ""
 
 
-__all__ = ["_Instance3", "Element", "elements_of", "fmi_version"]
+__all__ = ["_Instance3", "Element", "elements_of", "element_view", "fmi_version"]

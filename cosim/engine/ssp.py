@@ -206,7 +206,9 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
     path = Path(path)
     # names and types are all that is needed: do not reject FMUs that fmpy's
     # stricter checks flag
-    models = {inst: read_description(fmu, inst) for inst, fmu in components.items()}
+    from .instance3 import element_view  # an FMI 3.0 FMU's arrays as their elements q[1], q[2]
+
+    models = {inst: element_view(read_description(fmu, inst)) for inst, fmu in components.items()}
     resources = _resource_names(components, models)
     conns = [c if isinstance(c, Connection) else Connection(*c) for c in connections]
     bound = _parameters_by_instance(parameters or {}, models)

@@ -32,6 +32,10 @@ For each FMU, :func:`check_fmu` runs
     is not installed is skipped, and :func:`check_fmus` says which were
     found.
 
+FMI 3.0 FMUs get the same checks (:mod:`cosim.tools.check3`: arrays are
+checked as their elements); of the other hosts only our C host has an FMI
+3.0 program, Ecos and libcosim are skipped for them.
+
 Everything is inferred from the modelDescription (inputs, outputs, their
 dependencies, the default experiment, capability flags), so third-party FMUs
 are checked the same way. The checks that load the FMU's binary run in a
@@ -141,6 +145,8 @@ class Info:
     can_serialize: bool
     units_defined: List[str]
     real_units: Dict[str, Optional[str]]
+    #: FMI version (3: arrays are listed as their elements, see cosim.tools.check3)
+    fmi: int = 2
 
     @property
     def inputs(self) -> List[Var]:
@@ -194,8 +200,12 @@ def read_info(path) -> Info:
             root = ET.fromstring(z.read("modelDescription.xml"))
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
         raise ValueError(f"cannot read modelDescription.xml: {exc}") from None
+    if str(root.get("fmiVersion", "")).startswith("3."):
+        from .check3 import read_info3
+
+        return read_info3(root)
     if root.get("fmiVersion") != "2.0":
-        raise ValueError(f"fmiVersion is {root.get('fmiVersion')!r}; only FMI 2.0 is checked")
+        raise ValueError(f"fmiVersion is {root.get('fmiVersion')!r}; only FMI 2.0 and 3.0 are checked")
     cs = root.find("CoSimulation")
     type_units = {}
     for simple in root.iter("SimpleType"):
@@ -657,9 +667,16 @@ def _child_main(path: str) -> None:
     unzipdir = extract(path, unzipdir=tempfile.mkdtemp(prefix="flexcosim_check_fmu_"))
     made = [0]
 
+    if info.fmi == 3:
+        from .check3 import Instance3 as instance_class, dynamic_bodies3
+
+        bodies = dynamic_bodies3()
+    else:
+        instance_class, bodies = Instance, _DYNAMIC_BODIES
+
     def fresh(name):
         made[0] += 1
-        return Instance(info, unzipdir, f"{name}_{made[0]}")
+        return instance_class(info, unzipdir, f"{name}_{made[0]}")
 
     try:
         for name in DYNAMIC:
@@ -670,7 +687,7 @@ def _child_main(path: str) -> None:
                 result["skipped"] = reason
             else:
                 try:
-                    value = _DYNAMIC_BODIES[name](info, unzipdir, fresh)
+                    value = bodies[name](info, unzipdir, fresh)
                     if name == "fmpy":
                         result["reference"] = [[float(x) for x in row] for row in value]
                     else:
@@ -828,7 +845,11 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
         elif reference is None:
             outcomes[host] = Outcome(NOT_RUN, note="no fmpy run to compare with")
         else:
-            outcomes[host] = _RUN_HOST[host](path, info, reference, timeout)
+            if info.fmi == 3:
+                from .check3 import RUN_HOST3 as run_host
+            else:
+                run_host = _RUN_HOST
+            outcomes[host] = run_host[host](path, info, reference, timeout)
     return _problems(path, outcomes)
 
 
