@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from cosim.tools import bench
+from cosim.tools import bench, bench_peers
 from cosim.tools.cli import main
 
 HAVE_ECOSPY = importlib.util.find_spec("ecospy") is not None
@@ -26,8 +26,8 @@ def test_bench_smoke_writes_json_markdown_and_readme(tmp_path, capsys):
     out = tmp_path / "bench.json"
     table = tmp_path / "bench.md"
     code = main(["bench", "--stop-time", "0.02", "--repeats", "1", "--memory-steps", "500",
-                 "--accuracy-stop-time", "0.05", "--json", str(out), "--markdown", str(table),
-                 "--readme", str(readme)])
+                 "--accuracy-stop-time", "0.05", "--peer-stop-time", "0.05", "--no-robots",
+                 "--json", str(out), "--markdown", str(table), "--readme", str(readme)])
     assert code == 0
     res = json.loads(out.read_text())
     for key in REQUIRED:
@@ -41,6 +41,41 @@ def test_bench_smoke_writes_json_markdown_and_readme(tmp_path, capsys):
     assert table.read_text() in text
     printed = capsys.readouterr().out
     assert "ratio GS/floor" in printed
+    # every peer is on a line of its own: timed, or said to be missing
+    hosts = res["peers"]["hosts"]
+    assert set(hosts) == {"flexcosim", "libcosim", "ecos", "omsimulator"}
+    assert hosts["flexcosim"]["status"] == "ok" and hosts["flexcosim"]["seconds"] > 0.0
+    for name, entry in hosts.items():
+        assert entry["status"] == "ok" or entry["status"].startswith("not found"), (name, entry)
+        assert bench.peer_lines(res) and any(bench_peers.LABELS[name] in line for line in bench.peer_lines(res))
+    assert "whole process, same SSP" in printed and "instantiation of CompositeNNController" in printed
+    inst = res["instantiation"]
+    assert inst["first_s"] > 0.0 and inst["warm_s"] > 0.0
+    assert "| host | s per run |" in table.read_text()
+
+
+def test_report_lines_of_missing_peers_and_robots():
+    res = {"peers": {"stop_time": 20.0, "repeats": 3, "hosts": {
+        "flexcosim": {"status": "ok", "seconds": 2.0, "us_per_step": 100.0},
+        "libcosim": {"status": "ok", "seconds": 4.4, "us_per_step": 220.0, "ratio": 2.2},
+        "ecos": {"status": "failed: exit status 1: boom"},
+        "omsimulator": {"status": "not found (no OMSimulator on PATH)"}}},
+        "robots": {"loops": [{"robot": "paper", "us_per_step": 50.0, "ratio": 1.0},
+                             {"robot": "panda", "us_per_step": 800.0, "ratio": 16.0}]},
+        "instantiation": {"fmu": "CompositeNNController", "first_s": 1.234, "warm_s": 0.0456,
+                          "cold_s": None, "compiled": False}}
+    lines = bench.peer_lines(res)
+    text = "\n".join(lines)
+    assert "OMSimulator" in text and "not found (no OMSimulator on PATH)" in text
+    assert "failed: exit status 1: boom" in text
+    assert "2.20 x ours" in text and "4.40 s" in text
+    assert "robot panda" in text and "RTF 1.25" in text and "16.00 x two-link" in text
+    assert "first 1.23 s, warm 46 ms, cold (compiling) -" in text
+    md = "\n".join(bench._peer_markdown(res))
+    assert "| OMSimulator | not found (no OMSimulator on PATH) | | |" in md
+    assert "| panda | 800 | 1.25 | 16.00 |" in md
+    assert bench.peer_lines({"robots": {"skipped": "Pinocchio is not installed"}}) == \
+        ["robots not timed: Pinocchio is not installed"]
 
 
 def test_floor_fmus_have_the_ports_of_the_real_ones(tmp_path):

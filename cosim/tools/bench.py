@@ -450,7 +450,7 @@ def markdown(res: Dict[str, object]) -> str:
         spread = f"repeats {lo_hi[0]:.2f}-{lo_hi[1]:.2f}; " if lo_hi else ""
         return f"{res['ratio_' + key]:.2f} ({spread}target <= {target})"
 
-    ratios = [f"Gauss-Seidel / floor = {ratio('gs_floor', 3)}",
+    ratios = [f"Gauss-Seidel / floor = {ratio('gs_floor', 2.5)}",
               f"Gauss-Seidel / in-process = {ratio('gs_inprocess', 1.2)}"]
     if res.get("ratio_gs_ecos") is not None:
         ratios.append(f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos', 0.25)}")
@@ -458,6 +458,7 @@ def markdown(res: Dict[str, object]) -> str:
                   f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
     if res.get("ecos_skipped"):
         lines.append(f"Ecos not timed: {res['ecos_skipped']}.")
+    lines += _peer_markdown(res)
     mem = res.get("memory")
     if mem:
         lines.append(f"Memory over {mem['steps']:,} steps (recording every {mem['record_every']}th): "
@@ -465,10 +466,44 @@ def markdown(res: Dict[str, object]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _peer_markdown(res: Dict[str, object]) -> List[str]:
+    """The peers, instantiation and robots as Markdown (empty for what was not run)."""
+    from .bench_peers import LABELS
+
+    out = []
+    peers = res.get("peers")
+    if peers:
+        out += ["", f"Whole process on the same SSP ({peers['stop_time']:g} s, median of {peers['repeats']} "
+                    "interleaved repeats):", "",
+                "| host | s per run | us per step | x ours |", "|---|---:|---:|---:|"]
+        for name, entry in peers["hosts"].items():
+            if "seconds" in entry:
+                ratio = "1.00" if name == "flexcosim" else (f"{entry['ratio']:.2f}" if "ratio" in entry else "-")
+                out.append(f"| {LABELS[name]} | {entry['seconds']:.2f} | {entry['us_per_step']:.0f} | {ratio} |")
+            else:
+                out.append(f"| {LABELS[name]} | {entry['status']} | | |")
+    robots = res.get("robots")
+    if robots and "loops" in robots:
+        out += ["", "| robot loop | us per step | real-time factor | x two-link |", "|---|---:|---:|---:|"]
+        for loop in robots["loops"]:
+            out.append(f"| {loop['robot']} | {loop['us_per_step']:.0f} | {H * 1e6 / loop['us_per_step']:.2f} | "
+                       f"{loop['ratio']:.2f} |")
+    elif robots:
+        out += ["", f"Robots not timed: {robots['skipped']}."]
+    inst = res.get("instantiation")
+    if inst:
+        cold = "" if inst["cold_s"] is None else f", {inst['cold_s']:.2f} s with an empty kernel cache"
+        out += ["", f"Controller FMU ready to step: {inst['first_s']:.2f} s in a new process, "
+                    f"{inst['warm_s'] * 1e3:.0f} ms for a second instance{cold}."]
+    return out
+
+
 def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: int = 5,
               memory_steps: int = 10 ** 6, accuracy_stop_time: float = 40.0,
               plant_check_time: float = 2.0, ecos: bool = True, cli_repeats: int = 3,
-              workdir: Optional[Path] = None, log=print) -> Dict[str, object]:
+              workdir: Optional[Path] = None, log=print, peers: bool = True, peer_stop_time: float = 20.0,
+              peer_repeats: int = 3, robots: Sequence[str] = ("ur5", "panda"),
+              robot_stop_time: float = 1.0) -> Dict[str, object]:
     """Run every measurement; return the figures (see the module docstring).
 
     Parameters
@@ -486,6 +521,17 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         Horizons of the tracking run and of the plant's reference check.
     ecos : bool
         Also measure Ecos.
+    peers : bool
+        Also time whole processes of every host on the SSP (:mod:`cosim.tools.bench_peers`)
+        and the controller FMU's instantiation.
+    peer_stop_time, peer_repeats : float, int
+        Horizon and repeats of those whole-process runs.
+    robots : sequence of str
+        Robots whose loops are timed against the two-link loop
+        (:func:`cosim.tools.bench_robots.run_robot_bench`); skipped, with a
+        note, without Pinocchio.
+    robot_stop_time : float
+        Simulated seconds per repeat of the robots' loops.
     """
     from ..experiments.runs import write_loop_ssp
     from ..fmi.export import build_all
@@ -561,6 +607,16 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         if memory_steps:
             log(f"memory check: {memory_steps} steps of the floor FMUs")
             res["memory"] = memory_check(floor, memory_steps)
+        if peers:
+            from .bench_peers import measure_instantiation, measure_peers
+
+            peer_ssp = write_loop_ssp(workdir / "peers.ssp", "nominal", "composite", fmu_dir,
+                                      stop_time=peer_stop_time, step=H)
+            res["peers"] = measure_peers(peer_ssp, peer_stop_time, H, peer_repeats, workdir / "peers", log)
+            log("instantiation of the controller FMU: cold, first, warm")
+            res["instantiation"] = measure_instantiation(fmu_dir / f"{CTRL_ID}.fmu", workdir)
+        if robots:
+            res["robots"] = _robot_figures(robots, robot_stop_time, repeats, log)
         log("accuracy: plant against solve_ivp (friction off), nominal tracking metrics")
         res["plant_error"] = plant_reference_error(plant_check_time)
         res["tracking"] = tracking_check(fmu_dir, accuracy_stop_time)
@@ -570,6 +626,54 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
     finally:
         if own_tmp is not None:
             own_tmp.cleanup()
+
+
+def _robot_figures(robots: Sequence[str], stop_time: float, repeats: int, log) -> Dict[str, object]:
+    """The robots' loops against the two-link loop, or why they could not be timed."""
+    import importlib.util
+
+    if importlib.util.find_spec("pinocchio") is None:
+        log("note: the robots are not timed: Pinocchio is missing (the robots extra)")
+        return {"skipped": "Pinocchio is not installed (pip install flexjoint-cosim[robots])"}
+    from .bench_robots import run_robot_bench
+
+    try:
+        return run_robot_bench(list(robots), stop_time=stop_time, repeats=repeats, log=log, rss=False)
+    except Exception as exc:  # a robot that cannot be built is a line of the report, not a traceback
+        return {"skipped": f"{type(exc).__name__}: {exc}"}
+
+
+def peer_lines(res: Dict[str, object]) -> List[str]:
+    """Text lines of the peers, instantiation and robots sections (empty for what was not run)."""
+    from .bench_peers import LABELS
+
+    lines = []
+    peers = res.get("peers")
+    if peers:
+        lines.append(f"whole process, same SSP, {peers['stop_time']:g} s, median of {peers['repeats']}:")
+        for name, entry in peers["hosts"].items():
+            if "seconds" in entry:
+                ratio = "" if name == "flexcosim" or "ratio" not in entry else \
+                    f"  {entry['ratio']:.2f} x ours (target >= 2)"
+                lines.append(f"  {LABELS[name]:<36}{entry['seconds']:>8.2f} s {entry['us_per_step']:>7.0f} us/step"
+                             f"{ratio}")
+            else:
+                lines.append(f"  {LABELS[name]:<36}{entry['status']}")
+    inst = res.get("instantiation")
+    if inst:
+        cold = "-" if inst["cold_s"] is None else f"{inst['cold_s']:.2f} s"
+        lines.append(f"instantiation of {inst['fmu']} to its first step: first {inst['first_s']:.2f} s, "
+                     f"warm {inst['warm_s'] * 1e3:.0f} ms, cold (compiling) {cold}; "
+                     f"compiled kernels {'on' if inst['compiled'] else 'off'}")
+    robots = res.get("robots")
+    if robots:
+        if "skipped" in robots:
+            lines.append(f"robots not timed: {robots['skipped']}")
+        else:
+            for loop in robots["loops"]:
+                lines.append(f"robot {loop['robot']:<8}{loop['us_per_step']:>8.0f} us/step  RTF "
+                             f"{H * 1e6 / loop['us_per_step']:.2f}  {loop['ratio']:.2f} x two-link")
+    return lines
 
 
 def _error(value) -> str:
@@ -589,7 +693,7 @@ def print_report(res: Dict[str, object], out=None) -> None:
         if v is None or v != v:
             continue
         w(f"{key[:-3]:<24}{v:>10.1f}{H * 1e6 / v:>8.2f}\n")
-    w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 3)\n")
+    w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 2.5)\n")
     w(f"ratio GS/inprocess {res['ratio_gs_inprocess']:.2f}  (target <= 1.2)\n")
     if res.get("ratio_gs_ecos") is not None:
         w(f"ratio GS/ecos      {res['ratio_gs_ecos']:.2f}  (target <= 0.25)\n")
@@ -601,6 +705,8 @@ def print_report(res: Dict[str, object], out=None) -> None:
         w(f"memory: {m['steps']} steps, every {m['record_every']}th recorded ({m['rows']} rows): "
           f"RSS {m['rss_start_mb']:.1f} -> {m['rss_end_mb']:.1f} MB ({m['rss_growth_mb']:+.1f} MB), "
           f"{m['wall_s']:.1f} s\n")
+    for line in peer_lines(res):
+        w(line + "\n")
     pe = res["plant_error"]
     w(f"plant vs solve_ivp ({pe['horizon_s']:g} s, friction off): "
       + ", ".join(f"{k[8:]} {v:.2e}" for k, v in pe.items() if k.startswith("max_err")) + "\n")
@@ -638,7 +744,10 @@ def main(args) -> int:
         return 0
     res = run_bench(None if args.fmu_dir is None else Path(args.fmu_dir), stop_time=args.stop_time, repeats=args.repeats,
                     memory_steps=args.memory_steps, accuracy_stop_time=args.accuracy_stop_time,
-                    ecos=not args.no_ecos, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+                    ecos=not args.no_ecos, log=lambda msg: print(msg, file=sys.stderr, flush=True),
+                    peers=not getattr(args, "no_peers", False),
+                    peer_stop_time=getattr(args, "peer_stop_time", 20.0),
+                    robots=() if getattr(args, "no_robots", False) else ("ur5", "panda"))
     print_report(res)
     table = markdown(res)
     _write_files(args, res, table)

@@ -75,7 +75,7 @@ def _child_rss(fmu_dir: Path, robot: str, steps: int) -> float:
 
 
 def run_robot_bench(robots: Sequence[str], stop_time: float = 1.0, repeats: int = 5,
-                    log=print) -> Dict[str, object]:
+                    log=print, rss: bool = True) -> Dict[str, object]:
     """Time the two-link loop and each robot's, interleaved; peak RSS per loop.
 
     Parameters
@@ -86,6 +86,8 @@ def run_robot_bench(robots: Sequence[str], stop_time: float = 1.0, repeats: int 
         Simulated seconds per timed run.
     repeats : int
         Interleaved repeats; medians are reported.
+    rss : bool
+        Also measure each loop's peak RSS (a child process per loop); without it ``peak_rss_mb`` is None.
 
     Returns
     -------
@@ -116,8 +118,11 @@ def run_robot_bench(robots: Sequence[str], stop_time: float = 1.0, repeats: int 
         finally:
             for case in cases.values():
                 case.close()
-        log("peak RSS: each loop in a child process of its own")
-        rss = {name: _child_rss(dirs[name], name, steps) for name in names}
+        if rss:
+            log("peak RSS: each loop in a child process of its own")
+            rss = {name: _child_rss(dirs[name], name, steps) for name in names}
+        else:
+            rss = dict.fromkeys(names)
     loops = []
     for name in names:
         ratios = [t / p for t, p in zip(times[name], times["paper"])]
@@ -126,7 +131,7 @@ def run_robot_bench(robots: Sequence[str], stop_time: float = 1.0, repeats: int 
                       "samples_us": [round(x, 1) for x in times[name]],
                       "ratio": statistics.median(ratios),
                       "ratio_range": [round(min(ratios), 2), round(max(ratios), 2)],
-                      "peak_rss_mb": round(rss[name], 1)})
+                      "peak_rss_mb": None if rss[name] is None else round(rss[name], 1)})
     return {"loops": loops, "stop_time": stop_time, "repeats": repeats, "target_ratio": TARGET_RATIO}
 
 
