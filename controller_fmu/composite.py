@@ -632,6 +632,16 @@ class CompositeNNController(SampledController):
         self._time = time
         self._fresh = fresh
 
+    def advance_is_atomic(self) -> bool:
+        """Whether :meth:`advance` either fails before changing anything or succeeds.
+
+        True on the compiled path: everything that can raise (the step's
+        checks, the sample when none is fresh) comes before the kernel, which
+        cannot raise, and what follows it are assignments. A host then needs
+        no :meth:`checkpoint` to undo a failed advance.
+        """
+        return self._kernels is not None
+
     def checkpoint(self) -> tuple:
         """A cheap in-memory copy of the evolving state, for :meth:`rollback`.
 

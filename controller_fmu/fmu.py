@@ -204,6 +204,8 @@ class ControllerAdapter(FmuAdapter):
     """
 
     JOINTS: Tuple[int, ...] = _JOINTS
+    # advance() moves the law only; the outputs are computed from the next inputs
+    ADVANCE_KEEPS_VALUES = True
     LAW: type = None
     PARAMS: type = None
     JOINT_PARAMETERS: Tuple[str, ...] = ()
@@ -296,11 +298,18 @@ class ControllerAdapter(FmuAdapter):
 
     # get_state() exports every weight as lists for JSON (~80 us for the NN):
     # too much for the copy taken before each doStep, where a law offers a cheaper one.
+    # A law whose advance cannot fail half-way (it says so with advance_is_atomic)
+    # is left as it was by a failed advance, so nothing is copied: None.
     def step_checkpoint(self):
+        atomic = getattr(self.ctrl, "advance_is_atomic", None)
+        if atomic is not None and atomic():
+            return None
         checkpoint = getattr(self.ctrl, "checkpoint", None)
         return checkpoint() if checkpoint is not None else super().step_checkpoint()
 
     def step_rollback(self, checkpoint) -> None:
+        if checkpoint is None:
+            return
         if getattr(self.ctrl, "rollback", None) is not None:
             self.ctrl.rollback(checkpoint)
         else:

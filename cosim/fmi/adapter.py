@@ -262,6 +262,11 @@ class FmuAdapter(Fmi2Slave):
     #: bound a step of 1e6 s held the host for hours and 1e300 s for ever;
     #: a larger step is refused with fmi2Error like any other bad step size.
     MAX_STEP_SIZE = 100.0
+    #: Whether :meth:`advance` leaves the value table alone (it only moves the
+    #: model). Then, for an FMU with feedthrough (whose outputs wait for the
+    #: next inputs, so nothing else writes the table in doStep), a step need not
+    #: copy the table to be able to undo itself.
+    ADVANCE_KEEPS_VALUES = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -469,7 +474,8 @@ class FmuAdapter(Fmi2Slave):
             raise AdapterError(f"currentCommunicationPoint = {current_time!r} but the FMU is at "
                                f"t = {self._time!r} (restore a saved FMU state to go back)")
         self._fresh_outputs()
-        saved = (list(self._values), self._time, self._dirty, self.step_checkpoint())
+        keep = self._feedthrough and self.ADVANCE_KEEPS_VALUES
+        saved = (None if keep else list(self._values), self._time, self._dirty, self.step_checkpoint())
         try:
             self.advance(current_time, step_size)
             self._time = current_time + step_size
@@ -480,7 +486,9 @@ class FmuAdapter(Fmi2Slave):
                 self._fresh_outputs()
         except Exception:
             # a failed step leaves the FMU where it was
-            self._values, self._time, self._dirty = saved[0], saved[1], saved[2]
+            if saved[0] is not None:
+                self._values = saved[0]
+            self._time, self._dirty = saved[1], saved[2]
             self._inputs_changed = True
             self.step_rollback(saved[3])
             raise
