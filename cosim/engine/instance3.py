@@ -141,6 +141,8 @@ class _Access:
         self.shadow_index = [inst.first_element[v.valueReference] + k
                              for v in arrays for k in range(inst.sizes[v.valueReference])]
         self.element_index = [e.valueReference for e in elements]
+        self.buffers = {}
+        self.source = None
 
 
 class _Face:
@@ -176,7 +178,10 @@ class _Face:
     def _set(self, kind, vrs, values):
         vrs = list(vrs)
         array = (ctypes.c_uint32 * len(vrs))(*vrs)
-        self._inst.setter(kind)(self.component, array, len(vrs), list(values))
+        try:
+            self._inst.setter(kind)(self.component, array, len(vrs), list(values))
+        finally:
+            self._inst._accesses.pop((id(array), len(vrs)), None)  # a one-off request: not kept
 
     def setReal(self, vrs, values):
         self._set("Real", vrs, values)
@@ -198,7 +203,10 @@ class _Face:
         vrs = list(vrs)
         array = (ctypes.c_uint32 * len(vrs))(*vrs)
         out = []
-        self._inst.getter(kind)(self.component, array, len(vrs), out)
+        try:
+            self._inst.getter(kind)(self.component, array, len(vrs), out)
+        finally:
+            self._inst._accesses.pop((id(array), len(vrs)), None)
         return out
 
     def getReal(self, vrs):
@@ -308,10 +316,12 @@ class _Instance3:
         self.state = "instantiated"
 
     def _access(self, vrs, nvr):
-        key = (ctypes.addressof(vrs), nvr)
+        # the plan's value-reference arrays live as long as its ops: one _Access each
+        key = (id(vrs), nvr)
         access = self._accesses.get(key)
-        if access is None or access.element_index != [vrs[i] for i in range(nvr)]:
+        if access is None or access.source is not vrs:
             access = self._accesses[key] = _Access(self, vrs, nvr)
+            access.source = vrs
         return access
 
     def getter(self, kind):
@@ -324,7 +334,9 @@ class _Instance3:
 
         def get(component, vrs, nvr, out):
             access = self._access(vrs, nvr)
-            values = (ctype * access.n)()
+            values = access.buffers.get(kind)
+            if values is None:
+                values = access.buffers[kind] = (ctype * access.n)()
             status = func(component, access.vrs, access.nvr, values, access.n)
             if isinstance(out, list):
                 out.extend(values[p] for p in access.positions)

@@ -132,6 +132,8 @@ class Fmi3Adapter(Fmi3Slave):
                            visible=kwargs.get("visible", False))
         self._ports = layout(model.VARIABLES)
         self._errors = False
+        # (type, value references) -> the FMI 2.0 value references they cover, for valid requests
+        self._flats = {}
         for port in self._ports:
             var = self._declaration(port)
             self.register_variable(var, nested=False)
@@ -158,6 +160,8 @@ class Fmi3Adapter(Fmi3Slave):
     def _drain(self) -> bool:
         """Move the FMI 2.0 adapter's log messages here; True if one was an error."""
         queue = self._core.log_queue
+        if not queue:
+            return False
         failed = False
         for message in queue:
             status = Fmi3Status(min(int(message.status), int(Fmi3Status.fatal)))
@@ -191,7 +195,12 @@ class Fmi3Adapter(Fmi3Slave):
     def _get(self, vrs, kind: str, getter, zero):
         if len(vrs) == 1 and vrs[0] == 0 and kind == "Float64":
             return [float(self._core._time)]
-        flat = self._flat(vrs, kind)
+        key = (kind, tuple(vrs))
+        flat = self._flats.get(key)
+        if flat is None:
+            flat = self._flat(vrs, kind)
+            if flat is not None:
+                self._flats[key] = flat
         if flat is None:
             return [zero] * self._sizes(vrs)
         values = getter(flat)
@@ -199,7 +208,12 @@ class Fmi3Adapter(Fmi3Slave):
         return list(values)
 
     def _set(self, vrs, values, kind: str, setter):
-        flat = self._flat(vrs, kind)
+        key = (kind, tuple(vrs))
+        flat = self._flats.get(key)
+        if flat is None:
+            flat = self._flat(vrs, kind)
+            if flat is not None:
+                self._flats[key] = flat
         if flat is None:
             return
         values = list(values)
