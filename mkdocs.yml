@@ -74,6 +74,7 @@ nav:
       - From Python: guide/python.md
       - The FMUs in other hosts: guide/hosts.md
       - Checking FMUs: guide/checking.md
+      - FMI 3.0 FMUs: guide/fmi3.md
   - The model:
       - Specification: model.md
       - The FMUs: model/fmus.md
