@@ -81,44 +81,35 @@ def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2):
 
 
 @njit(cache=True)
-def chain_stage(c, a, x0, k, i, h, sliding, xs):
+def chain_stage(c, ab, w, i, h, sliding):
     """Stage ``i`` of a step of the n-joint arm, all of it but the link accelerations.
 
-    Writes the stage's state ``x0 + h sum_j a[i, j] k[j]`` into ``xs`` and
-    into ``k[i]`` the rates ``q'``, ``qf'``, ``qf''`` and, where ``q''`` goes,
-    the torque that drives the links: ``K z - T_L`` minus the sliding friction
-    of eq. (3). ``c`` has the rows K, 1/J, B/J, the constant part of the
+    ``w`` (9, 4n) holds the stages' rates ``k`` in rows 0-6, the step's start
+    ``x0`` in row 7 and the stage's state in row 8; ``ab`` (8, 7) the
+    tableau's ``a`` and, in row 7, ``b``. Writes ``x0 + h sum_j ab[i, j] k[j]``
+    into row 8 and, for ``i < 7``, into row ``i`` the rates ``q'``, ``qf'``,
+    ``qf''`` and, where ``q''`` goes, the torque that drives the links:
+    ``K z - T_L`` minus the sliding friction of eq. (3). ``i = 7`` is the end
+    of the step. ``c`` has the rows K, 1/J, B/J, the constant part of the
     drive, tau/J, the signed alpha1, beta1, the signed alpha2, beta2.
     """
-    n4 = x0.shape[0]
+    n4 = w.shape[1]
     n = n4 // 4
     for m in range(n4):
         acc = 0.0
         for j in range(i):
-            acc += a[i, j] * k[j, m]
-        xs[m] = x0[m] + h * acc
-    out = k[i]
+            acc += ab[i, j] * w[j, m]
+        w[8, m] = w[7, m] + h * acc
+    if i == 7:
+        return
     for j in range(n):
-        q, v, f, w = xs[j], xs[n + j], xs[2 * n + j], xs[3 * n + j]
+        q, v, f, r = w[8, j], w[8, n + j], w[8, 2 * n + j], w[8, 3 * n + j]
         spring = c[0, j] * (f - q)
         drive = spring + c[3, j]
         if sliding:
             sp = v if v >= 0.0 else -v
             drive -= c[5, j] * math.exp(-c[6, j] * sp) - c[7, j] * math.exp(-c[8, j] * sp)
-        out[j] = v
-        out[n + j] = drive
-        out[2 * n + j] = w
-        out[3 * n + j] = c[4, j] - c[2, j] * w - spring * c[1, j]
-
-
-@njit(cache=True)
-def chain_combine(b, x0, k, h):
-    """``x0 + h sum_i b[i] k[i]``: the end of a step; a new array."""
-    n4 = x0.shape[0]
-    out = np.empty(n4)
-    for m in range(n4):
-        acc = 0.0
-        for i in range(7):
-            acc += b[i] * k[i, m]
-        out[m] = x0[m] + h * acc
-    return out
+        w[i, j] = v
+        w[i, n + j] = drive
+        w[i, 2 * n + j] = r
+        w[i, 3 * n + j] = c[4, j] - c[2, j] * r - spring * c[1, j]

@@ -47,6 +47,8 @@ _RK_A = np.zeros((7, 7))
 for _i, _row in enumerate(RK6_A):
     _RK_A[_i, :len(_row)] = _row
 _RK_B = np.array(RK6_B)
+# the compiled stages' tableau: a, then b as row 7 (plant_fmu._plant_kernels.chain_stage)
+_RK_AB = np.vstack((_RK_A, _RK_B))
 
 
 @dataclass(frozen=True)
@@ -179,8 +181,11 @@ class FlexibleJointChain:
         self._held_key = self._held = None
         self._mode_key = self._mode = None
         self._kernels = compiled_kernels(compiled)
-        self._xs = np.empty(4 * n)
-        self._scratch = np.empty((7, 4 * n))
+        # the compiled stages' rows: the 7 stages' rates, the step's start, the stage's state;
+        # views made once, as slicing would cost as much as the arithmetic
+        self._work, self._scratch = np.zeros((9, 4 * n)), np.zeros((9, 4 * n))
+        w = self._work
+        self._work_views = (w[8, :n], w[8, n:2 * n], [w[i, n:2 * n] for i in range(7)])
         self.reset()
 
     @property
@@ -405,44 +410,49 @@ class FlexibleJointChain:
 
     def _rk6(self, x: np.ndarray, h: float, f) -> np.ndarray:
         """One step of Butcher's sixth-order method (tableau of :mod:`plant_fmu.model`)."""
-        k = self._stages
         stage = getattr(f, "stage", None)
         if stage is not None:
-            return self._rk6_compiled(x, h, k, *stage)
+            return self._rk6_compiled(x, h, *stage)
+        k = self._stages
         ha = h * _RK_A
         f(x, k[0])
         for i in range(1, 7):
             f(x + ha[i, :i] @ k[:i], k[i])
         return x + (h * _RK_B) @ k
 
-    def _rk6_compiled(self, x, h, k, c, sliding, model, data, free, free_v):
+    def _rk6_compiled(self, x, h, c, sliding, model, data, free, free_v):
         """:meth:`_rk6` with everything but Pinocchio's ABA in compiled kernels."""
-        kernels, aba, xs = self._kernels, self._pin.aba, self._xs
-        n = self.n
-        n2 = 2 * n
-        x = np.ascontiguousarray(x, dtype=float)
-        for i in range(7):
-            kernels.chain_stage(c, _RK_A, x, k, i, h, sliding, xs)
-            row = k[i]
-            if free is None:
-                row[n:n2] = aba(model, data, xs[:n], xs[n:n2], row[n:n2])
-            else:
-                r = row[n:n2]
+        stage, aba, w = self._kernels.chain_stage, self._pin.aba, self._work
+        w[7] = x
+        xq, xv, drives = self._work_views
+        if free is None:
+            for i in range(7):
+                stage(c, _RK_AB, w, i, h, sliding)
+                r = drives[i]
+                r[:] = aba(model, data, xq, xv, r)
+        else:
+            xs = w[8]
+            for i in range(7):
+                stage(c, _RK_AB, w, i, h, sliding)
+                row = w[i]
+                r = drives[i]
                 acc = aba(model, data, xs[free], xs[free_v], r[free]) if model is not None else 0.0
                 r[:] = 0.0
                 row[free_v] = acc
-        return kernels.chain_combine(_RK_B, x, k, h)
+        stage(c, _RK_AB, w, 7, h, sliding)
+        return w[8].copy()
 
     def _holding_compiled(self, x, modes, c, sliding, model, data, free, free_v):
         """:meth:`holding_torques` at the accelerations of the field, the drive from a compiled kernel."""
         n = self.n
-        k, x = self._scratch, np.ascontiguousarray(x, dtype=float)
-        self._kernels.chain_stage(c, _RK_A, x, k, 0, 0.0, sliding, self._xs)
-        r = k[0, n:2 * n]
+        w = self._scratch
+        w[7] = x
+        self._kernels.chain_stage(c, _RK_AB, w, 0, 0.0, sliding)
+        r, xs = w[0, n:2 * n], w[8]
         acc = np.zeros(n)
         if model is not None:
-            acc[free] = self._pin.aba(model, data, x[free], x[free_v], r[free])
-        hold = r - self._pin.rnea(self.arm.model, self.arm.data, x[:n], x[n:2 * n], acc)
+            acc[free] = self._pin.aba(model, data, xs[free], xs[free_v], r[free])
+        hold = r - self._pin.rnea(self.arm.model, self.arm.data, xs[:n], xs[n:2 * n], acc)
         hold[np.array(modes) != 0] = 0.0
         return hold
 
