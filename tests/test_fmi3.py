@@ -281,7 +281,7 @@ def test_cli_run_fmi3_equals_fmi2(fmu_dir, fmu3_dir, tmp_path, capsys):
     for fmi, folder in ((2, fmu_dir), (3, fmu3_dir)):
         out = tmp_path / f"r{fmi}"
         assert main(["run", "nominal", "--fmi", str(fmi), "--fmu-dir", str(folder), "--stop-time", "0.2",
-                     "--out", str(out)]) == 0
+                     "--out", str(out), "--set", "plant.K[1]=300", "--set", "ctrl.Kv=30"]) == 0
         lines[fmi] = capsys.readouterr().out.splitlines()[:2]
         data = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
         lines[f"q{fmi}"] = data[data.dtype.names[1]]
@@ -292,6 +292,13 @@ def test_cli_run_fmi3_equals_fmi2(fmu_dir, fmu3_dir, tmp_path, capsys):
 def test_cli_fmi_option_is_checked(capsys):
     assert main(["build", "--fmi", "4", "--out", "unused-folder"]) == 2
     assert "--fmi 4" in capsys.readouterr().err
+
+
+def test_cli_set_names_fmi3_elements_and_checks_them(fmu3_dir, tmp_path, capsys):
+    code = main(["run", "nominal", "--fmi", "3", "--fmu-dir", str(fmu3_dir), "--stop-time", "0.05",
+                 "--out", str(tmp_path / "r"), "--set", "plant.K[1]=-3"])
+    assert code == 2
+    assert "K[1] of FlexibleJointRobot must be > 0.0, got -3.0" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ the front binary in a C host

@@ -68,6 +68,7 @@ class Element:
         self.causality, self.variability = variable.causality, variable.variability
         self.initial, self.description, self.unit = variable.initial, variable.description, variable.unit
         self.declaredType = getattr(variable, "declaredType", None)
+        self.min, self.max = getattr(variable, "min", None), getattr(variable, "max", None)
         self.start = start
 
     def __repr__(self):

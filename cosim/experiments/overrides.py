@@ -76,7 +76,9 @@ class _Model:
 
         if not path.exists():
             raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {path.parent}` first")
-        md = read_description(path, component)
+        from ..engine.instance3 import element_view  # FMI 3.0 arrays as their elements q[1], q[2]
+
+        md = element_view(read_description(path, component))
         if md.coSimulation is None:
             raise OverrideError(f"{path} (component {component}) has no Co-Simulation interface")
         self.identifier = md.coSimulation.modelIdentifier
