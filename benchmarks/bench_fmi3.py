@@ -8,10 +8,15 @@ The plant and the composite controller run through our master (Gauss-Seidel,
 h = 1 ms) once with the FMI 2.0 FMUs and once with the FMI 3.0 FMUs, in
 turns, each run in a master opened beforehand (instantiation is not timed);
 the script prints the median cost per step of each and their ratio, and
-checks that both loops give the same trajectory. The FMI 2.0 loop has the
-front binary's value window (setting inputs and getting outputs while
-stepping cost no call into Python); the FMI 3.0 front binary forwards every
-call to Python, so its loop pays the Python entry of each fmi3Get/fmi3Set.
+checks that both loops give the same trajectory. Both front binaries serve
+plain sets and up-to-date gets while stepping without Python (the value
+window); the FMI 3.0 loop still pays more per step: pythonfmu3's doStep
+path and the FMI 3.0 layer around the model's adapter (about 10 us per
+doStep here), and, in the master, a Python call per batch of values that
+translates the elements q[1], q[2] to the FMI 3.0 arrays.
+
+Measured on the development machine (two shared cores, noisy): FMI 2.0
+115 us/step, FMI 3.0 215 us/step, ratio 1.87 (2000 steps, median of 7).
 """
 from __future__ import annotations
 

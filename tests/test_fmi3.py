@@ -414,3 +414,28 @@ def test_ssp_with_fmi3_components_runs_as_the_fmi2_loop(fmu_dir, fmu3_dir, tmp_p
     r2 = simulate(reference, 0.2, 1e-3, outputs=OUTPUTS[:3])
     for name in OUTPUTS[:3]:
         assert np.max(np.abs(r[name] - r2[name])) <= 1e-9
+
+
+def test_reset_then_rerun_is_bit_exact_with_the_value_window(fmu3_dir):
+    """Inputs set and outputs read in C while stepping (the value window) survive fmi3Reset."""
+    slave, md, folder = _open(fmu3_dir / "CompositeNNController.fmu", FMU3Slave, "reset")
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+
+    def run():
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        rows = []
+        for k in range(30):
+            slave.setFloat64([vr["q"], vr["dq"]], [0.1 * math.sin(k / 5), 0.0, 0.2, -0.1])
+            rows.append(tuple(slave.getFloat64([vr["tau"]], nValues=2)))
+            slave.doStep(k * 1e-3, 1e-3)
+        return rows
+
+    try:
+        first = run()
+        slave.reset()
+        again = run()
+    finally:
+        _close(slave, folder)
+    assert first == again
+    assert len(set(first)) > 10  # the inputs moved the torque

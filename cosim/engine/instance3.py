@@ -144,6 +144,10 @@ class _Access:
         self.element_index = [e.valueReference for e in elements]
         self.buffers = {}
         self.source = None
+        # whole arrays in table order: values go straight between the fmi3 call and the caller
+        first = self.element_index[0] if self.element_index else 0
+        self.whole = (self.positions == list(range(total)) and self.element_index == list(range(first, first + total)))
+        self.first = first
 
 
 class _Face:
@@ -179,10 +183,7 @@ class _Face:
     def _set(self, kind, vrs, values):
         vrs = list(vrs)
         array = (ctypes.c_uint32 * len(vrs))(*vrs)
-        try:
-            self._inst.setter(kind)(self.component, array, len(vrs), list(values))
-        finally:
-            self._inst._accesses.pop((id(array), len(vrs)), None)  # a one-off request: not kept
+        self._inst.setter(kind)(self.component, array, len(vrs), list(values))
 
     def setReal(self, vrs, values):
         self._set("Real", vrs, values)
@@ -204,10 +205,7 @@ class _Face:
         vrs = list(vrs)
         array = (ctypes.c_uint32 * len(vrs))(*vrs)
         out = []
-        try:
-            self._inst.getter(kind)(self.component, array, len(vrs), out)
-        finally:
-            self._inst._accesses.pop((id(array), len(vrs)), None)
+        self._inst.getter(kind)(self.component, array, len(vrs), out)
         return out
 
     def getReal(self, vrs):
@@ -243,7 +241,6 @@ class _Instance3:
         self.slave = None
         self.state = "loaded"
         self.messages: collections.deque = collections.deque(maxlen=20)
-        self._accesses = {}
         if self.path.is_dir():
             self.unzip_dir = str(self.path)
         else:
@@ -317,24 +314,28 @@ class _Instance3:
         self.state = "instantiated"
 
     def _access(self, vrs, nvr):
-        # the plan's value-reference arrays live as long as its ops: one _Access each
-        key = (id(vrs), nvr)
-        access = self._accesses.get(key)
-        if access is None or access.source is not vrs:
-            access = self._accesses[key] = _Access(self, vrs, nvr)
-            access.source = vrs
+        access = _Access(self, vrs, nvr)
+        access.source, access.nvr_elements = vrs, nvr
         return access
 
     def getter(self, kind):
         """An fmi2Get<kind>-like callable ``(component, vrs, nvr, out)`` over elements.
 
         ``out`` is a ctypes pointer or array (filled in place) or a list (extended).
+        Each callable serves one batch (one op of the plan): its translation is
+        made at the first call and kept.
         """
         func = getattr(self._fmu3.dll, _FMI3_GET[kind])
         ctype = _C_TYPES[kind]
+        direct = kind != "Boolean"  # fmi3Boolean is a byte, the master's Booleans are ints
+        cache = [None]
 
         def get(component, vrs, nvr, out):
-            access = self._access(vrs, nvr)
+            access = cache[0]
+            if access is None or access.source is not vrs or access.nvr_elements != nvr:
+                access = cache[0] = self._access(vrs, nvr)
+            if direct and access.whole and not isinstance(out, list):
+                return func(component, access.vrs, access.nvr, out, access.n)
             values = access.buffers.get(kind)
             if values is None:
                 values = access.buffers[kind] = (ctype * access.n)()
@@ -350,14 +351,22 @@ class _Instance3:
         return get
 
     def setter(self, kind):
-        """An fmi2Set<kind>-like callable ``(component, vrs, nvr, values)`` over elements."""
+        """An fmi2Set<kind>-like callable ``(component, vrs, nvr, values)`` over elements (one batch each)."""
         func = getattr(self._fmu3.dll, _FMI3_SET[kind])
         ctype = _C_TYPES[kind]
         convert = {"Real": float, "Integer": int, "Boolean": bool}[kind]
+        direct = kind != "Boolean"
+        cache = [None]
 
         def set_(component, vrs, nvr, values):
-            access = self._access(vrs, nvr)
+            access = cache[0]
+            if access is None or access.source is not vrs or access.nvr_elements != nvr:
+                access = cache[0] = self._access(vrs, nvr)
             shadow = self.shadow
+            if direct and access.whole and not isinstance(values, list):
+                a = access.first
+                shadow[a:a + access.n] = values[:access.n]
+                return func(component, access.vrs, access.nvr, values, access.n)
             for i, e in enumerate(access.element_index):
                 shadow[e] = convert(values[i])
             buffer = (ctype * access.n)(*(shadow[j] for j in access.shadow_index))
@@ -373,8 +382,10 @@ class _Instance3:
             do_step = self._fmu3.dll.fmi3DoStep
             refs, out = self._step_refs, self._step_out
 
+            event, terminate, early, last = refs
+
             def step(component, t, h, no_set_prior):
-                status = do_step(component, t, h, bool(no_set_prior), *refs)
+                status = do_step(component, t, h, no_set_prior != 0, event, terminate, early, last)
                 if status <= 1 and out[1].value:  # terminateSimulation
                     return 3
                 return status
@@ -402,7 +413,6 @@ class _Instance3:
         """Terminate (if asked and legal) and free the instance; never raises."""
         slave, self.slave = getattr(self, "_fmu3", None), None
         self._fmu3 = None
-        self._accesses = {}
         if slave is None:
             return
         if terminate and self.state == "initialized":

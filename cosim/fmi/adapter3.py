@@ -17,6 +17,9 @@ translates the FMI 3.0 interface onto it:
   during which an error was logged returns fmi3Error, and the project's FMI
   3.0 front binary (``cosim/fmi/native/fmu3_proxy.c``) turns any other call
   during which an error was logged into an fmi3Error return.
+* inside that front binary, the Float64 values are shared with it (the
+  value window, as for FMI 2.0), so that setting plain inputs and getting
+  up-to-date outputs while stepping cost no call into Python.
 
 Like :mod:`cosim.fmi.adapter`, this module imports only the standard library
 and pythonfmu3 (no numpy), because it runs inside FMI hosts whose Python has
@@ -24,7 +27,10 @@ nothing else installed.
 """
 from __future__ import annotations
 
+import ctypes
+import os
 import re
+import sys
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
 from pythonfmu3 import Fmi3Slave
@@ -32,7 +38,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
 from pythonfmu3.fmi3slave import Fmi3StepResult
 from pythonfmu3.variables import Boolean, Dimension, Float64, Int32, String
 
-from .adapter import FmuAdapter
+from .adapter import STEPPING, FmuAdapter
 
 #: FMI 2.0 type of the adapter's table -> FMI 3.0 type.
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
@@ -112,6 +118,96 @@ def element_names(port: Port) -> List[str]:
     return [f"{port.name}[{k}]" for k in range(1, port.dimension + 1)]
 
 
+# The value window shared with the front binary (fmu3_proxy.c numbers them so).
+_WIN_ON, _WIN_INPUTS_PENDING, _WIN_OUTPUTS_VALID = 0, 1, 2
+_FAST_SET, _FAST_GET = 1, 2
+
+
+class _Window3:
+    """The Float64 values this instance shares with its front binary.
+
+    ``values`` has one slot per element of the FMI 2.0 table; per FMI 3.0
+    value reference, ``first`` and ``count`` say where its elements are and
+    ``flags`` whether the front binary may serve sets (plain Float64 inputs)
+    or gets (Float64 outputs) of it. The adapter takes pending inputs in
+    before each call it handles and afterwards shows the front binary the
+    inputs and, when up to date, the outputs.
+    """
+
+    def __init__(self, adapter: "Fmi3Adapter"):
+        variables, ports = adapter.MODEL.VARIABLES, adapter._ports
+        flags = [0] * len(ports)
+        self.inputs, self.outputs = [], []
+        for port in ports:
+            if port.type != "Float64" or not port.scalars:
+                continue
+            elements = [variables[i] for i in port.scalars]
+            if all(v.causality == "input" and v.min is None and v.max is None for v in elements):
+                flags[port.value_reference] = _FAST_SET
+                self.inputs.extend(port.scalars)
+            elif elements[0].causality == "output":
+                flags[port.value_reference] = _FAST_GET
+                self.outputs.extend(port.scalars)
+        n = len(variables)
+        self.values = (ctypes.c_double * n)()
+        self.flags = (ctypes.c_ubyte * len(ports))(*flags)
+        self.control = (ctypes.c_int * 3)()
+        self.first = (ctypes.c_uint * len(ports))(*(p.scalars[0] if p.scalars else 0 for p in ports))
+        self.count = (ctypes.c_uint * len(ports))(*(len(p.scalars) for p in ports))
+        self.input_names = [variables[i].name for i in self.inputs]
+
+    @classmethod
+    def attach(cls, adapter: "Fmi3Adapter") -> Optional["_Window3"]:
+        """Share a new window with the front binary that is instantiating us; None if there is none."""
+        resources = adapter.resources
+        if not resources or not sys.platform.startswith("linux"):
+            return None
+        library = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "x86_64-linux",
+                               adapter.modelName + ".so")
+        if not os.path.isfile(library):
+            return None
+        try:
+            attach = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW).flexcosim_window3_attach
+        except (OSError, AttributeError):
+            return None
+        attach.restype = ctypes.c_int
+        attach.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_size_t, ctypes.c_size_t, ctypes.c_int]
+        window = cls(adapter)
+        feedthrough = any(v.depends for v in adapter.MODEL.VARIABLES if v.causality == "output")
+        if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
+                      ctypes.addressof(window.control), ctypes.addressof(window.first),
+                      ctypes.addressof(window.count), len(window.flags), len(window.values), int(feedthrough)):
+            return None
+        window.feedthrough = feedthrough
+        return window
+
+
+def _windowed(valid):
+    """Run an entry point between taking the window's inputs and publishing to it.
+
+    ``valid(adapter)`` says whether the outputs are up to date after the call.
+    """
+    def wrap(method):
+        def call(self, *args):
+            window = self._window
+            if window is None:
+                return method(self, *args)
+            if window.control[_WIN_INPUTS_PENDING]:
+                self._take_window_inputs()
+            try:
+                return method(self, *args)
+            finally:
+                self._publish_window(valid(self))
+        call.__name__, call.__doc__ = method.__name__, method.__doc__
+        return call
+    return wrap
+
+
+_AFTER_GET = lambda self: True
+_AFTER_STEP = lambda self: not self._window.feedthrough
+_NEVER = lambda self: False
+
+
 class Fmi3Adapter(Fmi3Slave):
     """Base class of the project's FMI 3.0 FMUs (see the module docstring).
 
@@ -138,6 +234,8 @@ class Fmi3Adapter(Fmi3Slave):
             var = self._declaration(port)
             self.register_variable(var, nested=False)
         self._drain()
+        self._window = None
+        self._window = _Window3.attach(self)
 
     def _declaration(self, port: Port):
         cls = _CLASSES[port.type]
@@ -170,6 +268,31 @@ class Fmi3Adapter(Fmi3Slave):
         queue.clear()
         self._errors |= failed
         return failed
+
+    def _take_window_inputs(self) -> None:
+        window = self._window
+        window.control[_WIN_INPUTS_PENDING] = 0
+        values = window.values
+        self._core.set_real(window.inputs, [values[i] for i in window.inputs])
+        self._drain()
+
+    def _publish_window(self, valid: bool) -> None:
+        window = self._window
+        control = window.control
+        core = self._core
+        stepping = getattr(core, "_state", None) == STEPPING
+        try:
+            values = window.values
+            for i, v in zip(window.inputs, core.values(*window.input_names)):
+                values[i] = v
+            if stepping and valid:
+                for i, v in zip(window.outputs, core.get_real(window.outputs)):
+                    values[i] = v
+                valid = not self._drain()
+        except (TypeError, ValueError):  # not a number: let Python serve it
+            stepping = valid = False
+        control[_WIN_OUTPUTS_VALID] = int(stepping and valid)
+        control[_WIN_ON] = int(stepping)
 
     def _error(self, message: str) -> None:
         self.log(message, Fmi3Status.error)
@@ -237,54 +360,68 @@ class Fmi3Adapter(Fmi3Slave):
                 "String": core.set_string}[kind]
 
     # ------------------------------------------------------- FMI entry points
+    @_windowed(_NEVER)
     def enter_initialization_mode(self):
         # pythonfmu3's binary passes no start time: the FMU starts at t = 0
         self._core.setup_experiment(0.0)
         self._core.enter_initialization_mode()
         self._drain()
 
+    @_windowed(_NEVER)
     def exit_initialization_mode(self):
         self._core.exit_initialization_mode()
         self._drain()
 
+    @_windowed(_AFTER_STEP)
     def do_step(self, current_time: float, step_size: float):
         ok = self._core.do_step(current_time, step_size)
         failed = self._drain()
         return Fmi3StepResult(status=Fmi3Status.error if (failed or not ok) else Fmi3Status.ok)
 
+    @_windowed(_NEVER)
     def terminate(self):
         self._core.terminate()
         self._drain()
 
+    @_windowed(_AFTER_GET)
     def get_float64(self, vrs):
         return self._get(vrs, "Float64", self._core.get_real, 0.0)
 
+    @_windowed(_AFTER_GET)
     def get_int32(self, vrs):
         return self._get(vrs, "Int32", self._core.get_integer, 0)
 
+    @_windowed(_AFTER_GET)
     def get_boolean(self, vrs):
         return self._get(vrs, "Boolean", self._core.get_boolean, False)
 
+    @_windowed(_AFTER_GET)
     def get_string(self, vrs):
         return self._get(vrs, "String", self._core.get_string, "")
 
+    @_windowed(_AFTER_STEP)
     def set_float64(self, vrs, values):
         self._set(vrs, values, "Float64", self._core.set_real)
 
+    @_windowed(_AFTER_STEP)
     def set_int32(self, vrs, values):
         self._set(vrs, values, "Int32", self._core.set_integer)
 
+    @_windowed(_AFTER_STEP)
     def set_boolean(self, vrs, values):
         self._set(vrs, values, "Boolean", self._core.set_boolean)
 
+    @_windowed(_AFTER_STEP)
     def set_string(self, vrs, values):
         self._set(vrs, values, "String", self._core.set_string)
 
+    @_windowed(_NEVER)
     def _get_fmu_state(self):
         state = self._core._get_fmu_state()
         self._drain()
         return state
 
+    @_windowed(_NEVER)
     def _set_fmu_state(self, state):
         self._core._set_fmu_state(state)
         self._drain()

@@ -28,10 +28,18 @@
  * instance. At exit the finaliser runs once, before pythonfmu3's static
  * objects are destroyed, so a host that exits with instances alive ends
  * cleanly.
+ *
+ * Value window, as in fmu_proxy.c: the Python side (cosim.fmi.adapter3)
+ * shares the Float64 values of the FMU's table with this library
+ * (flexcosim_window3_attach), so that while the FMU is stepping,
+ * fmi3SetFloat64 of plain inputs (no range to check) with finite values and
+ * fmi3GetFloat64 of outputs that are up to date are served here, without
+ * Python. Anything else takes the full path, with the same behaviour.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -287,8 +295,23 @@ typedef struct Held {
     char *category, *message;
 } Held;
 
+/* The values the Python side shares (see flexcosim_window3_attach); all
+ * NULL when there is none. Indices of `flags`, `first`, `count` are FMI 3.0
+ * value references, of `values` the elements of the FMU's table. */
+enum { WIN_ON = 0, WIN_INPUTS_PENDING = 1, WIN_OUTPUTS_VALID = 2 };
+enum { FAST_SET = 1, FAST_GET = 2 };
+typedef struct {
+    double *values;
+    const unsigned char *flags;
+    int *control;
+    const unsigned int *first, *count;
+    size_t nvr, nvalues;
+    int feedthrough;
+} Window;
+
 typedef struct {
     fmi3Instance inner;
+    Window window;
     fmi3InstanceEnvironment host_env;
     fmi3LogMessageCallback host_log;
     char *instance_name;
@@ -426,6 +449,67 @@ static int import_slave_module(const char *location, char *out, size_t n)
     return ok;
 }
 
+/* The instance whose instantiation or reset is in the core on this thread:
+ * the one a window attached from Python belongs to. */
+static __thread Proxy *calling = NULL;
+
+/* Called by the Python side while this library instantiates or resets its
+ * instance; 1 if the window is now shared. The memory is Python's: it is
+ * forgotten here before the Python object can go (reset, free). */
+EXPORT int flexcosim_window3_attach(double *values, const unsigned char *flags, int *control,
+                                    const unsigned int *first, const unsigned int *count, size_t nvr,
+                                    size_t nvalues, int feedthrough)
+{
+    Proxy *p = calling;
+    if (p == NULL || values == NULL || flags == NULL || control == NULL || first == NULL || count == NULL)
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if ((flags[i] & (FAST_SET | FAST_GET)) && (size_t)first[i] + count[i] > nvalues)
+            return 0;
+    Window w = {values, flags, control, first, count, nvr, nvalues, feedthrough};
+    p->window = w;
+    return 1;
+}
+
+/* The number of values of `vr`, if every one has `flag`; 0 otherwise. */
+static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t nvr, int flag)
+{
+    size_t n = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= w->nvr || !(w->flags[vr[i]] & flag))
+            return 0;
+        n += w->count[vr[i]];
+    }
+    return n;
+}
+
+static int fast_set(Proxy *p, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[], size_t nv)
+{
+    Window *w = &p->window;
+    if (w->values == NULL || !w->control[WIN_ON] || nvr == 0 || fast_size(w, vr, nvr, FAST_SET) != nv)
+        return 0;
+    for (size_t j = 0; j < nv; j++)
+        if (!isfinite(v[j]))
+            return 0; /* Python says why it is rejected */
+    for (size_t i = 0, k = 0; i < nvr; k += w->count[vr[i]], i++)
+        memcpy(w->values + w->first[vr[i]], v + k, w->count[vr[i]] * sizeof *v);
+    w->control[WIN_INPUTS_PENDING] = 1;
+    if (w->feedthrough)
+        w->control[WIN_OUTPUTS_VALID] = 0;
+    return 1;
+}
+
+static int fast_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv)
+{
+    Window *w = &p->window;
+    if (w->values == NULL || !w->control[WIN_ON] || !w->control[WIN_OUTPUTS_VALID] || nvr == 0
+        || fast_size(w, vr, nvr, FAST_GET) != nv)
+        return 0;
+    for (size_t i = 0, k = 0; i < nvr; k += w->count[vr[i]], i++)
+        memcpy(v + k, w->values + w->first[vr[i]], w->count[vr[i]] * sizeof *v);
+    return 1;
+}
+
 EXPORT const char *fmi3GetVersion(void) { return fmi3Version; }
 
 EXPORT fmi3Instance fmi3InstantiateCoSimulation(
@@ -467,9 +551,12 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(
     }
     p->holding = 1;
     /* logging stays on inside, so that error messages always reach us */
+    Proxy *outer = calling;
+    calling = p;
     p->inner = core.instantiateCoSimulation(instanceName, instantiationToken, resourcePath, visible, fmi3True,
                                             eventModeUsed, earlyReturnAllowed, requiredIntermediateVariables,
                                             nRequiredIntermediateVariables, p, proxy_logger, NULL);
+    calling = outer;
     if (p->inner == NULL) {
         /* pythonfmu3 reports a missing module as a traceback in an fmi3Fatal
          * message; say instead what is missing where and what to do */
@@ -520,6 +607,7 @@ EXPORT void fmi3FreeInstance(fmi3Instance instance)
         return;
     /* at exit, after the host's Python was finalised, the core would call
      * into a dead interpreter; the process is ending, so leave it be */
+    memset(&p->window, 0, sizeof p->window); /* its memory goes with the Python object */
     if (!process_exiting || python_alive())
         core.freeInstance(p->inner);
     free(p->instance_name);
@@ -552,6 +640,17 @@ EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean logging
     fmi3Status status = core.field args;                                                        \
     return status < fmi3Error && p->worst >= fmi3Error ? fmi3Error : status;
 
+/* FORWARD, with the status stored in `result` instead of returned. */
+#define FORWARD_INTO(result, field, args)                                                       \
+    Proxy *p = (Proxy *)instance;                                                               \
+    if (p == NULL || core.field == NULL) {                                                      \
+        result = fmi3Error;                                                                     \
+    } else {                                                                                    \
+        p->worst = fmi3OK;                                                                      \
+        fmi3Status status = core.field args;                                                    \
+        result = status < fmi3Error && p->worst >= fmi3Error ? fmi3Error : status;              \
+    }
+
 EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance, fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
 {
     FORWARD(enterInitializationMode, (p->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
@@ -574,7 +673,18 @@ EXPORT fmi3Status fmi3Terminate(fmi3Instance instance)
 
 EXPORT fmi3Status fmi3Reset(fmi3Instance instance)
 {
-    FORWARD(reset, (p->inner))
+    /* pythonfmu3 makes a new Python object, which attaches a window of its own */
+    Proxy *q = (Proxy *)instance;
+    if (q != NULL)
+        memset(&q->window, 0, sizeof q->window);
+    Proxy *outer = calling;
+    calling = q;
+    fmi3Status result;
+    {
+        FORWARD_INTO(result, reset, (p->inner))
+    }
+    calling = outer;
+    return result;
 }
 
 EXPORT fmi3Status fmi3GetFloat32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float32 values[], size_t nValues)
@@ -584,6 +694,8 @@ EXPORT fmi3Status fmi3GetFloat32(fmi3Instance instance, const fmi3ValueReference
 
 EXPORT fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 values[], size_t nValues)
 {
+    if (instance != NULL && fast_get((Proxy *)instance, valueReferences, nValueReferences, values, nValues))
+        return fmi3OK;
     FORWARD(getFloat64, (p->inner, valueReferences, nValueReferences, values, nValues))
 }
 
@@ -654,6 +766,8 @@ EXPORT fmi3Status fmi3SetFloat32(fmi3Instance instance, const fmi3ValueReference
 
 EXPORT fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 values[], size_t nValues)
 {
+    if (instance != NULL && fast_set((Proxy *)instance, valueReferences, nValueReferences, values, nValues))
+        return fmi3OK;
     FORWARD(setFloat64, (p->inner, valueReferences, nValueReferences, values, nValues))
 }
 
