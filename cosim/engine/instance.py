@@ -3,7 +3,9 @@
 :class:`_Instance` extracts the FMU (or uses an extracted folder in place),
 reads what the master needs from its modelDescription (variables,
 causalities, the inputs each output depends on directly), loads and
-instantiates the library, resets it, and frees it without raising.
+instantiates the library, resets it, and frees it without raising. An FMI
+3.0 FMU given to ``_Instance`` is opened as :class:`~cosim.engine.instance3._Instance3`,
+which the master drives through the same attributes and methods.
 """
 from __future__ import annotations
 
