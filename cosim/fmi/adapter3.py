@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import os
 import re
+import struct
 import sys
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
@@ -155,6 +156,23 @@ class _Window3:
         self.first = (ctypes.c_uint * len(ports))(*(p.scalars[0] if p.scalars else 0 for p in ports))
         self.count = (ctypes.c_uint * len(ports))(*(len(p.scalars) for p in ports))
         self.input_names = [variables[i].name for i in self.inputs]
+        self.output_names = [variables[i].name for i in self.outputs]
+        # one struct per run of consecutive elements: a run moves in one call
+        self.input_runs = self._runs(self.inputs)
+        self.output_runs = self._runs(self.outputs)
+
+    @staticmethod
+    def _runs(indices):
+        runs, out, at = [], [], 0
+        for i in indices:
+            if runs and runs[-1][1] == i:
+                runs[-1][1] = i + 1
+            else:
+                runs.append([i, i + 1])
+        for a, b in runs:
+            out.append((8 * a, struct.Struct(f"={b - a}d"), at, at + b - a))
+            at += b - a
+        return out
 
     @classmethod
     def attach(cls, adapter: "Fmi3Adapter") -> Optional["_Window3"]:
@@ -203,6 +221,8 @@ def _windowed(valid):
     return wrap
 
 
+_STEP_OK, _STEP_FAILED = Fmi3StepResult(status=Fmi3Status.ok), Fmi3StepResult(status=Fmi3Status.error)
+
 _AFTER_GET = lambda self: True
 _AFTER_STEP = lambda self: not self._window.feedthrough
 _NEVER = lambda self: False
@@ -235,6 +255,7 @@ class Fmi3Adapter(Fmi3Slave):
             self.register_variable(var, nested=False)
         self._drain()
         self._window = None
+        self._inputs_changed = True
         self._window = _Window3.attach(self)
 
     def _declaration(self, port: Port):
@@ -273,7 +294,10 @@ class Fmi3Adapter(Fmi3Slave):
         window = self._window
         window.control[_WIN_INPUTS_PENDING] = 0
         values = window.values
-        self._core.set_real(window.inputs, [values[i] for i in window.inputs])
+        taken = []
+        for offset, packer, _, _ in window.input_runs:
+            taken.extend(packer.unpack_from(values, offset))
+        self._core.set_real(window.inputs, taken)
         self._drain()
 
     def _publish_window(self, valid: bool) -> None:
@@ -283,14 +307,19 @@ class Fmi3Adapter(Fmi3Slave):
         stepping = getattr(core, "_state", None) == STEPPING
         try:
             values = window.values
-            for i, v in zip(window.inputs, core.values(*window.input_names)):
-                values[i] = v
+            if self._inputs_changed:
+                current = core.values(*window.input_names)
+                for offset, packer, a, b in window.input_runs:
+                    packer.pack_into(values, offset, *current[a:b])
+                self._inputs_changed = False
             if stepping and valid:
-                for i, v in zip(window.outputs, core.get_real(window.outputs)):
-                    values[i] = v
-                valid = not self._drain()
-        except (TypeError, ValueError):  # not a number: let Python serve it
+                # up to date: a get computed every output, a step of an FMU without feedthrough too
+                current = core.values(*window.output_names)
+                for offset, packer, a, b in window.output_runs:
+                    packer.pack_into(values, offset, *current[a:b])
+        except (TypeError, ValueError, struct.error):  # not a number: let Python serve it
             stepping = valid = False
+            self._inputs_changed = True
         control[_WIN_OUTPUTS_VALID] = int(stepping and valid)
         control[_WIN_ON] = int(stepping)
 
@@ -344,6 +373,7 @@ class Fmi3Adapter(Fmi3Slave):
             self._error(f"{len(values)} values for {len(flat)} elements of valueReferences {list(vrs)}")
             return
         setter(flat, values)
+        self._inputs_changed = True
         self._drain()
 
     def _read(self, port: Port):
@@ -362,6 +392,7 @@ class Fmi3Adapter(Fmi3Slave):
     # ------------------------------------------------------- FMI entry points
     @_windowed(_NEVER)
     def enter_initialization_mode(self):
+        self._inputs_changed = True
         # pythonfmu3's binary passes no start time: the FMU starts at t = 0
         self._core.setup_experiment(0.0)
         self._core.enter_initialization_mode()
@@ -376,7 +407,7 @@ class Fmi3Adapter(Fmi3Slave):
     def do_step(self, current_time: float, step_size: float):
         ok = self._core.do_step(current_time, step_size)
         failed = self._drain()
-        return Fmi3StepResult(status=Fmi3Status.error if (failed or not ok) else Fmi3Status.ok)
+        return _STEP_FAILED if (failed or not ok) else _STEP_OK
 
     @_windowed(_NEVER)
     def terminate(self):
@@ -423,6 +454,7 @@ class Fmi3Adapter(Fmi3Slave):
 
     @_windowed(_NEVER)
     def _set_fmu_state(self, state):
+        self._inputs_changed = True
         self._core._set_fmu_state(state)
         self._drain()
 
