@@ -18,6 +18,7 @@ then |xi|, |W0|, |W1| -- the sample of one communication point.
 """
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -160,3 +161,64 @@ def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kapp
     _layer_update(w0t, sigma0, out[2 * n:3 * n], leak0, gamma0, step, m0, before0)
     if gamma != 0.0:
         _layer_update(w1t, sigma1, out[8 * n:9 * n], leak1, gamma1, step, m1, before1)
+
+
+# ------------------------------------------------------------- one buffer, few arguments
+# A call's cost is mostly numba's check of each argument, so the law keeps all
+# its arrays as views of one buffer and each call passes that buffer and the sizes.
+#: Scalars at the head of the buffer, in this order.
+SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset")
+
+
+@njit(cache=True)
+def layout(n, s0, s1):
+    """Offsets of the buffer's parts: gains, ref, inp, x, y, sigma0, sigma1, out, w0t,
+    before0, before1, half_vt0, half_vt1, and the total size (14 entries)."""
+    m0, m1 = 5 * n + 1, 3 * n + s1 * n + 1
+    sizes = (5 * n, 2 * n, 8 * n, m0, m1, s0, s1, 9 * n + 3, n * s0, n * s0, n * s1, s0 * m0, s1 * m1)
+    offsets = np.empty(14, np.int64)
+    at = 10
+    for i in range(13):
+        offsets[i] = at
+        at += sizes[i]
+    offsets[13] = at
+    return offsets
+
+
+@njit(cache=True)
+def sample_buffer(t, internal, buf, n, s0, s1):
+    """:func:`sample` on the parts of ``buf`` (see :func:`layout`)."""
+    o = layout(n, s0, s1)
+    m0, m1 = 5 * n + 1, 3 * n + s1 * n + 1
+    y = buf[o[4]:o[4] + m1]
+    sample(t, internal, buf[o[1]:o[1] + 2 * n].reshape(2, n), buf[0], buf[9] != 0.0,
+           buf[o[2]:o[2] + 8 * n].reshape(8, n), buf[o[0]:o[0] + 5 * n].reshape(5, n),
+           buf[o[11]:o[11] + s0 * m0].reshape(s0, m0), buf[o[12]:o[12] + s1 * m1].reshape(s1, m1),
+           buf[o[8]:o[8] + n * s0].reshape(n, s0), y, y[3 * n:3 * n + s1 * n].reshape(n, s1), buf[1],
+           buf[o[3]:o[3] + m0], buf[o[5]:o[5] + s0], buf[o[6]:o[6] + s1], buf[o[7]:o[7] + 9 * n + 3])
+
+
+@njit(cache=True)
+def advance_buffer(buf, n, s0, s1, h):
+    """:func:`advance` on the parts of ``buf``, with the leaks and the dead-zone factor of
+    :meth:`controller_fmu.composite.CompositeNNController.advance` worked out here."""
+    o = layout(n, s0, s1)
+    out = buf[o[7]:o[7] + 9 * n + 3]
+    xi = out[9 * n]
+    gamma0, gamma1, k, sigma_mod, r_dead = buf[2], buf[3], buf[4], buf[5], buf[8]
+    leak0 = k * gamma0 * xi
+    leak1 = k * gamma1 * xi
+    if sigma_mod != 0.0:
+        leak0 += gamma0 * sigma_mod
+        leak1 += gamma1 * sigma_mod
+    kappa = 1.0
+    if r_dead != 0.0:
+        r2 = 0.0
+        for i in range(n):
+            r2 += out[2 * n + i] * out[2 * n + i]
+        kappa = min(1.0, max(0.0, math.sqrt(r2) / r_dead - 1.0)) if r_dead > 0.0 else 1.0
+    y = buf[o[4]:o[4] + 3 * n + s1 * n + 1]
+    advance(out, buf[o[8]:o[8] + n * s0].reshape(n, s0), buf[o[5]:o[5] + s0],
+            y[3 * n:3 * n + s1 * n].reshape(n, s1), buf[o[6]:o[6] + s1], leak0, leak1, gamma0, gamma1, h,
+            kappa, buf[6], buf[7], buf[1], buf[o[9]:o[9] + n * s0].reshape(n, s0),
+            buf[o[10]:o[10] + n * s1].reshape(n, s1))

@@ -377,15 +377,42 @@ class CompositeNNController(SampledController):
                                         tuple([float(c) for c in p.offset]))
         self._kernels = compiled_kernels()
         if self._kernels is not None:
-            self._gains = np.array([self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom])
-            self._inp = np.zeros((8, n))
-            self._inp_flat = self._inp.reshape(-1)
-            self._ref_rows = np.array([self._reference.A, p.offset], dtype=np.float64)
-            self._has_offset = any(self._reference.offset)
-            # written by every sample: the sample dict keeps a reference, dropped on rollback
-            self._packed = np.zeros(9 * n + 3)
-            self._half_VT0 = self._layer0._half_VT
-            self._half_VT1 = self._layer1._half_VT
+            self._share_one_buffer(n, s0, s1)
+
+    def _share_one_buffer(self, n: int, s0: int, s1: int) -> None:
+        """Make every array of the law a view of one buffer, the kernels' only array argument."""
+        p = self.params
+        offsets = self._kernels.layout(n, s0, s1).tolist()
+        buf = self._buf = np.zeros(offsets[-1])
+        scalars = {"omega": self._reference.omega, "offset": float(any(self._reference.offset))}
+        for i, name in enumerate(self._kernels.SCALARS):
+            buf[i] = scalars[name] if name in scalars else float(getattr(p, name))
+        part = dict(zip(("gains", "ref", "inp", "x", "y", "sigma0", "sigma1", "out", "w0t", "before0",
+                         "before1", "half_vt0", "half_vt1"), zip(offsets, offsets[1:])))
+
+        def view(name, value=None):
+            a, b = part[name]
+            if value is not None:
+                buf[a:b] = np.ravel(value)
+            return buf[a:b]
+        view("gains", [self._Lambda, self._Kv, self._Ku, self._Kf, self._K_nom])
+        view("ref", [self._reference.A, p.offset])
+        self._inp_flat = view("inp")
+        self._x = view("x", self._x)
+        self._y = view("y", self._y)
+        self._W1flat = self._y[3 * n:3 * n + s1 * n]
+        self._W1T = self._W1flat.reshape(n, s1)
+        self._layer0.sigma = view("sigma0", self._layer0.sigma)
+        self._layer1.sigma = view("sigma1", self._layer1.sigma)
+        # written by every sample: the sample dict keeps a reference, dropped on rollback
+        self._packed = view("out")
+        self._W0flat = view("w0t", self._W0T)
+        self._W0T = self._W0flat.reshape(n, s0)
+        self._before0 = view("before0").reshape(n, s0)
+        self._before1 = view("before1").reshape(n, s1)
+        view("half_vt0", self._layer0._half_VT)
+        view("half_vt1", self._layer1._half_VT)
+        self._sizes = (n, s0, s1)
 
     def reset(self) -> None:
         """Zero W0, W1 and phi (Remark 2) and forget the last sample and inputs."""
@@ -488,11 +515,8 @@ class CompositeNNController(SampledController):
         else:
             self._inp_flat[:] = (*q, *dq, *qf, *dqf, *self._phi, *ref[0], *ref[1], *ref[2])
         packed = self._packed
-        self._kernels.sample(t, ref is None, self._ref_rows, self._reference.omega, self._has_offset,
-                             self._inp, self._gains, self._half_VT0, self._half_VT1, self._W0T,
-                             self._y, self._W1T, self.params.gamma, self._x,
-                             self._layer0.sigma, self._layer1.sigma, packed)
-        n = self.n
+        n, s0, s1 = self._sizes
+        self._kernels.sample_buffer(t, ref is None, self._buf, n, s0, s1)
         v = packed.tolist()
         tau = tuple(v[0:n])
         self._sample = {
@@ -505,18 +529,15 @@ class CompositeNNController(SampledController):
         self._fresh = True
         return tau
 
-    def _advance_compiled(self, s: Dict[str, object], h: float, leak0: float, leak1: float,
-                          kappa: float) -> None:
+    def _advance_compiled(self, s: Dict[str, object], h: float) -> None:
         packed = s.get("packed")
         if packed is None:  # a sample restored by set_state() or rollback(): packed again
             packed = self._packed
             packed[:] = [*s["tau"], *s["e"], *s["r"], *s["phi"], *s["tau0"], *s["tau1"], *s["tauf"],
                          *s["phi_rate"], *s["v1"], s["xi"], s["W0_norm"], s["W1_norm"]]
             s["packed"] = packed
-        p = self.params
-        self._kernels.advance(packed, self._W0T, self._layer0.sigma, self._W1T, self._layer1.sigma,
-                              leak0, leak1, p.Gamma0, p.Gamma1, h, kappa, p.M0, p.M1, p.gamma,
-                              self._before0, self._before1)
+        n, s0, s1 = self._sizes
+        self._kernels.advance_buffer(self._buf, n, s0, s1, h)
 
     def advance(self, h: float) -> None:
         """Integrate W0 (56), W1 (57) and phi (50) over ``[t, t + h]``.
@@ -542,6 +563,12 @@ class CompositeNNController(SampledController):
             Step [s], finite and >= 0.
         """
         s = self._sample_to_advance(h)
+        if self._kernels is not None:  # the same law, leaks and dead-zone included, in the kernel
+            self._advance_compiled(s, h)
+            self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
+            self._time = self._time + h
+            self._fresh = False
+            return
         p = self.params
         xi = s["xi"]
         # e-modification (56)-(57), plus the robust laws of docs/model.md, section 3.7
@@ -550,12 +577,6 @@ class CompositeNNController(SampledController):
             leak0 += p.Gamma0 * p.sigma_mod
             leak1 += p.Gamma1 * p.sigma_mod
         kappa = deadzone_scale(math.sqrt(sum([v * v for v in s["r"]])), p.r_dead) if p.r_dead else 1.0
-        if self._kernels is not None:
-            self._advance_compiled(s, h, leak0, leak1, kappa)
-            self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
-            self._time = self._time + h
-            self._fresh = False
-            return
         robust_layer_update(self._W0T, self._layer0.sigma, s["r"], leak0, p.Gamma0, h, self._scratch,
                             self._work0, p.M0, kappa, self._before0)
         if p.gamma != 0.0:
