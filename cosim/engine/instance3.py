@@ -219,6 +219,17 @@ class _Face:
 
 
 _C_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int32, "Boolean": ctypes.c_bool}
+_VOID = ctypes.c_void_p
+# Prototypes of the per-step calls with untyped pointers: ctypes then checks
+# nothing per call (fmpy's typed prototypes convert every pointer argument).
+_ACCESS_PROTO = ctypes.CFUNCTYPE(ctypes.c_int, _VOID, _VOID, ctypes.c_size_t, _VOID, ctypes.c_size_t)
+_STEP_PROTO = ctypes.CFUNCTYPE(ctypes.c_int, _VOID, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
+                               _VOID, _VOID, _VOID, _VOID)
+
+
+def _raw(function, proto):
+    """``function`` of a loaded library called through ``proto``."""
+    return proto(ctypes.cast(function, _VOID).value)
 _FMI3_GET = {"Real": "fmi3GetFloat64", "Integer": "fmi3GetInt32", "Boolean": "fmi3GetBoolean"}
 _FMI3_SET = {"Real": "fmi3SetFloat64", "Integer": "fmi3SetInt32", "Boolean": "fmi3SetBoolean"}
 
@@ -310,7 +321,6 @@ class _Instance3:
         self.slave = _Face(self, slave)
         self.shadow = [e.start for e in self.elements]
         self._step_out = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
-        self._step_refs = [ctypes.byref(x) for x in self._step_out]
         self.state = "instantiated"
 
     def _access(self, vrs, nvr):
@@ -325,7 +335,7 @@ class _Instance3:
         Each callable serves one batch (one op of the plan): its translation is
         made at the first call and kept.
         """
-        func = getattr(self._fmu3.dll, _FMI3_GET[kind])
+        func = _raw(getattr(self._fmu3.dll, _FMI3_GET[kind]), _ACCESS_PROTO)
         ctype = _C_TYPES[kind]
         direct = kind != "Boolean"  # fmi3Boolean is a byte, the master's Booleans are ints
         cache = [None]
@@ -352,7 +362,7 @@ class _Instance3:
 
     def setter(self, kind):
         """An fmi2Set<kind>-like callable ``(component, vrs, nvr, values)`` over elements (one batch each)."""
-        func = getattr(self._fmu3.dll, _FMI3_SET[kind])
+        func = _raw(getattr(self._fmu3.dll, _FMI3_SET[kind]), _ACCESS_PROTO)
         ctype = _C_TYPES[kind]
         convert = {"Real": float, "Integer": int, "Boolean": bool}[kind]
         direct = kind != "Boolean"
@@ -379,10 +389,9 @@ class _Instance3:
     def function(self, name: str):
         """A callable with the C signature of the FMI 2.0 function ``name``, over elements."""
         if name == "fmi2DoStep":
-            do_step = self._fmu3.dll.fmi3DoStep
-            refs, out = self._step_refs, self._step_out
-
-            event, terminate, early, last = refs
+            do_step = _raw(self._fmu3.dll.fmi3DoStep, _STEP_PROTO)
+            out = self._step_out
+            event, terminate, early, last = (ctypes.addressof(x) for x in out)
 
             def step(component, t, h, no_set_prior):
                 status = do_step(component, t, h, no_set_prior != 0, event, terminate, early, last)
