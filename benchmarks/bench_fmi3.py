@@ -11,12 +11,14 @@ the script prints the median cost per step of each and their ratio, and
 checks that both loops give the same trajectory. Both front binaries serve
 plain sets and up-to-date gets while stepping without Python (the value
 window); the FMI 3.0 loop still pays more per step: pythonfmu3's doStep
-path and the FMI 3.0 layer around the model's adapter (about 10 us per
-doStep here), and, in the master, a Python call per batch of values that
-translates the elements q[1], q[2] to the FMI 3.0 arrays.
+path and the FMI 3.0 layer around the model's adapter (a few microseconds
+per doStep and per get served in Python), and, in the master, a Python call
+per batch of values that translates the elements q[1], q[2] to the FMI 3.0
+arrays.
 
-Measured on the development machine (two shared cores, noisy): FMI 2.0
-115 us/step, FMI 3.0 215 us/step, ratio 1.87 (2000 steps, median of 7).
+Measured on the development machine (two shared cores, noisy; 2000 steps,
+median of 9): FMI 2.0 70 us/step, FMI 3.0 97 us/step, ratio 1.38 with the
+composite controller; 92 against 122 us/step (1.33) with the AIM controller.
 """
 from __future__ import annotations
 
