@@ -439,3 +439,13 @@ def test_reset_then_rerun_is_bit_exact_with_the_value_window(fmu3_dir):
         _close(slave, folder)
     assert first == again
     assert len(set(first)) > 10  # the inputs moved the torque
+
+
+def test_fmi3_fmus_start_at_the_start_time_the_host_gives(fmu_dir, fmu3_dir):
+    """pythonfmu3 passes no start time to Python; the front binary does."""
+    r2 = simulate(loop_system("nominal", "composite", fmu_dir), 2.2, 1e-3, start_time=2.0, outputs=OUTPUTS[:2])
+    r3 = simulate(loop_system("nominal", "composite", fmu3_dir), 2.2, 1e-3, start_time=2.0, outputs=OUTPUTS[:2])
+    assert r3["time"][0] == 2.0
+    for name in OUTPUTS[:2]:
+        assert np.max(np.abs(r3[name] - r2[name])) <= 1e-9
+    assert np.max(np.abs(r2["plant.q[1]"])) > 1e-4

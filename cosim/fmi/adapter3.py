@@ -153,6 +153,7 @@ class _Window3:
         self.values = (ctypes.c_double * n)()
         self.flags = (ctypes.c_ubyte * len(ports))(*flags)
         self.control = (ctypes.c_int * 3)()
+        self.start_time = (ctypes.c_double * 1)()
         self.first = (ctypes.c_uint * len(ports))(*(p.scalars[0] if p.scalars else 0 for p in ports))
         self.count = (ctypes.c_uint * len(ports))(*(len(p.scalars) for p in ports))
         self.input_names = [variables[i].name for i in self.inputs]
@@ -189,12 +190,13 @@ class _Window3:
         except (OSError, AttributeError):
             return None
         attach.restype = ctypes.c_int
-        attach.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_size_t, ctypes.c_size_t, ctypes.c_int]
+        attach.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_size_t, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p]
         window = cls(adapter)
         feedthrough = any(v.depends for v in adapter.MODEL.VARIABLES if v.causality == "output")
         if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
                       ctypes.addressof(window.control), ctypes.addressof(window.first),
-                      ctypes.addressof(window.count), len(window.flags), len(window.values), int(feedthrough)):
+                      ctypes.addressof(window.count), len(window.flags), len(window.values), int(feedthrough),
+                      ctypes.addressof(window.start_time)):
             return None
         window.feedthrough = feedthrough
         return window
@@ -393,8 +395,8 @@ class Fmi3Adapter(Fmi3Slave):
     @_windowed(_NEVER)
     def enter_initialization_mode(self):
         self._inputs_changed = True
-        # pythonfmu3's binary passes no start time: the FMU starts at t = 0
-        self._core.setup_experiment(0.0)
+        # pythonfmu3's binary passes no start time; our front binary leaves it in the window
+        self._core.setup_experiment(self._window.start_time[0] if self._window is not None else 0.0)
         self._core.enter_initialization_mode()
         self._drain()
 

@@ -34,7 +34,9 @@
  * (flexcosim_window3_attach), so that while the FMU is stepping,
  * fmi3SetFloat64 of plain inputs (no range to check) with finite values and
  * fmi3GetFloat64 of outputs that are up to date are served here, without
- * Python. Anything else takes the full path, with the same behaviour.
+ * Python. Anything else takes the full path, with the same behaviour. The
+ * window also carries fmi3EnterInitializationMode's startTime, which
+ * pythonfmu3's binary does not pass on to Python.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -307,6 +309,7 @@ typedef struct {
     const unsigned int *first, *count;
     size_t nvr, nvalues;
     int feedthrough;
+    double *start_time; /* where fmi3EnterInitializationMode leaves its startTime for Python */
 } Window;
 
 typedef struct {
@@ -458,15 +461,16 @@ static __thread Proxy *calling = NULL;
  * forgotten here before the Python object can go (reset, free). */
 EXPORT int flexcosim_window3_attach(double *values, const unsigned char *flags, int *control,
                                     const unsigned int *first, const unsigned int *count, size_t nvr,
-                                    size_t nvalues, int feedthrough)
+                                    size_t nvalues, int feedthrough, double *start_time)
 {
     Proxy *p = calling;
-    if (p == NULL || values == NULL || flags == NULL || control == NULL || first == NULL || count == NULL)
+    if (p == NULL || values == NULL || flags == NULL || control == NULL || first == NULL || count == NULL
+        || start_time == NULL)
         return 0;
     for (size_t i = 0; i < nvr; i++)
         if ((flags[i] & (FAST_SET | FAST_GET)) && (size_t)first[i] + count[i] > nvalues)
             return 0;
-    Window w = {values, flags, control, first, count, nvr, nvalues, feedthrough};
+    Window w = {values, flags, control, first, count, nvr, nvalues, feedthrough, start_time};
     p->window = w;
     return 1;
 }
@@ -653,6 +657,9 @@ EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean logging
 
 EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance, fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
 {
+    /* pythonfmu3 passes no start time to Python: the window carries it */
+    if (instance != NULL && ((Proxy *)instance)->window.start_time != NULL)
+        *((Proxy *)instance)->window.start_time = startTime;
     FORWARD(enterInitializationMode, (p->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
 }
 
