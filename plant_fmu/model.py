@@ -56,6 +56,10 @@ import os
 from math import cos, exp, sin
 from typing import Dict, List, Optional, Sequence, Tuple
 
+# at import, not when a plant is made: inside an FMU, the bundled cosim package is importable
+# only while the FMU's module loads (in a host whose Python lacks the project)
+from cosim.fmi.jit import load_kernels, use_numba
+
 from .dynamics import ArmParameters, coriolis_rate_gain, fastest_frequency, inertia_constants
 from .friction import breakaway, has_friction
 
@@ -88,8 +92,6 @@ def compiled_kernels(compiled: Optional[bool] = None):
     global _loaded_kernels
     if compiled is False:
         return None
-    from cosim.fmi.jit import load_kernels, use_numba
-
     if not use_numba():
         kernels = None
     elif _loaded_kernels is not None:
