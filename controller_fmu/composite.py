@@ -459,7 +459,30 @@ class CompositeNNController(SampledController):
     @property
     def packed_sample(self) -> Optional[np.ndarray]:
         """The last sample as one array (:attr:`PACKED_LAYOUT`), when the compiled kernel made it; else None."""
-        return self._sample.get("packed")
+        return self._packed if self._lazy else self._sample_dict.get("packed")
+
+    # The compiled path leaves a sample in its packed form (_lazy) and makes the
+    # dict of tuples only when something reads it; within an FMU's step nothing does.
+    _lazy = False
+
+    @property
+    def _sample(self) -> Dict[str, object]:
+        if self._lazy:
+            self._lazy = False
+            n = self.n
+            v = self._packed.tolist()
+            self._sample_dict = {
+                "e": tuple(v[n:2 * n]), "r": tuple(v[2 * n:3 * n]), "phi": tuple(v[3 * n:4 * n]),
+                "tau0": tuple(v[4 * n:5 * n]), "tau1": tuple(v[5 * n:6 * n]), "tauf": tuple(v[6 * n:7 * n]),
+                "tau": tuple(v[0:n]), "phi_rate": tuple(v[7 * n:8 * n]), "v1": tuple(v[8 * n:9 * n]),
+                "xi": v[9 * n], "W0_norm": v[9 * n + 1], "W1_norm": v[9 * n + 2], "packed": self._packed,
+            }
+        return self._sample_dict
+
+    @_sample.setter
+    def _sample(self, value: Dict[str, object]) -> None:
+        self._lazy = False
+        self._sample_dict = value
 
     @property
     def diagnostics(self) -> Dict[str, object]:
@@ -517,27 +540,25 @@ class CompositeNNController(SampledController):
         packed = self._packed
         n, s0, s1 = self._sizes
         self._kernels.sample_buffer(t, ref is None, self._buf, n, s0, s1)
-        v = packed.tolist()
-        tau = tuple(v[0:n])
-        self._sample = {
-            "e": tuple(v[n:2 * n]), "r": tuple(v[2 * n:3 * n]), "phi": tuple(v[3 * n:4 * n]),
-            "tau0": tuple(v[4 * n:5 * n]), "tau1": tuple(v[5 * n:6 * n]), "tauf": tuple(v[6 * n:7 * n]),
-            "tau": tau, "phi_rate": tuple(v[7 * n:8 * n]), "v1": tuple(v[8 * n:9 * n]),
-            "xi": v[9 * n], "W0_norm": v[9 * n + 1], "W1_norm": v[9 * n + 2], "packed": packed,
-        }
+        self._lazy = True
         self._time = t
         self._fresh = True
-        return tau
+        return tuple(packed[:n].tolist())
 
-    def _advance_compiled(self, s: Dict[str, object], h: float) -> None:
-        packed = s.get("packed")
-        if packed is None:  # a sample restored by set_state() or rollback(): packed again
-            packed = self._packed
-            packed[:] = [*s["tau"], *s["e"], *s["r"], *s["phi"], *s["tau0"], *s["tau1"], *s["tauf"],
-                         *s["phi_rate"], *s["v1"], s["xi"], s["W0_norm"], s["W1_norm"]]
-            s["packed"] = packed
+    def _advance_compiled(self, h: float) -> None:
+        """:meth:`advance` by the compiled kernel, from the held sample in its packed form."""
+        self._ensure_sample(h)
+        if not self._lazy:
+            s = self._sample_dict
+            if s.get("packed") is None:  # a sample restored by set_state() or rollback(): packed again
+                self._packed[:] = [*s["tau"], *s["e"], *s["r"], *s["phi"], *s["tau0"], *s["tau1"], *s["tauf"],
+                                   *s["phi_rate"], *s["v1"], s["xi"], s["W0_norm"], s["W1_norm"]]
+                s["packed"] = self._packed
         n, s0, s1 = self._sizes
         self._kernels.advance_buffer(self._buf, n, s0, s1, h)
+        self._phi = [ph + h * rate for ph, rate in zip(self._phi, self._packed[7 * n:8 * n].tolist())]
+        self._time = self._time + h
+        self._fresh = False
 
     def advance(self, h: float) -> None:
         """Integrate W0 (56), W1 (57) and phi (50) over ``[t, t + h]``.
@@ -562,13 +583,10 @@ class CompositeNNController(SampledController):
         h : float
             Step [s], finite and >= 0.
         """
-        s = self._sample_to_advance(h)
         if self._kernels is not None:  # the same law, leaks and dead-zone included, in the kernel
-            self._advance_compiled(s, h)
-            self._phi = [ph + h * rate for ph, rate in zip(self._phi, s["phi_rate"])]
-            self._time = self._time + h
-            self._fresh = False
+            self._advance_compiled(h)
             return
+        s = self._sample_to_advance(h)
         p = self.params
         xi = s["xi"]
         # e-modification (56)-(57), plus the robust laws of docs/model.md, section 3.7

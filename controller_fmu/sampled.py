@@ -68,8 +68,8 @@ class SampledController:
         self._inputs = held_inputs(self.params, q, dq, qf, dqf, qd, dqd, ddqd)
         return self._compute(float(t))
 
-    def _sample_to_advance(self, h: float) -> Dict[str, object]:
-        """The sample an advance over ``h`` holds: the last one, or a new one at the current time.
+    def _ensure_sample(self, h: float) -> None:
+        """Check the step ``h`` and make sure a sample of the current time is held.
 
         Raises ``ValueError`` for a bad step and :class:`ControllerUsageError`
         if no inputs were ever given.
@@ -80,6 +80,13 @@ class SampledController:
             if self._inputs is None:
                 raise ControllerUsageError("advance() before any output(): no inputs to hold")
             self._compute(self._time)
+
+    def _sample_to_advance(self, h: float) -> Dict[str, object]:
+        """The sample an advance over ``h`` holds: the last one, or a new one at the current time.
+
+        Raises as :meth:`_ensure_sample`.
+        """
+        self._ensure_sample(h)
         return self._sample
 
     # ------------------------------------------------------------------ read-outs
