@@ -102,7 +102,7 @@ def compiled_kernels(compiled: Optional[bool] = None):
         kernels = _loaded_kernels = load_kernels(_KERNEL_SOURCE)
     if kernels is None and compiled:
         raise ImportError("compiled plant kernels need numba (pip install 'flexjoint-cosim[fast]') "
-                          "and FLEXCOSIM_NUMBA=1")
+                          "and FLEXCOSIM_NUMBA unset or 1")
     return kernels
 
 

@@ -1,6 +1,6 @@
 """The composite controller's compiled kernels against its numpy path.
 
-The numpy path is the reference (it is what runs unless ``FLEXCOSIM_NUMBA=1``);
+The numpy path is the reference (it is what runs without numba or with ``FLEXCOSIM_NUMBA=0``);
 the kernels must give the same torque and adaptation to 1e-12 when both are fed
 the same inputs, with every robust law switched on, and must not compile again
 for a second controller.

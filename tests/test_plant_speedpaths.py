@@ -128,7 +128,7 @@ def test_flexcosim_numba_0_selects_the_pure_python_path(monkeypatch):
     assert compiled_kernels() is None
     assert FlexibleJointArm().compiled is False
     assert compiled_kernels(compiled=False) is None
-    with pytest.raises(ImportError, match="FLEXCOSIM_NUMBA=1"):
+    with pytest.raises(ImportError, match="FLEXCOSIM_NUMBA unset or 1"):
         compiled_kernels(compiled=True)
 
 
