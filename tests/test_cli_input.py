@@ -663,10 +663,12 @@ def test_a_sweep_shorter_than_the_metric_window_reports_the_whole_run(fmu_dir, t
 
 def test_bench_without_ecos_prints_no_ecos_ratio_and_rounded_figures(fmu_dir, tmp_path, capsys):
     path = tmp_path / "bench.json"
-    code, out, err = main(capsys, "bench", "--fmu-dir", fmu_dir, "--no-ecos", "--stop-time", 0.02, "--repeats", 1,
-                          "--memory-steps", 0, "--accuracy-stop-time", 0.05, "--json", path)
+    # the peers' and robots' sections have tests of their own (tests/test_bench.py)
+    code, out, err = main(capsys, "bench", "--fmu-dir", fmu_dir, "--no-ecos", "--no-peers", "--no-robots",
+                          "--stop-time", 0.02, "--repeats", 1, "--memory-steps", 0, "--accuracy-stop-time", 0.05,
+                          "--json", path)
     assert code == 0, err
-    assert "nan" not in out.lower() and "ecos" not in out.lower()
+    assert not re.search(r"\bnan\b", out.lower()) and "ecos" not in out.lower(), out
     assert not re.search(r"\d\.\d{5,}", out), out  # every figure rounded
     assert "nominal tracking (0.05 s, ok): RMS e over the whole run " in out
     res = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"bench.json holds {c}"))
@@ -680,14 +682,16 @@ def test_bench_skips_ecos_with_a_note_when_ecospy_is_missing(fmu_dir, tmp_path):
     blocker.mkdir()
     (blocker / "sitecustomize.py").write_text('import sys\nsys.modules["ecospy"] = None\n')
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(blocker), os.environ.get("PYTHONPATH")])))
+    # the peers (short runs: ecos must be "not found" there too), not the robots
     proc = subprocess.run([sys.executable, "-m", "cosim.tools.cli", "bench", "--fmu-dir", str(fmu_dir),
+                           "--no-robots", "--peer-stop-time", "0.5",
                            "--stop-time", "0.02", "--repeats", "1", "--memory-steps", "0",
                            "--accuracy-stop-time", "0.05", "--json", "bench.json"],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert "note: Ecos is not timed: ecospy is not installed (`pip install ecospy`)" in proc.stderr
     assert "Traceback" not in proc.stderr
-    assert "ratio GS/ecos" not in proc.stdout and "nan" not in proc.stdout.lower()
+    assert "ratio GS/ecos" not in proc.stdout and not re.search(r"\bnan\b", proc.stdout.lower())
     assert "Ecos not timed: ecospy is not installed" in proc.stdout
     res = json.loads((tmp_path / "bench.json").read_text())
     assert res["ecos_skipped"] == "ecospy is not installed (`pip install ecospy`)" and "ecos_us" not in res

@@ -585,7 +585,11 @@ for k in range(200):
 for s, _ in opened.values():
     s.terminate()
     s.freeInstance()
-print(json.dumps({"q": q, "y": y, "modules": sorted(n for n in sys.modules if "plant_fmu" in n)}))
+print(json.dumps({"q": q, "y": y, "modules": sorted(n for n in sys.modules if "plant_fmu" in n)}), flush=True)
+# the shadow FMU is plain pythonfmu: its binary releases its interpreter guard twice at process exit
+# (heap corruption, docs/guide/hosts.md), which is not what this test is about
+import os
+os._exit(0)
 '''
 
 

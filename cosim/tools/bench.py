@@ -4,9 +4,11 @@ Measured in one run, as medians over interleaved repeats:
 
 1. ``floor``: two trivial pythonfmu FMUs with exactly the ports (names,
    causalities, declared dependencies) of the plant and controller FMUs,
-   stepped by our master (Gauss-Seidel). Their ``doStep`` does nothing and
-   their getters read a list, so this is what any Python-hosted master pays
-   per macro step for pythonfmu's C++/Python call path alone;
+   stepped by our master (Gauss-Seidel), behind the same front binary as
+   ours (which forwards every call: they attach no value window). Their
+   ``doStep`` does nothing and their getters read a list, so this is what a
+   Python-hosted master pays per macro step for pythonfmu's C++/Python call
+   path alone;
 2. ``inprocess``: :func:`cosim.engine.loop.run_inprocess` on the plant and controller
    objects, no FMI;
 3. ``gauss_seidel`` and 4. ``jacobi``: our master on the nominal SSP file;
@@ -141,10 +143,16 @@ def build_floor_fmus(fmu_dir: Path, workdir: Path) -> Dict[str, Path]:
               "for s in sys.argv[2:]:\n    FmuBuilder.build_FMU(s, dest=sys.argv[1])\n")
     subprocess.run([sys.executable, "-c", driver, str(dest), *map(str, scripts)],
                    check=True, capture_output=True, cwd=str(dest))
+    from ..fmi.export import attach_front_binary, compile_proxy
+
+    # behind the front binary, as ours are: plain pythonfmu binaries release their interpreter
+    # guard twice at process exit, which corrupts the heap of the bench's own process
+    proxy = compile_proxy(Path(workdir))
     out = {}
     for real, cls in _FLOOR_IDS.items():
         fmu = dest / f"{cls}.fmu"
         _declare_dependencies(fmu, deps[cls])
+        attach_front_binary(fmu, proxy)
         out[real] = fmu
     return out
 
