@@ -293,13 +293,18 @@ def test_missing_compiler_is_reported(monkeypatch, tmp_path):
 
 
 # -------------------------------------------------------------------- fmpy
-def test_front_fmu_still_runs_in_fmpy(built):
-    from fmpy import simulate_fmu
+def test_front_fmu_still_runs_in_fmpy(built, tmp_path):
+    from fmpy import extract, simulate_fmu
 
     for key in ("doubler", "doubler_front"):
-        result = simulate_fmu(str(built[key]), stop_time=1.0, step_size=0.1, output_interval=0.1,
+        folder = extract(str(built[key]), unzipdir=str(tmp_path / key))
+        result = simulate_fmu(folder, stop_time=1.0, step_size=0.1, output_interval=0.1,
                               start_values={"u": 2.5})
         _compensate_pythonfmu_refcount("NativeTestDoubler")
+        if key == "doubler":
+            # what the front binary does for its FMUs: the plain binary's interpreter guard,
+            # released now, is not released twice at this process's exit (heap corruption)
+            ctypes.CDLL(str(Path(folder) / "binaries" / "linux64" / "NativeTestDoubler.so")).finalizePythonInterpreter()
         assert result["time"][-1] == pytest.approx(1.0)
         np.testing.assert_array_equal(result["y"][1:], 5.0)
         np.testing.assert_allclose(result["t_end"][1:], result["time"][1:], rtol=0, atol=1e-12)

@@ -391,28 +391,8 @@ static const char IMPORT_PY[] =
  * the error in `out`. */
 static int import_slave_module(const char *location, char *out, size_t n)
 {
-    typedef int (*ensure_t)(void);
-    typedef void (*release_t)(int);
-    typedef void *(*new_dict_t)(void);
-    typedef void *(*from_string_t)(const char *);
-    typedef int (*set_item_t)(void *, const char *, void *);
-    typedef void *(*get_item_t)(void *, const char *);
-    typedef void *(*run_t)(const char *, int, void *, void *);
-    typedef const char *(*as_utf8_t)(void *);
-    typedef void (*dec_ref_t)(void *);
-    typedef void (*clear_t)(void);
-    ensure_t ensure = (ensure_t)dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
-    release_t release = (release_t)dlsym(RTLD_DEFAULT, "PyGILState_Release");
-    new_dict_t new_dict = (new_dict_t)dlsym(RTLD_DEFAULT, "PyDict_New");
-    from_string_t from_string = (from_string_t)dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
-    set_item_t set_item = (set_item_t)dlsym(RTLD_DEFAULT, "PyDict_SetItemString");
-    get_item_t get_item = (get_item_t)dlsym(RTLD_DEFAULT, "PyDict_GetItemString");
-    run_t run = (run_t)dlsym(RTLD_DEFAULT, "PyRun_String");
-    as_utf8_t as_utf8 = (as_utf8_t)dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
-    dec_ref_t dec_ref = (dec_ref_t)dlsym(RTLD_DEFAULT, "Py_DecRef");
-    clear_t clear = (clear_t)dlsym(RTLD_DEFAULT, "PyErr_Clear");
-    if (ensure == NULL || release == NULL || new_dict == NULL || from_string == NULL || set_item == NULL
-        || get_item == NULL || run == NULL || as_utf8 == NULL || dec_ref == NULL || clear == NULL) {
+    PyRunApi py;
+    if (!py_run_api(&py)) {
         snprintf(out, n, "cannot instantiate: libpython lacks the functions to import the FMU's module");
         return 0;
     }
@@ -426,16 +406,16 @@ static int import_slave_module(const char *location, char *out, size_t n)
         folder[--len] = '\0';
     const int file_input = 257; /* Py_file_input */
     int ok = 0;
-    int gil = ensure();
-    void *scope = new_dict();
-    void *where = from_string(folder);
+    int gil = py.ensure();
+    void *scope = py.new_dict();
+    void *where = py.from_string(folder);
     snprintf(out, n, "cannot instantiate: the FMU's Python module could not be imported from %s", folder);
-    if (scope != NULL && where != NULL && set_item(scope, "location", where) == 0) {
-        void *done = run(IMPORT_PY, file_input, scope, scope);
+    if (scope != NULL && where != NULL && py.set_item(scope, "location", where) == 0) {
+        void *done = py.run(IMPORT_PY, file_input, scope, scope);
         if (done != NULL) {
-            dec_ref(done);
-            void *error = get_item(scope, "error");
-            const char *e = error != NULL ? as_utf8(error) : NULL;
+            py.dec_ref(done);
+            void *error = py.get_item(scope, "error");
+            const char *e = error != NULL ? py.as_utf8(error) : NULL;
             if (e != NULL && e[0] == '\0')
                 ok = 1;
             else if (e != NULL)
@@ -443,12 +423,12 @@ static int import_slave_module(const char *location, char *out, size_t n)
                          folder, e);
         }
     }
-    clear();
+    py.clear();
     if (where != NULL)
-        dec_ref(where);
+        py.dec_ref(where);
     if (scope != NULL)
-        dec_ref(scope);
-    release(gil);
+        py.dec_ref(scope);
+    py.release(gil);
     return ok;
 }
 

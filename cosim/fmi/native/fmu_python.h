@@ -249,6 +249,40 @@ static int python_alive(void)
     return is_initialized != NULL && is_initialized();
 }
 
+/* The Python C API functions that run a snippet of Python in a scratch dict
+ * (explaining or checking the FMU module's import), looked up at run time:
+ * this library is linked to no libpython. */
+typedef struct {
+    int (*ensure)(void);
+    void (*release)(int);
+    void *(*new_dict)(void);
+    void *(*from_string)(const char *);
+    int (*set_item)(void *, const char *, void *);
+    void *(*get_item)(void *, const char *);
+    void *(*run)(const char *, int, void *, void *);
+    const char *(*as_utf8)(void *);
+    void (*dec_ref)(void *);
+    void (*clear)(void);
+} PyRunApi;
+
+/* Fill `api`; 1 when libpython has every one of them. */
+static int py_run_api(PyRunApi *api)
+{
+    *(void **)&api->ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+    *(void **)&api->release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+    *(void **)&api->new_dict = dlsym(RTLD_DEFAULT, "PyDict_New");
+    *(void **)&api->from_string = dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
+    *(void **)&api->set_item = dlsym(RTLD_DEFAULT, "PyDict_SetItemString");
+    *(void **)&api->get_item = dlsym(RTLD_DEFAULT, "PyDict_GetItemString");
+    *(void **)&api->run = dlsym(RTLD_DEFAULT, "PyRun_String");
+    *(void **)&api->as_utf8 = dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
+    *(void **)&api->dec_ref = dlsym(RTLD_DEFAULT, "Py_DecRef");
+    *(void **)&api->clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
+    return api->ensure != NULL && api->release != NULL && api->new_dict != NULL && api->from_string != NULL
+           && api->set_item != NULL && api->get_item != NULL && api->run != NULL && api->as_utf8 != NULL
+           && api->dec_ref != NULL && api->clear != NULL;
+}
+
 /* Python run by explain_failed_instantiation, in a dict holding `location`
  * (the resource URI); it leaves `missing` (the module the FMU's code cannot
  * import, "" if that is not why), `stdlib` ("1" if that module belongs to the
@@ -290,47 +324,26 @@ static const char EXPLAIN_PY[] =
  * return 1; else return 0 (the core's own messages then stand). */
 static int explain_failed_instantiation(const char *location, char *out, size_t n)
 {
-    typedef int (*ensure_t)(void);
-    typedef void (*release_t)(int);
-    typedef void *(*new_dict_t)(void);
-    typedef void *(*from_string_t)(const char *);
-    typedef int (*set_item_t)(void *, const char *, void *);
-    typedef void *(*get_item_t)(void *, const char *);
-    typedef void *(*run_t)(const char *, int, void *, void *);
-    typedef const char *(*as_utf8_t)(void *);
-    typedef void (*dec_ref_t)(void *);
-    typedef void (*clear_t)(void);
-    ensure_t ensure = (ensure_t)dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
-    release_t release = (release_t)dlsym(RTLD_DEFAULT, "PyGILState_Release");
-    new_dict_t new_dict = (new_dict_t)dlsym(RTLD_DEFAULT, "PyDict_New");
-    from_string_t from_string = (from_string_t)dlsym(RTLD_DEFAULT, "PyUnicode_FromString");
-    set_item_t set_item = (set_item_t)dlsym(RTLD_DEFAULT, "PyDict_SetItemString");
-    get_item_t get_item = (get_item_t)dlsym(RTLD_DEFAULT, "PyDict_GetItemString");
-    run_t run = (run_t)dlsym(RTLD_DEFAULT, "PyRun_String");
-    as_utf8_t as_utf8 = (as_utf8_t)dlsym(RTLD_DEFAULT, "PyUnicode_AsUTF8");
-    dec_ref_t dec_ref = (dec_ref_t)dlsym(RTLD_DEFAULT, "Py_DecRef");
-    clear_t clear = (clear_t)dlsym(RTLD_DEFAULT, "PyErr_Clear");
-    if (location == NULL || ensure == NULL || release == NULL || new_dict == NULL || from_string == NULL
-        || set_item == NULL || get_item == NULL || run == NULL || as_utf8 == NULL || dec_ref == NULL
-        || clear == NULL)
+    PyRunApi py;
+    if (location == NULL || !py_run_api(&py))
         return 0;
     const int file_input = 257; /* Py_file_input */
     int explained = 0;
-    int gil = ensure();
-    void *scope = new_dict();
-    void *where = from_string(location);
-    if (scope != NULL && where != NULL && set_item(scope, "location", where) == 0) {
-        void *done = run(EXPLAIN_PY, file_input, scope, scope);
+    int gil = py.ensure();
+    void *scope = py.new_dict();
+    void *where = py.from_string(location);
+    if (scope != NULL && where != NULL && py.set_item(scope, "location", where) == 0) {
+        void *done = py.run(EXPLAIN_PY, file_input, scope, scope);
         if (done != NULL) {
-            dec_ref(done);
-            void *missing = get_item(scope, "missing"), *stdlib = get_item(scope, "stdlib"),
-                 *exe = get_item(scope, "executable"), *version = get_item(scope, "version"),
-                 *starter = get_item(scope, "starter");
-            const char *m = missing != NULL ? as_utf8(missing) : NULL;
-            const char *lib = stdlib != NULL ? as_utf8(stdlib) : NULL;
-            const char *e = exe != NULL ? as_utf8(exe) : NULL;
-            const char *v = version != NULL ? as_utf8(version) : NULL;
-            const char *by = starter != NULL ? as_utf8(starter) : NULL;
+            py.dec_ref(done);
+            void *missing = py.get_item(scope, "missing"), *stdlib = py.get_item(scope, "stdlib"),
+                 *exe = py.get_item(scope, "executable"), *version = py.get_item(scope, "version"),
+                 *starter = py.get_item(scope, "starter");
+            const char *m = missing != NULL ? py.as_utf8(missing) : NULL;
+            const char *lib = stdlib != NULL ? py.as_utf8(stdlib) : NULL;
+            const char *e = exe != NULL ? py.as_utf8(exe) : NULL;
+            const char *v = version != NULL ? py.as_utf8(version) : NULL;
+            const char *by = starter != NULL ? py.as_utf8(starter) : NULL;
             if (m != NULL && m[0] != '\0' && lib != NULL && e != NULL && v != NULL && by != NULL) {
                 char short_version[16];
                 libpython_version(short_version, sizeof short_version);
@@ -370,12 +383,12 @@ static int explain_failed_instantiation(const char *location, char *out, size_t 
             }
         }
     }
-    clear(); /* nothing of the explanation may reach the host's Python */
+    py.clear(); /* nothing of the explanation may reach the host's Python */
     if (where != NULL)
-        dec_ref(where);
+        py.dec_ref(where);
     if (scope != NULL)
-        dec_ref(scope);
-    release(gil);
+        py.dec_ref(scope);
+    py.release(gil);
     return explained;
 }
 
