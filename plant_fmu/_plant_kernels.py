@@ -113,3 +113,196 @@ def chain_stage(c, ab, w, i, h, sliding):
         w[i, n + j] = drive
         w[i, 2 * n + j] = r
         w[i, 3 * n + j] = c[4, j] - c[2, j] * r - spring * c[1, j]
+
+
+
+# Columns of the n-joint workspace ``ws`` (n, 6, WS_COLUMNS) of chain_aba, per
+# joint: the motion transform from its parent (6 x 6), the articulated inertia
+# (6 x 6), then 6-vectors: velocity, velocity-product acceleration, articulated
+# bias force, I^A S, acceleration; column _DU holds D = S^T I^A S (row 0) and
+# u = tau - S^T p^A (row 1); _TMP is scratch (6 x 6).
+_X, _IA, _VEL, _CB, _PA, _U, _ACC, _DU, _TMP = 0, 6, 12, 13, 14, 15, 16, 17, 18
+WS_COLUMNS = 24
+
+
+@njit(cache=True)
+def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
+    """Forward dynamics of a serial chain of revolute joints: Featherstone's articulated-body algorithm.
+
+    The compiled twin of Pinocchio's ``aba`` for the arms of
+    :class:`plant_fmu.rigid_body.RigidBodyArm` (see its ``chain_arrays``),
+    with joints held still where ``locked`` is nonzero: a held joint passes
+    its whole articulated inertia on to its parent and gets ``q'' = 0``, the
+    forward dynamics of the arm with that joint fixed at its angle
+    (Pinocchio's reduced model). Spatial vectors have the angular part
+    first, each in its joint's frame.
+
+    Parameters
+    ----------
+    geo : (n, 5, 3) array
+        Per joint: rows 0-2 the rotation of its placement in the parent's
+        frame, row 3 the placement's translation, row 4 the unit axis.
+    inertia : (n, 6, 6) array
+        Spatial inertia of the body each joint carries, about its origin.
+    grav : (3,) array
+        Gravity [m/s^2] in the root link's frame.
+    locked : (n,) int array
+    q, v, tau : (n,) arrays
+        Angles, rates and joint torques.
+    out : (n,) array
+        Receives ``q''``; may be ``tau`` itself (torques are all read first).
+    ws : (n, 6, WS_COLUMNS) array
+        Workspace.
+    """
+    n = q.shape[0]
+    for i in range(n):
+        ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
+        cs, sn = math.cos(q[i]), math.sin(q[i])
+        t = 1.0 - cs
+        # rotation about the axis (Rodrigues), after the placement's: E = Rp Rot
+        r00, r01, r02 = cs + t * ax * ax, t * ax * ay - sn * az, t * ax * az + sn * ay
+        r10, r11, r12 = t * ax * ay + sn * az, cs + t * ay * ay, t * ay * az - sn * ax
+        r20, r21, r22 = t * ax * az - sn * ay, t * ay * az + sn * ax, cs + t * az * az
+        for a in range(3):
+            p0, p1, p2 = geo[i, a, 0], geo[i, a, 1], geo[i, a, 2]
+            # X = [[E^T, 0], [-E^T [r]x, E^T]]: (E^T)[b, a] = E[a, b]
+            e0 = p0 * r00 + p1 * r10 + p2 * r20
+            e1 = p0 * r01 + p1 * r11 + p2 * r21
+            e2 = p0 * r02 + p1 * r12 + p2 * r22
+            ws[i, 0, _X + a], ws[i, 1, _X + a], ws[i, 2, _X + a] = e0, e1, e2
+            ws[i, 3, _X + 3 + a], ws[i, 4, _X + 3 + a], ws[i, 5, _X + 3 + a] = e0, e1, e2
+            ws[i, 0, _X + 3 + a], ws[i, 1, _X + 3 + a], ws[i, 2, _X + 3 + a] = 0.0, 0.0, 0.0
+        rx, ry, rz = geo[i, 3, 0], geo[i, 3, 1], geo[i, 3, 2]
+        for b in range(3):
+            e0, e1, e2 = ws[i, b, _X], ws[i, b, _X + 1], ws[i, b, _X + 2]
+            # row b of -E^T [r]x, with [r]x = [[0, -rz, ry], [rz, 0, -rx], [-ry, rx, 0]]
+            ws[i, 3 + b, _X] = e2 * ry - e1 * rz
+            ws[i, 3 + b, _X + 1] = e0 * rz - e2 * rx
+            ws[i, 3 + b, _X + 2] = e1 * rx - e0 * ry
+        qd = 0.0 if locked[i] else v[i]
+        for r in range(6):
+            acc = 0.0
+            if i > 0:
+                for c in range(6):
+                    acc += ws[i, r, _X + c] * ws[i - 1, c, _VEL]
+            ws[i, r, _VEL] = acc
+        jx, jy, jz = ax * qd, ay * qd, az * qd
+        ws[i, 0, _VEL] += jx
+        ws[i, 1, _VEL] += jy
+        ws[i, 2, _VEL] += jz
+        wx, wy, wz = ws[i, 0, _VEL], ws[i, 1, _VEL], ws[i, 2, _VEL]
+        lx, ly, lz = ws[i, 3, _VEL], ws[i, 4, _VEL], ws[i, 5, _VEL]
+        # c = v x (S q'), where S q' is angular only
+        ws[i, 0, _CB], ws[i, 1, _CB], ws[i, 2, _CB] = wy * jz - wz * jy, wz * jx - wx * jz, wx * jy - wy * jx
+        ws[i, 3, _CB], ws[i, 4, _CB], ws[i, 5, _CB] = ly * jz - lz * jy, lz * jx - lx * jz, lx * jy - ly * jx
+        # I^A = I, p^A = v x* (I v)
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += inertia[i, r, c] * ws[i, c, _VEL]
+                ws[i, r, _IA + c] = inertia[i, r, c]
+            ws[i, r, _TMP] = acc
+        h0, h1, h2 = ws[i, 0, _TMP], ws[i, 1, _TMP], ws[i, 2, _TMP]
+        h3, h4, h5 = ws[i, 3, _TMP], ws[i, 4, _TMP], ws[i, 5, _TMP]
+        ws[i, 0, _PA] = wy * h2 - wz * h1 + ly * h5 - lz * h4
+        ws[i, 1, _PA] = wz * h0 - wx * h2 + lz * h3 - lx * h5
+        ws[i, 2, _PA] = wx * h1 - wy * h0 + lx * h4 - ly * h3
+        ws[i, 3, _PA] = wy * h5 - wz * h4
+        ws[i, 4, _PA] = wz * h3 - wx * h5
+        ws[i, 5, _PA] = wx * h4 - wy * h3
+    for i in range(n - 1, -1, -1):
+        ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
+        for r in range(6):
+            ws[i, r, _U] = ws[i, r, _IA] * ax + ws[i, r, _IA + 1] * ay + ws[i, r, _IA + 2] * az
+        d = ax * ws[i, 0, _U] + ay * ws[i, 1, _U] + az * ws[i, 2, _U]
+        u = tau[i] - (ax * ws[i, 0, _PA] + ay * ws[i, 1, _PA] + az * ws[i, 2, _PA])
+        ws[i, 0, _DU], ws[i, 1, _DU] = d, u
+        if i == 0:
+            break
+        # I^a and p^a in place of I^A and p^A, which are not needed again
+        if not locked[i]:
+            for r in range(6):
+                for c in range(6):
+                    ws[i, r, _IA + c] -= ws[i, r, _U] * ws[i, c, _U] / d
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += ws[i, r, _IA + c] * ws[i, c, _CB]
+            if not locked[i]:
+                acc += ws[i, r, _U] * u / d
+            ws[i, r, _PA] += acc
+        # the parent gains X^T I^a X and X^T p^a
+        for r in range(6):
+            for c in range(6):
+                acc = 0.0
+                for k in range(6):
+                    acc += ws[i, r, _IA + k] * ws[i, k, _X + c]
+                ws[i, r, _TMP + c] = acc
+        for r in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += ws[i, k, _X + r] * ws[i, k, _PA]
+            ws[i - 1, r, _PA] += acc
+            for c in range(6):
+                acc = 0.0
+                for k in range(6):
+                    acc += ws[i, k, _X + r] * ws[i, k, _TMP + c]
+                ws[i - 1, r, _IA + c] += acc
+    for i in range(n):
+        for r in range(6):
+            acc = ws[i, r, _CB]
+            if i > 0:
+                for c in range(6):
+                    acc += ws[i, r, _X + c] * ws[i - 1, c, _ACC]
+            else:
+                # the fixed base accelerates against gravity: gravity for every link at once
+                for c in range(3):
+                    acc -= ws[i, r, _X + 3 + c] * grav[c]
+            ws[i, r, _ACC] = acc
+        if locked[i]:
+            qdd = 0.0
+        else:
+            s = 0.0
+            for r in range(6):
+                s += ws[i, r, _U] * ws[i, r, _ACC]
+            qdd = (ws[i, 1, _DU] - s) / ws[i, 0, _DU]
+        out[i] = qdd
+        ws[i, 0, _ACC] += geo[i, 4, 0] * qdd
+        ws[i, 1, _ACC] += geo[i, 4, 1] * qdd
+        ws[i, 2, _ACC] += geo[i, 4, 2] * qdd
+
+
+@njit(cache=True)
+def chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws):
+    """One Runge-Kutta step of the n-joint arm from row 7 of ``w`` over ``h``, into row 8.
+
+    The stages of :func:`chain_stage` with the link accelerations of
+    :func:`chain_aba` (none for held joints), so that a step is one call.
+    """
+    n = geo.shape[0]
+    for i in range(7):
+        chain_stage(c, ab, w, i, h, sliding)
+        r = w[i, n:2 * n]
+        chain_aba(geo, inertia, grav, locked, w[8, :n], w[8, n:2 * n], r, r, ws)
+    chain_stage(c, ab, w, 7, h, sliding)
+
+
+@njit(cache=True)
+def chain_substeps(c, ab, w, h, count, sliding, geo, inertia, grav, locked, ws, watch):
+    """Up to ``count`` Runge-Kutta steps of ``h`` from row 7 of ``w``, until a sliding joint stops.
+
+    ``watch[j]`` is the mode (+1 or -1) of joint j where its friction can
+    switch, 0 elsewhere; a step after which ``watch[j] q'_j <= 0`` for some j
+    ends the run undone (row 7 holds the state before it, for the caller to
+    locate the event). Returns the number of steps taken; row 7 holds their
+    end.
+    """
+    n = geo.shape[0]
+    for k in range(count):
+        chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws)
+        for j in range(n):
+            if watch[j] != 0 and watch[j] * w[8, n + j] <= 0.0:
+                return k
+        for m in range(4 * n):
+            w[7, m] = w[8, m]
+    return count

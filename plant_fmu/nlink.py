@@ -184,8 +184,10 @@ class FlexibleJointChain:
         # the compiled stages' rows: the 7 stages' rates, the step's start, the stage's state;
         # views made once, as slicing would cost as much as the arithmetic
         self._work, self._scratch = np.zeros((9, 4 * n)), np.zeros((9, 4 * n))
-        w = self._work
-        self._work_views = (w[8, :n], w[8, n:2 * n], [w[i, n:2 * n] for i in range(7)])
+        if self._kernels is not None:
+            # the links as the compiled articulated-body algorithm takes them, and its workspace
+            self._chain = arm.chain_arrays()
+            self._chain_ws = np.zeros((n, 6, self._kernels.WS_COLUMNS))
         self.reset()
 
     @property
@@ -305,7 +307,19 @@ class FlexibleJointChain:
         const = np.concatenate((self._zero, drive, self._zero, tau * self._iJ))
         aba, matmul, exp, absolute = self._pin.aba, np.matmul, np.exp, np.abs
         n2 = 2 * n
-        if free is None:
+        if stage is not None:
+            chain_aba, (geo, inertia, grav), ws = self._kernels.chain_aba, self._chain, self._chain_ws
+            locked = free
+
+            def f(x, out):
+                matmul(lin, x, out=out)
+                out += const
+                r = out[n:n2]
+                if sliding:
+                    r -= decay @ exp(rates * absolute(x[n:n2])).ravel()
+                chain_aba(geo, inertia, grav, locked, x[:n], x[n:n2], r, r, ws)
+                return out
+        elif free is None:
             def f(x, out):
                 matmul(lin, x, out=out)
                 out += const
@@ -329,7 +343,7 @@ class FlexibleJointChain:
         if stage is not None:
             stage[3] = drive
             stage[4] = tau * self._iJ
-            f.stage = (stage, sliding, model, data, free, free_v)
+            f.stage = (stage, sliding, free)
         self._field_key, self._field_fn = key, f
         return f
 
@@ -342,16 +356,19 @@ class FlexibleJointChain:
         # its constant part joins the load torque, the rest is one product with [e1, e2]
         decay = np.hstack((np.diag(signs * a1), -np.diag(signs * a2)))
         rates = -np.vstack((b1, b2))
-        if not stuck:
+        stage = None
+        if self._kernels is not None:
+            # rows of chain_stage's constants (3 and 4 follow the inputs); the compiled
+            # forward dynamics hold the stuck joints themselves, given as the mask in `free`
+            stage = np.array([self._K, self._iJ, self._B * self._iJ, self._zero, self._zero,
+                              signs * a1, b1, signs * a2, b2])
+            model = data = free_v = None
+            free = np.array([1 if i in stuck else 0 for i in range(self.n)], dtype=np.int64)
+        elif not stuck:
             model, data, free, free_v = self.arm.model, self.arm.data, None, None
         else:
             model, data, free = self._held_arm(stuck, x)
             free_v = free + self.n
-        stage = None
-        if self._kernels is not None:
-            # rows of plant_fmu.kernels.chain_stage's constants; 3 and 4 follow the inputs
-            stage = np.array([self._K, self._iJ, self._B * self._iJ, self._zero, self._zero,
-                              signs * a1, b1, signs * a2, b2])
         return (signs, sliding, signs * (a0 + a2), decay, rates, model, data, free, free_v, stage)
 
     def derivative(self, x, tau: Sequence[float], tau_load: Sequence[float],
@@ -420,38 +437,22 @@ class FlexibleJointChain:
             f(x + ha[i, :i] @ k[:i], k[i])
         return x + (h * _RK_B) @ k
 
-    def _rk6_compiled(self, x, h, c, sliding, model, data, free, free_v):
-        """:meth:`_rk6` with everything but Pinocchio's ABA in compiled kernels."""
-        stage, aba, w = self._kernels.chain_stage, self._pin.aba, self._work
+    def _rk6_compiled(self, x, h, c, sliding, locked):
+        """:meth:`_rk6` as one compiled kernel (stages and the articulated-body algorithm)."""
+        w = self._work
         w[7] = x
-        xq, xv, drives = self._work_views
-        if free is None:
-            for i in range(7):
-                stage(c, _RK_AB, w, i, h, sliding)
-                r = drives[i]
-                r[:] = aba(model, data, xq, xv, r)
-        else:
-            xs = w[8]
-            for i in range(7):
-                stage(c, _RK_AB, w, i, h, sliding)
-                row = w[i]
-                r = drives[i]
-                acc = aba(model, data, xs[free], xs[free_v], r[free]) if model is not None else 0.0
-                r[:] = 0.0
-                row[free_v] = acc
-        stage(c, _RK_AB, w, 7, h, sliding)
+        self._kernels.chain_rk6(c, _RK_AB, w, h, sliding, *self._chain, locked, self._chain_ws)
         return w[8].copy()
 
-    def _holding_compiled(self, x, modes, c, sliding, model, data, free, free_v):
+    def _holding_compiled(self, x, modes, c, sliding, locked):
         """:meth:`holding_torques` at the accelerations of the field, the drive from a compiled kernel."""
         n = self.n
         w = self._scratch
         w[7] = x
         self._kernels.chain_stage(c, _RK_AB, w, 0, 0.0, sliding)
         r, xs = w[0, n:2 * n], w[8]
-        acc = np.zeros(n)
-        if model is not None:
-            acc[free] = self._pin.aba(model, data, xs[free], xs[free_v], r[free])
+        acc = np.empty(n)
+        self._kernels.chain_aba(*self._chain, locked, xs[:n], xs[n:2 * n], r, acc, self._chain_ws)
         hold = r - self._pin.rnea(self.arm.model, self.arm.data, xs[:n], xs[n:2 * n], acc)
         hold[np.array(modes) != 0] = 0.0
         return hold
@@ -527,11 +528,35 @@ class FlexibleJointChain:
             raise ValueError(f"expected {n} torques and {n} load torques, got {len(torques)} and {len(loads)}")
         u = torques + loads
         can_switch = any(self._frictional)
-        for _ in range(count):
+        done = self._substeps_compiled(dt, count, u) if self._kernels is not None else 0
+        for _ in range(count - done):
             if can_switch:
                 self._substep_with_events(dt, u)
             else:
                 self.x = self._rk6(self.x, dt, self._field(u, tuple(self.modes), self.x))
+
+    def _substeps_compiled(self, dt: float, count: int, u: Tuple[float, ...]) -> int:
+        """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
+
+        The same arithmetic and event test as :meth:`_substep_with_events`
+        without a Python call per sub-step; it stops before the first
+        sub-step after which a sliding joint's rate has crossed zero (that
+        one :meth:`_substep_with_events` takes, locating the event), and
+        takes none while a joint is stuck (whose end needs the holding torques).
+        """
+        modes = tuple(self.modes)
+        if any(m == 0 and fr for m, fr in zip(modes, self._frictional)):
+            return 0
+        f = self._field(u, modes, self.x)
+        c, sliding, locked = f.stage
+        w = self._work
+        w[7] = self.x
+        # the signs of the sliding friction are the modes where a joint can switch, else 0
+        done = self._kernels.chain_substeps(c, _RK_AB, w, dt, count, sliding, *self._chain, locked,
+                                            self._chain_ws, self._mode[0])
+        if done:
+            self.x = w[7].copy()
+        return done
 
     def _substep_with_events(self, dt, u):
         n = self.n

@@ -291,6 +291,36 @@ class RigidBodyArm:
         """``q'' = M^-1 (torque - C q' - G)``, shape (n,) (ABA)."""
         return pin.aba(self.model, self.data, _vec(q), _vec(dq), _vec(torque)).copy()
 
+    def chain_arrays(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The arm as the compiled forward dynamics take it (``plant_fmu._plant_kernels.chain_aba``).
+
+        Returns
+        -------
+        geo : ndarray, shape (n, 5, 3)
+            Per joint: its placement in the parent joint's frame (rows 0-2
+            the rotation, row 3 the translation [m]) and, in row 4, its unit
+            axis in its own frame.
+        inertia : ndarray, shape (n, 6, 6)
+            Spatial inertia of each joint's body (payload included) about the
+            joint's origin, in its frame, angular part first.
+        grav : ndarray, shape (3,)
+            Gravity [m/s^2] in the root link's frame.
+        """
+        model = self.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, pin.neutral(model))
+        n = self.n
+        geo, inertia = np.zeros((n, 5, 3)), np.zeros((n, 6, 6))
+        # Pinocchio's spatial vectors put the linear part first
+        swap = np.r_[3:6, 0:3]
+        for i in range(n):
+            placement = model.jointPlacements[i + 1]
+            geo[i, :3] = placement.rotation
+            geo[i, 3] = placement.translation
+            geo[i, 4] = np.asarray(data.joints[i + 1].S).reshape(6)[3:6]
+            inertia[i] = model.inertias[i + 1].matrix()[np.ix_(swap, swap)]
+        return geo, inertia, np.array(model.gravity.linear, dtype=float)
+
     def potential_energy(self, q) -> float:
         """Gravitational potential [J], zero at the root link's height."""
         return float(pin.computePotentialEnergy(self.model, self.data, _vec(q)))

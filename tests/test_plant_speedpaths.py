@@ -204,6 +204,10 @@ def test_chain_compiled_step_equals_pure_python(monkeypatch, robot, steps):
     x = pure.x + 0.01
     u = tuple(torque(0.0)) + (0.5,) * spec.n
     for modes in ((1,) * spec.n, (0,) + (1,) * (spec.n - 1), (0, 1, 0) + (-1,) * (spec.n - 3)):
+        # a stuck joint is at rest (the plant sticks only joints at rest); the pure path
+        # holds it at the angle its field was made for, the compiled one at the stage's
+        x = x.copy()
+        x[[spec.n + i for i, m in enumerate(modes) if m == 0]] = 0.0
         a = pure._rk6(x, H, pure._field(u, modes, x))
         b = fast._rk6(x, H, fast._field(u, modes, x))
         assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(a).max()), modes

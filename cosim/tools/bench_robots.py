@@ -29,8 +29,8 @@ from typing import Dict, List, Sequence
 
 from .bench import H, _MasterCase, _per_step_us, peak_rss_mb
 
-#: The issue's target: a 6-joint Gauss-Seidel macro step within this many two-link steps.
-TARGET_RATIO = 4.0
+#: The target: a 6-joint Gauss-Seidel macro step within this many two-link steps.
+TARGET_RATIO = 3.0
 
 
 def _loop(fmu_dir: Path, robot: str):
