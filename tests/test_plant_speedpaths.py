@@ -211,3 +211,34 @@ def test_chain_compiled_step_equals_pure_python(monkeypatch, robot, steps):
         a = pure._rk6(x, H, pure._field(u, modes, x))
         b = fast._rk6(x, H, fast._field(u, modes, x))
         assert np.abs(a - b).max() <= 1e-12 * max(1.0, np.abs(a).max()), modes
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernels need numba (the fast extra)")
+@pytest.mark.parametrize("robot", ["paper", "ur5", "panda"])
+def test_compiled_articulated_body_algorithm_equals_pinocchio(robot):
+    """Random states and torques, a payload, and held joints against Pinocchio's reduced model."""
+    import pinocchio as pin
+
+    kernels = compiled_kernels(compiled=True)
+    spec, text = robot_spec(robot)
+    arm = RigidBodyArm(text, spec.joints, spec.locked, spec.g0, payload=1.5)
+    geo, inertia, grav = arm.chain_arrays()
+    n = arm.n
+    ws = np.zeros((n, 6, kernels.WS_COLUMNS))
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        q, v, tau = rng.normal(size=n) * 2.0, rng.normal(size=n) * 3.0, rng.normal(size=n) * 20.0
+        held = sorted(rng.choice(n, size=trial % n, replace=False).tolist())
+        v[held] = 0.0
+        locked = np.array([i in held for i in range(n)], dtype=np.int64)
+        out = np.empty(n)
+        kernels.chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws)
+        expected = np.zeros(n)
+        free = [i for i in range(n) if i not in held]
+        model = arm.model
+        if held:
+            model = pin.buildReducedModel(arm.model, [i + 1 for i in held], q)
+            model.gravity = arm.model.gravity
+        expected[free] = pin.aba(model, model.createData(), q[free], v[free], tau[free])
+        assert np.abs(out - expected).max() <= 1e-12 * max(1.0, np.abs(expected).max()), (trial, held)
+        assert (out[held] == 0.0).all()
