@@ -81,6 +81,23 @@ def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2):
 
 
 @njit(cache=True)
+def two_link_substeps(c, a, b, x0, h, count, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, watch1, watch2):
+    """Up to ``count`` steps of :func:`two_link_rk6` from ``x0``, until a sliding joint stops.
+
+    ``watch_i`` is joint i's mode where its friction can switch, else 0; the
+    first step after which ``watch_i q'_i <= 0`` is not taken (the caller
+    locates its event). Returns the number of steps taken and their end.
+    """
+    x = x0
+    for k in range(count):
+        x1 = two_link_rk6(c, a, b, x, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2)
+        if (watch1 != 0 and watch1 * x1[2] <= 0.0) or (watch2 != 0 and watch2 * x1[3] <= 0.0):
+            return k, x
+        x = x1
+    return count, x
+
+
+@njit(cache=True)
 def chain_stage(c, ab, w, i, h, sliding):
     """Stage ``i`` of a step of the n-joint arm, all of it but the link accelerations.
 

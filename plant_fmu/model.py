@@ -598,11 +598,33 @@ class FlexibleJointArm:
         dt = h / n
         u = (float(tau[0]), float(tau[1]), float(tau_load[0]), float(tau_load[1]))
         can_switch = self._frictional[0] or self._frictional[1]
-        for _ in range(n):
+        done = self._substeps_compiled(dt, n, u) if self._kernels is not None else 0
+        for _ in range(n - done):
             if can_switch:
                 self._substep_with_events(dt, u)
             else:
                 self.x = self._rk6(self.x, dt, u, self.modes)
+
+    def _substeps_compiled(self, dt: float, count: int, u) -> int:
+        """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
+
+        The arithmetic and event test of :meth:`_substep_with_events` without
+        a Python call per sub-step: it stops before the sub-step after which a
+        sliding joint's rate has crossed zero (that one the caller takes,
+        locating the event), and takes none while a joint is stuck.
+        """
+        s1, s2 = self.modes
+        fr1, fr2 = self._frictional
+        if (fr1 and s1 == 0) or (fr2 and s2 == 0):
+            return 0
+        a, b = self._tableau
+        slide1, slide2 = self._sliding_friction
+        done, x = self._kernels.two_link_substeps(
+            self._const_array, a, b, self._np_array(self.x, dtype=float), dt, count, u[0], u[1], u[2], u[3],
+            s1, s2, slide1 and s1 != 0, slide2 and s2 != 0, s1 if fr1 else 0, s2 if fr2 else 0)
+        if done:
+            self.x = x.tolist()
+        return done
 
     def _substep_with_events(self, dt, u):
         remaining = dt

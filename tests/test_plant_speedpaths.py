@@ -86,9 +86,13 @@ def test_robot_substep_counts(robot, omega, count):
 
 
 def test_fast_links_get_more_substeps_from_the_coriolis_rate():
-    arm = FlexibleJointArm(ArmParameters())
-    arm.x[2:4] = [20.0, -20.0]  # 40 rad/s of link speed: the Coriolis rate exceeds omega
-    arm.modes = [1, -1]
+    # counted on the pure path, whose every sub-step is a call of _rk6; the compiled
+    # path must end where it does
+    arm = FlexibleJointArm(ArmParameters(), compiled=False)
+    fast = FlexibleJointArm(ArmParameters(), compiled=HAVE_NUMBA)
+    for a in (arm, fast):
+        a.x[2:4] = [20.0, -20.0]  # 40 rad/s of link speed: the Coriolis rate exceeds omega
+        a.modes = [1, -1]
     rate = arm._speed_gain * 40.0
     assert rate > arm.omega
     calls = []
@@ -101,6 +105,8 @@ def test_fast_links_get_more_substeps_from_the_coriolis_rate():
     arm._rk6 = counted
     arm.advance(H, (0.0, 0.0))
     assert len(calls) >= substep_count(H, substep_bound(rate, H)) > 1
+    fast.advance(H, (0.0, 0.0))
+    assert max(abs(u - v) for u, v in zip(fast.x, arm.x)) <= 1e-12
 
 
 def test_ur5_within_1e6_of_solve_ivp_without_friction():
