@@ -143,6 +143,34 @@ WS_COLUMNS = 24
 
 
 @njit(cache=True)
+def _joint_transform(geo, i, qi, ws):
+    """The motion transform from joint i's parent frame to its own at angle ``qi``, into ``ws[i]``."""
+    ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
+    cs, sn = math.cos(qi), math.sin(qi)
+    t = 1.0 - cs
+    # rotation about the axis (Rodrigues), after the placement's: E = Rp Rot
+    r00, r01, r02 = cs + t * ax * ax, t * ax * ay - sn * az, t * ax * az + sn * ay
+    r10, r11, r12 = t * ax * ay + sn * az, cs + t * ay * ay, t * ay * az - sn * ax
+    r20, r21, r22 = t * ax * az - sn * ay, t * ay * az + sn * ax, cs + t * az * az
+    for a in range(3):
+        p0, p1, p2 = geo[i, a, 0], geo[i, a, 1], geo[i, a, 2]
+        # X = [[E^T, 0], [-E^T [r]x, E^T]]: (E^T)[b, a] = E[a, b]
+        e0 = p0 * r00 + p1 * r10 + p2 * r20
+        e1 = p0 * r01 + p1 * r11 + p2 * r21
+        e2 = p0 * r02 + p1 * r12 + p2 * r22
+        ws[i, 0, _X + a], ws[i, 1, _X + a], ws[i, 2, _X + a] = e0, e1, e2
+        ws[i, 3, _X + 3 + a], ws[i, 4, _X + 3 + a], ws[i, 5, _X + 3 + a] = e0, e1, e2
+        ws[i, 0, _X + 3 + a], ws[i, 1, _X + 3 + a], ws[i, 2, _X + 3 + a] = 0.0, 0.0, 0.0
+    rx, ry, rz = geo[i, 3, 0], geo[i, 3, 1], geo[i, 3, 2]
+    for b in range(3):
+        e0, e1, e2 = ws[i, b, _X], ws[i, b, _X + 1], ws[i, b, _X + 2]
+        # row b of -E^T [r]x, with [r]x = [[0, -rz, ry], [rz, 0, -rx], [-ry, rx, 0]]
+        ws[i, 3 + b, _X] = e2 * ry - e1 * rz
+        ws[i, 3 + b, _X + 1] = e0 * rz - e2 * rx
+        ws[i, 3 + b, _X + 2] = e1 * rx - e0 * ry
+
+
+@njit(cache=True)
 def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
     """Forward dynamics of a serial chain of revolute joints: Featherstone's articulated-body algorithm.
 
@@ -174,28 +202,7 @@ def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
     n = q.shape[0]
     for i in range(n):
         ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
-        cs, sn = math.cos(q[i]), math.sin(q[i])
-        t = 1.0 - cs
-        # rotation about the axis (Rodrigues), after the placement's: E = Rp Rot
-        r00, r01, r02 = cs + t * ax * ax, t * ax * ay - sn * az, t * ax * az + sn * ay
-        r10, r11, r12 = t * ax * ay + sn * az, cs + t * ay * ay, t * ay * az - sn * ax
-        r20, r21, r22 = t * ax * az - sn * ay, t * ay * az + sn * ax, cs + t * az * az
-        for a in range(3):
-            p0, p1, p2 = geo[i, a, 0], geo[i, a, 1], geo[i, a, 2]
-            # X = [[E^T, 0], [-E^T [r]x, E^T]]: (E^T)[b, a] = E[a, b]
-            e0 = p0 * r00 + p1 * r10 + p2 * r20
-            e1 = p0 * r01 + p1 * r11 + p2 * r21
-            e2 = p0 * r02 + p1 * r12 + p2 * r22
-            ws[i, 0, _X + a], ws[i, 1, _X + a], ws[i, 2, _X + a] = e0, e1, e2
-            ws[i, 3, _X + 3 + a], ws[i, 4, _X + 3 + a], ws[i, 5, _X + 3 + a] = e0, e1, e2
-            ws[i, 0, _X + 3 + a], ws[i, 1, _X + 3 + a], ws[i, 2, _X + 3 + a] = 0.0, 0.0, 0.0
-        rx, ry, rz = geo[i, 3, 0], geo[i, 3, 1], geo[i, 3, 2]
-        for b in range(3):
-            e0, e1, e2 = ws[i, b, _X], ws[i, b, _X + 1], ws[i, b, _X + 2]
-            # row b of -E^T [r]x, with [r]x = [[0, -rz, ry], [rz, 0, -rx], [-ry, rx, 0]]
-            ws[i, 3 + b, _X] = e2 * ry - e1 * rz
-            ws[i, 3 + b, _X + 1] = e0 * rz - e2 * rx
-            ws[i, 3 + b, _X + 2] = e1 * rx - e0 * ry
+        _joint_transform(geo, i, q[i], ws)
         qd = 0.0 if locked[i] else v[i]
         for r in range(6):
             acc = 0.0
@@ -305,21 +312,115 @@ def chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws):
 
 
 @njit(cache=True)
-def chain_substeps(c, ab, w, h, count, sliding, geo, inertia, grav, locked, ws, watch):
-    """Up to ``count`` Runge-Kutta steps of ``h`` from row 7 of ``w``, until a sliding joint stops.
+def chain_rnea(geo, inertia, grav, q, v, acc, out, ws):
+    """Inverse dynamics of the chain, ``M q'' + C q' + G`` (recursive Newton-Euler), into ``out``.
 
-    ``watch[j]`` is the mode (+1 or -1) of joint j where its friction can
-    switch, 0 elsewhere; a step after which ``watch[j] q'_j <= 0`` for some j
-    ends the run undone (row 7 holds the state before it, for the caller to
-    locate the event). Returns the number of steps taken; row 7 holds their
-    end.
+    Arguments as :func:`chain_aba`'s, ``acc`` the link accelerations.
+    """
+    n = q.shape[0]
+    for i in range(n):
+        ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
+        _joint_transform(geo, i, q[i], ws)
+        jx, jy, jz = ax * v[i], ay * v[i], az * v[i]
+        for r in range(6):
+            vel = 0.0
+            a = 0.0
+            if i > 0:
+                for c in range(6):
+                    vel += ws[i, r, _X + c] * ws[i - 1, c, _VEL]
+                    a += ws[i, r, _X + c] * ws[i - 1, c, _ACC]
+            else:
+                for c in range(3):
+                    a -= ws[i, r, _X + 3 + c] * grav[c]
+            ws[i, r, _VEL], ws[i, r, _ACC] = vel, a
+        ws[i, 0, _VEL] += jx
+        ws[i, 1, _VEL] += jy
+        ws[i, 2, _VEL] += jz
+        wx, wy, wz = ws[i, 0, _VEL], ws[i, 1, _VEL], ws[i, 2, _VEL]
+        lx, ly, lz = ws[i, 3, _VEL], ws[i, 4, _VEL], ws[i, 5, _VEL]
+        # a = X a_parent + S q'' + v x (S q')
+        ws[i, 0, _ACC] += ax * acc[i] + wy * jz - wz * jy
+        ws[i, 1, _ACC] += ay * acc[i] + wz * jx - wx * jz
+        ws[i, 2, _ACC] += az * acc[i] + wx * jy - wy * jx
+        ws[i, 3, _ACC] += ly * jz - lz * jy
+        ws[i, 4, _ACC] += lz * jx - lx * jz
+        ws[i, 5, _ACC] += lx * jy - ly * jx
+        # f = I a + v x* (I v)
+        for r in range(6):
+            hv = 0.0
+            fa = 0.0
+            for c in range(6):
+                hv += inertia[i, r, c] * ws[i, c, _VEL]
+                fa += inertia[i, r, c] * ws[i, c, _ACC]
+            ws[i, r, _TMP] = hv
+            ws[i, r, _PA] = fa
+        h0, h1, h2 = ws[i, 0, _TMP], ws[i, 1, _TMP], ws[i, 2, _TMP]
+        h3, h4, h5 = ws[i, 3, _TMP], ws[i, 4, _TMP], ws[i, 5, _TMP]
+        ws[i, 0, _PA] += wy * h2 - wz * h1 + ly * h5 - lz * h4
+        ws[i, 1, _PA] += wz * h0 - wx * h2 + lz * h3 - lx * h5
+        ws[i, 2, _PA] += wx * h1 - wy * h0 + lx * h4 - ly * h3
+        ws[i, 3, _PA] += wy * h5 - wz * h4
+        ws[i, 4, _PA] += wz * h3 - wx * h5
+        ws[i, 5, _PA] += wx * h4 - wy * h3
+    for i in range(n - 1, -1, -1):
+        out[i] = geo[i, 4, 0] * ws[i, 0, _PA] + geo[i, 4, 1] * ws[i, 1, _PA] + geo[i, 4, 2] * ws[i, 2, _PA]
+        if i > 0:
+            for r in range(6):
+                f = 0.0
+                for k in range(6):
+                    f += ws[i, k, _X + r] * ws[i, k, _PA]
+                ws[i - 1, r, _PA] += f
+
+
+@njit(cache=True)
+def chain_holding(c, ab, w, sliding, geo, inertia, grav, locked, ws, out):
+    """Friction torques that hold the ``locked`` joints still at the state in row 7 of ``w``, into ``out``.
+
+    What the rest of eq. (1) leaves at those joints, ``K z - T_L - F_slide -
+    (M q'' + C q' + G)``, with ``q''`` the accelerations of the arm with them
+    held (0 at the other joints). Rows 0 and 8 of ``w`` are overwritten.
     """
     n = geo.shape[0]
+    chain_stage(c, ab, w, 0, 0.0, sliding)
+    r = w[0, n:2 * n]
+    acc = w[8, 2 * n:3 * n]  # qf of the stage state is not needed again
+    q, v = w[8, :n], w[8, n:2 * n]
+    chain_aba(geo, inertia, grav, locked, q, v, r, out, ws)
+    for j in range(n):
+        acc[j] = out[j]
+    chain_rnea(geo, inertia, grav, q, v, acc, out, ws)
+    for j in range(n):
+        out[j] = r[j] - out[j] if locked[j] else 0.0
+
+
+@njit(cache=True)
+def chain_substeps(c, ab, w, h, count, sliding, geo, inertia, grav, locked, ws, watch, breakaway, w2, hold):
+    """Up to ``count`` Runge-Kutta steps of ``h`` from row 7 of ``w``, until a joint's friction mode ends.
+
+    ``watch[j]`` is the mode (+1 or -1) of a sliding joint j whose friction
+    can switch, else 0; a held joint (``locked``) breaks away when its
+    holding torque exceeds ``breakaway[j]``. The first step after which
+    ``watch[j] q'_j <= 0`` or a held joint's ``breakaway[j] - |hold_j| <= 0``
+    is not taken: row 7 keeps the state before it, for the caller to locate
+    the event. ``w2`` (9, 4n) and ``hold`` (n,) are scratch. Returns the
+    number of steps taken; row 7 holds their end.
+    """
+    n = geo.shape[0]
+    held = False
+    for j in range(n):
+        held = held or locked[j] != 0
     for k in range(count):
         chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws)
         for j in range(n):
             if watch[j] != 0 and watch[j] * w[8, n + j] <= 0.0:
                 return k
+        if held:
+            for m in range(4 * n):
+                w2[7, m] = w[8, m]
+            chain_holding(c, ab, w2, sliding, geo, inertia, grav, locked, ws, hold)
+            for j in range(n):
+                if locked[j] and breakaway[j] - abs(hold[j]) <= 0.0:
+                    return k
         for m in range(4 * n):
             w[7, m] = w[8, m]
     return count

@@ -188,6 +188,7 @@ class FlexibleJointChain:
             # the links as the compiled articulated-body algorithm takes them, and its workspace
             self._chain = arm.chain_arrays()
             self._chain_ws = np.zeros((n, 6, self._kernels.WS_COLUMNS))
+            self._breakaway_array, self._hold = np.array(self._breakaway, dtype=float), np.zeros(n)
         self.reset()
 
     @property
@@ -445,16 +446,11 @@ class FlexibleJointChain:
         return w[8].copy()
 
     def _holding_compiled(self, x, modes, c, sliding, locked):
-        """:meth:`holding_torques` at the accelerations of the field, the drive from a compiled kernel."""
-        n = self.n
+        """:meth:`holding_torques` at the accelerations of the field, by a compiled kernel."""
         w = self._scratch
         w[7] = x
-        self._kernels.chain_stage(c, _RK_AB, w, 0, 0.0, sliding)
-        r, xs = w[0, n:2 * n], w[8]
-        acc = np.empty(n)
-        self._kernels.chain_aba(*self._chain, locked, xs[:n], xs[n:2 * n], r, acc, self._chain_ws)
-        hold = r - self._pin.rnea(self.arm.model, self.arm.data, xs[:n], xs[n:2 * n], acc)
-        hold[np.array(modes) != 0] = 0.0
+        hold = np.empty(self.n)
+        self._kernels.chain_holding(c, _RK_AB, w, sliding, *self._chain, locked, self._chain_ws, hold)
         return hold
 
     # ------------------------------------------------------------ switching
@@ -538,22 +534,21 @@ class FlexibleJointChain:
     def _substeps_compiled(self, dt: float, count: int, u: Tuple[float, ...]) -> int:
         """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
 
-        The same arithmetic and event test as :meth:`_substep_with_events`
+        The same arithmetic and event tests as :meth:`_substep_with_events`
         without a Python call per sub-step; it stops before the first
-        sub-step after which a sliding joint's rate has crossed zero (that
-        one :meth:`_substep_with_events` takes, locating the event), and
-        takes none while a joint is stuck (whose end needs the holding torques).
+        sub-step after which a sliding joint's rate has crossed zero or a
+        stuck joint's holding torque has passed its breakaway (that one
+        :meth:`_substep_with_events` takes, locating the event).
         """
         modes = tuple(self.modes)
-        if any(m == 0 and fr for m, fr in zip(modes, self._frictional)):
-            return 0
         f = self._field(u, modes, self.x)
         c, sliding, locked = f.stage
         w = self._work
         w[7] = self.x
         # the signs of the sliding friction are the modes where a joint can switch, else 0
         done = self._kernels.chain_substeps(c, _RK_AB, w, dt, count, sliding, *self._chain, locked,
-                                            self._chain_ws, self._mode[0])
+                                            self._chain_ws, self._mode[0], self._breakaway_array,
+                                            self._scratch, self._hold)
         if done:
             self.x = w[7].copy()
         return done

@@ -221,8 +221,8 @@ def test_chain_compiled_step_equals_pure_python(monkeypatch, robot, steps):
 
 @pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernels need numba (the fast extra)")
 @pytest.mark.parametrize("robot", ["paper", "ur5", "panda"])
-def test_compiled_articulated_body_algorithm_equals_pinocchio(robot):
-    """Random states and torques, a payload, and held joints against Pinocchio's reduced model."""
+def test_compiled_rigid_body_algorithms_equal_pinocchio(robot):
+    """ABA (with held joints, against Pinocchio's reduced model) and RNEA on random states, with a payload."""
     import pinocchio as pin
 
     kernels = compiled_kernels(compiled=True)
@@ -248,3 +248,7 @@ def test_compiled_articulated_body_algorithm_equals_pinocchio(robot):
         expected[free] = pin.aba(model, model.createData(), q[free], v[free], tau[free])
         assert np.abs(out - expected).max() <= 1e-12 * max(1.0, np.abs(expected).max()), (trial, held)
         assert (out[held] == 0.0).all()
+        acc = rng.normal(size=n) * 5.0
+        kernels.chain_rnea(geo, inertia, grav, q, v, acc, out, ws)
+        expected = pin.rnea(arm.model, arm.data, q, v, acc)
+        assert np.abs(out - expected).max() <= 1e-12 * max(1.0, np.abs(expected).max()), trial
