@@ -255,23 +255,27 @@ def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
             if not locked[i]:
                 acc += ws[i, r, _U] * u / d
             ws[i, r, _PA] += acc
-        # the parent gains X^T I^a X and X^T p^a
+        # the parent gains X^T I^a X and X^T p^a; the upper right block of X is zero
+        # (rows 0-2, columns 3-5), and X^T I^a X is symmetric
         for r in range(6):
             for c in range(6):
                 acc = 0.0
-                for k in range(6):
+                for k in range(3 if c >= 3 else 0, 6):
                     acc += ws[i, r, _IA + k] * ws[i, k, _X + c]
                 ws[i, r, _TMP + c] = acc
         for r in range(6):
+            k0 = 3 if r >= 3 else 0
             acc = 0.0
-            for k in range(6):
+            for k in range(k0, 6):
                 acc += ws[i, k, _X + r] * ws[i, k, _PA]
             ws[i - 1, r, _PA] += acc
-            for c in range(6):
+            for c in range(r, 6):
                 acc = 0.0
-                for k in range(6):
+                for k in range(k0, 6):
                     acc += ws[i, k, _X + r] * ws[i, k, _TMP + c]
                 ws[i - 1, r, _IA + c] += acc
+                if c != r:
+                    ws[i - 1, c, _IA + r] += acc
     for i in range(n):
         for r in range(6):
             acc = ws[i, r, _CB]

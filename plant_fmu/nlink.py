@@ -292,16 +292,12 @@ class FlexibleJointChain:
         not per element, so fewer and larger operations are what pays.
         """
         n = self.n
-        stuck = tuple(i for i in range(n) if modes[i] == 0 and self._frictional[i])
-        held = tuple(x[i] for i in stuck)
+        held = self._held_angles(modes, x)
         key = (u, modes, held)
         if key == self._field_key:
             return self._field_fn
-        # what depends on the modes only is kept while they last (steps without a switch);
-        # the inputs change every step and enter only through one vector
-        if (modes, held) != self._mode_key:
-            self._mode_key, self._mode = (modes, held), self._mode_constants(modes, stuck, x)
-        (signs, sliding, sliding_const, decay, rates, model, data, free, free_v, stage) = self._mode
+        (signs, sliding, sliding_const, decay, rates, model, data, free, free_v, stage) = self._mode_for(
+            modes, held, x)
         tau, tl = np.array(u[:n]), np.array(u[n:])
         lin = self._linear
         drive = -tl - sliding_const
@@ -347,6 +343,19 @@ class FlexibleJointChain:
             f.stage = (stage, sliding, free)
         self._field_key, self._field_fn = key, f
         return f
+
+    def _held_angles(self, modes, x) -> Tuple[float, ...]:
+        """The angles of the stuck joints (frictional, mode 0) in ``x``."""
+        if 0 not in modes:
+            return ()
+        return tuple(x[i] for i in range(self.n) if modes[i] == 0 and self._frictional[i])
+
+    def _mode_for(self, modes, held, x):
+        """:meth:`_mode_constants`, kept while the modes and held angles last (steps without a switch)."""
+        if (modes, held) != self._mode_key:
+            stuck = tuple(i for i in range(self.n) if modes[i] == 0 and self._frictional[i])
+            self._mode_key, self._mode = (modes, held), self._mode_constants(modes, stuck, x)
+        return self._mode
 
     def _mode_constants(self, modes, stuck, x):
         """The parts of :meth:`_field` fixed by the modes (and the angles of the stuck joints)."""
@@ -540,14 +549,18 @@ class FlexibleJointChain:
         stuck joint's holding torque has passed its breakaway (that one
         :meth:`_substep_with_events` takes, locating the event).
         """
-        modes = tuple(self.modes)
-        f = self._field(u, modes, self.x)
-        c, sliding, locked = f.stage
+        n, modes = self.n, tuple(self.modes)
+        signs, sliding, sliding_const, *_, locked, _, c = self._mode_for(modes, self._held_angles(modes, self.x),
+                                                                         self.x)
+        # the rows of the inputs, as _field writes them; the field it keeps no longer matches them
+        c[3] = -np.array(u[n:]) - sliding_const
+        c[4] = np.array(u[:n]) * self._iJ
+        self._field_key = None
         w = self._work
         w[7] = self.x
         # the signs of the sliding friction are the modes where a joint can switch, else 0
         done = self._kernels.chain_substeps(c, _RK_AB, w, dt, count, sliding, *self._chain, locked,
-                                            self._chain_ws, self._mode[0], self._breakaway_array,
+                                            self._chain_ws, signs, self._breakaway_array,
                                             self._scratch, self._hold)
         if done:
             self.x = w[7].copy()
