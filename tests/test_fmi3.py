@@ -449,3 +449,25 @@ def test_fmi3_fmus_start_at_the_start_time_the_host_gives(fmu_dir, fmu3_dir):
     for name in OUTPUTS[:2]:
         assert np.max(np.abs(r3[name] - r2[name])) <= 1e-9
     assert np.max(np.abs(r2["plant.q[1]"])) > 1e-4
+
+
+def test_whole_array_exchanges_call_the_fmu_directly_and_partial_sets_keep_the_rest(fmu3_dir):
+    """The loop's batches are whole arrays: the plan calls fmi3Get/SetFloat64 itself.
+
+    A later set of one element of such an array still sets the others to the
+    values the master last gave them, not to their start values.
+    """
+    import functools
+
+    from cosim.engine.plan import _build_plan
+
+    with Master(loop_system("nominal", "composite", fmu3_dir)) as master:
+        result = master.run(0.05, 1e-3, outputs=["ctrl.tau[1]", "ctrl.tau[2]"])
+        plan = _build_plan(master.instances, master.connections, "gauss-seidel", ["plant.q[1]"])
+        assert all(isinstance(op[0], functools.partial) for op in plan.pre_ops)
+        plant = master.instances["plant"]
+        tau1, tau2 = plant.order["tau[1]"], plant.order["tau[2]"]
+        assert plant.slave.getReal([tau1, tau2]) == [result["ctrl.tau[1]"][-1], result["ctrl.tau[2]"][-1]]
+        plant.slave.setReal([tau1], [5.0])
+        assert plant.slave.getReal([tau1, tau2]) == [5.0, result["ctrl.tau[2]"][-1]]
+        assert result["ctrl.tau[2]"][-1] != 0.0

@@ -118,6 +118,14 @@ class _Instance:
         """
         return getattr(self.slave.dll, name)
 
+    def call(self, name: str, vrs, nvr: int, pointer):
+        """The plan's call of the FMI function ``name`` on a batch: ``(function, a, b, c, d)``.
+
+        The plan calls ``function(a, b, c, d)``; here that is
+        ``name(component, vrs, nvr, pointer)``.
+        """
+        return (self.function(name), self.slave.component, vrs, nvr, pointer)
+
     def reset(self) -> None:
         """Return to the instantiated state, re-instantiating if reset fails."""
         if self.state in ("error", "fatal", "freed") or self.slave is None:

@@ -13,10 +13,15 @@ presents an FMI 3.0 FMU (fmpy's ``FMU3Slave``) that way, so FMI 2.0 and FMI
 * Float64 is ``Real``, Int32 (and the other integer types up to 32 bits) is
   ``Integer``, Boolean is ``Boolean``; other FMI 3.0 types (Float32, Int64,
   Binary, Clock) are listed but not connectable;
-* ``function("fmi2GetReal")`` and the other names the plan uses return
-  callables with the FMI 2.0 C signature, which gather whole arrays from
-  fmi3GetFloat64 and scatter them into the element buffer, or complete the
-  elements set with the others' last values before fmi3SetFloat64;
+* ``call("fmi2GetReal", ...)`` prepares a batch of the plan: a batch of
+  whole arrays in table order (every exchange of the project's FMUs) is
+  fmi3GetFloat64/fmi3SetFloat64 itself, bound to the instance, so no Python
+  runs between the master and the FMU; for any other batch,
+  ``function("fmi2GetReal")`` and the other names return callables with the
+  FMI 2.0 C signature, which gather whole arrays from fmi3GetFloat64 and
+  scatter them into the element buffer, or complete the elements set with
+  the others' last values (kept in a shadow, read back from the FMU for
+  arrays a direct call set) before fmi3SetFloat64;
 * ``fmi2DoStep`` becomes fmi3DoStep; an FMU that asks to terminate the
   simulation makes the step fail with fmi3Error's status;
 * ``setupExperiment`` only keeps the start and stop time, which
@@ -26,6 +31,7 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import functools
 import gc
 import logging
 from pathlib import Path
@@ -133,7 +139,8 @@ class _Access:
         for v in arrays:
             first[v.valueReference] = total
             total += inst.sizes[v.valueReference]
-        self.vrs = (ctypes.c_uint32 * len(arrays))(*(v.valueReference for v in arrays))
+        self.arrays = [v.valueReference for v in arrays]
+        self.vrs = (ctypes.c_uint32 * len(arrays))(*self.arrays)
         self.nvr = len(arrays)
         self.n = total
         # element i of the batch is value positions[i] of the fmi3 call
@@ -320,6 +327,8 @@ class _Instance3:
         self._fmu3 = slave
         self.slave = _Face(self, slave)
         self.shadow = [e.start for e in self.elements]
+        #: arrays set by direct calls (:meth:`call`) since the last reset: the shadow may not know their values
+        self._unshadowed = set()
         self._step_out = [ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double()]
         self.state = "instantiated"
 
@@ -377,6 +386,8 @@ class _Instance3:
                 a = access.first
                 shadow[a:a + access.n] = values[:access.n]
                 return func(component, access.vrs, access.nvr, values, access.n)
+            if self._unshadowed and not self._unshadowed.isdisjoint(access.arrays):
+                self._refresh_shadow(kind, access.arrays)
             for i, e in enumerate(access.element_index):
                 shadow[e] = convert(values[i])
             buffer = (ctype * access.n)(*(shadow[j] for j in access.shadow_index))
@@ -386,16 +397,57 @@ class _Instance3:
             return status
         return set_
 
+    def _refresh_shadow(self, kind, arrays):
+        """Read back the arrays a direct set changed, so that a set of some of their elements keeps the others."""
+        stale = [vr for vr in arrays if vr in self._unshadowed]
+        if self.state not in ("initializing", "initialized"):
+            return  # fmi3Get is not allowed here; no direct set can have happened since the reset either
+        n = sum(self.sizes[vr] for vr in stale)
+        values = (_C_TYPES[kind] * n)()
+        vrs = (ctypes.c_uint32 * len(stale))(*stale)
+        func = _raw(getattr(self._fmu3.dll, _FMI3_GET[kind]), _ACCESS_PROTO)
+        if func(self.slave.component, vrs, len(stale), values, n) > 1:
+            return
+        k = 0
+        for vr in stale:
+            first = self.first_element[vr]
+            for j in range(self.sizes[vr]):
+                self.shadow[first + j] = values[k]
+                k += 1
+            self._unshadowed.discard(vr)
+
+    def call(self, name: str, vrs, nvr: int, pointer):
+        """The plan's call of the FMI 2.0 function ``name`` on a batch: ``(function, a, b, c, d)``.
+
+        The plan calls ``function(a, b, c, d)``. A batch of whole arrays in
+        table order (as the plan's exchanges of our FMUs are) is the fmi3
+        function itself, bound to the instance, with the batch's FMI 3.0 value
+        references and number of values, so that no Python runs between the
+        master and the FMU; any other batch goes through :meth:`function`.
+        """
+        kind = name[len("fmi2Get"):]
+        if name[:7] in ("fmi2Get", "fmi2Set") and kind in ("Real", "Integer") and nvr > 0:
+            access = _Access(self, vrs, nvr)
+            if access.whole:
+                table = _FMI3_GET if name.startswith("fmi2Get") else _FMI3_SET
+                raw = _raw(getattr(self._fmu3.dll, table[kind]), _ACCESS_PROTO)
+                if name.startswith("fmi2Set"):
+                    self._unshadowed.update(access.arrays)
+                component = ctypes.c_void_p(self.slave.component)
+                return (functools.partial(raw, component), access.vrs, access.nvr, pointer, access.n)
+        return (self.function(name), self.slave.component, vrs, nvr, pointer)
+
     def function(self, name: str):
         """A callable with the C signature of the FMI 2.0 function ``name``, over elements."""
         if name == "fmi2DoStep":
             do_step = _raw(self._fmu3.dll.fmi3DoStep, _STEP_PROTO)
-            out = self._step_out
-            event, terminate, early, last = (ctypes.addressof(x) for x in out)
+            # byref objects pass as they are; addresses as ints would be converted at every call
+            event, terminate, early, last = (ctypes.byref(x) for x in self._step_out)
+            asked = self._step_out[1]
 
             def step(component, t, h, no_set_prior):
-                status = do_step(component, t, h, no_set_prior != 0, event, terminate, early, last)
-                if status <= 1 and out[1].value:  # terminateSimulation
+                status = do_step(component, t, h, no_set_prior, event, terminate, early, last)
+                if asked.value and status <= 1:  # terminateSimulation
                     return 3
                 return status
             return step
@@ -413,6 +465,7 @@ class _Instance3:
         try:
             self._fmu3.reset()
             self.shadow = [e.start for e in self.elements]
+            self._unshadowed = set()
             self.state = "instantiated"
         except FMICallException:
             self.free()

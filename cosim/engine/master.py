@@ -448,15 +448,15 @@ class Master:
         next_row = 0
         try:
             while True:
-                for func, comp, vrs, nvr, ptr, copy, tag in pre:
+                for func, a, b, c, d, copy, tag in pre:
                     if copy is not None:
                         copy()
-                    status = func(comp, vrs, nvr, ptr)
+                    status = func(a, b, c, d)
                     if status > 1:
                         raise _FMIStatus(tag, status)
                 if n == next_row:
-                    for func, comp, vrs, nvr, ptr, copy, tag in rec_ops:
-                        status = func(comp, vrs, nvr, ptr)
+                    for func, a, b, c, d, copy, tag in rec_ops:
+                        status = func(a, b, c, d)
                         if status > 1:
                             raise _FMIStatus(tag, status)
                     line = buffer[row]
@@ -469,10 +469,10 @@ class Master:
                         if not abs(line[col]) <= limit:
                             raise _Diverged(col, float(line[col]), float(line[0]))
                     next_row = n + k if n + k < n_steps else n_steps
-                for func, comp, vrs, nvr, ptr, copy, tag in post:
+                for func, a, b, c, d, copy, tag in post:
                     if copy is not None:
                         copy()
-                    status = func(comp, vrs, nvr, ptr)
+                    status = func(a, b, c, d)
                     if status > 1:
                         raise _FMIStatus(tag, status)
                 if n == n_steps:

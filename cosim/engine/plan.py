@@ -93,9 +93,11 @@ def _copier(dst, src, indices: Sequence[int], factors, offsets):
 class _Plan:
     """Everything the stepping loop needs, prepared once per run.
 
-    Each op is ``(function, component, vr_array, n, value_pointer, copy, tag)``
-    with ``copy`` None or a callable run before the call and ``tag`` =
-    (instance rank, function name) for error reports.
+    Each op is ``(function, a, b, c, d, copy, tag)``: ``function(a, b, c, d)``
+    is the call (for FMI 2.0 ``(component, vr_array, n, value_pointer)``,
+    for FMI 3.0 whatever the instance prepared, see ``_Instance3.call``),
+    ``copy`` None or a callable run before the call and ``tag`` = (instance
+    rank, FMI 2.0 function name) for error reports.
     """
 
     init_ops: tuple
@@ -117,8 +119,7 @@ def _make_op(inst: _Instance, rank: int, kind: str, group: str, names: Sequence[
     vrs = (ctypes.c_uint * len(names))(*(inst.variables[n].valueReference for n in names))
     if keep is not None:
         keep.append(vrs)
-    return (inst.function(fname), inst.slave.component, vrs, len(names), pointer,
-            copy, (rank, fname))
+    return inst.call(fname, vrs, len(names), pointer) + (copy, (rank, fname))
 
 
 @dataclass(frozen=True)
@@ -154,10 +155,10 @@ class LoopOptions:
 
 def _call_ops(ops: Sequence[tuple]) -> None:
     """Run prepared get/set ops once (initialization exchange, loop passes)."""
-    for func, comp, vrs, nvr, ptr, copy, tag in ops:
+    for func, a, b, c, d, copy, tag in ops:
         if copy is not None:
             copy()
-        status = func(comp, vrs, nvr, ptr)
+        status = func(a, b, c, d)
         if status > 1:
             raise _FMIStatus(tag, status)
 

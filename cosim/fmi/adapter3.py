@@ -19,7 +19,13 @@ translates the FMI 3.0 interface onto it:
   during which an error was logged into an fmi3Error return.
 * inside that front binary, the Float64 values are shared with it (the
   value window, as for FMI 2.0), so that setting plain inputs and getting
-  up-to-date outputs while stepping cost no call into Python.
+  up-to-date outputs while stepping cost no call into Python. The window's
+  memory is the FMI 2.0 adapter's own window, which that adapter keeps up
+  to date around each of its entry points exactly as behind the FMI 2.0
+  front binary; this layer adds no Python work of its own to a call, and
+  the per-step entry points (``do_step``, ``get_float64``) are closures on
+  the instance, which pythonfmu3 finds by name without making a bound
+  method.
 
 Like :mod:`cosim.fmi.adapter`, this module imports only the standard library
 and pythonfmu3 (no numpy), because it runs inside FMI hosts whose Python has
@@ -30,7 +36,6 @@ from __future__ import annotations
 import ctypes
 import os
 import re
-import struct
 import sys
 from typing import List, NamedTuple, Optional, Sequence, Tuple
 
@@ -39,7 +44,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
 from pythonfmu3.fmi3slave import Fmi3StepResult
 from pythonfmu3.variables import Boolean, Dimension, Float64, Int32, String
 
-from .adapter import STEPPING, FmuAdapter
+from .adapter import FmuAdapter, _Window
 
 #: FMI 2.0 type of the adapter's table -> FMI 3.0 type.
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
@@ -120,60 +125,40 @@ def element_names(port: Port) -> List[str]:
 
 
 # The value window shared with the front binary (fmu3_proxy.c numbers them so).
-_WIN_ON, _WIN_INPUTS_PENDING, _WIN_OUTPUTS_VALID = 0, 1, 2
 _FAST_SET, _FAST_GET = 1, 2
 
 
 class _Window3:
     """The Float64 values this instance shares with its front binary.
 
-    ``values`` has one slot per element of the FMI 2.0 table; per FMI 3.0
-    value reference, ``first`` and ``count`` say where its elements are and
-    ``flags`` whether the front binary may serve sets (plain Float64 inputs)
-    or gets (Float64 outputs) of it. The adapter takes pending inputs in
-    before each call it handles and afterwards shows the front binary the
-    inputs and, when up to date, the outputs.
+    The memory is that of the model's FMI 2.0 window (:class:`cosim.fmi.adapter._Window`:
+    one slot per element of the FMI 2.0 table, the control words), which the
+    model's adapter keeps up to date itself around every entry point, as it
+    does behind the FMI 2.0 front binary; this object only adds what the FMI
+    3.0 front binary reads per FMI 3.0 value reference: ``first`` and
+    ``count`` (where its elements are) and ``flags`` (whether it may serve
+    sets of it, plain Float64 inputs, or gets, Float64 outputs), and the
+    slot for fmi3EnterInitializationMode's start time.
     """
 
     def __init__(self, adapter: "Fmi3Adapter"):
-        variables, ports = adapter.MODEL.VARIABLES, adapter._ports
+        core, ports = adapter._core, adapter._ports
+        self.shared = _Window(core)
+        self.values, self.control = self.shared.values, self.shared.control
+        plain, outputs = core._plain_inputs["Real"], frozenset(core._outputs)
         flags = [0] * len(ports)
-        self.inputs, self.outputs = [], []
         for port in ports:
             if port.type != "Float64" or not port.scalars:
                 continue
-            elements = [variables[i] for i in port.scalars]
-            if all(v.causality == "input" and v.min is None and v.max is None for v in elements):
+            # the FMI 2.0 window's own rule, per element: every element of a port is of one kind
+            if plain.issuperset(port.scalars):
                 flags[port.value_reference] = _FAST_SET
-                self.inputs.extend(port.scalars)
-            elif elements[0].causality == "output":
+            elif outputs.issuperset(port.scalars):
                 flags[port.value_reference] = _FAST_GET
-                self.outputs.extend(port.scalars)
-        n = len(variables)
-        self.values = (ctypes.c_double * n)()
         self.flags = (ctypes.c_ubyte * len(ports))(*flags)
-        self.control = (ctypes.c_int * 3)()
         self.start_time = (ctypes.c_double * 1)()
         self.first = (ctypes.c_uint * len(ports))(*(p.scalars[0] if p.scalars else 0 for p in ports))
         self.count = (ctypes.c_uint * len(ports))(*(len(p.scalars) for p in ports))
-        self.input_names = [variables[i].name for i in self.inputs]
-        self.output_names = [variables[i].name for i in self.outputs]
-        # one struct per run of consecutive elements: a run moves in one call
-        self.input_runs = self._runs(self.inputs)
-        self.output_runs = self._runs(self.outputs)
-
-    @staticmethod
-    def _runs(indices):
-        runs, out, at = [], [], 0
-        for i in indices:
-            if runs and runs[-1][1] == i:
-                runs[-1][1] = i + 1
-            else:
-                runs.append([i, i + 1])
-        for a, b in runs:
-            out.append((8 * a, struct.Struct(f"={b - a}d"), at, at + b - a))
-            at += b - a
-        return out
 
     @classmethod
     def attach(cls, adapter: "Fmi3Adapter") -> Optional["_Window3"]:
@@ -192,42 +177,17 @@ class _Window3:
         attach.restype = ctypes.c_int
         attach.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_size_t, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p]
         window = cls(adapter)
-        feedthrough = any(v.depends for v in adapter.MODEL.VARIABLES if v.causality == "output")
         if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
                       ctypes.addressof(window.control), ctypes.addressof(window.first),
-                      ctypes.addressof(window.count), len(window.flags), len(window.values), int(feedthrough),
-                      ctypes.addressof(window.start_time)):
+                      ctypes.addressof(window.count), len(window.flags), len(window.values),
+                      int(adapter._core._feedthrough), ctypes.addressof(window.start_time)):
             return None
-        window.feedthrough = feedthrough
+        # from now on the model's adapter takes the window's inputs in and publishes to it
+        adapter._core._window = window.shared
         return window
 
 
-def _windowed(valid):
-    """Run an entry point between taking the window's inputs and publishing to it.
-
-    ``valid(adapter)`` says whether the outputs are up to date after the call.
-    """
-    def wrap(method):
-        def call(self, *args):
-            window = self._window
-            if window is None:
-                return method(self, *args)
-            if window.control[_WIN_INPUTS_PENDING]:
-                self._take_window_inputs()
-            try:
-                return method(self, *args)
-            finally:
-                self._publish_window(valid(self))
-        call.__name__, call.__doc__ = method.__name__, method.__doc__
-        return call
-    return wrap
-
-
 _STEP_OK, _STEP_FAILED = Fmi3StepResult(status=Fmi3Status.ok), Fmi3StepResult(status=Fmi3Status.error)
-
-_AFTER_GET = lambda self: True
-_AFTER_STEP = lambda self: not self._window.feedthrough
-_NEVER = lambda self: False
 
 
 class Fmi3Adapter(Fmi3Slave):
@@ -252,13 +212,41 @@ class Fmi3Adapter(Fmi3Slave):
         self._errors = False
         # (type, value references) -> the FMI 2.0 value references they cover, for valid requests
         self._flats = {}
+        self._float64_flats = {}
         for port in self._ports:
             var = self._declaration(port)
             self.register_variable(var, nested=False)
         self._drain()
         self._window = None
-        self._inputs_changed = True
         self._window = _Window3.attach(self)
+        # pythonfmu3 looks the entry points up by name at every call: on the
+        # instance, the per-step ones are plain closures, a bound method and a
+        # frame less each
+        self.do_step, self.get_float64 = self._step_entry(), self._get_float64_entry()
+
+    def _step_entry(self):
+        core, drain, do_step = self._core, self._drain, self._core.do_step
+
+        def step(current_time: float, step_size: float):
+            ok = do_step(current_time, step_size)
+            if (core.log_queue and drain()) or not ok:
+                return _STEP_FAILED
+            return _STEP_OK
+        step.__doc__ = Fmi3Adapter.do_step.__doc__
+        return step
+
+    def _get_float64_entry(self):
+        core, drain, get_real, known = self._core, self._drain, self._core.get_real, self._float64_flats
+
+        def get_float64(vrs):
+            flat = known.get(tuple(vrs))
+            if flat is None:  # first request of these value references, time, or a bad one
+                return self._get(vrs, "Float64", get_real, 0.0)
+            values = get_real(flat)
+            if core.log_queue:
+                drain()
+            return values
+        return get_float64
 
     def _declaration(self, port: Port):
         cls = _CLASSES[port.type]
@@ -292,39 +280,6 @@ class Fmi3Adapter(Fmi3Slave):
         self._errors |= failed
         return failed
 
-    def _take_window_inputs(self) -> None:
-        window = self._window
-        window.control[_WIN_INPUTS_PENDING] = 0
-        values = window.values
-        taken = []
-        for offset, packer, _, _ in window.input_runs:
-            taken.extend(packer.unpack_from(values, offset))
-        self._core.set_real(window.inputs, taken)
-        self._drain()
-
-    def _publish_window(self, valid: bool) -> None:
-        window = self._window
-        control = window.control
-        core = self._core
-        stepping = getattr(core, "_state", None) == STEPPING
-        try:
-            values = window.values
-            if self._inputs_changed:
-                current = core.values(*window.input_names)
-                for offset, packer, a, b in window.input_runs:
-                    packer.pack_into(values, offset, *current[a:b])
-                self._inputs_changed = False
-            if stepping and valid:
-                # up to date: a get computed every output, a step of an FMU without feedthrough too
-                current = core.values(*window.output_names)
-                for offset, packer, a, b in window.output_runs:
-                    packer.pack_into(values, offset, *current[a:b])
-        except (TypeError, ValueError, struct.error):  # not a number: let Python serve it
-            stepping = valid = False
-            self._inputs_changed = True
-        control[_WIN_OUTPUTS_VALID] = int(stepping and valid)
-        control[_WIN_ON] = int(stepping)
-
     def _error(self, message: str) -> None:
         self.log(message, Fmi3Status.error)
         self._errors = True
@@ -355,11 +310,13 @@ class Fmi3Adapter(Fmi3Slave):
             flat = self._flat(vrs, kind)
             if flat is not None:
                 self._flats[key] = flat
+                if kind == "Float64":
+                    self._float64_flats[key[1]] = flat
         if flat is None:
             return [zero] * self._sizes(vrs)
         values = getter(flat)
         self._drain()
-        return list(values)
+        return values
 
     def _set(self, vrs, values, kind: str, setter):
         key = (kind, tuple(vrs))
@@ -375,7 +332,6 @@ class Fmi3Adapter(Fmi3Slave):
             self._error(f"{len(values)} values for {len(flat)} elements of valueReferences {list(vrs)}")
             return
         setter(flat, values)
-        self._inputs_changed = True
         self._drain()
 
     def _read(self, port: Port):
@@ -392,71 +348,56 @@ class Fmi3Adapter(Fmi3Slave):
                 "String": core.set_string}[kind]
 
     # ------------------------------------------------------- FMI entry points
-    @_windowed(_NEVER)
     def enter_initialization_mode(self):
-        self._inputs_changed = True
         # pythonfmu3's binary passes no start time; our front binary leaves it in the window
         self._core.setup_experiment(self._window.start_time[0] if self._window is not None else 0.0)
         self._core.enter_initialization_mode()
         self._drain()
 
-    @_windowed(_NEVER)
     def exit_initialization_mode(self):
         self._core.exit_initialization_mode()
         self._drain()
 
-    @_windowed(_AFTER_STEP)
     def do_step(self, current_time: float, step_size: float):
+        """One step of the model's adapter; fmi3Error when it failed or logged an error."""
         ok = self._core.do_step(current_time, step_size)
         failed = self._drain()
         return _STEP_FAILED if (failed or not ok) else _STEP_OK
 
-    @_windowed(_NEVER)
     def terminate(self):
         self._core.terminate()
         self._drain()
 
-    @_windowed(_AFTER_GET)
     def get_float64(self, vrs):
         return self._get(vrs, "Float64", self._core.get_real, 0.0)
 
-    @_windowed(_AFTER_GET)
     def get_int32(self, vrs):
         return self._get(vrs, "Int32", self._core.get_integer, 0)
 
-    @_windowed(_AFTER_GET)
     def get_boolean(self, vrs):
         return self._get(vrs, "Boolean", self._core.get_boolean, False)
 
-    @_windowed(_AFTER_GET)
     def get_string(self, vrs):
         return self._get(vrs, "String", self._core.get_string, "")
 
-    @_windowed(_AFTER_STEP)
     def set_float64(self, vrs, values):
         self._set(vrs, values, "Float64", self._core.set_real)
 
-    @_windowed(_AFTER_STEP)
     def set_int32(self, vrs, values):
         self._set(vrs, values, "Int32", self._core.set_integer)
 
-    @_windowed(_AFTER_STEP)
     def set_boolean(self, vrs, values):
         self._set(vrs, values, "Boolean", self._core.set_boolean)
 
-    @_windowed(_AFTER_STEP)
     def set_string(self, vrs, values):
         self._set(vrs, values, "String", self._core.set_string)
 
-    @_windowed(_NEVER)
     def _get_fmu_state(self):
         state = self._core._get_fmu_state()
         self._drain()
         return state
 
-    @_windowed(_NEVER)
     def _set_fmu_state(self, state):
-        self._inputs_changed = True
         self._core._set_fmu_state(state)
         self._drain()
 
