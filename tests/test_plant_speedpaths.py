@@ -109,9 +109,12 @@ def test_fast_links_get_more_substeps_from_the_coriolis_rate():
     assert max(abs(u - v) for u, v in zip(fast.x, arm.x)) <= 1e-12
 
 
-def test_ur5_within_1e6_of_solve_ivp_without_friction():
-    """0.5 s of the wiggled UR5, each held-input interval integrated by DOP853 on the same field."""
-    spec, chain = _chain("ur5", friction=False, compiled=False)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_ur5_within_1e6_of_solve_ivp_without_friction(compiled):
+    """0.5 s of the wiggled UR5, each held-input interval integrated by DOP853 on Pinocchio's field."""
+    if compiled and not HAVE_NUMBA:
+        pytest.skip("the compiled kernels need numba (the fast extra)")
+    spec, chain = _chain("ur5", friction=False, compiled=compiled)
     _, ref = _chain("ur5", friction=False, compiled=False)
     torque = _wiggle(spec, 3.0)
     n, y, worst = spec.n, ref.x.copy(), 0.0
