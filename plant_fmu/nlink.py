@@ -304,34 +304,31 @@ class FlexibleJointChain:
         const = np.concatenate((self._zero, drive, self._zero, tau * self._iJ))
         aba, matmul, exp, absolute = self._pin.aba, np.matmul, np.exp, np.abs
         n2 = 2 * n
+
+        def driven(x, out):
+            """Write x' into ``out``, with the torque that drives the links where q'' goes; return that part."""
+            matmul(lin, x, out=out)
+            out += const
+            r = out[n:n2]
+            if sliding:
+                r -= decay @ exp(rates * absolute(x[n:n2])).ravel()
+            return r
+
         if stage is not None:
             chain_aba, (geo, inertia, grav), ws = self._kernels.chain_aba, self._chain, self._chain_ws
             locked = free
 
             def f(x, out):
-                matmul(lin, x, out=out)
-                out += const
-                r = out[n:n2]
-                if sliding:
-                    r -= decay @ exp(rates * absolute(x[n:n2])).ravel()
+                r = driven(x, out)
                 chain_aba(geo, inertia, grav, locked, x[:n], x[n:n2], r, r, ws)
                 return out
         elif free is None:
             def f(x, out):
-                matmul(lin, x, out=out)
-                out += const
-                r = out[n:n2]
-                if sliding:
-                    r -= decay @ exp(rates * absolute(x[n:n2])).ravel()
-                out[n:n2] = aba(model, data, x[:n], x[n:n2], r)
+                out[n:n2] = aba(model, data, x[:n], x[n:n2], driven(x, out))
                 return out
         else:
             def f(x, out):
-                matmul(lin, x, out=out)
-                out += const
-                r = out[n:n2]
-                if sliding:
-                    r -= decay @ exp(rates * absolute(x[n:n2])).ravel()
+                r = driven(x, out)
                 acc = aba(model, data, x[free], x[free_v], r[free]) if model is not None else 0.0
                 r[:] = 0.0
                 out[free_v] = acc
