@@ -25,7 +25,10 @@ translates the FMI 3.0 interface onto it:
   front binary; this layer adds no Python work of its own to a call, and
   the per-step entry points (``do_step``, ``get_float64``) are closures on
   the instance, which pythonfmu3 finds by name without making a bound
-  method.
+  method. The front binary also calls two functions of this layer itself,
+  past pythonfmu3's C++ call path: the step, and the refresh of outputs
+  that are out of date, which it then serves from the window
+  (:meth:`_Window3.share_calls`).
 
 Like :mod:`cosim.fmi.adapter`, this module imports only the standard library
 and pythonfmu3 (no numpy), because it runs inside FMI hosts whose Python has
@@ -184,7 +187,53 @@ class _Window3:
             return None
         # from now on the model's adapter takes the window's inputs in and publishes to it
         adapter._core._window = window.shared
+        window.library = library
         return window
+
+    def share_calls(self, adapter: "Fmi3Adapter") -> bool:
+        """Give the front binary the functions it calls itself, without pythonfmu3; False if it takes none.
+
+        ``step`` serves fmi3DoStep; ``refresh`` makes the window's outputs
+        current for an fmi3GetFloat64 of outputs the window then serves (the
+        same computation the model's adapter does for a get of any of them).
+        What they log is passed on to the front binary at once.
+        """
+        try:
+            lib = ctypes.CDLL(self.library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+            register, log = lib.flexcosim_window3_direct, lib.flexcosim_window3_log
+        except (OSError, AttributeError):
+            return False
+        register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
+        log.restype = None
+        log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
+        handle = [None]
+        core, step, queue = adapter._core, adapter.do_step, adapter.log_queue
+        outputs = sorted(i for i in core._outputs if core._vars[i].type == "Real")
+
+        def pass_on():
+            # what a call logged goes to the host now, as pythonfmu3 would pass it on
+            for m in queue:
+                log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
+                    str(m.msg).encode("utf-8", "replace"))
+            queue.clear()
+
+        def direct_step(current_time, step_size):
+            result = step(current_time, step_size)
+            if queue:
+                pass_on()
+            return int(result.status)
+
+        def refresh():
+            core.get_real(outputs)  # inputs taken in, outputs computed and published to the window
+            if core.log_queue:
+                adapter._drain()
+            if queue:
+                pass_on()
+            return 0
+        # the Python object owns the functions and outlives the window the front binary keeps them in
+        self.direct = (direct_step, refresh)
+        handle[0] = register(direct_step, refresh)
+        return handle[0] is not None
 
 
 _STEP_OK, _STEP_FAILED = Fmi3StepResult(status=Fmi3Status.ok), Fmi3StepResult(status=Fmi3Status.error)
@@ -223,6 +272,8 @@ class Fmi3Adapter(Fmi3Slave):
         # instance, the per-step ones are plain closures, a bound method and a
         # frame less each
         self.do_step, self.get_float64 = self._step_entry(), self._get_float64_entry()
+        if self._window is not None:
+            self._window.share_calls(self)
 
     def _step_entry(self):
         core, drain, do_step = self._core, self._drain, self._core.do_step

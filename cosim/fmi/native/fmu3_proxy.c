@@ -37,6 +37,19 @@
  * Python. Anything else takes the full path, with the same behaviour. The
  * window also carries fmi3EnterInitializationMode's startTime, which
  * pythonfmu3's binary does not pass on to Python.
+ *
+ * Direct calls: pythonfmu3's C++ path around a call into Python (a method
+ * looked up by name, the result's attributes by name, its log buffer read
+ * attribute by attribute) costs about a microsecond more per call than
+ * pythonfmu's. The Python side may give this library two functions
+ * (flexcosim_window3_direct) that it then calls itself: `step`, called by
+ * fmi3DoStep with (currentCommunicationPoint, communicationStepSize), returns
+ * the fmi3Status; `refresh`, called by an fmi3GetFloat64 of outputs that are
+ * out of date (a controller's outputs after new inputs), brings the window's
+ * outputs up to date, which the get then serves. Both pass on what they
+ * logged through flexcosim_window3_log, so an error logged during the call
+ * makes it fail with fmi3Error, as through the core. Everything else still
+ * goes through the core.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -310,6 +323,8 @@ typedef struct {
     size_t nvr, nvalues;
     int feedthrough;
     double *start_time; /* where fmi3EnterInitializationMode leaves its startTime for Python */
+    void *step;         /* the Python step function (a borrowed PyObject *), or NULL */
+    void *refresh;      /* the Python function making the outputs current (borrowed), or NULL */
 } Window;
 
 typedef struct {
@@ -450,8 +465,116 @@ EXPORT int flexcosim_window3_attach(double *values, const unsigned char *flags, 
     for (size_t i = 0; i < nvr; i++)
         if ((flags[i] & (FAST_SET | FAST_GET)) && (size_t)first[i] + count[i] > nvalues)
             return 0;
-    Window w = {values, flags, control, first, count, nvr, nvalues, feedthrough, start_time};
+    Window w = {values, flags, control, first, count, nvr, nvalues, feedthrough, start_time, NULL, NULL};
     p->window = w;
+    return 1;
+}
+
+static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t nvr, int flag);
+static int fast_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv);
+
+/* The Python C API functions of the direct calls, found once. */
+static struct {
+    int (*ensure)(void);
+    void (*release)(int);
+    void *(*call)(void *callable, const char *format, ...);
+    long (*as_long)(void *);
+    void (*dec_ref)(void *);
+    void *(*occurred)(void);
+    void (*clear)(void);
+    int ready;
+} direct;
+
+static int direct_api(void)
+{
+    if (!direct.ready) {
+        *(void **)&direct.ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+        *(void **)&direct.release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+        *(void **)&direct.call = dlsym(RTLD_DEFAULT, "PyObject_CallFunction");
+        *(void **)&direct.as_long = dlsym(RTLD_DEFAULT, "PyLong_AsLong");
+        *(void **)&direct.dec_ref = dlsym(RTLD_DEFAULT, "Py_DecRef");
+        *(void **)&direct.occurred = dlsym(RTLD_DEFAULT, "PyErr_Occurred");
+        *(void **)&direct.clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
+        direct.ready = direct.ensure && direct.release && direct.call && direct.as_long && direct.dec_ref
+                       && direct.occurred && direct.clear ? 1 : -1;
+    }
+    return direct.ready == 1;
+}
+
+/* Called by the Python side, after flexcosim_window3_attach, with its step
+ * and refresh functions (kept alive by the Python object, which outlives
+ * the window); returns the handle its messages go to
+ * (flexcosim_window3_log), NULL if every call keeps going through the core. */
+EXPORT void *flexcosim_window3_direct(void *step, void *refresh)
+{
+    Proxy *p = calling;
+    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !direct_api())
+        return NULL;
+    p->window.step = step;
+    p->window.refresh = refresh;
+    return p;
+}
+
+/* A message the Python side logged during a direct doStep. */
+EXPORT void flexcosim_window3_log(void *handle, int status, const char *category, const char *message)
+{
+    proxy_logger(handle, (fmi3Status)status, category, message);
+}
+
+/* One of the Python side's direct functions, with (t, h) for `step`; its
+ * status, with an error logged during the call making it fmi3Error. */
+static fmi3Status call_python(Proxy *p, void *function, const char *name, int timed, double t, double h)
+{
+    p->worst = fmi3OK;
+    int gil = direct.ensure();
+    void *result = timed ? direct.call(function, "dd", t, h) : direct.call(function, NULL);
+    long status = result != NULL ? direct.as_long(result) : -1;
+    if (result == NULL || direct.occurred() != NULL || status < fmi3OK || status > fmi3Fatal) {
+        direct.clear();
+        status = fmi3Error;
+        char text[128];
+        snprintf(text, sizeof text, "%s: internal error: the FMU's Python function failed", name);
+        to_host(p, fmi3Error, "logStatusError", text);
+    }
+    if (result != NULL)
+        direct.dec_ref(result);
+    direct.release(gil);
+    return status < fmi3Error && p->worst >= fmi3Error ? fmi3Error : (fmi3Status)status;
+}
+
+/* fmi3DoStep through the Python step function. */
+static fmi3Status direct_step(Proxy *p, fmi3Float64 t, fmi3Float64 h, fmi3Boolean *event, fmi3Boolean *terminate,
+                              fmi3Boolean *early, fmi3Float64 *last)
+{
+    fmi3Status status = call_python(p, p->window.step, "fmi3DoStep", 1, t, h);
+    if (event != NULL)
+        *event = fmi3False;
+    if (terminate != NULL)
+        *terminate = fmi3False;
+    if (early != NULL)
+        *early = fmi3False;
+    if (last != NULL)
+        *last = status == fmi3OK ? t + h : t;
+    return status;
+}
+
+/* An fmi3GetFloat64 of outputs only, while stepping, that the window would
+ * serve if they were up to date: 1 when it was served (status in `out`)
+ * after the Python side refreshed them, 0 when the core must serve it. */
+static int refreshed_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv,
+                         fmi3Status *out)
+{
+    Window *w = &p->window;
+    if (w->refresh == NULL || !w->control[WIN_ON] || nvr == 0 || fast_size(w, vr, nvr, FAST_GET) != nv)
+        return 0;
+    fmi3Status status = call_python(p, w->refresh, "fmi3GetFloat64", 0, 0.0, 0.0);
+    if (status >= fmi3Error) {
+        *out = status; /* what went wrong is logged */
+        return 1;
+    }
+    if (!fast_get(p, vr, nvr, v, nv))
+        return 0; /* not numbers, say: Python serves them */
+    *out = status;
     return 1;
 }
 
@@ -683,6 +806,10 @@ EXPORT fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference
 {
     if (instance != NULL && fast_get((Proxy *)instance, valueReferences, nValueReferences, values, nValues))
         return fmi3OK;
+    fmi3Status refreshed;
+    if (instance != NULL && refreshed_get((Proxy *)instance, valueReferences, nValueReferences, values, nValues,
+                                          &refreshed))
+        return refreshed;
     FORWARD(getFloat64, (p->inner, valueReferences, nValueReferences, values, nValues))
 }
 
@@ -990,6 +1117,9 @@ EXPORT fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3Valu
 
 EXPORT fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint, fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean* eventHandlingNeeded, fmi3Boolean* terminateSimulation, fmi3Boolean* earlyReturn, fmi3Float64* lastSuccessfulTime)
 {
+    if (instance != NULL && ((Proxy *)instance)->window.step != NULL)
+        return direct_step((Proxy *)instance, currentCommunicationPoint, communicationStepSize, eventHandlingNeeded,
+                           terminateSimulation, earlyReturn, lastSuccessfulTime);
     FORWARD(doStep, (p->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint, eventHandlingNeeded, terminateSimulation, earlyReturn, lastSuccessfulTime))
 }
 
