@@ -15,8 +15,8 @@ from cosim.tools.cli import main
 
 HAVE_ECOSPY = importlib.util.find_spec("ecospy") is not None
 
-REQUIRED = ("floor_us", "inprocess_us", "gauss_seidel_us", "jacobi_us", "ecos_us", "ecos_cli_us",
-            "ratio_gs_floor", "ratio_gs_inprocess", "ratio_gs_ecos", "peak_rss_mb")
+REQUIRED = ("floor_us", "inprocess_us", "gauss_seidel_us", "fmi3_us", "jacobi_us", "ecos_us", "ecos_cli_us",
+            "ratio_gs_floor", "ratio_gs_inprocess", "ratio_fmi3_gs", "ratio_gs_ecos", "peak_rss_mb")
 
 
 @pytest.mark.skipif(not HAVE_ECOSPY, reason="ecospy is not installed, so there is no ecos engine to time")
@@ -36,11 +36,14 @@ def test_bench_smoke_writes_json_markdown_and_readme(tmp_path, capsys):
     assert res["memory"]["steps"] == 500 and res["memory"]["rows"] >= 1
     assert res["plant_error"]["max_err_q"] < 1e-6
     assert res["tracking"]["status"] == "ok"
+    assert res["fmi3_q_difference"] <= 1e-9 and "fmi3_skipped" not in res
+    assert "| our master, Gauss-Seidel, the FMI 3.0 FMUs |" in table.read_text()
+    assert "Gauss-Seidel FMI 3.0 / FMI 2.0 = " in table.read_text()
     text = readme.read_text()
     assert "old" not in text and "| our master, Gauss-Seidel |" in text and text.endswith("after\n")
     assert table.read_text() in text
     printed = capsys.readouterr().out
-    assert "ratio GS/floor" in printed
+    assert "ratio GS/floor" in printed and "ratio FMI3/GS" in printed and "(target <= 1.1;" in printed
     # every peer is on a line of its own: timed, or said to be missing
     hosts = res["peers"]["hosts"]
     assert set(hosts) == {"flexcosim", "libcosim", "ecos", "omsimulator"}
@@ -92,3 +95,39 @@ def test_floor_fmus_have_the_ports_of_the_real_ones(tmp_path):
         assert a == b
         md = read_model_description(str(trivial))
         assert md.coSimulation.modelIdentifier != real
+
+
+def test_fmi3_loop_is_timed_beside_the_fmi2_one_and_gives_its_angles(fmu_dir):
+    folder, why = bench.fmi3_folder(fmu_dir, log=lambda msg: None)
+    assert why is None and (folder / "FlexibleJointRobot.fmu").exists()
+    times, difference = bench.measure_fmi3(fmu_dir, steps=5, repeats=2, check_time=0.01)
+    assert set(times) == {"gauss_seidel", "fmi3"}
+    assert all(len(v) == 2 and all(x > 0.0 for x in v) for v in times.values())
+    assert difference <= 1e-9
+
+
+def test_fmi3_loop_that_cannot_be_built_is_a_note(tmp_path, monkeypatch):
+    import cosim.fmi.export
+
+    def refuse(folder, fmi=(2,)):
+        raise OSError("read-only file system")
+
+    monkeypatch.setattr(cosim.fmi.export, "build_all", refuse)
+    logged = []
+    folder, why = bench.fmi3_folder(tmp_path, log=logged.append)
+    assert folder is None and "could not be built" in why and "read-only file system" in why
+    assert logged == [f"building the FMI 3.0 FMUs into {tmp_path / 'fmi3'}"]
+    res = {"stop_time": 0.02, "repeats": 1, "gauss_seidel_us": 50.0, "ratio_gs_floor": 2.0,
+           "ratio_gs_inprocess": 1.1, "peak_rss_mb": 100.0, "fmi3_skipped": why}
+    assert f"FMI 3.0 loop not timed: {why}." in bench.markdown(res)
+    assert "FMI 3.0 FMUs |" not in bench.markdown(res)
+
+
+def test_fmi3_row_and_ratio_in_the_table():
+    res = {"stop_time": 2.0, "repeats": 5, "gauss_seidel_us": 60.0, "fmi3_us": 62.4, "ratio_gs_floor": 2.0,
+           "ratio_gs_inprocess": 1.1, "ratio_fmi3_gs": 1.04, "ratio_ranges": {"fmi3_gs": [0.98, 1.07]},
+           "fmi3_q_difference": 0.0, "peak_rss_mb": 100.0}
+    table = bench.markdown(res)
+    assert "| our master, Gauss-Seidel, the FMI 3.0 FMUs | 62.4 | 16.0 |" in table
+    assert "Gauss-Seidel FMI 3.0 / FMI 2.0 = 1.04 (repeats 0.98-1.07; target <= 1.1)" in table
+    assert "differ by at most 0 rad" in table

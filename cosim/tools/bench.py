@@ -12,6 +12,10 @@ Measured in one run, as medians over interleaved repeats:
 2. ``inprocess``: :func:`cosim.engine.loop.run_inprocess` on the plant and controller
    objects, no FMI;
 3. ``gauss_seidel`` and 4. ``jacobi``: our master on the nominal SSP file;
+   ``fmi3``: the Gauss-Seidel loop again, through the FMI 3.0 builds of the
+   same FMUs (the ``fmi3`` folder beside them, built there if missing), timed
+   in the same repeats, with its ratio to the FMI 2.0 loop and the largest
+   difference of the joint angles between the two;
 5. ``ecos``: the Ecos engine of the ecospy wheel on the same SSP file, in
    process (``EcosSimulation``, in a child process because ecospy crashes the
    interpreter at exit) and through the ``ecos`` program.
@@ -62,7 +66,9 @@ PLANT_ID, CTRL_ID = "FlexibleJointRobot", "CompositeNNController"
 _FLOOR_IDS = {PLANT_ID: "FlexBenchFloorPlant", CTRL_ID: "FlexBenchFloorCtrl"}
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
-KEYS = ("floor_us", "inprocess_us", "gauss_seidel_us", "jacobi_us", "ecos_us", "ecos_cli_us")
+KEYS = ("floor_us", "inprocess_us", "gauss_seidel_us", "fmi3_us", "jacobi_us", "ecos_us", "ecos_cli_us")
+#: The FMI 3.0 loop may cost this much times the FMI 2.0 one per step.
+FMI3_TARGET = 1.1
 
 
 # ----------------------------------------------------------------- floor FMUs
@@ -207,13 +213,85 @@ def _per_step_us(case, steps: int) -> float:
     return max(total - fixed, 1e-9) / steps * 1e6
 
 
+def _interleaved(cases: Dict[str, object], steps: int, repeats: int, between=None) -> Dict[str, List[float]]:
+    """Per-step times of every case, one run of each per repeat, in turns."""
+    times: Dict[str, List[float]] = {name: [] for name in cases}
+    for case in cases.values():  # warm-up: imports, first-call costs
+        case.run(min(steps, 50))
+    for _ in range(repeats):
+        for name, case in cases.items():
+            times[name].append(_per_step_us(case, steps))
+        if between is not None:
+            between(times)
+    return times
+
+
+def fmi3_difference(fmi2: _MasterCase, fmi3: _MasterCase, stop_time: float = 0.2) -> float:
+    """Largest difference [rad] of the plant's angles between the FMI 2.0 and the FMI 3.0 loop."""
+    import numpy as np
+
+    names = ["plant.q[1]", "plant.q[2]"]
+    a, b = (case.master.run(stop_time, H, algorithm=case.algorithm, outputs=names, progress=False)
+            for case in (fmi2, fmi3))
+    return max(float(np.max(np.abs(a[n] - b[n]))) for n in names)
+
+
+def fmi3_folder(fmu_dir: Path, log=print):
+    """The FMI 3.0 FMUs beside those of ``fmu_dir`` (its ``fmi3`` folder), built there if missing.
+
+    Returns
+    -------
+    (Path, None), or (None, why) when they cannot be built.
+    """
+    from ..fmi.export import build_all
+
+    folder = Path(fmu_dir) / "fmi3"
+    if all((folder / f"{m}.fmu").exists() for m in (PLANT_ID, CTRL_ID)):
+        return folder, None
+    log(f"building the FMI 3.0 FMUs into {folder}")
+    try:
+        build_all(Path(fmu_dir), fmi=(3,))
+    except Exception as exc:  # pythonfmu3 missing, a folder we may not write: a note, not a traceback
+        return None, f"the FMI 3.0 FMUs could not be built into {folder}: {type(exc).__name__}: {exc}"
+    return folder, None
+
+
+def measure_fmi3(fmu_dir: Path, steps: int, repeats: int, controller: str = "composite",
+                 check_time: float = 0.2):
+    """The Gauss-Seidel loop through the FMI 2.0 FMUs of ``fmu_dir`` and through its FMI 3.0 ones.
+
+    Both masters are opened first (instantiation is not timed), then timed
+    in turns as :func:`measure_ours` times its cases.
+
+    Returns
+    -------
+    times : dict
+        ``{"gauss_seidel": [...], "fmi3": [...]}``, us per step of each repeat.
+    difference : float
+        :func:`fmi3_difference` over ``check_time``.
+    """
+    from ..experiments.runs import loop_system
+
+    cases = {"gauss_seidel": _MasterCase(loop_system("nominal", controller, Path(fmu_dir)), "gauss-seidel"),
+             "fmi3": _MasterCase(loop_system("nominal", controller, Path(fmu_dir) / "fmi3"), "gauss-seidel")}
+    try:
+        difference = fmi3_difference(cases["gauss_seidel"], cases["fmi3"], check_time)
+        return _interleaved(cases, steps, repeats), difference
+    finally:
+        for case in cases.values():
+            case.close()
+
+
 def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
-                 between=None) -> Dict[str, List[float]]:
-    """Floor, in-process loop, Gauss-Seidel and Jacobi, interleaved repeat by repeat.
+                 between=None, fmi3_ssp: Optional[Path] = None,
+                 report: Optional[Dict[str, object]] = None) -> Dict[str, List[float]]:
+    """Floor, in-process loop, Gauss-Seidel (and its FMI 3.0 twin) and Jacobi, interleaved repeat by repeat.
 
     ``between(times)``, if given, runs after each repeat (the Ecos timings, so
     that every repeat sees the machine's load of the same moment) and may add
-    its own entries to ``times``.
+    its own entries to ``times``. With ``fmi3_ssp`` (the same loop of FMI 3.0
+    FMUs) the case ``fmi3`` is timed too, right after ``gauss_seidel``, and
+    ``report["fmi3_q_difference"]`` gets :func:`fmi3_difference`.
     """
     from ..experiments.runs import CTRL, PLANT, loop_connections
     from ..engine import System
@@ -222,25 +300,19 @@ def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
     system, _ = read_ssp(ssp)
     floor_system = System(components={PLANT: floor[PLANT_ID], CTRL: floor[CTRL_ID]},
                           connections=loop_connections())
-    cases = {
-        "floor": _MasterCase(floor_system, "gauss-seidel"),
-        "inprocess": _InprocessCase(),
-        "gauss_seidel": _MasterCase(system, "gauss-seidel"),
-        "jacobi": _MasterCase(system, "jacobi"),
-    }
-    times: Dict[str, List[float]] = {name: [] for name in cases}
+    cases = {"floor": _MasterCase(floor_system, "gauss-seidel"), "inprocess": _InprocessCase(),
+             "gauss_seidel": _MasterCase(system, "gauss-seidel")}
     try:
-        for case in cases.values():  # warm-up: imports, first-call costs
-            case.run(min(steps, 50))
-        for _ in range(repeats):
-            for name, case in cases.items():
-                times[name].append(_per_step_us(case, steps))
-            if between is not None:
-                between(times)
+        if fmi3_ssp is not None:
+            cases["fmi3"] = _MasterCase(read_ssp(fmi3_ssp)[0], "gauss-seidel")
+            difference = fmi3_difference(cases["gauss_seidel"], cases["fmi3"])
+            if report is not None:
+                report["fmi3_q_difference"] = difference
+        cases["jacobi"] = _MasterCase(system, "jacobi")
+        return _interleaved(cases, steps, repeats, between)
     finally:
         for case in cases.values():
             case.close()
-    return times
 
 
 def _ecospy_child(ssp: str, steps: int, repeats: int, parameter_set: Optional[str] = "default") -> None:
@@ -437,6 +509,7 @@ def markdown(res: Dict[str, object]) -> str:
     rows = [("bare FMI floor: two trivial pythonfmu FMUs, our master", "floor_us"),
             ("in-process loop: plant and controller objects, no FMI", "inprocess_us"),
             ("our master, Gauss-Seidel", "gauss_seidel_us"),
+            ("our master, Gauss-Seidel, the FMI 3.0 FMUs", "fmi3_us"),
             ("our master, Jacobi", "jacobi_us"),
             ("Ecos in process (ecospy), the floor's trivial FMUs", "ecos_floor_us"),
             ("Ecos in process (ecospy)", "ecos_us"),
@@ -460,10 +533,17 @@ def markdown(res: Dict[str, object]) -> str:
 
     ratios = [f"Gauss-Seidel / floor = {ratio('gs_floor', 2.5)}",
               f"Gauss-Seidel / in-process = {ratio('gs_inprocess', 1.2)}"]
+    if res.get("ratio_fmi3_gs") is not None:
+        ratios.append(f"Gauss-Seidel FMI 3.0 / FMI 2.0 = {ratio('fmi3_gs', FMI3_TARGET)}")
     if res.get("ratio_gs_ecos") is not None:
         ratios.append(f"Gauss-Seidel / Ecos in process = {ratio('gs_ecos', 0.25)}")
     lines += ["", f"Ratios, medians of per-repeat ratios: {', '.join(ratios)}. "
                   f"Peak RSS {res['peak_rss_mb']:.0f} MB."]
+    if res.get("fmi3_q_difference") is not None:
+        lines.append(f"FMI 3.0 loop against the FMI 2.0 loop: joint angles differ by at most "
+                     f"{res['fmi3_q_difference']:.3g} rad over 0.2 s.")
+    if res.get("fmi3_skipped"):
+        lines.append(f"FMI 3.0 loop not timed: {res['fmi3_skipped']}.")
     if res.get("ecos_skipped"):
         lines.append(f"Ecos not timed: {res['ecos_skipped']}.")
     lines += _peer_markdown(res)
@@ -562,13 +642,20 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         if fmu_dir is None:
             # FMUs bundle the model code: build them from the code being timed
             fmu_dir = workdir / "fmus"
-            build_all(fmu_dir)
+            build_all(fmu_dir, fmi=(2, 3))
         fmu_dir = Path(fmu_dir)
         if not all((fmu_dir / f"{m}.fmu").exists() for m in (PLANT_ID, CTRL_ID)):
             log(f"building the FMUs into {fmu_dir}")
             build_all(fmu_dir)
         ssp = write_loop_ssp(workdir / "nominal.ssp", "nominal", "composite", fmu_dir,
                              stop_time=stop_time, step=H)
+        fmi3_dir, fmi3_skipped = fmi3_folder(fmu_dir, log)
+        fmi3_ssp = None
+        if fmi3_dir is None:
+            log(f"note: the FMI 3.0 loop is not timed: {fmi3_skipped}")
+        else:
+            fmi3_ssp = write_loop_ssp(workdir / "nominal_fmi3.ssp", "nominal", "composite", fmi3_dir,
+                                      stop_time=stop_time, step=H)
         floor = build_floor_fmus(fmu_dir, workdir)
         between = None
         if ecos:
@@ -585,10 +672,13 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
                 times.setdefault("ecos_floor", []).extend(measure_ecospy(floor_ssp, steps, 1, workdir, None))
             between = ecos_repeat
 
-        log(f"timing floor, in-process, Gauss-Seidel, Jacobi{', Ecos in process' if ecos else ''}: "
-            f"{repeats} x {steps} steps, interleaved")
-        times = measure_ours(ssp, floor, steps, repeats, between)
-        res: Dict[str, object] = {f"{k}_us": _median(v) for k, v in times.items()}
+        log(f"timing floor, in-process, Gauss-Seidel{' (FMI 2.0 and 3.0)' if fmi3_ssp else ''}, Jacobi"
+            f"{', Ecos in process' if ecos else ''}: {repeats} x {steps} steps, interleaved")
+        res: Dict[str, object] = {}
+        times = measure_ours(ssp, floor, steps, repeats, between, fmi3_ssp, res)
+        res.update({f"{k}_us": _median(v) for k, v in times.items()})
+        if fmi3_skipped is not None:
+            res["fmi3_skipped"] = fmi3_skipped
         res["samples_us"] = {k: [round(x, 2) for x in v] for k, v in times.items()}
         if ecos:
             log("timing the ecos program")
@@ -605,6 +695,8 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         # of medians on a busy machine.
         per_repeat = {"gs_floor": [g / f for g, f in zip(times["gauss_seidel"], times["floor"])],
                       "gs_inprocess": [g / i for g, i in zip(times["gauss_seidel"], times["inprocess"])]}
+        if "fmi3" in times:
+            per_repeat["fmi3_gs"] = [f / g for f, g in zip(times["fmi3"], times["gauss_seidel"])]
         if ecos:
             per_repeat["gs_ecos"] = [g / e for g, e in zip(times["gauss_seidel"], times["ecos"])]
         for key, values in per_repeat.items():
@@ -703,6 +795,11 @@ def print_report(res: Dict[str, object], out=None) -> None:
         w(f"{key[:-3]:<24}{v:>10.1f}{H * 1e6 / v:>8.2f}\n")
     w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 2.5)\n")
     w(f"ratio GS/inprocess {res['ratio_gs_inprocess']:.2f}  (target <= 1.2)\n")
+    if res.get("ratio_fmi3_gs") is not None:
+        w(f"ratio FMI3/GS      {res['ratio_fmi3_gs']:.2f}  (target <= {FMI3_TARGET}; FMI 3.0 against FMI 2.0 "
+          f"loop, angles differ by {res['fmi3_q_difference']:.2g} rad)\n")
+    elif res.get("fmi3_skipped"):
+        w(f"FMI 3.0 loop not timed: {res['fmi3_skipped']}\n")
     if res.get("ratio_gs_ecos") is not None:
         w(f"ratio GS/ecos      {res['ratio_gs_ecos']:.2f}  (target <= 0.25)\n")
     elif res.get("ecos_skipped"):
