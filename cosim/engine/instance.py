@@ -27,7 +27,85 @@ from .fmufile import extract_fmu
 logger = logging.getLogger(__name__)
 
 
-class _Instance:
+class _Common:
+    """What an FMI 2.0 and an FMI 3.0 instance share: their files, messages, life cycle and freeing.
+
+    Subclasses provide ``load`` (library loaded and instantiated),
+    ``free`` (through :meth:`_release`) and ``_reset_library``.
+    """
+
+    def _open(self, name: str, path: str | os.PathLike, logging_on: bool) -> None:
+        """The attributes every instance starts with; the FMU extracted unless it is a folder."""
+        self.name = name
+        self.logging_on = logging_on
+        self.path = Path(path)
+        self.owned_dir: str | None = None
+        self.slave = None
+        self.state = "loaded"
+        self.messages: collections.deque = collections.deque(maxlen=20)
+        if self.path.is_dir():
+            self.unzip_dir = str(self.path)
+        else:
+            self.unzip_dir = extract_fmu(self.path, name)
+            self.owned_dir = self.unzip_dir
+
+    def variable(self, var: str):
+        """The model variable ``var``, with a helpful error if missing."""
+        try:
+            return self.variables[var]
+        except KeyError:
+            close = difflib.get_close_matches(var, self.variables, n=3)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise UnknownVariableError(
+                f"unknown variable '{self.name}.{var}': instance '{self.name}' "
+                f"({self.model_identifier}) has no variable '{var}'{hint}") from None
+
+    def reset(self) -> None:
+        """Return to the instantiated state, re-instantiating if reset fails."""
+        if self.state in ("error", "fatal", "freed") or self.slave is None:
+            self.free()
+            self.load()
+            return
+        try:
+            self._reset_library()
+            self.state = "instantiated"
+        except FMICallException:
+            self.free()
+            self.load()
+
+    def _release(self, slave, free_instance: str, terminate: bool) -> None:
+        """Terminate ``slave`` (if asked and legal), free its instance and unload it; never raises."""
+        if slave is None:
+            return
+        if terminate and self.state == "initialized":
+            try:
+                slave.terminate()
+            except Exception as exc:  # the instance is freed regardless
+                logger.debug("terminate of %s failed: %s", self.name, exc)
+        try:
+            if slave.component is not None and self.state != "loaded":
+                getattr(slave, free_instance)(slave.component)
+        except Exception as exc:
+            logger.debug("freeInstance of %s failed: %s", self.name, exc)
+        # Python-based FMUs (pythonfmu) leave reference cycles (e.g. behind
+        # an exception raised in the model) that can point into their shared
+        # library; collect them while it is still mapped, or a later garbage
+        # collection crashes the process.
+        gc.collect()
+        try:
+            slave.freeLibrary()
+        except Exception as exc:
+            logger.debug("unloading the library of %s failed: %s", self.name, exc)
+        self.state = "freed"
+
+    def remove_files(self) -> None:
+        """Delete the extraction folder if this instance created it."""
+        if self.owned_dir is not None:
+            shutil.rmtree(self.owned_dir, ignore_errors=True)
+            self.owned_dir = None
+
+
+class _Instance(_Common):
     """An FMU instance with its model description, library and state.
 
     ``state`` follows the FMI 2.0 life cycle as far as the master needs it:
@@ -47,19 +125,9 @@ class _Instance:
 
     def __init__(self, name: str, path: str | os.PathLike, callbacks,
                  validate: bool = True, logging_on: bool = True):
-        self.name = name
-        self.logging_on = logging_on
-        self.path = Path(path)
-        self.owned_dir: str | None = None
-        self.slave: FMU2Slave | None = None
-        self.state = "loaded"
-        self.messages: collections.deque = collections.deque(maxlen=20)
         self._callbacks = callbacks
-        if self.path.is_dir():
-            self.unzip_dir = str(self.path)
-        else:
-            self.unzip_dir = extract_fmu(self.path, name)
-            self.owned_dir = self.unzip_dir
+        self._open(name, path, logging_on)
+        self.slave: FMU2Slave | None = None
         try:
             self.md = read_model_description(self.unzip_dir, validate=validate)
             if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
@@ -91,17 +159,6 @@ class _Instance:
             self.undeclared.discard(unknown.variable.name)
         return deps
 
-    def variable(self, var: str):
-        """The model variable ``var``, with a helpful error if missing."""
-        try:
-            return self.variables[var]
-        except KeyError:
-            close = difflib.get_close_matches(var, self.variables, n=3)
-            hint = f"; did you mean {', '.join(close)}?" if close else ""
-            raise UnknownVariableError(
-                f"unknown variable '{self.name}.{var}': instance '{self.name}' "
-                f"({self.model_identifier}) has no variable '{var}'{hint}") from None
-
     def load(self) -> None:
         """Load the shared library (an ``FMU2Slave``) and instantiate."""
         self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
@@ -126,47 +183,10 @@ class _Instance:
         """
         return (self.function(name), self.slave.component, vrs, nvr, pointer)
 
-    def reset(self) -> None:
-        """Return to the instantiated state, re-instantiating if reset fails."""
-        if self.state in ("error", "fatal", "freed") or self.slave is None:
-            self.free()
-            self.load()
-            return
-        try:
-            self.slave.reset()
-            self.state = "instantiated"
-        except FMICallException:
-            self.free()
-            self.load()
+    def _reset_library(self) -> None:
+        self.slave.reset()
 
     def free(self, terminate: bool = False) -> None:
         """Terminate (if asked and legal) and free the instance; never raises."""
         slave, self.slave = self.slave, None
-        if slave is None:
-            return
-        if terminate and self.state == "initialized":
-            try:
-                slave.terminate()
-            except Exception as exc:  # the instance is freed regardless
-                logger.debug("terminate of %s failed: %s", self.name, exc)
-        try:
-            if slave.component is not None and self.state != "loaded":
-                slave.fmi2FreeInstance(slave.component)
-        except Exception as exc:
-            logger.debug("freeInstance of %s failed: %s", self.name, exc)
-        # Python-based FMUs (pythonfmu) leave reference cycles (e.g. behind
-        # an exception raised in the model) that can point into their shared
-        # library; collect them while it is still mapped, or a later garbage
-        # collection crashes the process.
-        gc.collect()
-        try:
-            slave.freeLibrary()
-        except Exception as exc:
-            logger.debug("unloading the library of %s failed: %s", self.name, exc)
-        self.state = "freed"
-
-    def remove_files(self) -> None:
-        """Delete the extraction folder if this instance created it."""
-        if self.owned_dir is not None:
-            shutil.rmtree(self.owned_dir, ignore_errors=True)
-            self.owned_dir = None
+        self._release(slave, "fmi2FreeInstance", terminate)

@@ -29,10 +29,8 @@ presents an FMI 3.0 FMU (fmpy's ``FMU3Slave``) that way, so FMI 2.0 and FMI
 """
 from __future__ import annotations
 
-import collections
 import ctypes
 import functools
-import gc
 import logging
 from pathlib import Path
 
@@ -40,7 +38,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from .errors import UnsupportedFMUError
-from .fmufile import extract_fmu
+from .instance import _Common
 
 logger = logging.getLogger("cosim.engine.master")
 
@@ -241,7 +239,7 @@ _FMI3_GET = {"Real": "fmi3GetFloat64", "Integer": "fmi3GetInt32", "Boolean": "fm
 _FMI3_SET = {"Real": "fmi3SetFloat64", "Integer": "fmi3SetInt32", "Boolean": "fmi3SetBoolean"}
 
 
-class _Instance3:
+class _Instance3(_Common):
     """An FMI 3.0 Co-Simulation FMU instance; same attributes and methods as ``_Instance``.
 
     ``state`` follows the same life cycle (``"loaded"`` -> ``"instantiated"``
@@ -252,18 +250,7 @@ class _Instance3:
     fmi_version = 3
 
     def __init__(self, name: str, path, callbacks=None, validate: bool = True, logging_on: bool = True):
-        self.name = name
-        self.logging_on = logging_on
-        self.path = Path(path)
-        self.owned_dir = None
-        self.slave = None
-        self.state = "loaded"
-        self.messages: collections.deque = collections.deque(maxlen=20)
-        if self.path.is_dir():
-            self.unzip_dir = str(self.path)
-        else:
-            self.unzip_dir = extract_fmu(self.path, name)
-            self.owned_dir = self.unzip_dir
+        self._open(name, path, logging_on)
         try:
             self.md = read_model_description(self.unzip_dir, validate=validate)
             if not str(self.md.fmiVersion).startswith("3.") or self.md.coSimulation is None:
@@ -303,12 +290,6 @@ class _Instance3:
                 deps[name] = inputs
                 self.undeclared.discard(name)
         return deps
-
-    def variable(self, var: str):
-        """The element ``var``, with a helpful error if missing."""
-        from .instance import _Instance
-
-        return _Instance.variable(self, var)
 
     # ------------------------------------------------------------ library
     def _log(self, env, status, category, message):
@@ -456,51 +437,16 @@ class _Instance3:
                 return make(name[len(prefix):])
         raise UnsupportedFMUError(f"instance '{self.name}': {name} has no FMI 3.0 counterpart here")
 
-    def reset(self) -> None:
-        """Return to the instantiated state, re-instantiating if reset fails."""
-        if self.state in ("error", "fatal", "freed") or self.slave is None:
-            self.free()
-            self.load()
-            return
-        try:
-            self._fmu3.reset()
-            self.shadow = [e.start for e in self.elements]
-            self._unshadowed = set()
-            self.state = "instantiated"
-        except FMICallException:
-            self.free()
-            self.load()
+    def _reset_library(self) -> None:
+        self._fmu3.reset()
+        self.shadow = [e.start for e in self.elements]
+        self._unshadowed = set()
 
     def free(self, terminate: bool = False) -> None:
         """Terminate (if asked and legal) and free the instance; never raises."""
-        slave, self.slave = getattr(self, "_fmu3", None), None
-        self._fmu3 = None
-        if slave is None:
-            return
-        if terminate and self.state == "initialized":
-            try:
-                slave.terminate()
-            except Exception as exc:
-                logger.debug("terminate of %s failed: %s", self.name, exc)
-        try:
-            if slave.component is not None and self.state != "loaded":
-                slave.fmi3FreeInstance(slave.component)
-        except Exception as exc:
-            logger.debug("freeInstance of %s failed: %s", self.name, exc)
-        gc.collect()
-        try:
-            slave.freeLibrary()
-        except Exception as exc:
-            logger.debug("unloading the library of %s failed: %s", self.name, exc)
-        self.state = "freed"
-
-    def remove_files(self) -> None:
-        """Delete the extraction folder if this instance created it."""
-        import shutil
-
-        if self.owned_dir is not None:
-            shutil.rmtree(self.owned_dir, ignore_errors=True)
-            self.owned_dir = None
+        slave = getattr(self, "_fmu3", None)
+        self.slave = self._fmu3 = None
+        self._release(slave, "fmi3FreeInstance", terminate)
 
 
 class _ElementView:
