@@ -352,9 +352,8 @@ class Fmi3Adapter(Fmi3Slave):
         ports = self._ports
         return sum(len(ports[vr].scalars) if 0 < vr < len(ports) else 1 for vr in vrs)
 
-    def _get(self, vrs, kind: str, getter, zero):
-        if len(vrs) == 1 and vrs[0] == 0 and kind == "Float64":
-            return [float(self._core._time)]
+    def _flat_of(self, vrs, kind: str) -> Optional[List[int]]:
+        """:meth:`_flat`, remembered for valid requests (the per-step ones repeat)."""
         key = (kind, tuple(vrs))
         flat = self._flats.get(key)
         if flat is None:
@@ -363,6 +362,12 @@ class Fmi3Adapter(Fmi3Slave):
                 self._flats[key] = flat
                 if kind == "Float64":
                     self._float64_flats[key[1]] = flat
+        return flat
+
+    def _get(self, vrs, kind: str, getter, zero):
+        if len(vrs) == 1 and vrs[0] == 0 and kind == "Float64":
+            return [float(self._core._time)]
+        flat = self._flat_of(vrs, kind)
         if flat is None:
             return [zero] * self._sizes(vrs)
         values = getter(flat)
@@ -370,12 +375,7 @@ class Fmi3Adapter(Fmi3Slave):
         return values
 
     def _set(self, vrs, values, kind: str, setter):
-        key = (kind, tuple(vrs))
-        flat = self._flats.get(key)
-        if flat is None:
-            flat = self._flat(vrs, kind)
-            if flat is not None:
-                self._flats[key] = flat
+        flat = self._flat_of(vrs, kind)
         if flat is None:
             return
         values = list(values)
