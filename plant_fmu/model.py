@@ -211,7 +211,134 @@ def locate_event(g, g_lo: float, g_hi: float, h: float) -> float:
     return hi
 
 
-class FlexibleJointArm:
+class SwitchedArm:
+    """Sub-steps and friction switches of a flexible-joint arm, whatever computes its dynamics.
+
+    The integration of the module docstring, written once for the two-link
+    arm (:class:`FlexibleJointArm`, analytic dynamics) and the n-joint arm
+    (:class:`plant_fmu.nlink.FlexibleJointChain`, Pinocchio or the compiled
+    rigid-body kernels). A subclass holds ``n``, the state ``x`` (``[q, q',
+    qf, qf']``, 4n values), ``modes``, ``time``, ``omega``, ``max_substep``,
+    ``internal_step``, per joint ``_frictional`` and ``_breakaway``, and
+    ``_kernels`` (None for the pure-Python path), and provides:
+
+    * ``_coriolis_rate()``: the Coriolis rate [1/s] at the current link speed;
+    * ``_held_inputs(tau, tau_load)``: the 2n held inputs as one tuple (checked);
+    * ``_field_for(u, modes, x)``: the vector field for held inputs and modes
+      (stuck joints held at their angles in ``x``), opaque here;
+    * ``_step_field(x, h, field)``: one Runge-Kutta step of it, a new state;
+    * ``_event_values(x, u, modes, field)``: per joint a number that turns
+      <= 0 when its mode must end (``s_i q'_i`` sliding, breakaway minus the
+      holding torque's magnitude stuck);
+    * ``_accelerations_and_holds(x, u, modes)``: link accelerations and the
+      holding torques of the stuck joints for any modes;
+    * ``_substeps_compiled(dt, count, u)``: with kernels, sub-steps up to the
+      first that would end a mode, in one call; returns how many were taken.
+    """
+
+    def step(self, t: float, h: float, tau: Sequence[float], tau_load: Optional[Sequence[float]] = None) -> None:
+        """Advance one communication step ``[t, t + h]`` with inputs held.
+
+        ``time`` becomes ``t + h`` (the caller's clock, so no drift accumulates).
+        """
+        self.advance(h, tau, tau_load)
+        self.time = t + h
+
+    def advance(self, h: float, tau: Sequence[float], tau_load: Optional[Sequence[float]] = None) -> None:
+        """Integrate over ``h`` seconds with the inputs held (module docstring, "Integration")."""
+        bound = self.max_substep
+        # the Coriolis rate grows with link speed (a diverging loop must
+        # meet its bound, not NaN from an integrator that went unstable)
+        rate = self._coriolis_rate()
+        if rate > self.omega:
+            bound = min(bound, substep_bound(rate, self.internal_step))
+        count = substep_count(h, bound)
+        dt = h / count
+        u = self._held_inputs(tau, tau_load)
+        can_switch = any(self._frictional)
+        done = self._substeps_compiled(dt, count, u) if self._kernels is not None else 0
+        for _ in range(count - done):
+            if can_switch:
+                self._substep_with_events(dt, u)
+            else:
+                self.x = self._step_field(self.x, dt, self._field_for(u, tuple(self.modes), self.x))
+
+    def _substep_with_events(self, dt: float, u: Tuple[float, ...]) -> None:
+        """One sub-step of ``dt``, its friction switches located (module docstring)."""
+        n = self.n
+        remaining = dt
+        # A step contains few switches; the bound only guards against a
+        # mode that flips back and forth on a knife edge without progress.
+        for _ in range(8):
+            modes = tuple(self.modes)
+            x0 = self.x
+            f = self._field_for(u, modes, x0)
+            x1 = self._step_field(x0, remaining, f)
+            ends = self._event_values(x1, u, modes, f)
+            fired = [i for i in range(n) if self._frictional[i] and ends[i] <= 0.0]
+            if not fired:
+                self.x = x1
+                return
+            start = self._event_values(x0, u, modes, f)
+            times = {}
+            for i in fired:
+                def g(t, i=i):
+                    return self._event_values(self._step_field(x0, t, f), u, modes, f)[i]
+                times[i] = locate_event(g, start[i], ends[i], remaining)
+            joint = min(times, key=times.get)
+            t_event = times[joint]
+            self.x = self._step_field(x0, t_event, f)
+            if modes[joint]:
+                self.x[n + joint] = 0.0
+                self.modes[joint] = 0
+            self._settle_modes(u)
+            if modes[joint] == 0 and self.modes[joint] == 0:
+                # A located breakaway the mode search did not confirm (round-off
+                # at the threshold): release in the direction of the holding torque.
+                hold = self._accelerations_and_holds(self.x, u, self.modes)[1][joint]
+                self.modes[joint] = 1 if hold > 0.0 else -1
+            remaining -= t_event
+            if remaining <= _LOCATE_RTOL * dt:
+                return
+        self.x = self._step_field(self.x, remaining, self._field_for(u, tuple(self.modes), self.x))
+
+    def _settle_modes(self, u: Tuple[float, ...]) -> None:
+        """Choose modes consistent with the set-valued friction at the current state.
+
+        Joints at rest (and frictional) are candidates for sticking. A stuck
+        joint must need at most its breakaway torque; a joint released from
+        rest must accelerate in the direction its friction opposes. The first
+        consistent assignment, releasing as few joints as possible, wins.
+        """
+        n, x = self.n, self.x
+        at_rest = [self._frictional[i] and x[n + i] == 0.0 for i in range(n)]
+        for i in range(n):
+            if not self._frictional[i]:
+                self.modes[i] = 1
+            elif not at_rest[i]:
+                self.modes[i] = 1 if x[n + i] > 0.0 else -1
+        candidates = [i for i in range(n) if at_rest[i]]
+        if not candidates:
+            return
+        for released, signs in mode_trials(candidates):
+            modes = list(self.modes)
+            for i in candidates:
+                modes[i] = 0
+            for i, sgn in zip(released, signs):
+                modes[i] = sgn
+            acc, hold = self._accelerations_and_holds(x, u, modes)
+            ok = all(abs(hold[i]) <= self._breakaway[i] for i in candidates if modes[i] == 0)
+            ok = ok and all(modes[i] * acc[i] > 0.0 for i in released)
+            if ok:
+                self.modes = modes
+                return
+        # Only on a knife edge (joints exactly at breakaway) does nothing
+        # fit; holding is then the passive choice.
+        for i in candidates:
+            self.modes[i] = 0
+
+
+class FlexibleJointArm(SwitchedArm):
     """The two-link RLFJ arm as a stateful sampled-input plant.
 
     Parameters
@@ -237,6 +364,9 @@ class FlexibleJointArm:
     time : float
         Simulation time [s] of the state.
     """
+
+    #: Number of joints.
+    n = 2
 
     def __init__(self, params: ArmParameters = ArmParameters(), internal_step: float = DEFAULT_INTERNAL_STEP,
                  q0: Sequence[float] = (0.0, 0.0), qf0: Optional[Sequence[float]] = None,
@@ -285,7 +415,7 @@ class FlexibleJointArm:
         self.x = [q1, q2, 0.0, 0.0, f1, f2, 0.0, 0.0]
         self.time = float(time)
         self.modes = [1, 1]
-        self._settle_modes((0.0, 0.0), (0.0, 0.0))
+        self._settle_modes((0.0,) * 4)
 
     @property
     def q(self) -> Tuple[float, float]:
@@ -524,7 +654,7 @@ class FlexibleJointArm:
             x7 + w1 * (a7 + k7) + w3 * (c7 + d7) + w5 * (e7 + g7)]
 
     # ------------------------------------------------------------ switching
-    def _event_values(self, x, u, modes):
+    def _event_values(self, x, u, modes, field=None):
         """Per joint, a function that turns negative when its mode must end.
 
         Sliding: ``s_i v_i`` (the velocity reached zero). Stuck: breakaway minus
@@ -542,76 +672,31 @@ class FlexibleJointArm:
                 out[i] = self._breakaway[i] - abs(holds[i])
         return out
 
-    def _settle_modes(self, tau, tau_load) -> None:
-        """Choose modes consistent with the set-valued friction at the current state.
-
-        Joints at rest (and frictional) are candidates for sticking. A stuck
-        joint must need at most its breakaway torque; a joint released from
-        rest must accelerate in the direction its friction opposes. The first
-        consistent assignment, releasing as few joints as possible, wins.
-        """
-        x = self.x
-        u = (tau[0], tau[1], tau_load[0], tau_load[1])
-        at_rest = [self._frictional[i] and x[2 + i] == 0.0 for i in (0, 1)]
-        for i in (0, 1):
-            if self._frictional[i] and not at_rest[i]:
-                self.modes[i] = 1 if x[2 + i] > 0.0 else -1
-            elif not self._frictional[i]:
-                self.modes[i] = 1
-        candidates = [i for i in (0, 1) if at_rest[i]]
-        if not candidates:
-            return
-        for released, signs in mode_trials(candidates):
-            modes = list(self.modes)
-            for i in candidates:
-                modes[i] = 0
-            for i, sgn in zip(released, signs):
-                modes[i] = sgn
-            dx, h1, h2 = self._rates(x, *u, *modes)
-            holds = (h1, h2)
-            ok = all(abs(holds[i]) <= self._breakaway[i] for i in candidates if modes[i] == 0)
-            ok = ok and all(modes[i] * dx[2 + i] > 0.0 for i in released)
-            if ok:
-                self.modes = modes
-                return
-        # Only on a knife edge (both joints exactly at breakaway) does nothing
-        # fit; holding is then the passive choice.
-        for i in candidates:
-            self.modes[i] = 0
-
-    def _locate(self, x0, h, u, modes, joint):
-        """Shortest step length in ``(0, h]`` at which ``joint``'s event fires."""
-        def g(t):
-            return self._event_values(self._rk6(x0, t, u, modes), u, modes)[joint]
-        return locate_event(g, self._event_values(x0, u, modes)[joint], g(h), h)
-
     # ------------------------------------------------------------ stepping
-    def advance(self, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
-        """Integrate over ``h`` seconds with the inputs held (module docstring, "Integration")."""
-        bound = self.max_substep
-        # the Coriolis rate grows with link speed (a diverging loop must
-        # meet its bound, not NaN from an integrator that went unstable)
-        rate = self._speed_gain * (abs(self.x[2]) + abs(self.x[3]))
-        if rate > self.omega:
-            bound = min(bound, substep_bound(rate, self.internal_step))
-        n = substep_count(h, bound)
-        dt = h / n
-        u = (float(tau[0]), float(tau[1]), float(tau_load[0]), float(tau_load[1]))
-        can_switch = self._frictional[0] or self._frictional[1]
-        done = self._substeps_compiled(dt, n, u) if self._kernels is not None else 0
-        for _ in range(n - done):
-            if can_switch:
-                self._substep_with_events(dt, u)
-            else:
-                self.x = self._rk6(self.x, dt, u, self.modes)
+    def _coriolis_rate(self) -> float:
+        return self._speed_gain * (abs(self.x[2]) + abs(self.x[3]))
+
+    def _held_inputs(self, tau, tau_load) -> Tuple[float, ...]:
+        tl = (0.0, 0.0) if tau_load is None else tau_load
+        return (float(tau[0]), float(tau[1]), float(tl[0]), float(tl[1]))
+
+    def _field_for(self, u, modes, x):
+        return (u, modes)
+
+    def _step_field(self, x, h, field):
+        return self._rk6(x, h, *field)
+
+    def _accelerations_and_holds(self, x, u, modes):
+        dx, h1, h2 = self._rates(x, *u, *modes)
+        return dx[2:4], (h1, h2)
 
     def _substeps_compiled(self, dt: float, count: int, u) -> int:
         """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
 
-        The arithmetic and event test of :meth:`_substep_with_events` without
-        a Python call per sub-step: it stops before the sub-step after which a
-        sliding joint's rate has crossed zero (that one the caller takes,
-        locating the event), and takes none while a joint is stuck.
+        The arithmetic and event test of :meth:`SwitchedArm._substep_with_events`
+        without a Python call per sub-step: it stops before the sub-step after
+        which a sliding joint's rate has crossed zero (that one the caller
+        takes, locating the event), and takes none while a joint is stuck.
         """
         s1, s2 = self.modes
         fr1, fr2 = self._frictional
@@ -625,41 +710,3 @@ class FlexibleJointArm:
         if done:
             self.x = x.tolist()
         return done
-
-    def _substep_with_events(self, dt, u):
-        remaining = dt
-        # A step contains few switches; the bound only guards against a
-        # mode that flips back and forth on a knife edge without progress.
-        for _ in range(8):
-            modes = tuple(self.modes)
-            x1 = self._rk6(self.x, remaining, u, modes)
-            ends = self._event_values(x1, u, modes)
-            fired = [i for i in (0, 1) if ends[i] <= 0.0 and self._frictional[i]]
-            if not fired:
-                self.x = x1
-                return
-            times = {i: self._locate(self.x, remaining, u, modes, i) for i in fired}
-            joint = min(times, key=times.get)
-            t_event = times[joint]
-            self.x = self._rk6(self.x, t_event, u, modes)
-            if modes[joint]:
-                self.x[2 + joint] = 0.0
-                self.modes[joint] = 0
-            self._settle_modes(u[:2], u[2:])
-            if modes[joint] == 0 and self.modes[joint] == 0:
-                # A located breakaway the mode search did not confirm (round-off
-                # at the threshold): release in the direction of the holding torque.
-                hold = self._rates(self.x, *u, *self.modes)[1 + joint]
-                self.modes[joint] = 1 if hold > 0.0 else -1
-            remaining -= t_event
-            if remaining <= _LOCATE_RTOL * dt:
-                return
-        self.x = self._rk6(self.x, remaining, u, tuple(self.modes))
-
-    def step(self, t: float, h: float, tau: Sequence[float], tau_load: Sequence[float] = (0.0, 0.0)) -> None:
-        """Advance one communication step ``[t, t + h]`` with inputs held.
-
-        ``time`` becomes ``t + h`` (the caller's clock, so no drift accumulates).
-        """
-        self.advance(h, tau, tau_load)
-        self.time = t + h

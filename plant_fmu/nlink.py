@@ -10,7 +10,9 @@ with ``M``, ``C q' + G`` and the forward dynamics of the rigid links from
 ``B`` and the friction ``F`` of eq. (3) per joint.
 
 Friction and integration are those of :mod:`plant_fmu.model` (docs/model.md,
-sections 1.2-1.3), for n joints:
+sections 1.2-1.3), for n joints, and the code that steps and switches is
+the same (:class:`plant_fmu.model.SwitchedArm`); this class supplies the
+dynamics:
 
 * each frictional joint slides (mode ``+1``/``-1``, friction of (3)) or
   sticks (mode ``0``). The accelerations with a set S of stuck joints come
@@ -39,8 +41,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .model import (DEFAULT_INTERNAL_STEP, compiled_kernels, RK6_A, RK6_B, _LOCATE_RTOL, locate_event, mode_trials,
-                    substep_bound, substep_count)
+from .model import DEFAULT_INTERNAL_STEP, RK6_A, RK6_B, SwitchedArm, compiled_kernels, substep_bound
 from .rigid_body import RigidBodyArm, require_pinocchio
 
 _RK_A = np.zeros((7, 7))
@@ -104,7 +105,7 @@ class JointParameters:
         return self
 
 
-class FlexibleJointChain:
+class FlexibleJointChain(SwitchedArm):
     """An n-joint rigid-link flexible-joint arm as a stateful sampled-input plant.
 
     The n-joint counterpart of :class:`plant_fmu.model.FlexibleJointArm`, with
@@ -479,63 +480,27 @@ class FlexibleJointChain:
                 out[i] = self._breakaway[i] - abs(float(hold[i]))
         return out
 
-    def _settle_modes(self, u) -> None:
-        """Choose modes consistent with the set-valued friction at the current state.
-
-        As :meth:`plant_fmu.model.FlexibleJointArm._settle_modes`: joints at
-        rest may stick if their holding torque is at most the breakaway, a
-        released joint must accelerate in the direction its friction opposes,
-        the first consistent assignment releasing the fewest joints wins, and
-        holding is the choice when nothing fits.
-        """
-        n, x = self.n, self.x
-        at_rest = [self._frictional[i] and x[n + i] == 0.0 for i in range(n)]
-        for i in range(n):
-            if not self._frictional[i]:
-                self.modes[i] = 1
-            elif not at_rest[i]:
-                self.modes[i] = 1 if x[n + i] > 0.0 else -1
-        candidates = [i for i in range(n) if at_rest[i]]
-        if not candidates:
-            return
-        for released, signs in mode_trials(candidates):
-            modes = list(self.modes)
-            for i in candidates:
-                modes[i] = 0
-            for i, sgn in zip(released, signs):
-                modes[i] = sgn
-            acc, hold = self._dense(x, u, modes)
-            ok = all(abs(hold[i]) <= self._breakaway[i] for i in candidates if modes[i] == 0)
-            ok = ok and all(modes[i] * acc[i] > 0.0 for i in released)
-            if ok:
-                self.modes = modes
-                return
-        for i in candidates:
-            self.modes[i] = 0
-
     # ------------------------------------------------------------ stepping
-    def advance(self, h: float, tau: Sequence[float], tau_load: Optional[Sequence[float]] = None) -> None:
-        """Integrate over ``h`` seconds with the inputs held (module docstring)."""
+    def _coriolis_rate(self) -> float:
+        return self.rate_gain * float(np.sum(np.abs(self.x[self.n:2 * self.n])))
+
+    def _held_inputs(self, tau, tau_load) -> Tuple[float, ...]:
         n = self.n
-        bound = self.max_substep
-        rate = self.rate_gain * float(np.sum(np.abs(self.x[n:2 * n])))
-        if rate > self.omega:
-            bound = min(bound, substep_bound(rate, self.internal_step))
-        count = substep_count(h, bound)
-        dt = h / count
         torques = tuple(float(v) for v in tau)
         loads = tuple(float(v) for v in tau_load) if tau_load is not None else (0.0,) * n
         # each on its own: 5 torques and 7 loads must not pass as 12 values
         if len(torques) != n or len(loads) != n:
             raise ValueError(f"expected {n} torques and {n} load torques, got {len(torques)} and {len(loads)}")
-        u = torques + loads
-        can_switch = any(self._frictional)
-        done = self._substeps_compiled(dt, count, u) if self._kernels is not None else 0
-        for _ in range(count - done):
-            if can_switch:
-                self._substep_with_events(dt, u)
-            else:
-                self.x = self._rk6(self.x, dt, self._field(u, tuple(self.modes), self.x))
+        return torques + loads
+
+    def _field_for(self, u, modes, x):
+        return self._field(u, modes, x)
+
+    def _step_field(self, x, h, field):
+        return self._rk6(x, h, field)
+
+    def _accelerations_and_holds(self, x, u, modes):
+        return self._dense(x, u, modes)
 
     def _substeps_compiled(self, dt: float, count: int, u: Tuple[float, ...]) -> int:
         """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
@@ -562,44 +527,3 @@ class FlexibleJointChain:
         if done:
             self.x = w[7].copy()
         return done
-
-    def _substep_with_events(self, dt, u):
-        n = self.n
-        remaining = dt
-        for _ in range(8):  # as in the two-link plant: a guard against knife-edge flip-flops
-            modes = tuple(self.modes)
-            x0 = self.x
-            f = self._field(u, modes, x0)
-            x1 = self._rk6(x0, remaining, f)
-            ends = self._event_values(x1, u, modes, f)
-            fired = [i for i in range(n) if self._frictional[i] and ends[i] <= 0.0]
-            if not fired:
-                self.x = x1
-                return
-            start = self._event_values(x0, u, modes, f)
-            times = {}
-            for i in fired:
-                def g(t, i=i):
-                    return self._event_values(self._rk6(x0, t, f), u, modes, f)[i]
-                times[i] = locate_event(g, start[i], ends[i], remaining)
-            joint = min(times, key=times.get)
-            t_event = times[joint]
-            self.x = self._rk6(x0, t_event, f)
-            if modes[joint]:
-                self.x[n + joint] = 0.0
-                self.modes[joint] = 0
-            self._settle_modes(u)
-            if modes[joint] == 0 and self.modes[joint] == 0:
-                # a located breakaway the mode search did not confirm (round-off at
-                # the threshold): release in the direction of the holding torque
-                hold = self._dense(self.x, u, self.modes)[1][joint]
-                self.modes[joint] = 1 if hold > 0.0 else -1
-            remaining -= t_event
-            if remaining <= _LOCATE_RTOL * dt:
-                return
-        self.x = self._rk6(self.x, remaining, self._field(u, tuple(self.modes), self.x))
-
-    def step(self, t: float, h: float, tau: Sequence[float], tau_load: Optional[Sequence[float]] = None) -> None:
-        """Advance one communication step ``[t, t + h]`` with inputs held; ``time`` becomes ``t + h``."""
-        self.advance(h, tau, tau_load)
-        self.time = t + h
