@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_fmi3_") as tmp:
         folder = Path(args.fmu_dir) if args.fmu_dir else Path(tmp)
         if not (folder / "FlexibleJointRobot.fmu").exists():
-            build_all(folder)
+            build_all(folder, fmi=(2,) if args.fmu_dir else (2, 3))
         if fmi3_folder(folder, log=lambda msg: print(msg, file=sys.stderr))[0] is None:
             print(f"bench_fmi3: no FMI 3.0 FMUs in {folder / 'fmi3'}", file=sys.stderr)
             return 1
