@@ -792,7 +792,9 @@ def print_report(res: Dict[str, object], out=None) -> None:
         v = res.get(key)
         if v is None or v != v:
             continue
-        w(f"{key[:-3]:<24}{v:>10.1f}{H * 1e6 / v:>8.2f}\n")
+        # a run too short to resolve its steps leaves a per-step time near 0, so a huge factor
+        rtf = H * 1e6 / v
+        w(f"{key[:-3]:<24}{v:>10.1f} {rtf:>7.{'2f' if rtf < 1e4 else '2g'}}\n")
     w(f"ratio GS/floor     {res['ratio_gs_floor']:.2f}  (target <= 2.5)\n")
     w(f"ratio GS/inprocess {res['ratio_gs_inprocess']:.2f}  (target <= 1.2)\n")
     if res.get("ratio_fmi3_gs") is not None:
