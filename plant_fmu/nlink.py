@@ -127,9 +127,9 @@ class FlexibleJointChain(SwitchedArm):
         Joint ranges [rad] over which the step-size bounds sample postures
         (default one turn).
     compiled : bool, optional
-        Whether the Runge-Kutta stages run as compiled kernels around
-        Pinocchio's ABA (:func:`plant_fmu.model.compiled_kernels`); default: as
-        :mod:`cosim.fmi.jit` decides.
+        Whether the Runge-Kutta steps run as compiled kernels, the rigid-body
+        algorithms included (:func:`plant_fmu.model.compiled_kernels`; else
+        numpy around Pinocchio); default: as :mod:`cosim.fmi.jit` decides.
 
     Attributes
     ----------
