@@ -81,18 +81,58 @@ def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2):
 
 
 @njit(cache=True)
-def two_link_substeps(c, a, b, x0, h, count, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, watch1, watch2):
-    """Up to ``count`` steps of :func:`two_link_rk6` from ``x0``, until a sliding joint stops.
+def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x):
+    """The friction torques that hold the stuck joints of the two-link arm (0 for a sliding one).
 
-    ``watch_i`` is joint i's mode where its friction can switch, else 0; the
-    first step after which ``watch_i q'_i <= 0`` is not taken (the caller
-    locates its event). Returns the number of steps taken and their end.
+    The arithmetic of ``FlexibleJointArm._rates``: what the rest of (1) leaves
+    at a stuck joint, the other joint's acceleration solved first.
+    """
+    a, hb, cc, d, e = c[0], c[1], c[2], c[3], c[4]
+    q1, q2, v1, v2, x1, x2 = x[0], x[1], x[2], x[3], x[4], x[5]
+    c2 = math.cos(q2)
+    hs = hb * math.sin(q2)
+    m11 = a + 2.0 * hb * c2
+    m12 = cc + hb * c2
+    g12 = e * math.cos(q1 + q2)
+    r1 = c[5] * (x1 - q1) + hs * (v2 * v1 + (v1 + v2) * v2) - d * math.cos(q1) - g12 - tl1
+    r2 = c[6] * (x2 - q2) - hs * v1 * v1 - g12 - tl2
+    if fr1:
+        sp = v1 if v1 >= 0.0 else -v1
+        r1 -= s1 * (c[11] + c[12] * math.exp(-c[13] * sp) + c[14] * (1.0 - math.exp(-c[15] * sp)))
+    if fr2:
+        sp = v2 if v2 >= 0.0 else -v2
+        r2 -= s2 * (c[16] + c[17] * math.exp(-c[18] * sp) + c[19] * (1.0 - math.exp(-c[20] * sp)))
+    if s1 != 0 and s2 != 0:
+        return 0.0, 0.0
+    if s2 != 0:
+        return r1 - m12 * (r2 / cc), 0.0
+    if s1 != 0:
+        return 0.0, r2 - m12 * (r1 / m11)
+    return r1, r2
+
+
+@njit(cache=True)
+def two_link_substeps(c, a, b, x0, h, count, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, watch1, watch2,
+                      break1, break2):
+    """Up to ``count`` steps of :func:`two_link_rk6` from ``x0``, until a joint's friction mode ends.
+
+    ``watch_i`` is joint i's mode where its friction can switch (0 for a
+    frictionless joint); for a stuck one (mode 0) ``break_i`` is its
+    breakaway torque, else negative. The first step after which a sliding
+    joint has ``watch_i q'_i <= 0``, or a stuck one ``break_i - |hold_i| <=
+    0``, is not taken (the caller locates its event). Returns the number of
+    steps taken and their end.
     """
     x = x0
+    stuck = break1 >= 0.0 or break2 >= 0.0
     for k in range(count):
         x1 = two_link_rk6(c, a, b, x, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2)
         if (watch1 != 0 and watch1 * x1[2] <= 0.0) or (watch2 != 0 and watch2 * x1[3] <= 0.0):
             return k, x
+        if stuck:
+            hold1, hold2 = two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x1)
+            if (break1 >= 0.0 and break1 - abs(hold1) <= 0.0) or (break2 >= 0.0 and break2 - abs(hold2) <= 0.0):
+                return k, x
         x = x1
     return count, x
 

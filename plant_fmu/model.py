@@ -693,20 +693,20 @@ class FlexibleJointArm(SwitchedArm):
     def _substeps_compiled(self, dt: float, count: int, u) -> int:
         """Take sub-steps in one kernel call until one would end a mode; return how many were taken.
 
-        The arithmetic and event test of :meth:`SwitchedArm._substep_with_events`
+        The arithmetic and event tests of :meth:`SwitchedArm._substep_with_events`
         without a Python call per sub-step: it stops before the sub-step after
-        which a sliding joint's rate has crossed zero (that one the caller
-        takes, locating the event), and takes none while a joint is stuck.
+        which a sliding joint's rate has crossed zero or a stuck joint's
+        holding torque has passed its breakaway (that one the caller takes,
+        locating the event).
         """
         s1, s2 = self.modes
         fr1, fr2 = self._frictional
-        if (fr1 and s1 == 0) or (fr2 and s2 == 0):
-            return 0
         a, b = self._tableau
         slide1, slide2 = self._sliding_friction
         done, x = self._kernels.two_link_substeps(
             self._const_array, a, b, self._np_array(self.x, dtype=float), dt, count, u[0], u[1], u[2], u[3],
-            s1, s2, slide1 and s1 != 0, slide2 and s2 != 0, s1 if fr1 else 0, s2 if fr2 else 0)
+            s1, s2, slide1 and s1 != 0, slide2 and s2 != 0, s1 if fr1 else 0, s2 if fr2 else 0,
+            self._breakaway[0] if fr1 and s1 == 0 else -1.0, self._breakaway[1] if fr2 and s2 == 0 else -1.0)
         if done:
             self.x = x.tolist()
         return done
