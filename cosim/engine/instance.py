@@ -10,6 +10,7 @@ which the master drives through the same attributes and methods.
 from __future__ import annotations
 
 import collections
+import ctypes
 import difflib
 import gc
 import logging
@@ -25,6 +26,18 @@ from .errors import UnknownVariableError, UnsupportedFMUError
 from .fmufile import extract_fmu
 
 logger = logging.getLogger(__name__)
+
+
+def unconverted(function):
+    """The library function ``function`` (a ctypes function) without argument types, returning an int.
+
+    Called with ctypes values made once (arrays, pointers, ``c_void_p``,
+    ``c_size_t``), it skips the check and conversion of every argument that
+    ctypes makes at each call of a function with ``argtypes``.
+    """
+    raw = type(function)(ctypes.cast(function, ctypes.c_void_p).value)
+    raw.restype = ctypes.c_int
+    return raw
 
 
 class _Common:

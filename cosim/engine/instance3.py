@@ -38,7 +38,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from .errors import UnsupportedFMUError
-from .instance import _Common
+from .instance import _Common, unconverted
 
 logger = logging.getLogger("cosim.engine.master")
 
@@ -228,13 +228,13 @@ _VOID = ctypes.c_void_p
 # Prototypes of the per-step calls with untyped pointers: ctypes then checks
 # nothing per call (fmpy's typed prototypes convert every pointer argument).
 _ACCESS_PROTO = ctypes.CFUNCTYPE(ctypes.c_int, _VOID, _VOID, ctypes.c_size_t, _VOID, ctypes.c_size_t)
-_STEP_PROTO = ctypes.CFUNCTYPE(ctypes.c_int, _VOID, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
-                               _VOID, _VOID, _VOID, _VOID)
 
 
 def _raw(function, proto):
     """``function`` of a loaded library called through ``proto``."""
     return proto(ctypes.cast(function, _VOID).value)
+
+
 _FMI3_GET = {"Real": "fmi3GetFloat64", "Integer": "fmi3GetInt32", "Boolean": "fmi3GetBoolean"}
 _FMI3_SET = {"Real": "fmi3SetFloat64", "Integer": "fmi3SetInt32", "Boolean": "fmi3SetBoolean"}
 
@@ -411,23 +411,30 @@ class _Instance3(_Common):
             access = _Access(self, vrs, nvr)
             if access.whole:
                 table = _FMI3_GET if name.startswith("fmi2Get") else _FMI3_SET
-                raw = _raw(getattr(self._fmu3.dll, table[kind]), _ACCESS_PROTO)
+                # every argument a C value made once: no conversion per call
+                raw = unconverted(getattr(self._fmu3.dll, table[kind]))
                 if name.startswith("fmi2Set"):
                     self._unshadowed.update(access.arrays)
                 component = ctypes.c_void_p(self.slave.component)
-                return (functools.partial(raw, component), access.vrs, access.nvr, pointer, access.n)
+                return (functools.partial(raw, component), access.vrs, ctypes.c_size_t(access.nvr), pointer,
+                        ctypes.c_size_t(access.n))
         return (self.function(name), self.slave.component, vrs, nvr, pointer)
 
     def function(self, name: str):
         """A callable with the C signature of the FMI 2.0 function ``name``, over elements."""
         if name == "fmi2DoStep":
-            do_step = _raw(self._fmu3.dll.fmi3DoStep, _STEP_PROTO)
-            # byref objects pass as they are; addresses as ints would be converted at every call
+            # without argument types, every argument but t and h a C value made once
+            do_step = unconverted(self._fmu3.dll.fmi3DoStep)
             event, terminate, early, last = (ctypes.byref(x) for x in self._step_out)
             asked = self._step_out[1]
+            c_double, c_bool = ctypes.c_double, ctypes.c_bool
+            flags = {True: c_bool(True), False: c_bool(False)}
+            instance = ctypes.c_void_p(self.slave.component)
 
             def step(component, t, h, no_set_prior):
-                status = do_step(component, t, h, no_set_prior, event, terminate, early, last)
+                # `component` is this instance's, bound above as a C value
+                status = do_step(instance, c_double(t), c_double(h), flags[bool(no_set_prior)],
+                                 event, terminate, early, last)
                 if asked.value and status <= 1:  # terminateSimulation
                     return 3
                 return status

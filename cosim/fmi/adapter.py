@@ -208,7 +208,53 @@ class _Window:
         if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
                       ctypes.addressof(window.control), len(window.values), int(adapter._feedthrough)):
             return None
+        window.library = library
         return window
+
+    def share_calls(self, adapter: "FmuAdapter") -> bool:
+        """Give the front binary the functions it calls itself, past pythonfmu's C++; False if it takes none.
+
+        ``step`` serves fmi2DoStep (the adapter's own ``do_step``, its status
+        as pythonfmu would make it: fmi2OK, or fmi2Discard turned fmi2Error by
+        the error it logged); ``refresh`` makes the window's outputs current
+        for an fmi2GetReal of outputs that the window then serves (what a get
+        of any of them computes). What they log goes to the front binary at
+        once, as pythonfmu passes a call's messages on after it. Only during
+        the front binary's fmi2Instantiate or fmi2Reset, as :meth:`attach`.
+        """
+        try:
+            lib = ctypes.CDLL(self.library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+            register, log = lib.flexcosim_window_direct, lib.flexcosim_window_log
+        except (OSError, AttributeError):
+            return False
+        register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
+        log.restype = None
+        log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
+        handle = [None]
+        queue, do_step, get_real = adapter.log_queue, adapter.do_step, adapter.get_real
+        outputs = [vr for vr in adapter._outputs if adapter._vars[vr].type == "Real"]
+
+        def pass_on():
+            for m in queue:
+                log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
+                    str(m.msg).encode("utf-8", "replace"))
+            queue.clear()
+
+        def step(current_time, step_size):
+            ok = do_step(current_time, step_size)
+            if queue:
+                pass_on()
+            return 0 if ok else 2
+
+        def refresh():
+            get_real(outputs)  # inputs taken in, outputs computed and published to the window
+            if queue:
+                pass_on()
+            return 0
+        # this object owns the functions and outlives the window the front binary keeps them in
+        self.direct = (step, refresh)
+        handle[0] = register(step, refresh)
+        return handle[0] is not None
 
 
 def _guarded(default=None):
@@ -310,6 +356,8 @@ class FmuAdapter(Fmi2Slave):
         self._init_model_stale = True
         self._window = None
         self._window = _Window.attach(self)
+        if self._window is not None:
+            self._window.share_calls(self)
         self._inputs_changed = True
 
     # -------------------------------------------------------------- hooks

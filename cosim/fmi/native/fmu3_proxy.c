@@ -473,34 +473,6 @@ EXPORT int flexcosim_window3_attach(double *values, const unsigned char *flags, 
 static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t nvr, int flag);
 static int fast_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv);
 
-/* The Python C API functions of the direct calls, found once. */
-static struct {
-    int (*ensure)(void);
-    void (*release)(int);
-    void *(*call)(void *callable, const char *format, ...);
-    long (*as_long)(void *);
-    void (*dec_ref)(void *);
-    void *(*occurred)(void);
-    void (*clear)(void);
-    int ready;
-} direct;
-
-static int direct_api(void)
-{
-    if (!direct.ready) {
-        *(void **)&direct.ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
-        *(void **)&direct.release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
-        *(void **)&direct.call = dlsym(RTLD_DEFAULT, "PyObject_CallFunction");
-        *(void **)&direct.as_long = dlsym(RTLD_DEFAULT, "PyLong_AsLong");
-        *(void **)&direct.dec_ref = dlsym(RTLD_DEFAULT, "Py_DecRef");
-        *(void **)&direct.occurred = dlsym(RTLD_DEFAULT, "PyErr_Occurred");
-        *(void **)&direct.clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
-        direct.ready = direct.ensure && direct.release && direct.call && direct.as_long && direct.dec_ref
-                       && direct.occurred && direct.clear ? 1 : -1;
-    }
-    return direct.ready == 1;
-}
-
 /* Called by the Python side, after flexcosim_window3_attach, with its step
  * and refresh functions (kept alive by the Python object, which outlives
  * the window); returns the handle its messages go to
@@ -508,7 +480,7 @@ static int direct_api(void)
 EXPORT void *flexcosim_window3_direct(void *step, void *refresh)
 {
     Proxy *p = calling;
-    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !direct_api())
+    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !py_call_api())
         return NULL;
     p->window.step = step;
     p->window.refresh = refresh;
@@ -526,19 +498,13 @@ EXPORT void flexcosim_window3_log(void *handle, int status, const char *category
 static fmi3Status call_python(Proxy *p, void *function, const char *name, int timed, double t, double h)
 {
     p->worst = fmi3OK;
-    int gil = direct.ensure();
-    void *result = timed ? direct.call(function, "dd", t, h) : direct.call(function, NULL);
-    long status = result != NULL ? direct.as_long(result) : -1;
-    if (result == NULL || direct.occurred() != NULL || status < fmi3OK || status > fmi3Fatal) {
-        direct.clear();
+    long status = py_call_status(function, timed, t, h);
+    if (status < fmi3OK || status > fmi3Fatal) {
         status = fmi3Error;
         char text[128];
         snprintf(text, sizeof text, "%s: internal error: the FMU's Python function failed", name);
         to_host(p, fmi3Error, "logStatusError", text);
     }
-    if (result != NULL)
-        direct.dec_ref(result);
-    direct.release(gil);
     return status < fmi3Error && p->worst >= fmi3Error ? fmi3Error : (fmi3Status)status;
 }
 

@@ -34,6 +34,11 @@
  * Python. Anything else (a NaN, a parameter, an output that needs computing,
  * any other state) takes the full path, so behaviour and messages are the
  * same either way.
+ *
+ * Direct calls: the calls that still need Python while stepping (fmi2DoStep,
+ * and an fmi2GetReal of outputs that are out of date) call functions the
+ * Python side handed over (flexcosim_window_direct), past pythonfmu's C++
+ * path around a call; see the functions below.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -225,6 +230,8 @@ typedef struct {
     int *control;                /* WINDOW_ON: stepping; the other two as named */
     size_t n;
     int feedthrough;             /* setting an input makes the outputs stale */
+    void *step;                  /* the Python side's doStep (a borrowed PyObject *), or NULL */
+    void *refresh;               /* its function making the outputs current (borrowed), or NULL */
 } Window;
 
 typedef struct {
@@ -260,7 +267,7 @@ EXPORT int flexcosim_window_attach(double *values, const unsigned char *flags, i
 {
     if (calling == NULL || values == NULL || flags == NULL || control == NULL)
         return 0;
-    Window w = {values, flags, control, n, feedthrough};
+    Window w = {values, flags, control, n, feedthrough, NULL, NULL};
     calling->window = w;
     return 1;
 }
@@ -394,6 +401,73 @@ static fmi2Status finish(Proxy *p, fmi2Status status)
     return status;
 }
 
+/* Direct calls (fmu_python.h). After flexcosim_window_attach, the Python side
+ * may hand over its doStep (`step`, called with (currentCommunicationPoint,
+ * communicationStepSize), returning the fmi2Status) and `refresh` (making the
+ * window's outputs current for an fmi2GetReal of outputs that are out of
+ * date); both pass on what they logged through flexcosim_window_log, so an
+ * error logged during the call makes it fail with fmi2Error, as through the
+ * core. Returns the handle for those messages, NULL if every call keeps
+ * going through the core. */
+EXPORT void *flexcosim_window_direct(void *step, void *refresh)
+{
+    Proxy *p = calling;
+    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !py_call_api())
+        return NULL;
+    p->window.step = step;
+    p->window.refresh = refresh;
+    return p;
+}
+
+/* A message the Python side logged during a direct call. */
+EXPORT void flexcosim_window_log(void *handle, int status, const char *category, const char *message)
+{
+    Proxy *p = (Proxy *)handle;
+    proxy_logger(p, p->instance_name, (fmi2Status)status, category, message);
+}
+
+/* One of the Python side's direct functions, with (t, h) for `step`. */
+static fmi2Status call_python(Proxy *p, void *function, const char *name, int timed, double t, double h)
+{
+    p->worst = fmi2OK;
+    long status = py_call_status(function, timed, t, h);
+    if (status < fmi2OK || status > fmi2Pending) {
+        char text[128];
+        snprintf(text, sizeof text, "%s: internal error: the FMU's Python function failed", name);
+        host_log(&p->host, p->instance_name, text);
+        return fmi2Error;
+    }
+    return finish(p, (fmi2Status)status);
+}
+
+/* Whether the direct calls may run: not once the host's Python is gone at exit. */
+static int direct_ok(const Proxy *p, const void *function)
+{
+    return function != NULL && p->window.control[WINDOW_ON] && (!process_exiting || python_alive());
+}
+
+/* An fmi2GetReal of outputs only, while stepping, that the window would serve
+ * if they were up to date: 1 when served (status in `out`) after the Python
+ * side refreshed them, 0 when the core must serve it. */
+static int refreshed_get(Proxy *p, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[], fmi2Status *out)
+{
+    const Window *w = &p->window;
+    if (w->values == NULL || !direct_ok(p, w->refresh) || nvr == 0 || vr == NULL || value == NULL)
+        return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= w->n || !(w->flags[vr[i]] & FAST_GET))
+            return 0;
+    fmi2Status status = call_python(p, w->refresh, "fmi2GetReal", 0, 0.0, 0.0);
+    if (status >= fmi2Error) {
+        *out = status; /* what went wrong is logged */
+        return 1;
+    }
+    if (!fast_get_real(p, vr, nvr, value))
+        return 0; /* not numbers, say: Python serves them */
+    *out = status;
+    return 1;
+}
+
 EXPORT const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 EXPORT const char *fmi2GetVersion(void) { return fmi2Version; }
 
@@ -513,6 +587,9 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
 {
     if (c != NULL && fast_get_real((Proxy *)c, vr, nvr, value))
         return fmi2OK;
+    fmi2Status refreshed;
+    if (c != NULL && refreshed_get((Proxy *)c, vr, nvr, value, &refreshed))
+        return refreshed;
     FORWARD(getReal(p->inner, vr, nvr, value))
 }
 EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
@@ -631,6 +708,10 @@ EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueR
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                              fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
+    Proxy *direct = (Proxy *)c;
+    if (direct != NULL && direct->window.values != NULL && direct_ok(direct, direct->window.step))
+        return call_python(direct, direct->window.step, "fmi2DoStep", 1, currentCommunicationPoint,
+                           communicationStepSize);
     FORWARD(doStep(p->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
 }
 

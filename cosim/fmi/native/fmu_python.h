@@ -392,4 +392,57 @@ static int explain_failed_instantiation(const char *location, char *out, size_t 
     return explained;
 }
 
+/* Direct calls: a Python function the FMU's Python side handed to the front
+ * binary (its doStep, say) called from C, past pythonfmu's C++ path around a
+ * call (a method looked up by name, the result's attributes by name, its log
+ * queue fetched by another call). The Python C API functions they need are
+ * found once. */
+typedef struct {
+    int (*ensure)(void);
+    void (*release)(int);
+    void *(*call)(void *callable, const char *format, ...);
+    long (*as_long)(void *);
+    void (*dec_ref)(void *);
+    void *(*occurred)(void);
+    void (*clear)(void);
+    int ready;
+} PyCallApi;
+
+static PyCallApi py_call;
+
+/* 1 when libpython has every function of a direct call. */
+static int py_call_api(void)
+{
+    if (!py_call.ready) {
+        *(void **)&py_call.ensure = dlsym(RTLD_DEFAULT, "PyGILState_Ensure");
+        *(void **)&py_call.release = dlsym(RTLD_DEFAULT, "PyGILState_Release");
+        *(void **)&py_call.call = dlsym(RTLD_DEFAULT, "PyObject_CallFunction");
+        *(void **)&py_call.as_long = dlsym(RTLD_DEFAULT, "PyLong_AsLong");
+        *(void **)&py_call.dec_ref = dlsym(RTLD_DEFAULT, "Py_DecRef");
+        *(void **)&py_call.occurred = dlsym(RTLD_DEFAULT, "PyErr_Occurred");
+        *(void **)&py_call.clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
+        py_call.ready = py_call.ensure && py_call.release && py_call.call && py_call.as_long
+                        && py_call.dec_ref && py_call.occurred && py_call.clear ? 1 : -1;
+    }
+    return py_call.ready == 1;
+}
+
+/* Call `function` (a borrowed PyObject *) with the doubles (t, h) if `timed`,
+ * else with no argument: the int it returns, or -1 if it raised or returned
+ * something else (the Python error is cleared). */
+static long py_call_status(void *function, int timed, double t, double h)
+{
+    int gil = py_call.ensure();
+    void *result = timed ? py_call.call(function, "dd", t, h) : py_call.call(function, NULL);
+    long status = result != NULL ? py_call.as_long(result) : -1;
+    if (result == NULL || py_call.occurred() != NULL) {
+        py_call.clear();
+        status = -1;
+    }
+    if (result != NULL)
+        py_call.dec_ref(result);
+    py_call.release(gil);
+    return status;
+}
+
 #endif /* FLEXCOSIM_FMU_PYTHON_H */
