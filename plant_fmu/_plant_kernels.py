@@ -18,14 +18,17 @@ from numba import njit
 
 
 @njit(cache=True)
-def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
-    """``x'`` of the two-link arm into ``out`` (the arithmetic of ``FlexibleJointArm._field``).
+def two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x):
+    """What drives the two links before their accelerations: ``(m11, m12, r1, r2, k1, k2)``.
 
-    ``c`` holds the 21 constants of ``FlexibleJointArm._const``; ``fr_i`` is
-    1 when joint i slides with friction, ``s_i`` its mode.
+    ``M`` of eq. (1) (``m22`` is ``c[2]``), ``r = K z - C q' - G - T_L``
+    less the sliding friction of (3), and the spring torques ``K z``; the
+    arithmetic of ``FlexibleJointArm._rates``. ``c`` holds the 21 constants
+    of ``FlexibleJointArm._const``; ``fr_i`` is 1 when joint i slides with
+    friction, ``s_i`` its mode.
     """
     a, hb, cc, d, e = c[0], c[1], c[2], c[3], c[4]
-    q1, q2, v1, v2, x1, x2, w1, w2 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    q1, q2, v1, v2, x1, x2 = x[0], x[1], x[2], x[3], x[4], x[5]
     c2 = math.cos(q2)
     hs = hb * math.sin(q2)
     m11 = a + 2.0 * hb * c2
@@ -41,6 +44,14 @@ def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
     if fr2:
         sp = v2 if v2 >= 0.0 else -v2
         r2 -= s2 * (c[16] + c[17] * math.exp(-c[18] * sp) + c[19] * (1.0 - math.exp(-c[20] * sp)))
+    return m11, m12, r1, r2, k1, k2
+
+
+@njit(cache=True)
+def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
+    """``x'`` of the two-link arm into ``out`` (the arithmetic of ``FlexibleJointArm._field``)."""
+    cc = c[2]
+    m11, m12, r1, r2, k1, k2 = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x)
     if s1 != 0 and s2 != 0:
         det = m11 * cc - m12 * m12
         acc1 = (cc * r1 - m12 * r2) / det
@@ -53,7 +64,8 @@ def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
         acc1 = r1 / m11
     else:
         acc1 = acc2 = 0.0
-    out[0], out[1], out[2], out[3] = v1, v2, acc1, acc2
+    w1, w2 = x[6], x[7]
+    out[0], out[1], out[2], out[3] = x[2], x[3], acc1, acc2
     out[4], out[5] = w1, w2
     out[6] = (tau1 - c[9] * w1 - k1) * c[7]
     out[7] = (tau2 - c[10] * w2 - k2) * c[8]
@@ -84,28 +96,14 @@ def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2):
 def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x):
     """The friction torques that hold the stuck joints of the two-link arm (0 for a sliding one).
 
-    The arithmetic of ``FlexibleJointArm._rates``: what the rest of (1) leaves
-    at a stuck joint, the other joint's acceleration solved first.
+    What the rest of (1) leaves at a stuck joint, the other joint's
+    acceleration solved first (the arithmetic of ``FlexibleJointArm._rates``).
     """
-    a, hb, cc, d, e = c[0], c[1], c[2], c[3], c[4]
-    q1, q2, v1, v2, x1, x2 = x[0], x[1], x[2], x[3], x[4], x[5]
-    c2 = math.cos(q2)
-    hs = hb * math.sin(q2)
-    m11 = a + 2.0 * hb * c2
-    m12 = cc + hb * c2
-    g12 = e * math.cos(q1 + q2)
-    r1 = c[5] * (x1 - q1) + hs * (v2 * v1 + (v1 + v2) * v2) - d * math.cos(q1) - g12 - tl1
-    r2 = c[6] * (x2 - q2) - hs * v1 * v1 - g12 - tl2
-    if fr1:
-        sp = v1 if v1 >= 0.0 else -v1
-        r1 -= s1 * (c[11] + c[12] * math.exp(-c[13] * sp) + c[14] * (1.0 - math.exp(-c[15] * sp)))
-    if fr2:
-        sp = v2 if v2 >= 0.0 else -v2
-        r2 -= s2 * (c[16] + c[17] * math.exp(-c[18] * sp) + c[19] * (1.0 - math.exp(-c[20] * sp)))
+    m11, m12, r1, r2, _, _ = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x)
     if s1 != 0 and s2 != 0:
         return 0.0, 0.0
     if s2 != 0:
-        return r1 - m12 * (r2 / cc), 0.0
+        return r1 - m12 * (r2 / c[2]), 0.0
     if s1 != 0:
         return 0.0, r2 - m12 * (r1 / m11)
     return r1, r2

@@ -37,7 +37,7 @@ import math
 import os
 import struct
 import sys
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
@@ -218,43 +218,70 @@ class _Window:
         as pythonfmu would make it: fmi2OK, or fmi2Discard turned fmi2Error by
         the error it logged); ``refresh`` makes the window's outputs current
         for an fmi2GetReal of outputs that the window then serves (what a get
-        of any of them computes). What they log goes to the front binary at
-        once, as pythonfmu passes a call's messages on after it. Only during
-        the front binary's fmi2Instantiate or fmi2Reset, as :meth:`attach`.
+        of any of them computes). Only during the front binary's
+        fmi2Instantiate or fmi2Reset, as :meth:`attach`.
         """
-        try:
-            lib = ctypes.CDLL(self.library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
-            register, log = lib.flexcosim_window_direct, lib.flexcosim_window_log
-        except (OSError, AttributeError):
-            return False
-        register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
-        log.restype = None
-        log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
-        handle = [None]
-        queue, do_step, get_real = adapter.log_queue, adapter.do_step, adapter.get_real
+        do_step, get_real = adapter.do_step, adapter.get_real
         outputs = [vr for vr in adapter._outputs if adapter._vars[vr].type == "Real"]
 
-        def pass_on():
-            for m in queue:
-                log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
-                    str(m.msg).encode("utf-8", "replace"))
-            queue.clear()
-
         def step(current_time, step_size):
-            ok = do_step(current_time, step_size)
-            if queue:
-                pass_on()
-            return 0 if ok else 2
+            return 0 if do_step(current_time, step_size) else 2
 
         def refresh():
             get_real(outputs)  # inputs taken in, outputs computed and published to the window
-            if queue:
-                pass_on()
             return 0
-        # this object owns the functions and outlives the window the front binary keeps them in
-        self.direct = (step, refresh)
-        handle[0] = register(step, refresh)
-        return handle[0] is not None
+        return share_direct_calls(self, self.library, ("flexcosim_window_direct", "flexcosim_window_log"),
+                                  adapter.log_queue, step, refresh)
+
+
+def share_direct_calls(owner, library: str, names: Tuple[str, str], queue: list, step, refresh) -> bool:
+    """Hand the front binary ``library`` the two functions it calls itself; False if it takes none.
+
+    Parameters
+    ----------
+    owner : object
+        Keeps the functions alive (the front binary borrows them), as ``owner.direct``.
+    library : str
+        The front binary's file; it must be loaded already (the one calling us).
+    names : (str, str)
+        Its registration and log functions (``flexcosim_window_direct`` and
+        ``flexcosim_window_log``, or the FMI 3.0 ones).
+    queue : list
+        pythonfmu's log queue of the instance: what a call logged goes to the
+        front binary at its end, as pythonfmu passes a call's messages on.
+    step, refresh : callable
+        ``step(t, h)`` and ``refresh()``, each returning an FMI status.
+    """
+    try:
+        lib = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        register, log = getattr(lib, names[0]), getattr(lib, names[1])
+    except (OSError, AttributeError):
+        return False
+    register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
+    log.restype = None
+    log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
+    handle = [None]
+
+    def pass_on():
+        for m in queue:
+            log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
+                str(m.msg).encode("utf-8", "replace"))
+        queue.clear()
+
+    def direct_step(current_time, step_size):
+        status = step(current_time, step_size)
+        if queue:
+            pass_on()
+        return status
+
+    def direct_refresh():
+        status = refresh()
+        if queue:
+            pass_on()
+        return status
+    owner.direct = (direct_step, direct_refresh)
+    handle[0] = register(direct_step, direct_refresh)
+    return handle[0] is not None
 
 
 def _guarded(default=None):

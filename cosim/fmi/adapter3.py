@@ -47,7 +47,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
 from pythonfmu3.fmi3slave import Fmi3StepResult
 from pythonfmu3.variables import Boolean, Dimension, Float64, Int32, String
 
-from .adapter import FmuAdapter, _Window
+from .adapter import FmuAdapter, _Window, share_direct_calls
 
 #: FMI 2.0 type of the adapter's table -> FMI 3.0 type.
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
@@ -198,42 +198,19 @@ class _Window3:
         same computation the model's adapter does for a get of any of them).
         What they log is passed on to the front binary at once.
         """
-        try:
-            lib = ctypes.CDLL(self.library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
-            register, log = lib.flexcosim_window3_direct, lib.flexcosim_window3_log
-        except (OSError, AttributeError):
-            return False
-        register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
-        log.restype = None
-        log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
-        handle = [None]
-        core, step, queue = adapter._core, adapter.do_step, adapter.log_queue
+        core, do_step = adapter._core, adapter.do_step
         outputs = sorted(i for i in core._outputs if core._vars[i].type == "Real")
 
-        def pass_on():
-            # what a call logged goes to the host now, as pythonfmu3 would pass it on
-            for m in queue:
-                log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
-                    str(m.msg).encode("utf-8", "replace"))
-            queue.clear()
-
-        def direct_step(current_time, step_size):
-            result = step(current_time, step_size)
-            if queue:
-                pass_on()
-            return int(result.status)
+        def step(current_time, step_size):
+            return int(do_step(current_time, step_size).status)
 
         def refresh():
             core.get_real(outputs)  # inputs taken in, outputs computed and published to the window
             if core.log_queue:
                 adapter._drain()
-            if queue:
-                pass_on()
             return 0
-        # the Python object owns the functions and outlives the window the front binary keeps them in
-        self.direct = (direct_step, refresh)
-        handle[0] = register(direct_step, refresh)
-        return handle[0] is not None
+        return share_direct_calls(self, self.library, ("flexcosim_window3_direct", "flexcosim_window3_log"),
+                                  adapter.log_queue, step, refresh)
 
 
 _STEP_OK, _STEP_FAILED = Fmi3StepResult(status=Fmi3Status.ok), Fmi3StepResult(status=Fmi3Status.error)
