@@ -474,18 +474,8 @@ static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t n
 static int fast_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv);
 
 /* Called by the Python side, after flexcosim_window3_attach, with its step
- * and refresh functions (kept alive by the Python object, which outlives
- * the window); returns the handle its messages go to
- * (flexcosim_window3_log), NULL if every call keeps going through the core. */
-EXPORT void *flexcosim_window3_direct(void *step, void *refresh)
-{
-    Proxy *p = calling;
-    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !py_call_api())
-        return NULL;
-    p->window.step = step;
-    p->window.refresh = refresh;
-    return p;
-}
+ * and refresh functions (fmu_python.h). */
+FLEXCOSIM_DIRECT_REGISTRATION(flexcosim_window3_direct)
 
 /* A message the Python side logged during a direct doStep. */
 EXPORT void flexcosim_window3_log(void *handle, int status, const char *category, const char *message)

@@ -409,15 +409,7 @@ static fmi2Status finish(Proxy *p, fmi2Status status)
  * error logged during the call makes it fail with fmi2Error, as through the
  * core. Returns the handle for those messages, NULL if every call keeps
  * going through the core. */
-EXPORT void *flexcosim_window_direct(void *step, void *refresh)
-{
-    Proxy *p = calling;
-    if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL || !py_call_api())
-        return NULL;
-    p->window.step = step;
-    p->window.refresh = refresh;
-    return p;
-}
+FLEXCOSIM_DIRECT_REGISTRATION(flexcosim_window_direct)
 
 /* A message the Python side logged during a direct call. */
 EXPORT void flexcosim_window_log(void *handle, int status, const char *category, const char *message)

@@ -445,4 +445,22 @@ static long py_call_status(void *function, int timed, double t, double h)
     return status;
 }
 
+/* The function the Python side of an instance calls with its direct-call
+ * functions (kept alive by the Python object, which outlives the window):
+ * the instance whose call into the core is running (`calling`, set while the
+ * Python object is made) keeps them in its window. Returns the handle the
+ * functions' messages go to, NULL if every call keeps going through the
+ * core. Expanded in each front binary, after its Proxy, Window and `calling`. */
+#define FLEXCOSIM_DIRECT_REGISTRATION(name)                                                  \
+    EXPORT void *name(void *step, void *refresh)                                             \
+    {                                                                                        \
+        Proxy *p = calling;                                                                  \
+        if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL         \
+            || !py_call_api())                                                               \
+            return NULL;                                                                     \
+        p->window.step = step;                                                               \
+        p->window.refresh = refresh;                                                         \
+        return p;                                                                            \
+    }
+
 #endif /* FLEXCOSIM_FMU_PYTHON_H */
