@@ -58,172 +58,31 @@
 
 #define EXPORT __attribute__((visibility("default")))
 
+typedef fmi2Status Status;
+#define STATUS_OK fmi2OK
+#define STATUS_ERROR fmi2Error
+#define STATUS_LAST fmi2Pending
+#define FMI_PREFIX "fmi2"
+#define CORE_SUFFIX "_pythonfmu.so"
 
-/* ------------------------------------------------------------------ core */
+/* The core's functions, after "fmi2"; it must have every one. */
+#define CORE_FUNCTIONS(X)                                                                       \
+    X(Instantiate) X(FreeInstance) X(SetDebugLogging) X(SetupExperiment)                        \
+    X(EnterInitializationMode) X(ExitInitializationMode) X(Terminate) X(Reset)                  \
+    X(GetReal) X(GetInteger) X(GetBoolean) X(GetString)                                         \
+    X(SetReal) X(SetInteger) X(SetBoolean) X(SetString)                                         \
+    X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate)                                               \
+    X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate)                       \
+    X(DoStep) X(GetRealStatus)
 
 typedef struct {
-    fmi2InstantiateTYPE *instantiate;
-    fmi2FreeInstanceTYPE *freeInstance;
-    fmi2SetDebugLoggingTYPE *setDebugLogging;
-    fmi2SetupExperimentTYPE *setupExperiment;
-    fmi2EnterInitializationModeTYPE *enterInitializationMode;
-    fmi2ExitInitializationModeTYPE *exitInitializationMode;
-    fmi2TerminateTYPE *terminate;
-    fmi2ResetTYPE *reset;
-    fmi2GetRealTYPE *getReal;
-    fmi2GetIntegerTYPE *getInteger;
-    fmi2GetBooleanTYPE *getBoolean;
-    fmi2GetStringTYPE *getString;
-    fmi2SetRealTYPE *setReal;
-    fmi2SetIntegerTYPE *setInteger;
-    fmi2SetBooleanTYPE *setBoolean;
-    fmi2SetStringTYPE *setString;
-    fmi2GetFMUstateTYPE *getFMUstate;
-    fmi2SetFMUstateTYPE *setFMUstate;
-    fmi2FreeFMUstateTYPE *freeFMUstate;
-    fmi2SerializedFMUstateSizeTYPE *serializedFMUstateSize;
-    fmi2SerializeFMUstateTYPE *serializeFMUstate;
-    fmi2DeSerializeFMUstateTYPE *deSerializeFMUstate;
-    fmi2DoStepTYPE *doStep;
-    fmi2GetRealStatusTYPE *getRealStatus;
+#define FIELD(Name) fmi2##Name##TYPE *Name;
+    CORE_FUNCTIONS(FIELD)
+#undef FIELD
     void (*finalize)(void);
 } Core;
 
-static Core core;
-/* pythonfmu's binary keeps its interpreter guard in a global shared_ptr that
- * two things release at process exit: the C++ exit handler of the global and
- * the library's finaliser (finalizePythonInterpreter). The handler runs first
- * and leaves the pointer behind, so the finaliser drops a freed control block
- * a second time: heap corruption at exit, in every process that loaded such
- * an FMU (dlclose cannot unload the library earlier: it has STB_GNU_UNIQUE
- * symbols). Calling the finaliser when the last instance is freed empties the
- * global, after which both exit-time releases do nothing. */
-static pthread_mutex_t core_lock = PTHREAD_MUTEX_INITIALIZER;
-static void *core_handle = NULL;
-static int core_users = 0;
-/* Set once the process has begun to exit (see note_exit). */
-static volatile int process_exiting = 0;
-
-
-/* At exit, before pythonfmu's static objects are destroyed. Instances may
- * still be alive: a host may free them later, from its own exit handler or a
- * static destructor, or never. Either way pythonfmu's finaliser would run
- * after its global is destroyed (from release_core, or as the library's
- * destructor) and read freed memory: the process aborts with heap
- * corruption. So empty the global now, while it exists (that releases only
- * a guard whose interpreter this library or the host started, so nothing is
- * finalised), and from here on leave pythonfmu's binary alone. */
-static void note_exit(void)
-{
-    pthread_mutex_lock(&core_lock);
-    if (core.finalize != NULL)
-        core.finalize();
-    process_exiting = 1;
-    pthread_mutex_unlock(&core_lock);
-}
-
-
-/* Load pythonfmu's binary; 1 on success, else 0 with core_error set. */
-static int load_core(void)
-{
-    Dl_info info;
-    char path[PATH_MAX];
-    if (!make_python_global() || !start_python())
-        return 0;
-    if (dladdr((void *)&load_core, &info) == 0 || info.dli_fname == NULL) {
-        snprintf(core_error, sizeof core_error, "cannot find the FMU binary's own path");
-        return 0;
-    }
-    /* <dir>/<id>.so -> <dir>/<id>_pythonfmu.so */
-    size_t n = strlen(info.dli_fname);
-    if (n < 3 || n + 16 >= sizeof path || strcmp(info.dli_fname + n - 3, ".so") != 0) {
-        snprintf(core_error, sizeof core_error, "unexpected FMU binary name '%s'", info.dli_fname);
-        return 0;
-    }
-    memcpy(path, info.dli_fname, n - 3);
-    strcpy(path + n - 3, "_pythonfmu.so");
-    void *h = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (h == NULL) {
-        snprintf(core_error, sizeof core_error, "cannot load '%s': %s", path, dlerror());
-        return 0;
-    }
-#define RESOLVE(field, name)                                                                    \
-    if ((core.field = (void *)dlsym(h, name)) == NULL) {                                        \
-        snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, name);         \
-        dlclose(h);                                                                             \
-        return 0;                                                                               \
-    }
-    RESOLVE(instantiate, "fmi2Instantiate")
-    RESOLVE(freeInstance, "fmi2FreeInstance")
-    RESOLVE(setDebugLogging, "fmi2SetDebugLogging")
-    RESOLVE(setupExperiment, "fmi2SetupExperiment")
-    RESOLVE(enterInitializationMode, "fmi2EnterInitializationMode")
-    RESOLVE(exitInitializationMode, "fmi2ExitInitializationMode")
-    RESOLVE(terminate, "fmi2Terminate")
-    RESOLVE(reset, "fmi2Reset")
-    RESOLVE(getReal, "fmi2GetReal")
-    RESOLVE(getInteger, "fmi2GetInteger")
-    RESOLVE(getBoolean, "fmi2GetBoolean")
-    RESOLVE(getString, "fmi2GetString")
-    RESOLVE(setReal, "fmi2SetReal")
-    RESOLVE(setInteger, "fmi2SetInteger")
-    RESOLVE(setBoolean, "fmi2SetBoolean")
-    RESOLVE(setString, "fmi2SetString")
-    RESOLVE(getFMUstate, "fmi2GetFMUstate")
-    RESOLVE(setFMUstate, "fmi2SetFMUstate")
-    RESOLVE(freeFMUstate, "fmi2FreeFMUstate")
-    RESOLVE(serializedFMUstateSize, "fmi2SerializedFMUstateSize")
-    RESOLVE(serializeFMUstate, "fmi2SerializeFMUstate")
-    RESOLVE(deSerializeFMUstate, "fmi2DeSerializeFMUstate")
-    RESOLVE(doStep, "fmi2DoStep")
-    RESOLVE(getRealStatus, "fmi2GetRealStatus")
-#undef RESOLVE
-    core.finalize = (void (*)(void))dlsym(h, "finalizePythonInterpreter"); /* optional */
-    core_handle = h;
-    /* Registered after pythonfmu's binary registered the destructors of its
-     * static objects, so it runs before them at exit (handlers run in reverse
-     * order). Registered once: that binary is never really unloaded (see
-     * core_lock), so its destructors are registered once too. */
-    static int exit_noted = 0;
-    if (!exit_noted && atexit(note_exit) == 0)
-        exit_noted = 1;
-    return 1;
-}
-
-static int acquire_core(void)
-{
-    pthread_mutex_lock(&core_lock);
-    int ok = core_users > 0 || load_core();
-    if (ok)
-        core_users++;
-    pthread_mutex_unlock(&core_lock);
-    return ok;
-}
-
-static void release_core(void)
-{
-    pthread_mutex_lock(&core_lock);
-    if (core_users > 0 && --core_users == 0) {
-        if (process_exiting) {
-            /* note_exit ran the finaliser; its global may be destroyed by now,
-             * and nothing needs unloading before the process ends. */
-            pthread_mutex_unlock(&core_lock);
-            return;
-        }
-        if (core.finalize != NULL)
-            core.finalize();
-        dlclose(core_handle);
-        core_handle = NULL;
-        memset(&core, 0, sizeof core);
-    }
-    pthread_mutex_unlock(&core_lock);
-}
-
-/* ------------------------------------------------------------- instances */
-
 /* The table the Python side shares (indices are value references). */
-enum { WINDOW_ON, WINDOW_INPUTS_PENDING, WINDOW_OUTPUTS_VALID };
-enum { FAST_SET = 1, FAST_GET = 2 };
 typedef struct {
     double *values;              /* NULL: no window, every call goes to Python */
     const unsigned char *flags;  /* FAST_SET: plain Real input; FAST_GET: Real output */
@@ -235,28 +94,25 @@ typedef struct {
 } Window;
 
 typedef struct {
-    fmi2Component inner;
-    Window window;
-    fmi2CallbackFunctions host;     /* what the host gave us */
+    fmi2CallbackFunctions given;    /* what the host gave us */
     fmi2CallbackFunctions for_core; /* what the core calls: our logger */
-    fmi2Boolean logging_on;
-    fmi2Status worst;               /* worst status logged during the current call */
-    char *instance_name;
-    /* During fmi2Instantiate the core's messages wait here, so that a failure
-     * we can explain replaces them with one message (see fmi2Instantiate). */
-    int holding;
-    struct Held *held, **held_end;
-} Proxy;
+} Host;
 
-typedef struct Held {
-    struct Held *next;
-    fmi2Status status;
-    char *category, *message;
-} Held;
+#include "fmu_front.h"
 
-/* The instance whose call into the core is running on this thread: the one a
- * Python-side flexcosim_window_attach() belongs to. */
-static __thread Proxy *calling = NULL;
+static int resolve_core(void *h, const char *path)
+{
+#define RESOLVE(Name)                                                                           \
+    if ((core.Name = (void *)dlsym(h, "fmi2" #Name)) == NULL) {                                 \
+        snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, "fmi2" #Name); \
+        return 0;                                                                               \
+    }
+    CORE_FUNCTIONS(RESOLVE)
+#undef RESOLVE
+    return 1;
+}
+
+/* ------------------------------------------------------------- instances */
 
 /* Called by the Python side of an instance, while the proxy forwards a call
  * of that instance (its construction in fmi2Instantiate or fmi2Reset). The
@@ -323,8 +179,8 @@ static const char *category_for(fmi2Status status)
 
 /* The one way into the host's logger: never with a NULL string, never with
  * the message as a format (the text is finished: a '%' in it is a '%'). */
-static void to_host(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
-                    fmi2String category, fmi2String message)
+static void to_logger(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Status status,
+                      fmi2String category, fmi2String message)
 {
     if (f == NULL || f->logger == NULL)
         return;
@@ -333,104 +189,31 @@ static void to_host(const fmi2CallbackFunctions *f, fmi2String instance, fmi2Sta
               message != NULL ? message : "(the FMU logged a message without text)");
 }
 
-static void hold(Proxy *p, fmi2String instance, fmi2Status status, fmi2String category, fmi2String message)
+static void to_host(Proxy *p, const char *instance, Status status, const char *category, const char *message)
 {
-    (void)instance; /* always p's: the core logs for the instance it is making */
-    Held *h = calloc(1, sizeof *h);
-    if (h != NULL) {
-        h->status = status;
-        h->category = category != NULL ? strdup(category) : NULL;
-        h->message = message != NULL ? strdup(message) : NULL;
-    }
-    if (h == NULL || (category != NULL && h->category == NULL) || (message != NULL && h->message == NULL)) {
-        /* no memory to wait in: better early than lost */
-        if (h != NULL) {
-            free(h->category);
-            free(h->message);
-            free(h);
-        }
-        to_host(&p->host, p->instance_name, status, category, message);
-        return;
-    }
-    *p->held_end = h;
-    p->held_end = &h->next;
+    to_logger(&p->host.given, instance, status, category, message);
 }
 
-/* Pass the held messages on (send != 0) or drop them; stop holding. */
-static void release_held(Proxy *p, int send)
+/* An error before the instance exists. */
+static void host_log(const fmi2CallbackFunctions *f, fmi2String instance, const char *message)
 {
-    Held *h = p->held;
-    while (h != NULL) {
-        Held *next = h->next;
-        if (send)
-            to_host(&p->host, p->instance_name, h->status, h->category, h->message);
-        free(h->category);
-        free(h->message);
-        free(h);
-        h = next;
-    }
-    p->held = NULL;
-    p->held_end = &p->held;
-    p->holding = 0;
+    to_logger(f, instance, fmi2Error, "logStatusError", message);
 }
 
 static void proxy_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                          fmi2String category, fmi2String message, ...)
 {
-    Proxy *p = (Proxy *)env;
-    if (status > p->worst)
-        p->worst = status;
-    if (!p->logging_on && status < fmi2Error)
-        return;
-    if (p->holding)
-        hold(p, instance, status, category, message);
-    else
-        to_host(&p->host, instance != NULL ? instance : p->instance_name, status, category, message);
+    note_message((Proxy *)env, instance, status, category, message);
 }
 
-static void host_log(const fmi2CallbackFunctions *f, fmi2String instance, const char *message)
-{
-    to_host(f, instance, fmi2Error, "logStatusError", message);
-}
-
-
-static fmi2Status finish(Proxy *p, fmi2Status status)
-{
-    if (status < fmi2Error && p->worst >= fmi2Error)
-        return fmi2Error;
-    return status;
-}
-
-/* Direct calls (fmu_python.h). After flexcosim_window_attach, the Python side
- * may hand over its doStep (`step`, called with (currentCommunicationPoint,
- * communicationStepSize), returning the fmi2Status) and `refresh` (making the
- * window's outputs current for an fmi2GetReal of outputs that are out of
- * date); both pass on what they logged through flexcosim_window_log, so an
- * error logged during the call makes it fail with fmi2Error, as through the
- * core. Returns the handle for those messages, NULL if every call keeps
- * going through the core. */
-FLEXCOSIM_DIRECT_REGISTRATION(flexcosim_window_direct)
-
-/* A message the Python side logged during a direct call. */
-EXPORT void flexcosim_window_log(void *handle, int status, const char *category, const char *message)
-{
-    Proxy *p = (Proxy *)handle;
-    proxy_logger(p, p->instance_name, (fmi2Status)status, category, message);
-}
-
-/* One of the Python side's direct functions, with (t, h) for `step`. */
-static fmi2Status call_python(Proxy *p, void *function, const char *name, int timed, double t, double h)
-{
-    p->worst = fmi2OK;
-    long status = py_call_status(function, timed, t, h);
-    if (status < fmi2OK || status > fmi2Pending) {
-        char text[128];
-        snprintf(text, sizeof text, "%s: internal error: the FMU's Python function failed", name);
-        host_log(&p->host, p->instance_name, text);
-        return fmi2Error;
-    }
-    return finish(p, (fmi2Status)status);
-}
+/* Direct calls (fmu_python.h, fmu_front.h). After flexcosim_window_attach,
+ * the Python side may hand over its doStep (`step`, called with
+ * (currentCommunicationPoint, communicationStepSize), returning the
+ * fmi2Status) and `refresh` (making the window's outputs current for an
+ * fmi2GetReal of outputs that are out of date); both pass on what they
+ * logged through flexcosim_window_log, so an error logged during the call
+ * makes it fail with fmi2Error, as through the core. */
+FLEXCOSIM_DIRECT_CALLS(flexcosim_window_direct, flexcosim_window_log)
 
 /* Whether the direct calls may run: not once the host's Python is gone at exit. */
 static int direct_ok(const Proxy *p, const void *function)
@@ -476,274 +259,223 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         host_log(functions, instanceName, core_error);
         return NULL;
     }
-    Proxy *p = calloc(1, sizeof *p);
+    Proxy *p = new_proxy(instanceName, loggingOn);
     if (p == NULL) {
         release_core();
         return NULL;
     }
     if (functions != NULL)
-        p->host = *functions;
-    p->for_core = p->host;
-    p->for_core.logger = proxy_logger;
-    p->for_core.componentEnvironment = p;
-    p->logging_on = loggingOn;
-    p->instance_name = strdup(instanceName != NULL ? instanceName : "");
-    if (p->instance_name == NULL) {
-        free(p);
-        release_core();
-        return NULL;
-    }
-    p->held_end = &p->held;
+        p->host.given = *functions;
+    p->host.for_core = p->host.given;
+    p->host.for_core.logger = proxy_logger;
+    p->host.for_core.componentEnvironment = p;
     p->holding = 1;
     /* Logging stays on inside so that error messages always reach us. */
     Proxy *outer = calling;
     calling = p;
-    p->inner = core.instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &p->for_core,
+    p->inner = core.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &p->host.for_core,
                                 visible, fmi2True);
     calling = outer;
-    if (p->inner == NULL) {
-        /* pythonfmu reports a missing module as a Python traceback in an
-         * fmi2Fatal message; say instead what is missing where and what to do. */
-        char why[2 * PATH_MAX + 1024];
-        int explained = explain_failed_instantiation(fmuResourceLocation, why, sizeof why);
-        release_held(p, !explained);
-        if (explained)
-            host_log(&p->host, p->instance_name, why);
-        free(p->instance_name);
-        free(p);
-        release_core();
-        return NULL;
-    }
-    release_held(p, 1);
-    return p;
+    return instantiated(p, fmuResourceLocation);
 }
 
-EXPORT void fmi2FreeInstance(fmi2Component c)
-{
-    Proxy *p = (Proxy *)c;
-    if (p == NULL || core.freeInstance == NULL)
-        return;
-    memset(&p->window, 0, sizeof p->window); /* its memory goes with the Python object */
-    /* At exit, after the host's Python was finalised, the core would call
-     * into a dead interpreter; the process is ending, so leave it be. */
-    if (!process_exiting || python_alive())
-        core.freeInstance(p->inner);
-    free(p->instance_name);
-    free(p);
-    release_core();
-}
+EXPORT void fmi2FreeInstance(fmi2Component c) { free_instance((Proxy *)c); }
 
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                       const fmi2String categories[])
 {
     (void)nCategories;
     (void)categories;
-    Proxy *p = (Proxy *)c;
-    if (p == NULL)
-        return fmi2Error;
-    p->logging_on = loggingOn;
-    return fmi2OK;
+    return set_debug_logging((Proxy *)c, loggingOn);
 }
 
-/* Forward a call whose first argument is the component. */
-#define FORWARD(call)                                                                           \
-    Proxy *p = (Proxy *)c;                                                                      \
-    if (p == NULL)                                                                              \
-        return fmi2Error;                                                                       \
-    p->worst = fmi2OK;                                                                          \
-    Proxy *outer = calling;                                                                     \
-    calling = p;                                                                                \
-    fmi2Status status = core.call;                                                              \
-    calling = outer;                                                                            \
-    return finish(p, status);
-
-EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+EXPORT fmi2Status fmi2SetupExperiment(fmi2Component instance, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                       fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
-    FORWARD(setupExperiment(p->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
+    FORWARD(SetupExperiment, (p->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))
 }
 
-EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c) { FORWARD(enterInitializationMode(p->inner)) }
-EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c) { FORWARD(exitInitializationMode(p->inner)) }
-EXPORT fmi2Status fmi2Terminate(fmi2Component c) { FORWARD(terminate(p->inner)) }
-EXPORT fmi2Status fmi2Reset(fmi2Component c)
+EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component instance) { FORWARD(EnterInitializationMode, (p->inner)) }
+EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component instance) { FORWARD(ExitInitializationMode, (p->inner)) }
+EXPORT fmi2Status fmi2Terminate(fmi2Component instance) { FORWARD(Terminate, (p->inner)) }
+EXPORT fmi2Status fmi2Reset(fmi2Component instance)
 {
     /* pythonfmu replaces the Python object, and with it the window's memory;
      * the new object attaches its own */
-    if (c != NULL)
-        memset(&((Proxy *)c)->window, 0, sizeof(Window));
-    FORWARD(reset(p->inner))
+    if (instance != NULL)
+        memset(&((Proxy *)instance)->window, 0, sizeof(Window));
+    FORWARD(Reset, (p->inner))
 }
 
-EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+EXPORT fmi2Status fmi2GetReal(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
 {
-    if (c != NULL && fast_get_real((Proxy *)c, vr, nvr, value))
+    if (instance != NULL && fast_get_real((Proxy *)instance, vr, nvr, value))
         return fmi2OK;
     fmi2Status refreshed;
-    if (c != NULL && refreshed_get((Proxy *)c, vr, nvr, value, &refreshed))
+    if (instance != NULL && refreshed_get((Proxy *)instance, vr, nvr, value, &refreshed))
         return refreshed;
-    FORWARD(getReal(p->inner, vr, nvr, value))
+    FORWARD(GetReal, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
+EXPORT fmi2Status fmi2GetInteger(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[])
 {
-    FORWARD(getInteger(p->inner, vr, nvr, value))
+    FORWARD(GetInteger, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
+EXPORT fmi2Status fmi2GetBoolean(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[])
 {
-    FORWARD(getBoolean(p->inner, vr, nvr, value))
+    FORWARD(GetBoolean, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
+EXPORT fmi2Status fmi2GetString(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, fmi2String value[])
 {
-    FORWARD(getString(p->inner, vr, nvr, value))
+    FORWARD(GetString, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+EXPORT fmi2Status fmi2SetReal(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
 {
-    if (c != NULL && fast_set_real((Proxy *)c, vr, nvr, value))
+    if (instance != NULL && fast_set_real((Proxy *)instance, vr, nvr, value))
         return fmi2OK;
-    FORWARD(setReal(p->inner, vr, nvr, value))
+    FORWARD(SetReal, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+EXPORT fmi2Status fmi2SetInteger(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                                  const fmi2Integer value[])
 {
-    FORWARD(setInteger(p->inner, vr, nvr, value))
+    FORWARD(SetInteger, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+EXPORT fmi2Status fmi2SetBoolean(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                                  const fmi2Boolean value[])
 {
-    FORWARD(setBoolean(p->inner, vr, nvr, value))
+    FORWARD(SetBoolean, (p->inner, vr, nvr, value))
 }
-EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+EXPORT fmi2Status fmi2SetString(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                                 const fmi2String value[])
 {
-    FORWARD(setString(p->inner, vr, nvr, value))
+    FORWARD(SetString, (p->inner, vr, nvr, value))
 }
 
-EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) { FORWARD(getFMUstate(p->inner, state)) }
-EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component instance, fmi2FMUstate *state) { FORWARD(GetFMUstate, (p->inner, state)) }
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component instance, fmi2FMUstate state)
 {
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p == NULL)
         return fmi2Error;
     if (state == NULL) {
-        host_log(&p->host, p->instance_name, "fmi2SetFMUstate: the state is NULL");
+        log_error(p, "fmi2SetFMUstate: the state is NULL");
         return fmi2Error;
     }
     p->worst = fmi2OK;
-    return finish(p, core.setFMUstate(p->inner, state));
+    return finish(p, core.SetFMUstate(p->inner, state));
 }
-EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state)
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component instance, fmi2FMUstate *state)
 {
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p == NULL)
         return fmi2Error;
     if (state == NULL || *state == NULL)
         return fmi2OK; /* freeing nothing is allowed */
     p->worst = fmi2OK;
-    fmi2Status s = finish(p, core.freeFMUstate(p->inner, state));
+    fmi2Status s = finish(p, core.FreeFMUstate(p->inner, state));
     *state = NULL;
     return s;
 }
-EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size)
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component instance, fmi2FMUstate state, size_t *size)
 {
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p == NULL || state == NULL)
         return fmi2Error;
     p->worst = fmi2OK;
-    return finish(p, core.serializedFMUstateSize(p->inner, state, size));
+    return finish(p, core.SerializedFMUstateSize(p->inner, state, size));
 }
-EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte serializedState[],
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component instance, fmi2FMUstate state, fmi2Byte serializedState[],
                                         size_t size)
 {
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p == NULL || state == NULL)
         return fmi2Error;
     p->worst = fmi2OK;
-    return finish(p, core.serializeFMUstate(p->inner, state, serializedState, size));
+    return finish(p, core.SerializeFMUstate(p->inner, state, serializedState, size));
 }
-EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component instance, const fmi2Byte serializedState[], size_t size,
                                           fmi2FMUstate *state)
 {
-    FORWARD(deSerializeFMUstate(p->inner, serializedState, size, state))
+    FORWARD(DeSerializeFMUstate, (p->inner, serializedState, size, state))
 }
 
-EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component instance, const fmi2ValueReference vUnknown_ref[],
                                                size_t nUnknown, const fmi2ValueReference vKnown_ref[],
                                                size_t nKnown, const fmi2Real dvKnown[], fmi2Real dvUnknown[])
 {
     (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p != NULL)
-        host_log(&p->host, p->instance_name, "fmi2GetDirectionalDerivative is not provided (providesDirectionalDerivative=false)");
+        log_error(p, "fmi2GetDirectionalDerivative is not provided (providesDirectionalDerivative=false)");
     return fmi2Error;
 }
 
-EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                                               const fmi2Integer order[], const fmi2Real value[])
 {
     (void)vr; (void)nvr; (void)order; (void)value;
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p != NULL)
-        host_log(&p->host, p->instance_name, "fmi2SetRealInputDerivatives is not supported (canInterpolateInputs=false)");
+        log_error(p, "fmi2SetRealInputDerivatives is not supported (canInterpolateInputs=false)");
     return fmi2Error;
 }
 
-EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component instance, const fmi2ValueReference vr[], size_t nvr,
                                                const fmi2Integer order[], fmi2Real value[])
 {
     (void)vr; (void)nvr; (void)order; (void)value;
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p != NULL)
-        host_log(&p->host, p->instance_name, "fmi2GetRealOutputDerivatives is not supported (maxOutputDerivativeOrder=0)");
+        log_error(p, "fmi2GetRealOutputDerivatives is not supported (maxOutputDerivativeOrder=0)");
     return fmi2Error;
 }
 
-EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+EXPORT fmi2Status fmi2DoStep(fmi2Component instance, fmi2Real currentCommunicationPoint,
                              fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
-    Proxy *direct = (Proxy *)c;
+    Proxy *direct = (Proxy *)instance;
     if (direct != NULL && direct->window.values != NULL && direct_ok(direct, direct->window.step))
         return call_python(direct, direct->window.step, "fmi2DoStep", 1, currentCommunicationPoint,
                            communicationStepSize);
-    FORWARD(doStep(p->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
+    FORWARD(DoStep, (p->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint))
 }
 
-EXPORT fmi2Status fmi2CancelStep(fmi2Component c)
+EXPORT fmi2Status fmi2CancelStep(fmi2Component instance)
 {
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p != NULL)
-        host_log(&p->host, p->instance_name, "fmi2CancelStep: doStep never runs asynchronously here");
+        log_error(p, "fmi2CancelStep: doStep never runs asynchronously here");
     return fmi2Error;
 }
 
-EXPORT fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+EXPORT fmi2Status fmi2GetStatus(fmi2Component instance, const fmi2StatusKind s, fmi2Status *value)
 {
     (void)s;
-    Proxy *p = (Proxy *)c;
+    Proxy *p = (Proxy *)instance;
     if (p == NULL || value == NULL)
         return fmi2Error;
     if (s == fmi2DoStepStatus) {
         *value = fmi2OK;
         return fmi2OK;
     }
-    host_log(&p->host, p->instance_name, "fmi2GetStatus: only fmi2DoStepStatus is available");
+    log_error(p, "fmi2GetStatus: only fmi2DoStepStatus is available");
     return fmi2Discard;
 }
 
-EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component instance, const fmi2StatusKind s, fmi2Real *value)
 {
-    FORWARD(getRealStatus(p->inner, s, value))
+    FORWARD(GetRealStatus, (p->inner, s, value))
 }
 
-EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+EXPORT fmi2Status fmi2GetIntegerStatus(fmi2Component instance, const fmi2StatusKind s, fmi2Integer *value)
 {
     (void)s; (void)value;
-    (void)c;
+    (void)instance;
     return fmi2Discard;
 }
 
-EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component instance, const fmi2StatusKind s, fmi2Boolean *value)
 {
-    if (c == NULL || value == NULL)
+    if (instance == NULL || value == NULL)
         return fmi2Error;
     if (s == fmi2Terminated) {
         *value = fmi2False;
@@ -752,9 +484,9 @@ EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, 
     return fmi2Discard;
 }
 
-EXPORT fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+EXPORT fmi2Status fmi2GetStringStatus(fmi2Component instance, const fmi2StatusKind s, fmi2String *value)
 {
     (void)s; (void)value;
-    (void)c;
+    (void)instance;
     return fmi2Discard;
 }

@@ -4,7 +4,8 @@
  * interpreter in a host without one (named after the Python that built the
  * FMU, or FLEXCOSIM_PYTHON), and explain an instantiation that fails because
  * the FMU's Python code cannot import a module. Included once by each front
- * binary; every name is static, so the two binaries share no state.
+ * binary (before fmu_front.h); every name is static, so the two binaries
+ * share no state.
  *
  * Before the include, the includer defines nothing; it includes <dlfcn.h>
  * and the C headers this file uses (see fmu_proxy.c).
@@ -318,6 +319,95 @@ static const char EXPLAIN_PY[] =
     "stdlib = '1' if missing.split('.')[0] in getattr(sys, 'stdlib_module_names', ()) else ''\n"
     "starter = str(getattr(sys, '" STARTER_ATTRIBUTE "', ''))\n";
 
+/* What reads the scratch dict `scope` after a snippet ran in it, with the
+ * GIL held; its result is run_in_scope's. */
+typedef int (*ScopeReader)(const PyRunApi *py, void *scope, void *context);
+
+/* Run `code` in a scratch dict holding `location` (a str), then `read` it;
+ * 0 without running `read` if the snippet could not run. Nothing of it may
+ * reach the host's Python: the error indicator is cleared. */
+static int run_in_scope(const PyRunApi *py, const char *code, const char *location, ScopeReader read,
+                        void *context)
+{
+    const int file_input = 257; /* Py_file_input */
+    int result = 0;
+    int gil = py->ensure();
+    void *scope = py->new_dict();
+    void *where = py->from_string(location);
+    if (scope != NULL && where != NULL && py->set_item(scope, "location", where) == 0) {
+        void *done = py->run(code, file_input, scope, scope);
+        if (done != NULL) {
+            py->dec_ref(done);
+            result = read(py, scope, context);
+        }
+    }
+    py->clear();
+    if (where != NULL)
+        py->dec_ref(where);
+    if (scope != NULL)
+        py->dec_ref(scope);
+    py->release(gil);
+    return result;
+}
+
+typedef struct {
+    char *out;
+    size_t n;
+} Text;
+
+/* The message of explain_failed_instantiation, from what EXPLAIN_PY left in
+ * `scope`; 0 if the reason is not a module the FMU cannot import. */
+static int explain_from(const PyRunApi *py, void *scope, void *context)
+{
+    char *out = ((Text *)context)->out;
+    size_t n = ((Text *)context)->n;
+    void *missing = py->get_item(scope, "missing"), *stdlib = py->get_item(scope, "stdlib"),
+         *exe = py->get_item(scope, "executable"), *version = py->get_item(scope, "version"),
+         *starter = py->get_item(scope, "starter");
+    const char *m = missing != NULL ? py->as_utf8(missing) : NULL;
+    const char *lib = stdlib != NULL ? py->as_utf8(stdlib) : NULL;
+    const char *e = exe != NULL ? py->as_utf8(exe) : NULL;
+    const char *v = version != NULL ? py->as_utf8(version) : NULL;
+    const char *by = starter != NULL ? py->as_utf8(starter) : NULL;
+    if (m == NULL || m[0] == '\0' || lib == NULL || e == NULL || v == NULL || by == NULL)
+        return 0;
+    char short_version[16];
+    libpython_version(short_version, sizeof short_version);
+    int len = snprintf(out, n,
+                       "cannot instantiate: this FMU's Python code imports the module '%s', "
+                       "which Python %s (executable %s, libpython %s) does not have. ",
+                       m, v, e, libpython_file());
+    size_t used = len < 0 ? 0 : (size_t)len < n ? (size_t)len : n - 1;
+    if (own_thread_state == NULL && by[0] != '\0')
+        /* not the host's: another FMU's front binary started it */
+        snprintf(out + used, n - used,
+                 "That Python was started in this process by another FMU, whose binary is "
+                 "%s: the first FMU to start Python chooses it, and every later FMU runs in "
+                 "it. Install '%s' into that Python, or set the environment variable "
+                 "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
+                 "that has it (it applies to the first FMU that starts Python) before the "
+                 "host loads its first FMU.", by, m, short_version);
+    else if (own_thread_state == NULL)
+        snprintf(out + used, n - used,
+                 "Install '%s' into that Python: it is the host's own interpreter, so the "
+                 "environment variable FLEXCOSIM_PYTHON (which chooses the Python of hosts "
+                 "without one) does not apply.", m);
+    else if (lib[0] != '\0')
+        /* a standard-library module: that executable's library
+         * belongs to another build of Python than this libpython */
+        snprintf(out + used, n - used,
+                 "'%s' belongs to the standard library, so %s is not the Python this "
+                 "libpython belongs to: set the environment variable FLEXCOSIM_PYTHON to "
+                 "the executable (or folder) of the one it does, or FLEXCOSIM_LIBPYTHON to "
+                 "the shared libpython of %s.", m, e, e);
+    else
+        snprintf(out + used, n - used,
+                 "Install '%s' into that Python, or set the environment variable "
+                 "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
+                 "that has it (e.g. a virtual environment's bin/python).", m, short_version);
+    return 1;
+}
+
 /* After the core failed to make an instance: if the reason is a module the
  * FMU's Python code cannot import in this interpreter, write into `out` one
  * message that names it, the interpreter and the way to choose another, and
@@ -325,71 +415,10 @@ static const char EXPLAIN_PY[] =
 static int explain_failed_instantiation(const char *location, char *out, size_t n)
 {
     PyRunApi py;
+    Text text = {out, n};
     if (location == NULL || !py_run_api(&py))
         return 0;
-    const int file_input = 257; /* Py_file_input */
-    int explained = 0;
-    int gil = py.ensure();
-    void *scope = py.new_dict();
-    void *where = py.from_string(location);
-    if (scope != NULL && where != NULL && py.set_item(scope, "location", where) == 0) {
-        void *done = py.run(EXPLAIN_PY, file_input, scope, scope);
-        if (done != NULL) {
-            py.dec_ref(done);
-            void *missing = py.get_item(scope, "missing"), *stdlib = py.get_item(scope, "stdlib"),
-                 *exe = py.get_item(scope, "executable"), *version = py.get_item(scope, "version"),
-                 *starter = py.get_item(scope, "starter");
-            const char *m = missing != NULL ? py.as_utf8(missing) : NULL;
-            const char *lib = stdlib != NULL ? py.as_utf8(stdlib) : NULL;
-            const char *e = exe != NULL ? py.as_utf8(exe) : NULL;
-            const char *v = version != NULL ? py.as_utf8(version) : NULL;
-            const char *by = starter != NULL ? py.as_utf8(starter) : NULL;
-            if (m != NULL && m[0] != '\0' && lib != NULL && e != NULL && v != NULL && by != NULL) {
-                char short_version[16];
-                libpython_version(short_version, sizeof short_version);
-                int len = snprintf(out, n,
-                                   "cannot instantiate: this FMU's Python code imports the module '%s', "
-                                   "which Python %s (executable %s, libpython %s) does not have. ",
-                                   m, v, e, libpython_file());
-                size_t used = len < 0 ? 0 : (size_t)len < n ? (size_t)len : n - 1;
-                if (own_thread_state == NULL && by[0] != '\0')
-                    /* not the host's: another FMU's front binary started it */
-                    snprintf(out + used, n - used,
-                             "That Python was started in this process by another FMU, whose binary is "
-                             "%s: the first FMU to start Python chooses it, and every later FMU runs in "
-                             "it. Install '%s' into that Python, or set the environment variable "
-                             "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
-                             "that has it (it applies to the first FMU that starts Python) before the "
-                             "host loads its first FMU.", by, m, short_version);
-                else if (own_thread_state == NULL)
-                    snprintf(out + used, n - used,
-                             "Install '%s' into that Python: it is the host's own interpreter, so the "
-                             "environment variable FLEXCOSIM_PYTHON (which chooses the Python of hosts "
-                             "without one) does not apply.", m);
-                else if (lib[0] != '\0')
-                    /* a standard-library module: that executable's library
-                     * belongs to another build of Python than this libpython */
-                    snprintf(out + used, n - used,
-                             "'%s' belongs to the standard library, so %s is not the Python this "
-                             "libpython belongs to: set the environment variable FLEXCOSIM_PYTHON to "
-                             "the executable (or folder) of the one it does, or FLEXCOSIM_LIBPYTHON to "
-                             "the shared libpython of %s.", m, e, e);
-                else
-                    snprintf(out + used, n - used,
-                             "Install '%s' into that Python, or set the environment variable "
-                             "FLEXCOSIM_PYTHON to the executable or folder of a Python %s environment "
-                             "that has it (e.g. a virtual environment's bin/python).", m, short_version);
-                explained = 1;
-            }
-        }
-    }
-    py.clear(); /* nothing of the explanation may reach the host's Python */
-    if (where != NULL)
-        py.dec_ref(where);
-    if (scope != NULL)
-        py.dec_ref(scope);
-    py.release(gil);
-    return explained;
+    return run_in_scope(&py, EXPLAIN_PY, location, explain_from, &text);
 }
 
 /* Direct calls: a Python function the FMU's Python side handed to the front
@@ -444,23 +473,5 @@ static long py_call_status(void *function, int timed, double t, double h)
     py_call.release(gil);
     return status;
 }
-
-/* The function the Python side of an instance calls with its direct-call
- * functions (kept alive by the Python object, which outlives the window):
- * the instance whose call into the core is running (`calling`, set while the
- * Python object is made) keeps them in its window. Returns the handle the
- * functions' messages go to, NULL if every call keeps going through the
- * core. Expanded in each front binary, after its Proxy, Window and `calling`. */
-#define FLEXCOSIM_DIRECT_REGISTRATION(name)                                                  \
-    EXPORT void *name(void *step, void *refresh)                                             \
-    {                                                                                        \
-        Proxy *p = calling;                                                                  \
-        if (p == NULL || p->window.values == NULL || step == NULL || refresh == NULL         \
-            || !py_call_api())                                                               \
-            return NULL;                                                                     \
-        p->window.step = step;                                                               \
-        p->window.refresh = refresh;                                                         \
-        return p;                                                                            \
-    }
 
 #endif /* FLEXCOSIM_FMU_PYTHON_H */
