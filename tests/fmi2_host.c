@@ -18,13 +18,14 @@
  * dereferenced, so that the test sees it instead of a crash. Exit status 0
  * unless the arguments or the FMU's binary are unusable.
  */
-#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+
+#include "../cosim/fmi/native/fmi_host.h"
 
 static int null_strings = 0;
 
@@ -62,13 +63,6 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
     fflush(stdout);
 }
 
-#define SYMBOL(type, name)                                                                      \
-    type *name = (type *)dlsym(lib, #name);                                                     \
-    if (name == NULL) {                                                                         \
-        fprintf(stderr, "%s does not export %s\n", binary, #name);                              \
-        return 2;                                                                               \
-    }
-
 static int report(const char *call, fmi2Status status)
 {
     printf("%s\t%d\n", call, (int)status);
@@ -83,25 +77,12 @@ int main(int argc, char **argv)
         return 2;
     }
     int steps = argc == 5 ? atoi(argv[4]) : 1;
-    char binary[8192], resources[8192];
-    snprintf(binary, sizeof binary, "%s/binaries/linux64/%s.so", argv[1], argv[2]);
-    snprintf(resources, sizeof resources, "file://%s/resources", argv[1]);
-    void *lib = dlopen(binary, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) {
-        fprintf(stderr, "cannot load %s: %s\n", binary, dlerror());
+    Binary fmu;
+    if (!open_binary(&fmu, FMI2_BINARY, FMI2_RESOURCES, argv[1], argv[2]))
         return 2;
-    }
-    SYMBOL(fmi2InstantiateTYPE, fmi2Instantiate)
-    SYMBOL(fmi2SetupExperimentTYPE, fmi2SetupExperiment)
-    SYMBOL(fmi2EnterInitializationModeTYPE, fmi2EnterInitializationMode)
-    SYMBOL(fmi2ExitInitializationModeTYPE, fmi2ExitInitializationMode)
-    SYMBOL(fmi2DoStepTYPE, fmi2DoStep)
-    SYMBOL(fmi2TerminateTYPE, fmi2Terminate)
-    SYMBOL(fmi2FreeInstanceTYPE, fmi2FreeInstance)
+    FMI2_HOST_CALLS(FMI2_SYMBOL)
 
-    fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = fmi2Instantiate("instance", fmi2CoSimulation, argv[3], resources, &callbacks,
-                                      fmi2False, fmi2False);
+    fmi2Component c = instantiate2(fmi2Instantiate, argv[3], fmu.resources, logger);
     printf("instantiate\t%s\n", c != NULL ? "ok" : "NULL");
     if (c != NULL) {
         /* after fmi2Fatal no call is allowed, not even fmi2FreeInstance */

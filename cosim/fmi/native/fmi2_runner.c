@@ -15,13 +15,14 @@
  * Exit status: 0 on success; 1 when an FMI call returns fmi2Error or worse
  * (its name on stderr); 2 for unusable arguments or binary.
  */
-#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+
+#include "fmi_host.h"
 
 static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
@@ -38,19 +39,6 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
     va_end(args);
 }
 
-#define SYMBOL(type, name)                                                                      \
-    type *name = (type *)dlsym(lib, #name);                                                     \
-    if (name == NULL) {                                                                         \
-        fprintf(stderr, "%s does not export %s\n", binary, #name);                              \
-        return 2;                                                                               \
-    }
-
-#define CALL(name, expr)                                                                        \
-    if ((expr) >= fmi2Error) {                                                                  \
-        fprintf(stderr, "%s failed\n", name);                                                   \
-        return 1;                                                                               \
-    }
-
 int main(int argc, char **argv)
 {
     if (argc < 8) {
@@ -58,14 +46,10 @@ int main(int argc, char **argv)
                 argv[0]);
         return 2;
     }
-    char *end_start, *end_step;
-    double t0 = strtod(argv[4], &end_start);
-    double h = strtod(argv[5], &end_step);
-    long steps = strtol(argv[6], NULL, 10);
-    if (*end_start != '\0' || *end_step != '\0' || !(h > 0) || steps < 0) {
-        fprintf(stderr, "bad START '%s', STEP_SIZE '%s' or STEPS '%s'\n", argv[4], argv[5], argv[6]);
+    double t0, h;
+    long steps;
+    if (!read_steps(argv + 4, &t0, &h, &steps))
         return 2;
-    }
     size_t n = (size_t)(argc - 7);
     fmi2ValueReference *vr = calloc(n, sizeof *vr);
     fmi2Real *values = calloc(n, sizeof *values);
@@ -74,26 +58,13 @@ int main(int argc, char **argv)
     for (size_t i = 0; i < n; i++)
         vr[i] = (fmi2ValueReference)strtoul(argv[7 + i], NULL, 10);
 
-    char binary[8192], resources[8192];
-    snprintf(binary, sizeof binary, "%s/binaries/linux64/%s.so", argv[1], argv[2]);
-    snprintf(resources, sizeof resources, "file://%s/resources", argv[1]);
-    void *lib = dlopen(binary, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) {
-        fprintf(stderr, "cannot load %s: %s\n", binary, dlerror());
+    Binary fmu;
+    if (!open_binary(&fmu, FMI2_BINARY, FMI2_RESOURCES, argv[1], argv[2]))
         return 2;
-    }
-    SYMBOL(fmi2InstantiateTYPE, fmi2Instantiate)
-    SYMBOL(fmi2SetupExperimentTYPE, fmi2SetupExperiment)
-    SYMBOL(fmi2EnterInitializationModeTYPE, fmi2EnterInitializationMode)
-    SYMBOL(fmi2ExitInitializationModeTYPE, fmi2ExitInitializationMode)
+    FMI2_HOST_CALLS(FMI2_SYMBOL)
     SYMBOL(fmi2GetRealTYPE, fmi2GetReal)
-    SYMBOL(fmi2DoStepTYPE, fmi2DoStep)
-    SYMBOL(fmi2TerminateTYPE, fmi2Terminate)
-    SYMBOL(fmi2FreeInstanceTYPE, fmi2FreeInstance)
 
-    fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = fmi2Instantiate("instance", fmi2CoSimulation, argv[3], resources, &callbacks,
-                                      fmi2False, fmi2False);
+    fmi2Component c = instantiate2(fmi2Instantiate, argv[3], fmu.resources, logger);
     if (c == NULL) {
         fprintf(stderr, "fmi2Instantiate returned NULL\n");
         return 1;
@@ -105,8 +76,7 @@ int main(int argc, char **argv)
         if (k > 0)
             CALL("fmi2DoStep", fmi2DoStep(c, t0 + (k - 1) * h, h, fmi2True))
         CALL("fmi2GetReal", fmi2GetReal(c, vr, n, values))
-        for (size_t i = 0; i < n; i++)
-            printf(i + 1 < n ? "%.17g\t" : "%.17g\n", values[i]);
+        print_row(values, n);
     }
     CALL("fmi2Terminate", fmi2Terminate(c))
     fmi2FreeInstance(c);

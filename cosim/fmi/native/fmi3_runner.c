@@ -17,12 +17,13 @@
  * Exit status: 0 on success; 1 when an FMI call returns fmi3Error or worse
  * (its name on stderr); 2 for unusable arguments or binary.
  */
-#include <dlfcn.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
+
+#include "fmi_host.h"
 
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
 {
@@ -31,19 +32,6 @@ static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String ca
         return;
     fprintf(stderr, "[%s] %s\n", category != NULL ? category : "", message != NULL ? message : "");
 }
-
-#define SYMBOL(type, name)                                                                      \
-    type *name = (type *)dlsym(lib, #name);                                                     \
-    if (name == NULL) {                                                                         \
-        fprintf(stderr, "%s does not export %s\n", binary, #name);                              \
-        return 2;                                                                               \
-    }
-
-#define CALL(name, expr)                                                                        \
-    if ((expr) >= fmi3Error) {                                                                  \
-        fprintf(stderr, "%s failed\n", name);                                                   \
-        return 1;                                                                               \
-    }
 
 int main(int argc, char **argv)
 {
@@ -55,14 +43,10 @@ int main(int argc, char **argv)
                         "STEPS VR[:N] [VR[:N] ...]\n");
         return 2;
     }
-    char *end_start, *end_step;
-    double t0 = strtod(argv[4], &end_start);
-    double h = strtod(argv[5], &end_step);
-    long steps = strtol(argv[6], NULL, 10);
-    if (*end_start != '\0' || *end_step != '\0' || !(h > 0) || steps < 0) {
-        fprintf(stderr, "bad START '%s', STEP_SIZE '%s' or STEPS '%s'\n", argv[4], argv[5], argv[6]);
+    double t0, h;
+    long steps;
+    if (!read_steps(argv + 4, &t0, &h, &steps))
         return 2;
-    }
     size_t nvr = (size_t)(argc - 7), nvalues = 0;
     fmi3ValueReference *vr = calloc(nvr, sizeof *vr);
     if (vr == NULL)
@@ -81,14 +65,9 @@ int main(int argc, char **argv)
     if (values == NULL)
         return 2;
 
-    char binary[8192], resources[8192];
-    snprintf(binary, sizeof binary, "%s/binaries/x86_64-linux/%s.so", argv[1], argv[2]);
-    snprintf(resources, sizeof resources, "%s/resources/", argv[1]);
-    void *lib = dlopen(binary, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) {
-        fprintf(stderr, "cannot load %s: %s\n", binary, dlerror());
+    Binary fmu;
+    if (!open_binary(&fmu, FMI3_BINARY, FMI3_RESOURCES, argv[1], argv[2]))
         return 2;
-    }
     SYMBOL(fmi3InstantiateCoSimulationTYPE, fmi3InstantiateCoSimulation)
     SYMBOL(fmi3EnterInitializationModeTYPE, fmi3EnterInitializationMode)
     SYMBOL(fmi3ExitInitializationModeTYPE, fmi3ExitInitializationMode)
@@ -97,8 +76,8 @@ int main(int argc, char **argv)
     SYMBOL(fmi3TerminateTYPE, fmi3Terminate)
     SYMBOL(fmi3FreeInstanceTYPE, fmi3FreeInstance)
 
-    fmi3Instance c = fmi3InstantiateCoSimulation("instance", argv[3], resources, fmi3False, fmi3False, fmi3False,
-                                                 fmi3False, NULL, 0, NULL, logger, NULL);
+    fmi3Instance c = fmi3InstantiateCoSimulation("instance", argv[3], fmu.resources, fmi3False, fmi3False,
+                                                 fmi3False, fmi3False, NULL, 0, NULL, logger, NULL);
     if (c == NULL) {
         fprintf(stderr, "fmi3InstantiateCoSimulation returned NULL\n");
         return 1;
@@ -112,8 +91,7 @@ int main(int argc, char **argv)
             CALL("fmi3DoStep", fmi3DoStep(c, t0 + (k - 1) * h, h, fmi3True, &event, &terminate, &early, &last))
         }
         CALL("fmi3GetFloat64", fmi3GetFloat64(c, vr, nvr, values, nvalues))
-        for (size_t i = 0; i < nvalues; i++)
-            printf(i + 1 < nvalues ? "%.17g\t" : "%.17g\n", values[i]);
+        print_row(values, nvalues);
     }
     fflush(stdout);
     if (keep_alive)
