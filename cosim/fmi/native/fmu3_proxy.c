@@ -16,9 +16,10 @@
  *     that loaded two such FMUs.
  *
  * This library is the FMU's binary as the host sees it. It makes Python's
- * symbols global and starts the interpreter where none runs (fmu_python.h,
- * shared with fmu_proxy.c), loads pythonfmu3's binary privately while
- * instances exist, and forwards every FMI 3.0 call. The Python side of our
+ * symbols global and starts the interpreter where none runs (fmu_python.h),
+ * loads pythonfmu3's binary privately while instances exist, and forwards
+ * every FMI 3.0 call (fmu_front.h; both headers are shared with fmu_proxy.c,
+ * this file holds what is FMI 3.0's own). The Python side of our
  * FMUs (cosim.fmi.adapter3) never raises; it logs an fmi3Error message
  * instead, and a call during which an error was logged returns fmi3Error.
  * Error messages always reach the host's logger, other messages only when
@@ -85,8 +86,8 @@ typedef fmi3Status Status;
 #define INSTANCE_CALLS(X) X(ExitInitializationMode) X(EnterEventMode) X(Terminate) X(EnterConfigurationMode) \
     X(ExitConfigurationMode) X(EvaluateDiscreteStates) X(EnterContinuousTimeMode) X(EnterStepMode)
 
-/* The core's other functions, after "fmi3"; a function the core lacks
- * stays NULL, and the call then returns fmi3Error. */
+/* The core's other functions, after "fmi3". It must have the first two; any
+ * other it lacks stays NULL, and the call then returns fmi3Error. */
 #define CORE_FUNCTIONS(X)                                                                       \
     X(InstantiateCoSimulation) X(FreeInstance) X(SetDebugLogging) X(EnterInitializationMode)     \
     X(Reset) X(GetFloat64) X(SetFloat64) X(GetBinary) X(SetBinary) X(GetClock) X(SetClock)       \
@@ -135,7 +136,7 @@ typedef struct {
 
 static int resolve_core(void *h, const char *path)
 {
-#define RESOLVE(Name) core.Name = (void *)dlsym(h, "fmi3" #Name);
+#define RESOLVE(Name) core.Name = (void *)dlsym(h, FMI_PREFIX #Name);
 #define RESOLVE_BOTH(Type) RESOLVE(Get##Type) RESOLVE(Set##Type)
     CORE_FUNCTIONS(RESOLVE)
     INSTANCE_CALLS(RESOLVE)

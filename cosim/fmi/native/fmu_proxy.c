@@ -22,7 +22,10 @@
  * when the host switched logging on; never with a NULL category or text. An
  * instantiation that fails because the FMU's Python code cannot import a
  * module is reported as one message saying which module, which Python, and
- * how to choose another one (FLEXCOSIM_PYTHON).
+ * how to choose another one (FLEXCOSIM_PYTHON). What the FMI 3.0 front
+ * binary (fmu3_proxy.c) does alike is in fmu_python.h (Python) and
+ * fmu_front.h (the core, the instances, the forwarding); this file holds
+ * what is FMI 2.0's own.
  *
  * Value window. Entering Python costs about as much per FMI call as a small
  * model's work (pythonfmu takes the GIL, builds lists, calls a method and
@@ -103,8 +106,8 @@ typedef struct {
 static int resolve_core(void *h, const char *path)
 {
 #define RESOLVE(Name)                                                                           \
-    if ((core.Name = (void *)dlsym(h, "fmi2" #Name)) == NULL) {                                 \
-        snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, "fmi2" #Name); \
+    if ((core.Name = (void *)dlsym(h, FMI_PREFIX #Name)) == NULL) {                             \
+        snprintf(core_error, sizeof core_error, "'%s' does not export %s", path, FMI_PREFIX #Name); \
         return 0;                                                                               \
     }
     CORE_FUNCTIONS(RESOLVE)
