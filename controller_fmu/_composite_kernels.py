@@ -1,7 +1,8 @@
 """Compiled kernels of the composite controller's sample and advance (numba).
 
-Loaded only through :func:`cosim.fmi.jit.load_kernels` (never imported as
-part of the package, so the package works without numba). Each kernel does
+A kernel module of :mod:`cosim.fmi.jit`: plain Python, compiled when
+:func:`cosim.fmi.jit.load_kernels` loads it (the law loads it only so, and
+the package works without numba). Each kernel does
 what the numpy path of :class:`controller_fmu.composite.CompositeNNController`
 does, operation for operation, in loops: only the order of the sums inside
 the matrix-vector products (and the last bit of ``tanh``) may differ, which
@@ -19,10 +20,8 @@ then |xi|, |W0|, |W1| -- the sample of one communication point.
 import math
 
 import numpy as np
-from numba import njit
 
 
-@njit(cache=True)
 def _activate(half_vt, x, sigma):
     for j in range(half_vt.shape[0]):
         a = 0.0
@@ -31,7 +30,6 @@ def _activate(half_vt, x, sigma):
         sigma[j] = math.tanh(a) * 0.5 + 0.5
 
 
-@njit(cache=True)
 def _norm2(a):
     s = 0.0
     for v in a.ravel():
@@ -39,7 +37,6 @@ def _norm2(a):
     return s
 
 
-@njit(cache=True)
 def sample(t, internal, ref, omega, offset, inp, gains, half_vt0, half_vt1, w0t, y, w1t, gamma, x,
            sigma0, sigma1, out):
     """One sample: the torque (55) and every signal of it, into ``out`` (module docstring).
@@ -107,7 +104,6 @@ def sample(t, internal, ref, omega, offset, inp, gains, half_vt0, half_vt1, w0t,
     out[9 * n + 2] = math.sqrt(_norm2(w1t))
 
 
-@njit(cache=True)
 def _layer_update(wt, sigma, v, rate, gamma_gain, h, bound, before):
     """:func:`controller_fmu.nn.robust_layer_update` for a dead-zone factor already in ``h``."""
     if bound > 0.0:
@@ -150,7 +146,6 @@ def _layer_update(wt, sigma, v, rate, gamma_gain, h, bound, before):
                     wt[i, j] *= s
 
 
-@njit(cache=True)
 def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kappa, m0, m1, gamma,
             before0, before1):
     """Move W0 (56) and, unless ``gamma == 0``, W1 (57) over ``h`` with the sample ``out`` held."""
@@ -170,7 +165,6 @@ def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kapp
 SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset")
 
 
-@njit(cache=True)
 def layout(n, s0, s1):
     """Offsets of the buffer's parts: gains, ref, inp, x, y, sigma0, sigma1, out, w0t,
     before0, before1, half_vt0, half_vt1, and the total size (14 entries)."""
@@ -185,7 +179,6 @@ def layout(n, s0, s1):
     return offsets
 
 
-@njit(cache=True)
 def sample_buffer(t, internal, buf, n, s0, s1):
     """:func:`sample` on the parts of ``buf`` (see :func:`layout`)."""
     o = layout(n, s0, s1)
@@ -198,7 +191,6 @@ def sample_buffer(t, internal, buf, n, s0, s1):
            buf[o[3]:o[3] + m0], buf[o[5]:o[5] + s0], buf[o[6]:o[6] + s1], buf[o[7]:o[7] + 9 * n + 3])
 
 
-@njit(cache=True)
 def advance_buffer(buf, n, s0, s1, h):
     """:func:`advance` on the parts of ``buf``, with the leaks and the dead-zone factor of
     :meth:`controller_fmu.composite.CompositeNNController.advance` worked out here."""

@@ -1,34 +1,46 @@
-"""Compiled kernels of the plants' Runge-Kutta steps (numba).
+"""The plants' equations and Runge-Kutta steps, plain Python that numba compiles.
 
-Loaded only through :func:`cosim.fmi.jit.load_kernels` (never imported as
-part of the package, so the package works without numba); the plants fall
-back to their own pure-Python arithmetic, which these kernels reproduce to
-rounding (the order of a few sums differs). Only floats, integers and numpy
-arrays pass in and out, and no kernel allocates more than its result.
+A kernel module of :mod:`cosim.fmi.jit`: imported as part of the package
+(as :mod:`plant_fmu.model` does, numba or not) these are plain Python
+functions, and the two-link arm's plain path calls :func:`two_link_rates`
+and :func:`two_link_holds` as they are; loaded through
+:func:`cosim.fmi.jit.load_kernels`, every function here is compiled, and
+the compiled paths call the step kernels. Only floats, integers and arrays
+pass in and out, and no kernel allocates: the caller passes every array
+written to. Standard library only, so that the two-link plant needs
+nothing else on its plain path.
 
-The tableau is Butcher's sixth-order method of :mod:`plant_fmu.model`,
-passed in as ``a`` (7 x 7, strictly lower) and ``b`` (7,).
+The tableau is Butcher's sixth-order method of :mod:`plant_fmu.integrator`,
+passed in as ``a`` (7 x 7, strictly lower) and ``b`` (7,). The compiled
+step sums the stages in loops, the plain path of the two-link arm in its
+unrolled ``FlexibleJointArm._rk6``: the two round differently, so each is
+kept (the equations of the arm they step are these, on both).
 """
 from __future__ import annotations
 
 import math
 
-import numpy as np
-from numba import njit
 
-
-@njit(cache=True)
-def two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x):
+def two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2):
     """What drives the two links before their accelerations: ``(m11, m12, r1, r2, k1, k2)``.
 
     ``M`` of eq. (1) (``m22`` is ``c[2]``), ``r = K z - C q' - G - T_L``
-    less the sliding friction of (3), and the spring torques ``K z``; the
-    arithmetic of ``FlexibleJointArm._rates``. ``c`` holds the 21 constants
-    of ``FlexibleJointArm._const``; ``fr_i`` is 1 when joint i slides with
-    friction, ``s_i`` its mode.
+    less the sliding friction of (3), and the spring torques ``K z``.
+
+    Parameters
+    ----------
+    c : (21,) sequence of float
+        The constants of ``FlexibleJointArm._const``.
+    tl1, tl2 : float
+        Load torques ``T_L`` [N.m].
+    s1, s2 : int
+        Friction modes (+1, -1 sliding, 0 stuck).
+    fr1, fr2 : bool
+        Whether joint i slides with friction (mode nonzero, friction nonzero).
+    q1, q2, v1, v2, x1, x2 : float
+        Link angles and rates, motor angles.
     """
     a, hb, cc, d, e = c[0], c[1], c[2], c[3], c[4]
-    q1, q2, v1, v2, x1, x2 = x[0], x[1], x[2], x[3], x[4], x[5]
     c2 = math.cos(q2)
     hs = hb * math.sin(q2)
     m11 = a + 2.0 * hb * c2
@@ -47,16 +59,20 @@ def two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x):
     return m11, m12, r1, r2, k1, k2
 
 
-@njit(cache=True)
-def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
-    """``x'`` of the two-link arm into ``out`` (the arithmetic of ``FlexibleJointArm._field``)."""
+def two_link_rates(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2, w1, w2):
+    """``x'`` of the two-link arm, eqs. (1)-(3), as a tuple of 8 floats.
+
+    Arguments as :func:`two_link_drive`'s, with the motor torques ``tau_i``
+    and motor rates ``w_i``; a stuck joint (mode 0) has ``q'' = 0`` and the
+    other joint's acceleration is solved with it held.
+    """
     cc = c[2]
-    m11, m12, r1, r2, k1, k2 = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x)
+    m11, m12, r1, r2, k1, k2 = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2)
     if s1 != 0 and s2 != 0:
         det = m11 * cc - m12 * m12
         acc1 = (cc * r1 - m12 * r2) / det
         acc2 = (m11 * r2 - m12 * r1) / det
-    elif s2 != 0:
+    elif s2 != 0:  # joint 1 stuck
         acc1 = 0.0
         acc2 = r2 / cc
     elif s1 != 0:
@@ -64,44 +80,20 @@ def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
         acc1 = r1 / m11
     else:
         acc1 = acc2 = 0.0
-    w1, w2 = x[6], x[7]
-    out[0], out[1], out[2], out[3] = x[2], x[3], acc1, acc2
-    out[4], out[5] = w1, w2
-    out[6] = (tau1 - c[9] * w1 - k1) * c[7]
-    out[7] = (tau2 - c[10] * w2 - k2) * c[8]
+    return (v1, v2, acc1, acc2, w1, w2,
+            (tau1 - c[9] * w1 - k1) * c[7],
+            (tau2 - c[10] * w2 - k2) * c[8])
 
 
-@njit(cache=True)
-def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2):
-    """One Runge-Kutta step of the two-link arm from ``x0`` (8,) over ``h``; a new array."""
-    k = np.empty((7, 8))
-    xs = np.empty(8)
-    for i in range(7):
-        for m in range(8):
-            acc = 0.0
-            for j in range(i):
-                acc += a[i, j] * k[j, m]
-            xs[m] = x0[m] + h * acc
-        two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, xs, k[i])
-    out = np.empty(8)
-    for m in range(8):
-        acc = 0.0
-        for i in range(7):
-            acc += b[i] * k[i, m]
-        out[m] = x0[m] + h * acc
-    return out
-
-
-@njit(cache=True)
-def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x):
+def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2):
     """The friction torques that hold the stuck joints of the two-link arm (0 for a sliding one).
 
     What the rest of (1) leaves at a stuck joint, the other joint's
-    acceleration solved first (the arithmetic of ``FlexibleJointArm._rates``).
+    acceleration solved first. Arguments as :func:`two_link_drive`'s.
     """
-    m11, m12, r1, r2, _, _ = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, x)
     if s1 != 0 and s2 != 0:
         return 0.0, 0.0
+    m11, m12, r1, r2, _, _ = two_link_drive(c, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2)
     if s2 != 0:
         return r1 - m12 * (r2 / c[2]), 0.0
     if s1 != 0:
@@ -109,33 +101,61 @@ def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x):
     return r1, r2
 
 
-@njit(cache=True)
-def two_link_substeps(c, a, b, x0, h, count, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, watch1, watch2,
-                      break1, break2):
-    """Up to ``count`` steps of :func:`two_link_rk6` from ``x0``, until a joint's friction mode ends.
+def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
+    """:func:`two_link_rates` at the state ``x`` (8,), into ``out`` (8,)."""
+    rates = two_link_rates(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x[0], x[1], x[2], x[3], x[4], x[5],
+                           x[6], x[7])
+    for m in range(8):
+        out[m] = rates[m]
+
+
+def two_link_rk6(c, a, b, x0, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, k, out):
+    """One Runge-Kutta step of the two-link arm from ``x0`` (8,) over ``h``, into ``out`` (8,).
+
+    ``k`` (8, 8) is scratch: the stages' rates in rows 0-6, a stage's state in row 7.
+    """
+    xs = k[7]
+    for i in range(7):
+        for m in range(8):
+            acc = 0.0
+            for j in range(i):
+                acc += a[i, j] * k[j, m]
+            xs[m] = x0[m] + h * acc
+        two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, xs, k[i])
+    for m in range(8):
+        acc = 0.0
+        for i in range(7):
+            acc += b[i] * k[i, m]
+        out[m] = x0[m] + h * acc
+
+
+def two_link_substeps(c, a, b, x, h, count, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, watch1, watch2,
+                      break1, break2, k, x1):
+    """Up to ``count`` steps of :func:`two_link_rk6` from ``x`` (8,), until a joint's friction mode ends.
 
     ``watch_i`` is joint i's mode where its friction can switch (0 for a
     frictionless joint); for a stuck one (mode 0) ``break_i`` is its
     breakaway torque, else negative. The first step after which a sliding
     joint has ``watch_i q'_i <= 0``, or a stuck one ``break_i - |hold_i| <=
-    0``, is not taken (the caller locates its event). Returns the number of
-    steps taken and their end.
+    0``, is not taken (the caller locates its event). ``k`` (8, 8) and
+    ``x1`` (8,) are scratch. Returns the number of steps taken; ``x`` holds
+    their end.
     """
-    x = x0
     stuck = break1 >= 0.0 or break2 >= 0.0
-    for k in range(count):
-        x1 = two_link_rk6(c, a, b, x, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2)
+    for step in range(count):
+        two_link_rk6(c, a, b, x, h, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, k, x1)
         if (watch1 != 0 and watch1 * x1[2] <= 0.0) or (watch2 != 0 and watch2 * x1[3] <= 0.0):
-            return k, x
+            return step
         if stuck:
-            hold1, hold2 = two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x1)
+            hold1, hold2 = two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, x1[0], x1[1], x1[2], x1[3], x1[4],
+                                          x1[5])
             if (break1 >= 0.0 and break1 - abs(hold1) <= 0.0) or (break2 >= 0.0 and break2 - abs(hold2) <= 0.0):
-                return k, x
-        x = x1
-    return count, x
+                return step
+        for m in range(8):
+            x[m] = x1[m]
+    return count
 
 
-@njit(cache=True)
 def chain_stage(c, ab, w, i, h, sliding):
     """Stage ``i`` of a step of the n-joint arm, all of it but the link accelerations.
 
@@ -170,7 +190,6 @@ def chain_stage(c, ab, w, i, h, sliding):
         w[i, 3 * n + j] = c[4, j] - c[2, j] * r - spring * c[1, j]
 
 
-
 # Columns of the n-joint workspace ``ws`` (n, 6, WS_COLUMNS) of chain_aba, per
 # joint: the motion transform from its parent (6 x 6), the articulated inertia
 # (6 x 6), then 6-vectors: velocity, velocity-product acceleration, articulated
@@ -180,7 +199,6 @@ _X, _IA, _VEL, _CB, _PA, _U, _ACC, _DU, _TMP = 0, 6, 12, 13, 14, 15, 16, 17, 18
 WS_COLUMNS = 24
 
 
-@njit(cache=True)
 def _joint_transform(geo, i, qi, ws):
     """The motion transform from joint i's parent frame to its own at angle ``qi``, into ``ws[i]``."""
     ax, ay, az = geo[i, 4, 0], geo[i, 4, 1], geo[i, 4, 2]
@@ -208,7 +226,6 @@ def _joint_transform(geo, i, qi, ws):
         ws[i, 3 + b, _X + 2] = e1 * rx - e0 * ry
 
 
-@njit(cache=True)
 def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
     """Forward dynamics of a serial chain of revolute joints: Featherstone's articulated-body algorithm.
 
@@ -338,7 +355,6 @@ def chain_aba(geo, inertia, grav, locked, q, v, tau, out, ws):
         ws[i, 2, _ACC] += geo[i, 4, 2] * qdd
 
 
-@njit(cache=True)
 def chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws):
     """One Runge-Kutta step of the n-joint arm from row 7 of ``w`` over ``h``, into row 8.
 
@@ -353,7 +369,6 @@ def chain_rk6(c, ab, w, h, sliding, geo, inertia, grav, locked, ws):
     chain_stage(c, ab, w, 7, h, sliding)
 
 
-@njit(cache=True)
 def chain_rnea(geo, inertia, grav, q, v, acc, out, ws):
     """Inverse dynamics of the chain, ``M q'' + C q' + G`` (recursive Newton-Euler), into ``out``.
 
@@ -414,7 +429,6 @@ def chain_rnea(geo, inertia, grav, q, v, acc, out, ws):
                 ws[i - 1, r, _PA] += f
 
 
-@njit(cache=True)
 def chain_holding(c, ab, w, sliding, geo, inertia, grav, locked, ws, out):
     """Friction torques that hold the ``locked`` joints still at the state in row 7 of ``w``, into ``out``.
 
@@ -435,7 +449,6 @@ def chain_holding(c, ab, w, sliding, geo, inertia, grav, locked, ws, out):
         out[j] = r[j] - out[j] if locked[j] else 0.0
 
 
-@njit(cache=True)
 def chain_substeps(c, ab, w, h, count, sliding, geo, inertia, grav, locked, ws, watch, breakaway, w2, hold):
     """Up to ``count`` Runge-Kutta steps of ``h`` from row 7 of ``w``, until a joint's friction mode ends.
 

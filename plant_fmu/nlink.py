@@ -41,7 +41,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .model import DEFAULT_INTERNAL_STEP, RK6_A, RK6_B, SwitchedArm, compiled_kernels, substep_bound
+from .integrator import DEFAULT_INTERNAL_STEP, RK6_A, RK6_B, SwitchedArm, compiled_kernels, substep_bound
 from .rigid_body import RigidBodyArm, require_pinocchio
 
 _RK_A = np.zeros((7, 7))

@@ -16,8 +16,9 @@ from scipy.integrate import solve_ivp
 from cosim.fmi import jit
 from cosim.robots import robot_spec
 from plant_fmu.dynamics import ArmParameters
-from plant_fmu.model import (ERROR_CONSTANT, GROWTH_CONSTANT, GROWTH_RATE, STEP_ERROR, FlexibleJointArm,
-                             amplification, compiled_kernels, max_omega_h, substep_bound, substep_count)
+from plant_fmu.integrator import (ERROR_CONSTANT, GROWTH_CONSTANT, GROWTH_RATE, STEP_ERROR, amplification,
+                                  compiled_kernels, max_omega_h, substep_bound, substep_count)
+from plant_fmu.model import FlexibleJointArm
 from plant_fmu.nlink import FlexibleJointChain, JointParameters
 from plant_fmu.rigid_body import RigidBodyArm
 

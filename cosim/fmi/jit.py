@@ -18,6 +18,13 @@ same source always has the same path, and so the same cache. The loaded
 module is kept in ``sys.modules`` under that name, so two FMUs bundling the
 same kernels share their compiled functions.
 
+A kernel module is plain Python that imports neither numba nor the project
+(inside an FMU, the project's modules are not importable under their own
+names once the FMU's module has loaded): :func:`load_kernels` compiles every
+function the module defines, in the copy it imports, with
+``numba.njit(cache=True)``. Imported as part of its package, numba or not,
+the same functions stay plain Python, which a model's plain path may call.
+
 Standard library only (numba is imported only when wanted), like the rest of
 an FMU's FMI path.
 """
@@ -28,7 +35,7 @@ import importlib.util
 import os
 import sys
 from pathlib import Path
-from types import ModuleType
+from types import FunctionType, ModuleType
 from typing import Optional
 
 #: The environment variable that switches the compiled kernels off (``0``).
@@ -60,6 +67,19 @@ def use_numba() -> bool:
     return numba_wanted() and numba_available()
 
 
+def _compile(module: ModuleType) -> None:
+    """Replace every function ``module`` defines by numba's lazily compiled, cached dispatcher.
+
+    Before any is called: a kernel calling another finds the dispatcher among
+    the module's globals when numba compiles it, as a decorated one would.
+    """
+    import numba
+
+    for name, value in list(vars(module).items()):
+        if isinstance(value, FunctionType) and value.__module__ == module.__name__:
+            setattr(module, name, numba.njit(cache=True)(value))
+
+
 def cache_dir() -> Path:
     """The per-user folder of the kernels' source copies and numba's cache."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -72,8 +92,8 @@ def load_kernels(source: str, text: Optional[bytes] = None) -> Optional[ModuleTy
     Parameters
     ----------
     source : str
-        Path of a module that imports numba and defines ``njit(cache=True)``
-        functions.
+        Path of a kernel module (module docstring): plain functions that
+        numba can compile.
     text : bytes, optional
         Its source, if already read: a host may delete an FMU's unpacked
         files while the process goes on, so a caller keeps the text of
@@ -110,6 +130,7 @@ def load_kernels(source: str, text: Optional[bytes] = None) -> Optional[ModuleTy
         spec = importlib.util.spec_from_file_location(name, target)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
+        _compile(module)
     except Exception:  # no writable home, a numba that cannot compile: the plain path
         return None
     sys.modules[name] = module
