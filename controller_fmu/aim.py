@@ -96,9 +96,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Optional, Protocol, Sequence, Tuple
 
-from .params import ControllerParams, StateError
+from .params import ControllerParams, ParameterError, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 from .sampled import SampledController, float_vector
 
@@ -214,6 +214,68 @@ def filtered_difference(h0: Sequence[float], h0_last: Sequence[float], dh0_last:
     if den == 0.0:
         return tuple(dh0_last)
     return tuple((T * d + (x - x0)) / den for x, x0, d in zip(h0, h0_last, dh0_last))
+
+
+# ------------------------------------------------------------- the regressor hooks
+class Regressor(Protocol):
+    """What the AIM law needs of an arm's model: its regressor and the vector arithmetic on theta.
+
+    Attributes
+    ----------
+    n : int
+        Number of joints.
+    """
+
+    n: int
+
+    def slow_model(self, theta: Vec, q: Vec, dq: Vec, v: Vec, a: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
+        """The estimated rigid model (6) at one sample.
+
+        Parameters
+        ----------
+        theta : (p,) tuple of float
+            The estimates theta^.
+        q, dq, v, a, r : (n,) tuple of float
+            Link angles and rates, the Slotine-Li reference velocity and
+            acceleration, the filtered error (12).
+
+        Returns
+        -------
+        Ytheta : (n,) tuple
+            ``Y(q, q', v, a) theta^``.
+        J, B : (n,) tuples
+            The estimated motor inertia and damping of (27).
+        grad : (p,) tuple
+            ``Y^T r``, the direction of the update.
+        """
+
+    def norm(self, theta: Vec) -> float:
+        """Euclidean norm of theta (p,)."""
+
+    def update(self, theta: Vec, k: float, grad: Sequence[float], bound: float) -> Vec:
+        """``P(theta + k grad)``, P the projection on ``|theta| <= bound``; (p,) tuple."""
+
+
+class TwoLinkRegressor:
+    """The paper's two-link arm for the AIM law (:class:`Regressor`): :func:`regressor`, in floats."""
+
+    n = N_JOINTS
+
+    @staticmethod
+    def slow_model(theta: Vec, q: Vec, dq: Vec, v: Vec, a: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
+        """:meth:`Regressor.slow_model`; J1^ = J2^ (module docstring)."""
+        Y = regressor(q, dq, v, a)
+        return times(Y, theta), (theta[5], theta[5]), (theta[6], theta[7]), transpose_times(Y, r)
+
+    @staticmethod
+    def norm(theta: Vec) -> float:
+        """:meth:`Regressor.norm`, exactly rounded (``math.fsum``)."""
+        return math.sqrt(math.fsum(t * t for t in theta))
+
+    @staticmethod
+    def update(theta: Vec, k: float, grad: Sequence[float], bound: float) -> Vec:
+        """:meth:`Regressor.update`."""
+        return project(tuple([th + k * g for th, g in zip(theta, grad)]), bound)
 
 
 # --------------------------------------------------------------------- parameters
@@ -342,23 +404,33 @@ class AdaptiveManifoldController(SampledController):
     Used as every :class:`~controller_fmu.sampled.SampledController`:
     :meth:`output` at each communication point, then :meth:`advance` over the step.
 
+    The law is the same for every arm; what the arm is enters through its
+    :class:`Regressor` (the paper's two-link arm by default,
+    :class:`controller_fmu.aim_n.RigidBodyRegressor` for any URDF arm).
+
     Parameters
     ----------
     params : AdaptiveManifoldParams, optional
-        Defaults to ``AdaptiveManifoldParams()``; validated.
+        Defaults to ``AdaptiveManifoldParams()``; validated, for as many
+        joints as the regressor's.
+    regressor : Regressor, optional
+        The arm's; default :class:`TwoLinkRegressor`.
     """
 
     STATE_FORMAT = "adaptive-manifold-controller"
     STATE_VERSION = 1
-
-    def __init__(self, params: Optional[AdaptiveManifoldParams] = None) -> None:
-        self._configure(AdaptiveManifoldParams() if params is None else params)
-        self.reset()
-
     #: The parameter class (a state's ``params`` are read with it).
     PARAMS = AdaptiveManifoldParams
 
+    def __init__(self, params: Optional[AdaptiveManifoldParams] = None,
+                 regressor: Optional[Regressor] = None) -> None:
+        self._regressor = TwoLinkRegressor() if regressor is None else regressor
+        self._configure(self.PARAMS() if params is None else params)
+        self.reset()
+
     def _configure(self, params: AdaptiveManifoldParams) -> None:
+        if params.n != self._regressor.n:
+            raise ParameterError(f"the parameters are for {params.n} joints, the arm has {self._regressor.n}")
         params.validate()
         self.params = params
         self.n = params.n
@@ -381,11 +453,7 @@ class AdaptiveManifoldController(SampledController):
         self._sample = {key: zero for key in _SAMPLE_VECTORS}
         self._sample["grad"] = (0.0,) * self.params.n_parameters
         self._sample["theta"] = self._theta
-        self._sample["theta_norm"] = self._norm(self._theta)
-
-    @staticmethod
-    def _norm(theta) -> float:
-        return math.sqrt(math.fsum(t * t for t in theta))
+        self._sample["theta_norm"] = self._regressor.norm(self._theta)
 
     # -------------------------------------------------------------------- read-outs
     @property
@@ -413,7 +481,7 @@ class AdaptiveManifoldController(SampledController):
         v = tuple([d + lam * x for d, lam, x in zip(dqd, Lam, e)])
         acc = tuple([d + lam * x for d, lam, x in zip(ddqd, Lam, de)])
         theta = self._theta
-        model, J_hat, B_hat, grad = self._slow_model(q, dq, v, acc, r)
+        model, J_hat, B_hat, grad = self._regressor.slow_model(theta, q, dq, v, acc, r)
         tau0 = tuple([y + kv * ri for y, kv, ri in zip(model, self._Kv, r)])
         # (27) with q'' = a
         h0 = tuple([t0 - j * ai - b * w for t0, j, ai, b, w in zip(tau0, J_hat, acc, B_hat, dq)])
@@ -434,27 +502,11 @@ class AdaptiveManifoldController(SampledController):
         self._sample = {
             "e": e, "r": r, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
             "h0": h0, "dh0": dh0, "grad": grad, "theta": theta,
-            "theta_norm": self._norm(theta),
+            "theta_norm": self._regressor.norm(theta),
         }
         self._time = t
         self._fresh = True
         return tau
-
-    def _slow_model(self, q: Vec, dq: Vec, v: Vec, acc: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
-        """The estimated rigid model at one sample.
-
-        Returns
-        -------
-        Ytheta : (n,) tuple
-            ``Y(q, q', v, a) theta^``.
-        J, B : (n,) tuples
-            The estimated motor inertia and damping of (27); J1^ = J2^ (module docstring).
-        grad : (p,) tuple
-            ``Y^T r``, the direction of the update.
-        """
-        Y = regressor(q, dq, v, acc)
-        theta = self._theta
-        return times(Y, theta), (theta[5], theta[5]), (theta[6], theta[7]), transpose_times(Y, r)
 
     def advance(self, h: float) -> None:
         """Adapt theta^ and move the h0' filter over ``[t, t + h]``.
@@ -474,9 +526,8 @@ class AdaptiveManifoldController(SampledController):
             Step [s], finite and >= 0.
         """
         s = self._sample_to_advance(h)
-        k = h * self.params.Gamma_theta
-        moved = tuple([th + k * g for th, g in zip(self._theta, s["grad"])])
-        self._theta = project(moved, self.params.theta_bound)
+        self._theta = self._regressor.update(self._theta, h * self.params.Gamma_theta, s["grad"],
+                                         self.params.theta_bound)
         self._h0_last = s["h0"]
         self._dh0_last = s["dh0"]
         self._dt = h

@@ -63,19 +63,15 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cosim.fmi.adapter import Variable
-from cosim.fmi.robot import RobotSpec
-
 from . import aim
-from .fmu import (ControllerAdapter, _deps, _inputs, gain_variables, reference_knowns,
-                  reference_variables)
-from .aim_fmu import aim_outputs
-from .nfmu import check_reference, robot_gains
-from .params import ParameterError, StateError
+from .params import StateError
+
+if TYPE_CHECKING:  # the robot's record, read for its fields only
+    from cosim.fmi.robot import RobotSpec
 
 Vec = Tuple[float, ...]
 
@@ -117,7 +113,7 @@ def parameter_descriptions(joints: Sequence[str]) -> Tuple[str, ...]:
 
 
 # ------------------------------------------------------------------------ the arm
-def arm_model(spec: RobotSpec, urdf_path: str):
+def arm_model(spec: "RobotSpec", urdf_path: str):
     """The Pinocchio model of the arm of ``spec``: its joints only, gravity ``-g0 z``.
 
     Parameters
@@ -182,6 +178,10 @@ def arm_model(spec: RobotSpec, urdf_path: str):
 
 class RigidBodyRegressor:
     """The rigid-body regressor ``Y_rb(q, q', v, a)`` of an arm (module docstring).
+
+    Called, it is ``Y_rb``; with the drive columns it is the arm's
+    :class:`controller_fmu.aim.Regressor` for the AIM law, in numpy for
+    ``p = 14 n`` parameters.
 
     Parameters
     ----------
@@ -253,6 +253,35 @@ class RigidBodyRegressor:
         return Y
 
 
+    def slow_model(self, theta, q, dq, v, a, r) -> Tuple[Vec, Vec, Vec, Vec]:
+        """:meth:`controller_fmu.aim.Regressor.slow_model`: ``Y theta`` with ``Y`` of the module docstring."""
+        n = self.n
+        theta = np.array(theta)
+        body = len(BODY_PARAMETERS) * n
+        J, B, fc, fv = (theta[body + k * n:body + (k + 1) * n] for k in range(len(DRIVE_PARAMETERS)))
+        Y = self(q, dq, v, a)
+        a, v, dq, r = (np.array(x, dtype=np.float64) for x in (a, v, dq, r))
+        sg = np.sign(dq)                      # sgn(0) = 0, as aim.sgn
+        model = Y @ theta[:body] + J * a + B * v + fc * sg + fv * dq
+        grad = np.concatenate((Y.T @ r, a * r, v * r, sg * r, dq * r))
+        return tuple(model.tolist()), tuple(J.tolist()), tuple(B.tolist()), tuple(grad.tolist())
+
+    @staticmethod
+    def norm(theta) -> float:
+        """:meth:`controller_fmu.aim.Regressor.norm` (a dot product)."""
+        theta = np.asarray(theta)
+        return math.sqrt(float(np.dot(theta, theta)))
+
+    @staticmethod
+    def update(theta, k: float, grad, bound: float) -> Vec:
+        """:meth:`controller_fmu.aim.Regressor.update`."""
+        moved = np.array(theta) + k * np.array(grad)
+        norm = math.sqrt(float(np.dot(moved, moved)))
+        if norm > bound:
+            moved *= bound / norm
+        return tuple(moved.tolist())
+
+
 def full_regressor(rigid: RigidBodyRegressor, q, dq, v, a) -> np.ndarray:
     """The whole ``Y(q, q', v, a)``, shape (n, 14 n), columns in the order of theta.
 
@@ -263,7 +292,7 @@ def full_regressor(rigid: RigidBodyRegressor, q, dq, v, a) -> np.ndarray:
     return np.hstack([rigid(q, dq, v, a)] + drives)
 
 
-def nominal_theta(rigid: RigidBodyRegressor, spec: RobotSpec) -> Vec:
+def nominal_theta(rigid: RigidBodyRegressor, spec: "RobotSpec") -> Vec:
     """Initial estimates of theta: the URDF's bodies and the spec's drives (module docstring)."""
     fc = tuple(a0 + a2 for a0, a2 in zip(spec.alpha0, spec.alpha2))
     return tuple(rigid.nominal.tolist()) + tuple(spec.J) + tuple(spec.B) + fc + (0.0,) * spec.n
@@ -294,9 +323,8 @@ class ArmManifoldParams(aim.AdaptiveManifoldParams):
 class ArmManifoldController(aim.AdaptiveManifoldController):
     """Sampled-data AIM controller for an n-joint arm (module docstring).
 
-    Same protocol, state and save format as
-    :class:`controller_fmu.aim.AdaptiveManifoldController`, with the regressor
-    of the arm's model.
+    The law of :class:`controller_fmu.aim.AdaptiveManifoldController` (same
+    protocol, state and save format) with the regressor of the arm's model.
 
     Parameters
     ----------
@@ -312,47 +340,7 @@ class ArmManifoldController(aim.AdaptiveManifoldController):
     PARAMS = ArmManifoldParams
 
     def __init__(self, rigid: RigidBodyRegressor, params: ArmManifoldParams) -> None:
-        self._rigid = rigid
-        self._configure(params)
-        self.reset()
-
-    def _configure(self, params: ArmManifoldParams) -> None:
-        if params.n != self._rigid.n:
-            raise ParameterError(f"the parameters are for {params.n} joints, the arm has {self._rigid.n}")
-        super()._configure(params)
-
-    def _slow_model(self, q, dq, v, acc, r):
-        n = self.n
-        theta = np.array(self._theta)
-        body = len(BODY_PARAMETERS) * n
-        J, B, fc, fv = (theta[body + k * n:body + (k + 1) * n] for k in range(len(DRIVE_PARAMETERS)))
-        Y = self._rigid(q, dq, v, acc)
-        a, v, dq, r = (np.array(x, dtype=np.float64) for x in (acc, v, dq, r))
-        sg = np.sign(dq)                      # sgn(0) = 0, as aim.sgn
-        model = Y @ theta[:body] + J * a + B * v + fc * sg + fv * dq
-        grad = np.concatenate((Y.T @ r, a * r, v * r, sg * r, dq * r))
-        return tuple(model.tolist()), tuple(J.tolist()), tuple(B.tolist()), tuple(grad.tolist())
-
-    @staticmethod
-    def _norm(theta) -> float:
-        theta = np.asarray(theta)
-        return math.sqrt(float(np.dot(theta, theta)))
-
-    def advance(self, h: float) -> None:
-        """Adapt theta^ and move the h0' filter over ``[t, t + h]``: the two-link law's step
-        (:meth:`controller_fmu.aim.AdaptiveManifoldController.advance`), in numpy for p = 14 n."""
-        s = self._sample_to_advance(h)
-        moved = np.array(self._theta) + (h * self.params.Gamma_theta) * np.array(s["grad"])
-        norm = math.sqrt(float(np.dot(moved, moved)))
-        bound = self.params.theta_bound
-        if norm > bound:
-            moved *= bound / norm
-        self._theta = tuple(moved.tolist())
-        self._h0_last = s["h0"]
-        self._dh0_last = s["dh0"]
-        self._dt = h
-        self._time = self._time + h
-        self._fresh = False
+        super().__init__(params, rigid)
 
     def set_state(self, state: Dict[str, object]) -> None:
         """Restore a state from :meth:`get_state`; it must be of an arm with as many joints."""
@@ -360,149 +348,6 @@ class ArmManifoldController(aim.AdaptiveManifoldController):
             n = ArmManifoldParams().replace(**dict(state["params"])).n
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise StateError(f"malformed controller state: {exc!r}") from exc
-        if n != self._rigid.n:
-            raise StateError(f"the state is of a {n}-joint arm, this controller's has {self._rigid.n}")
+        if n != self._regressor.n:
+            raise StateError(f"the state is of a {n}-joint arm, this controller's has {self._regressor.n}")
         super().set_state(state)
-
-
-# --------------------------------------------------------------------- the FMU
-def aim_defaults(spec: RobotSpec, theta0: Sequence[float]) -> ArmManifoldParams:
-    """Default gains of the n-joint AIM controller.
-
-    The composite controller's defaults for the robot (:func:`controller_fmu.nfmu.robot_gains`:
-    Lambda, Kv, Kf, K_nom, gamma and the reference), so that the two laws
-    differ only in what replaces the NN, as on the paper's arm;
-    ``Gamma_theta = 0.1`` and ``h0_filter = 0.01`` s as there; ``theta0``
-    the nominal estimates and ``theta_bound`` twice their norm.
-    """
-    g = robot_gains(spec)
-    norm = math.sqrt(math.fsum(t * t for t in theta0))
-    return ArmManifoldParams(
-        Lambda=g.Lambda, Kv=g.Kv, Kf=g.Kf, K_nom=g.K_nom, gamma=g.gamma,
-        Gamma_theta=0.1, theta_bound=max(2.0 * norm, 1.0), h0_filter=0.01,
-        theta0=tuple(float(t) for t in theta0), A=g.A, offset=g.offset, omega=g.omega,
-    ).validate()
-
-
-def _outputs(joints, descriptions, units):
-    # as the two-link FMU: the regressor mixes every joint, so tau0 (and h0,
-    # tau1 and tau built on it) depends on every link and reference input;
-    # qf enters no output (only qf' through the fast damping).
-    # In Initialization Mode the estimates are theta0 and h0' is zero: tau0[i]
-    # = Y_i theta0 + Kv r[i] sees the theta0[k] that row i multiplies, those of
-    # the bodies from link i outwards (the torque at a joint of a serial chain
-    # carries the links beyond it) and joint i's own drive entries; tau1 is zero.
-    n = len(joints)
-    rigid = _deps("q", "dq", "qd", "dqd", "ddqd", joints=joints)
-    body = len(BODY_PARAMETERS)
-    references = sum((reference_knowns(j, "qd", "dqd", "ddqd", offset=True) for j in joints), ())
-
-    def row_entries(i):
-        bodies = range(body * (i - 1) + 1, body * n + 1)
-        drives = (body * n + k * n + i for k in range(len(DRIVE_PARAMETERS)))
-        return tuple(f"theta0[{k}]" for k in (*bodies, *drives))
-
-    def rigid_at_start(i):
-        return (_deps("q", "dq", "Lambda", joints=joints) + (f"Kv[{i}]",) + row_entries(i) + references)
-
-    def damping(i):
-        return (f"dq[{i}]", f"dqf[{i}]", f"Kf[{i}]")
-
-    return aim_outputs(joints, rigid, rigid_at_start, damping,
-                       [f"Estimate of {text}" for text in descriptions], units, offset=True)
-
-
-def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
-                theta0: Optional[Sequence[float]] = None) -> type:
-    """The FMI adapter class ``AdaptiveManifoldController`` of the AIM baseline for ``spec``.
-
-    Parameters
-    ----------
-    spec : RobotSpec
-        The robot; validated. The FMU reads ``spec.urdf`` from its
-        ``resources`` folder at exitInitializationMode.
-    urdf : str, optional
-        Path of the robot's URDF, read (with Pinocchio) for the nominal
-        initial estimates (:func:`nominal_theta`) when ``theta0`` is not given.
-    theta0 : (14 n,) sequence of float, optional
-        Start values of the initial estimates ``theta0[k]``; given, the URDF is
-        not read here (so an FMU's entry module can pass the values its build
-        wrote and make exactly the class that was built).
-
-    Returns
-    -------
-    type
-        A :class:`~controller_fmu.fmu.ControllerAdapter` subclass with the
-        ports of the two-link ``AdaptiveManifoldController`` for n joints
-        (outputs ``theta[1..14 n]``, parameters ``theta0[1..14 n]``) and the
-        reference centres ``offset[i]``.
-    """
-    spec.validate()
-    n = spec.n
-    names, units = parameter_names(n), parameter_units(n)
-    descriptions = parameter_descriptions(spec.joints)
-    if theta0 is None:
-        if urdf is None:
-            raise ValueError("aim_adapter needs the URDF's path or theta0 for the initial estimates")
-        theta0 = nominal_theta(RigidBodyRegressor(arm_model(spec, urdf)), spec)
-    theta0 = tuple(float(t) for t in theta0)
-    if len(theta0) != len(names):
-        raise ValueError(f"theta0 has {len(theta0)} values; a {n}-joint arm has {len(names)} parameters")
-    defaults = aim_defaults(spec, theta0)
-    joints = tuple(range(1, n + 1))
-
-    def gain(name, unit, description, strict=False):
-        return gain_variables(defaults, name, unit, description, strict, joints)
-
-    variables = tuple(
-        _inputs(joints) + _outputs(joints, descriptions, units)
-        + gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
-        + gain("Kv", "N.m.s/rad", "Kv: gain on r in tau0")
-        + gain("Kf", "N.m.s/rad", "Kf: fast damping gain on z' (14) and of the manifold correction")
-        + gain("K_nom", "N.m/rad", "Nominal joint stiffness of the manifold correction", strict=True)
-        + [Variable("gamma", "parameter", defaults.gamma, "1",
-                    "Singular-perturbation parameter (5); 0 drops the manifold correction", min=0.0),
-           Variable("Gamma_theta", "parameter", defaults.Gamma_theta, "1",
-                    "Adaptation gain of theta^' = Gamma_theta Y^T r", min=0.0),
-           Variable("theta_bound", "parameter", defaults.theta_bound, "1",
-                    "Radius of the projection ball |theta^| <= theta_bound", min=0.0, strict_min=True),
-           Variable("h0_filter", "parameter", defaults.h0_filter, "s",
-                    "Time constant of the filtered backward difference giving h0'", min=0.0)]
-        + [Variable(f"theta0[{k}]", "parameter", theta0[k - 1], units[k - 1],
-                    f"Initial estimate of {descriptions[k - 1]}") for k in range(1, len(names) + 1)]
-        + reference_variables(defaults, joints, offset=True)
-    )
-
-    class AdaptiveManifoldController(ControllerAdapter):
-        """Adaptive integral manifold baseline (docs/model.md, section 4) for an n-joint robot."""
-
-        VARIABLES = variables
-        DESCRIPTION = (f"Adaptive integral manifold controller for the {n}-joint robot {spec.name} "
-                       "(baseline of Yao, Xie & Ye): Slotine-Li adaptive rigid control on the URDF's "
-                       "inertial-parameter regressor with a projected update, first-order manifold "
-                       "correction, fast damping")
-        JOINTS = joints
-        LAW = ArmManifoldController
-        PARAMS = ArmManifoldParams
-        JOINT_PARAMETERS = ("Lambda", "Kv", "Kf", "K_nom", "A", "offset")
-        SCALAR_PARAMETERS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
-        LONG_PARAMETERS = {"theta0": len(names)}
-        SPEC = spec
-        PRESETS = {"aim": {}, "aim-zero": {f"theta0[{k}]": 0.0 for k in range(1, len(names) + 1)}}
-
-        def parameters(self):
-            params = super().parameters()
-            check_reference(self.SPEC, params)
-            return params
-
-        def make_law(self, params):
-            # the URDF is parsed once per instance; a restored state rebuilds only the law
-            rigid = getattr(self, "_rigid", None)
-            if rigid is None:
-                if not self.resources:
-                    raise ValueError(f"no resources folder: the controller needs the URDF {self.SPEC.urdf!r}")
-                rigid = RigidBodyRegressor(arm_model(self.SPEC, os.path.join(self.resources, self.SPEC.urdf)))
-                self._rigid = rigid
-            return ArmManifoldController(rigid, params)
-
-    return AdaptiveManifoldController

@@ -396,6 +396,12 @@ def aim_n(pinocchio):
 
 
 @pytest.fixture(scope="module")
+def aim_nfmu(pinocchio):
+    from controller_fmu import aim_nfmu
+    return aim_nfmu
+
+
+@pytest.fixture(scope="module")
 def ur5_resources(tmp_path_factory):
     folder = tmp_path_factory.mktemp("ur5_resources")
     shutil.copy(UR5_URDF, folder / "ur5_robot.urdf")
@@ -403,8 +409,8 @@ def ur5_resources(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ur5_aim(aim_n, ur5_resources):
-    return aim_n.aim_adapter(ur5_spec(), urdf=str(ur5_resources / "ur5_robot.urdf"))
+def ur5_aim(aim_nfmu, ur5_resources):
+    return aim_nfmu.aim_adapter(ur5_spec(), urdf=str(ur5_resources / "ur5_robot.urdf"))
 
 
 def random_motion(rng, n, scale=2.0):
@@ -480,13 +486,13 @@ def paper_aim_parameters(aim_n, rigid, spec, gamma_theta):
 
 
 @pytest.mark.parametrize("gamma_theta", [0.0, 0.1])
-def test_aim_at_two_joints_follows_the_two_link_fmu(aim_n, tmp_path, gamma_theta):
+def test_aim_at_two_joints_follows_the_two_link_fmu(aim_n, aim_nfmu, tmp_path, gamma_theta):
     from controller_fmu.aim_fmu import AdaptiveManifoldController as TwoLinkAim
 
     spec = paper_spec()
     shutil.copy(PAPER_URDF, tmp_path / spec.urdf)
     rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
-    cls = aim_n.aim_adapter(spec, urdf=str(PAPER_URDF))
+    cls = aim_nfmu.aim_adapter(spec, urdf=str(PAPER_URDF))
     n_link = start(cls, tmp_path, paper_aim_parameters(aim_n, rigid, spec, gamma_theta))
     two_link = start(TwoLinkAim, parameters={
         **{f"theta0[{k}]": v for k, v in enumerate(aim.NOMINAL_THETA, start=1)}, "Gamma_theta": gamma_theta})
@@ -523,13 +529,13 @@ def test_aim_declared_initial_dependencies_are_true(ur5_aim, ur5_resources):
     check_initial_dependencies_are_true(ur5_aim, 6, ur5_resources, UR5_HOME)
 
 
-def test_aim_adapter_outputs_equal_the_plain_law(ur5_aim, ur5_resources, aim_n):
+def test_aim_adapter_outputs_equal_the_plain_law(ur5_aim, ur5_resources, aim_n, aim_nfmu):
     slave = start(ur5_aim, ur5_resources)
     names = output_names(slave)
     got, _ = run(slave, 6, 0.0, 100, UR5_HOME, names)
     spec = ur5_spec()
     rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(UR5_URDF)))
-    law = aim_n.ArmManifoldController(rigid, aim_n.aim_defaults(spec, aim_n.nominal_theta(rigid, spec)))
+    law = aim_n.ArmManifoldController(rigid, aim_nfmu.aim_defaults(spec, aim_n.nominal_theta(rigid, spec)))
     assert got == law_rows(law, 6, 100, UR5_HOME, names)
     thetas = [names.index(f"theta[{k}]") for k in range(1, 14 * 6 + 1)]
     assert [got[-1][k] for k in thetas] != [got[0][k] for k in thetas]   # it adapts
@@ -589,25 +595,25 @@ def test_locked_joints_are_removed_from_the_arm(aim_n, pinocchio):
         aim_n.arm_model(spec.replace(name="ur5"), str(PANDA_URDF))
 
 
-def test_n_joint_aim_state_does_not_restore_into_another_arm(aim_n, ur5_resources):
+def test_n_joint_aim_state_does_not_restore_into_another_arm(aim_n, aim_nfmu, ur5_resources):
     spec = paper_spec()
     rigid2 = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
-    two = aim_n.ArmManifoldController(rigid2, aim_n.aim_defaults(spec, aim_n.nominal_theta(rigid2, spec)))
+    two = aim_n.ArmManifoldController(rigid2, aim_nfmu.aim_defaults(spec, aim_n.nominal_theta(rigid2, spec)))
     six_spec = ur5_spec()
     rigid6 = aim_n.RigidBodyRegressor(aim_n.arm_model(six_spec, str(UR5_URDF)))
-    six = aim_n.ArmManifoldController(rigid6, aim_n.aim_defaults(six_spec, aim_n.nominal_theta(rigid6, six_spec)))
+    six = aim_n.ArmManifoldController(rigid6, aim_nfmu.aim_defaults(six_spec, aim_n.nominal_theta(rigid6, six_spec)))
     with pytest.raises(aim.StateError, match="2-joint arm"):
         six.set_state(json.loads(two.to_bytes()))
 
 
 
 @pytest.mark.parametrize("robot", ["paper", "ur5", "panda"])
-def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_n, tmp_path, robot):
+def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_n, aim_nfmu, tmp_path, robot):
     from cosim.robots import robot_spec, urdf_path
 
     spec, text = robot_spec(robot)
     (tmp_path / spec.urdf).write_text(text, encoding="utf-8")
-    for cls in (composite_adapter(spec), aim_n.aim_adapter(spec, urdf=str(urdf_path(robot)))):
+    for cls in (composite_adapter(spec), aim_nfmu.aim_adapter(spec, urdf=str(urdf_path(robot)))):
         slave = start(cls, tmp_path)
         rows, _ = run(slave, spec.n, 0.0, 5, spec.offset, [f"tau[{i}]" for i in range(1, spec.n + 1)])
         assert all(math.isfinite(x) for row in rows for x in row)

@@ -115,7 +115,7 @@ def robot_fmus(robot, urdf_text: str, urdf_file: str) -> List[FmuSpec]:
     plant = FmuSpec("FlexibleJointRobot", "plant_fmu.nfmu", ("plant_fmu",), factory="plant_adapter", **common)
     composite = FmuSpec("CompositeNNController", "controller_fmu.nfmu", ("controller_fmu",), stop_time=40.0,
                         factory="composite_adapter", **common)
-    aim = FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_n", ("controller_fmu",), stop_time=40.0,
+    aim = FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_nfmu", ("controller_fmu",), stop_time=40.0,
                   factory="aim_adapter", factory_kwargs=json.dumps({"urdf": str(urdf_file)}), **common)
     theta0 = [v.start for v in adapter_class(aim).VARIABLES if v.name.startswith("theta0[")]
     aim = FmuSpec(aim.model_identifier, aim.module, aim.packages, aim.stop_time, aim.step_size,
