@@ -44,6 +44,8 @@ import numpy as np
 from .integrator import DEFAULT_INTERNAL_STEP, RK6_A, RK6_B, SwitchedArm, compiled_kernels, substep_bound
 from .rigid_body import RigidBodyArm, require_pinocchio
 
+Vec = Tuple[float, ...]
+
 _RK_A = np.zeros((7, 7))
 for _i, _row in enumerate(RK6_A):
     _RK_A[_i, :len(_row)] = _row
@@ -65,14 +67,14 @@ class JointParameters:
         Friction of eq. (3) [N.m, N.m, s/rad, N.m, s/rad].
     """
 
-    K: Tuple[float, ...]
-    J: Tuple[float, ...]
-    B: Tuple[float, ...]
-    alpha0: Tuple[float, ...]
-    alpha1: Tuple[float, ...]
-    beta1: Tuple[float, ...]
-    alpha2: Tuple[float, ...]
-    beta2: Tuple[float, ...]
+    K: Vec
+    J: Vec
+    B: Vec
+    alpha0: Vec
+    alpha1: Vec
+    beta1: Vec
+    alpha2: Vec
+    beta2: Vec
 
     @classmethod
     def of(cls, record) -> "JointParameters":
