@@ -98,7 +98,8 @@ import math
 from dataclasses import dataclass
 from typing import Dict, Optional, Protocol, Sequence, Tuple
 
-from .params import ControllerParams, ParameterError, StateError
+from .params import (PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ControllerParams, ParameterError,
+                     StateError)
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 from .sampled import SampledController, float_vector
 
@@ -283,8 +284,9 @@ _VECTOR_GAINS = ("Lambda", "Kv", "Kf", "K_nom")
 _SCALARS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+#: Lower bounds (:meth:`~controller_fmu.params.ControllerParams.bound_problems`); omega has none.
+_BOUNDS = {"Lambda": (0, True, ""), "K_nom": (0, True, ""), "theta_bound": (0, True, ""),
+           **{name: (0, False, "") for name in ("Kv", "Kf", "gamma", "Gamma_theta", "h0_filter")}}
 
 
 @dataclass(frozen=True)
@@ -318,11 +320,11 @@ class AdaptiveManifoldParams(ControllerParams):
         paper's arm) or ``"external"`` inputs.
     """
 
-    Lambda: Vec = (20.0, 20.0)
-    Kv: Vec = (50.0, 50.0)
-    Kf: Vec = (3.0, 3.0)
-    K_nom: Vec = (100.0, 100.0)
-    gamma: float = 0.1
+    Lambda: Vec = PAPER_LAMBDA
+    Kv: Vec = PAPER_KV
+    Kf: Vec = PAPER_KF
+    K_nom: Vec = PAPER_K_NOM
+    gamma: float = PAPER_GAMMA
     Gamma_theta: float = 0.1
     theta_bound: float = 100.0
     h0_filter: float = 0.01
@@ -353,38 +355,14 @@ class AdaptiveManifoldParams(ControllerParams):
 
     def problems(self) -> list:
         """Everything out of range, as messages naming the field and value (empty if none)."""
-        found = []
-        lengths = {name: self.n for name in _VECTOR_GAINS + ("A", "offset")}
-        lengths["theta0"] = self.n_parameters
-        for name, size in lengths.items():
-            value = getattr(self, name)
-            if not isinstance(value, tuple) or len(value) != size:
-                found.append(f"{name} = {value!r} must be a tuple of {size} numbers")
-                continue
-            for i, v in enumerate(value):
-                label = f"{name}[{i + 1}]"
-                if not _is_number(v):
-                    found.append(f"{label} = {v!r} is not a finite number")
-                elif name in ("Lambda", "K_nom") and v <= 0.0:
-                    found.append(f"{label} = {v!r} must be > 0")
-                elif name in ("Kv", "Kf") and v < 0.0:
-                    found.append(f"{label} = {v!r} must be >= 0")
-        for name in _SCALARS:
-            v = getattr(self, name)
-            if not _is_number(v):
-                found.append(f"{name} = {v!r} is not a finite number")
-            elif name == "theta_bound" and v <= 0.0:
-                found.append(f"{name} = {v!r} must be > 0")
-            elif name != "omega" and v < 0.0:
-                found.append(f"{name} = {v!r} must be >= 0")
+        found = (self.bound_problems(_VECTOR_GAINS + ("A", "offset"), self.n, (), _BOUNDS)
+                 + self.bound_problems(("theta0",), self.n_parameters, _SCALARS, _BOUNDS))
         if not found:
             norm = math.sqrt(math.fsum(t * t for t in self.theta0))
             if norm > self.theta_bound:
                 found.append(f"|theta0| = {norm!r} exceeds theta_bound = {self.theta_bound!r}: "
                              "the initial estimate must lie in the projection ball")
-        if self.reference not in ("internal", "external"):
-            found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
-        return found
+        return found + self.reference_problems()
 
 # ------------------------------------------------------------------- the controller
 _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad", "theta")
@@ -575,9 +553,8 @@ class AdaptiveManifoldController(SampledController):
         StateError
             If the state is malformed or its vectors have the wrong lengths.
         """
-        vec = float_vector
-        try:
-            self._check_format(state)
+        def read(state):
+            vec = float_vector
             params = self.PARAMS.from_dict(state["params"])
             n, p = params.n, params.n_parameters
             theta = vec(state["theta"], p, "theta")
@@ -589,18 +566,9 @@ class AdaptiveManifoldController(SampledController):
             for key in _SAMPLE_VECTORS:
                 sample[key] = vec(sample_in[key], p if key in ("grad", "theta") else n, f"sample {key!r}")
             sample["theta_norm"] = float(sample_in["theta_norm"])
-            inputs = self._read_inputs(state, n)
-            time, fresh = float(state["time"]), bool(state["fresh"])
-        except StateError:
-            raise
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise StateError(f"malformed controller state: {exc!r}") from exc
+            return params, theta, h0_last, dh0_last, dt, sample, self._read_held(state, n)
+
+        params, theta, h0_last, dh0_last, dt, sample, held = self._read_state(state, read)
         self._configure(params)
-        self._theta = theta
-        self._h0_last = h0_last
-        self._dh0_last = dh0_last
-        self._dt = dt
-        self._sample = sample
-        self._inputs = inputs
-        self._time = time
-        self._fresh = fresh
+        self._theta, self._h0_last, self._dh0_last, self._dt = theta, h0_last, dh0_last, dt
+        self._restore_held(sample, *held)

@@ -62,7 +62,7 @@ import numpy as np
 from cosim.fmi.jit import load_kernels, use_numba
 
 from .nn import HiddenLayer, deadzone_scale, draw_first_layers, robust_layer_update
-from .params import ControllerParams, StateError
+from .params import PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ControllerParams, StateError
 from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
 from .sampled import SampledController, float_vector
 
@@ -106,6 +106,9 @@ TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hid
 #: |W0| <= 28, |W1| <= 14 kept every run of the study bounded over 1000 s.
 TUNED_LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
 TUNED = {**TUNED_GAINS, **TUNED_LAW}
+#: Lower bounds of the gains (:meth:`~controller_fmu.params.ControllerParams.bound_problems`).
+_BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""),
+           **{name: (0, False, "") for name in _VECTOR_GAINS[1:] + _SCALAR_GAINS + ROBUST_SETTINGS}}
 
 
 @dataclass(frozen=True)
@@ -152,10 +155,10 @@ class CompositeParams(ControllerParams):
         Where ``q_d, q_d', q_d''`` come from.
     """
 
-    Lambda: Vec = (20.0, 20.0)
-    Kv: Vec = (50.0, 50.0)
+    Lambda: Vec = PAPER_LAMBDA
+    Kv: Vec = PAPER_KV
     Ku: Vec = (5.0, 5.0)
-    Kf: Vec = (3.0, 3.0)
+    Kf: Vec = PAPER_KF
     Gamma0: float = 10.0
     Gamma1: float = 20.0
     k: float = 0.1
@@ -163,8 +166,8 @@ class CompositeParams(ControllerParams):
     M0: float = 0.0
     M1: float = 0.0
     r_dead: float = 0.0
-    gamma: float = 0.1
-    K_nom: Vec = (100.0, 100.0)
+    gamma: float = PAPER_GAMMA
+    K_nom: Vec = PAPER_K_NOM
     hidden0: int = 10
     hidden1: int = 10
     seed: int = 0
@@ -201,35 +204,15 @@ class CompositeParams(ControllerParams):
         n = len(self.Lambda) if isinstance(self.Lambda, tuple) else 0
         if n < 1:
             found.append(f"Lambda = {self.Lambda!r} must be a non-empty tuple")
-        for name in _VECTOR_GAINS + ("A", "offset"):
-            value = getattr(self, name)
-            if not isinstance(value, tuple) or len(value) != n:
-                found.append(f"{name} = {value!r} must be a tuple of {n} numbers")
-                continue
-            for i, v in enumerate(value):
-                label = f"{name}[{i + 1}]"
-                if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                    found.append(f"{label} = {v!r} is not a finite number")
-                elif name == "Lambda" and v <= 0.0:
-                    found.append(f"{label} = {v!r} must be > 0 (Lambda > 0 in (12))")
-                elif name not in ("A", "offset") and v < 0.0:
-                    found.append(f"{label} = {v!r} must be >= 0")
-        for name in _SCALAR_GAINS + ROBUST_SETTINGS + ("v_scale", "omega"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                found.append(f"{name} = {v!r} is not a finite number")
-            elif name == "v_scale" and v <= 0.0:
-                found.append(f"{name} = {v!r} must be > 0")
-            elif name in _SCALAR_GAINS + ROBUST_SETTINGS and v < 0.0:
-                found.append(f"{name} = {v!r} must be >= 0")
+        scalars = _SCALAR_GAINS + ROBUST_SETTINGS
+        found += self.bound_problems(_VECTOR_GAINS + ("A", "offset"), n, scalars + ("v_scale", "omega"),
+                                     _BOUNDS)
         for name in ("hidden0", "hidden1", "seed"):
             v = getattr(self, name)
             least = 0 if name == "seed" else 1
             if not isinstance(v, int) or isinstance(v, bool) or v < least:
                 found.append(f"{name} = {v!r} must be an integer >= {least}")
-        if self.reference not in ("internal", "external"):
-            found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
-        return found
+        return found + self.reference_problems()
 
 # ---------------------------------------------------------------- the equations, one by one
 def sgn(v: float) -> float:
@@ -633,8 +616,7 @@ class CompositeNNController(SampledController):
         StateError
             If the state is malformed or its arrays do not fit its parameters.
         """
-        try:
-            self._check_format(state)
+        def read(state):
             params = CompositeParams.from_dict(state["params"])
             V0 = np.array(state["V0"], dtype=np.float64)
             V1 = np.array(state["V1"], dtype=np.float64)
@@ -654,22 +636,16 @@ class CompositeNNController(SampledController):
                       for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1")}
             for key in ("xi", "W0_norm", "W1_norm"):
                 sample[key] = float(sample_in[key])
-            inputs = self._read_inputs(state, n)
-            time, fresh = float(state["time"]), bool(state["fresh"])
-        except StateError:
-            raise
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise StateError(f"malformed controller state: {exc!r}") from exc
+            return params, V0, V1, W0, W1, phi, sigma0, sigma1, sample, self._read_held(state, n)
+
+        params, V0, V1, W0, W1, phi, sigma0, sigma1, sample, held = self._read_state(state, read)
         self._configure(params, V0, V1)
         self._W0T[...] = W0.T
         self._W1T[...] = W1.T
         self._phi = phi
         self._layer0.sigma[...] = sigma0
         self._layer1.sigma[...] = sigma1
-        self._sample = sample
-        self._inputs = inputs
-        self._time = time
-        self._fresh = fresh
+        self._restore_held(sample, *held)
 
     def advance_is_atomic(self) -> bool:
         """Whether :meth:`advance` either fails before changing anything or succeeds.

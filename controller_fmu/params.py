@@ -4,8 +4,23 @@ Standard library only, like the rest of a controller's FMI path.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, fields, replace
-from typing import Dict, Tuple
+from typing import Dict, Mapping, Optional, Sequence, Tuple
+
+#: The paper's tracking gains (its section 4), which the composite controller
+#: and the AIM baseline share so that the two laws differ only in what
+#: replaces the NN: Lambda of (12), Kv on r, Kf of (14), the nominal stiffness
+#: K_nom and gamma of (5).
+PAPER_LAMBDA = (20.0, 20.0)
+PAPER_KV = (50.0, 50.0)
+PAPER_KF = (3.0, 3.0)
+PAPER_K_NOM = (100.0, 100.0)
+PAPER_GAMMA = 0.1
+
+#: A lower bound of a parameter for :meth:`ControllerParams.bound_problems`:
+#: ``(least, strict, why)``, ``strict`` for ``> least`` and ``why`` appended to the message.
+Bound = Tuple[float, bool, str]
 
 
 class ParameterError(ValueError):
@@ -68,12 +83,59 @@ class ControllerParams:
     def problems(self) -> list:
         raise NotImplementedError
 
+    def bound_problems(self, vectors: Sequence[str], size: int, scalars: Sequence[str],
+                       bounds: Mapping[str, Bound]) -> list:
+        """The messages of :meth:`problems` for finite numbers with lower bounds.
+
+        Parameters
+        ----------
+        vectors : sequence of str
+            Fields that must be tuples of ``size`` finite numbers, each
+            entry reported on its own (``Kv[2]``).
+        scalars : sequence of str
+            Fields that must be finite numbers.
+        bounds : mapping of str to Bound
+            The lower bound of a field's values, if it has one.
+        """
+        found = []
+        for name in vectors:
+            value = getattr(self, name)
+            if not isinstance(value, tuple) or len(value) != size:
+                found.append(f"{name} = {value!r} must be a tuple of {size} numbers")
+                continue
+            for i, v in enumerate(value):
+                problem = _number_problem(f"{name}[{i + 1}]", v, bounds.get(name))
+                if problem:
+                    found.append(problem)
+        for name in scalars:
+            problem = _number_problem(name, getattr(self, name), bounds.get(name))
+            if problem:
+                found.append(problem)
+        return found
+
+    def reference_problems(self) -> list:
+        """The message of a ``reference`` that is neither ``"internal"`` nor ``"external"``, if so."""
+        if self.reference not in ("internal", "external"):
+            return [f"reference = {self.reference!r} must be 'internal' or 'external'"]
+        return []
+
     def validate(self):
         """Raise :class:`ParameterError` naming every offending value; return self."""
         found = self.problems()
         if found:
             raise ParameterError(f"invalid {self.LABEL} parameters: " + "; ".join(found))
         return self
+
+
+def _number_problem(label: str, v, bound: Optional[Bound]) -> Optional[str]:
+    """Why ``v`` is not a finite number at least ``bound``, or None."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+        return f"{label} = {v!r} is not a finite number"
+    if bound is not None:
+        least, strict, why = bound
+        if v <= least if strict else v < least:
+            return f"{label} = {v!r} must be {'>' if strict else '>='} {least}{why}"
+    return None
 
 
 def held_inputs(params, q, dq, qf, dqf, qd=None, dqd=None, ddqd=None) -> tuple:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Callable, Dict, Optional, Sequence, Tuple
 
 from .params import ControllerUsageError, StateError, held_inputs
 
@@ -115,6 +115,28 @@ class SampledController:
         """:class:`StateError` unless ``state`` is this law's format and version."""
         if state.get("format") != self.STATE_FORMAT or state.get("version") != self.STATE_VERSION:
             raise StateError(f"not a {self.STATE_FORMAT} state of version {self.STATE_VERSION}")
+
+    def _read_state(self, state: Dict[str, object], read: Callable[[Dict[str, object]], tuple]) -> tuple:
+        """``read(state)`` after the format check, a malformed state reported as :class:`StateError`.
+
+        ``read`` parses the state without changing the controller, so that a
+        state rejected half-way leaves it as it was.
+        """
+        try:
+            self._check_format(state)
+            return read(state)
+        except StateError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise StateError(f"malformed controller state: {exc!r}") from exc
+
+    def _read_held(self, state: Dict[str, object], n: int) -> tuple:
+        """``(inputs, time, fresh)`` of a state (:meth:`_read_inputs`), for :meth:`_restore_held`."""
+        return self._read_inputs(state, n), float(state["time"]), bool(state["fresh"])
+
+    def _restore_held(self, sample: Dict[str, object], inputs, time: float, fresh: bool) -> None:
+        """Take a parsed state's sample, held inputs, time and freshness."""
+        self._sample, self._inputs, self._time, self._fresh = sample, inputs, time, fresh
 
     @staticmethod
     def _read_inputs(state: Dict[str, object], n: int):
