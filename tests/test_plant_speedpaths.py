@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -151,6 +152,34 @@ def test_without_numba_a_request_for_kernels_names_the_extra(monkeypatch):
         assert compiled_kernels() is None
         with pytest.raises(ImportError, match=r"flexjoint-cosim\[fast\]"):
             FlexibleJointArm(compiled=True)
+
+
+@pytest.mark.parametrize("path", ["plant_fmu/_plant_kernels.py", "controller_fmu/_composite_kernels.py"])
+def test_kernel_modules_are_plain_python_without_numba(monkeypatch, path):
+    """Imported as part of their package, the kernels need no numba: their functions are plain Python."""
+    import importlib.util
+    import types
+    from pathlib import Path
+
+    monkeypatch.setitem(sys.modules, "numba", None)  # `import numba` now raises ImportError
+    source = Path(__file__).resolve().parents[1] / path
+    spec = importlib.util.spec_from_file_location("kernels_without_numba", source)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    functions = [v for v in vars(module).values() if isinstance(v, types.FunctionType)]
+    assert functions and all(f.__module__ == "kernels_without_numba" for f in functions)
+
+
+def test_two_link_plain_path_calls_the_kernels_equations():
+    """The pure-Python derivative is :func:`two_link_rates` itself (one copy of the equations)."""
+    from plant_fmu import _plant_kernels
+
+    arm = FlexibleJointArm(compiled=False)
+    x = [0.3, -0.4, 0.5, -0.6, 0.31, -0.41, 0.7, 0.8]
+    for modes in ((1, 1), (1, 0), (0, -1), (0, 0)):
+        fr = tuple(bool(m) and arm._sliding_friction[i] for i, m in enumerate(modes))
+        expected = _plant_kernels.two_link_rates(arm._const, 1.5, -2.0, 0.25, -0.5, *modes, *fr, *x)
+        assert arm.derivative(x, (1.5, -2.0), (0.25, -0.5), modes) == list(expected)
 
 
 def _two_link_paths(params, torque, steps):
