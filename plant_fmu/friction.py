@@ -7,7 +7,7 @@ Per joint i::
 ``alpha0 + alpha1`` is the breakaway (static) friction, ``alpha2`` the extra
 friction at high speed. ``sgn`` is discontinuous at v = 0, which is why the
 plant integrates (3) as a set-valued law with explicit stick and slip modes
-(see :mod:`plant_fmu.model`) instead of evaluating this function at v = 0.
+(see :mod:`plant_fmu.integrator`) instead of evaluating this function at v = 0.
 """
 from __future__ import annotations
 

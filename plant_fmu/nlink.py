@@ -9,9 +9,9 @@ with ``M``, ``C q' + G`` and the forward dynamics of the rigid links from
 :class:`plant_fmu.rigid_body.RigidBodyArm` (Pinocchio), diagonal ``K``, ``J``,
 ``B`` and the friction ``F`` of eq. (3) per joint.
 
-Friction and integration are those of :mod:`plant_fmu.model` (docs/model.md,
+Friction and integration are those of :mod:`plant_fmu.integrator` (docs/model.md,
 sections 1.2-1.3), for n joints, and the code that steps and switches is
-the same (:class:`plant_fmu.model.SwitchedArm`); this class supplies the
+the same (:class:`plant_fmu.integrator.SwitchedArm`); this class supplies the
 dynamics:
 
 * each frictional joint slides (mode ``+1``/``-1``, friction of (3)) or
@@ -22,11 +22,11 @@ dynamics:
   ``F_S = [K z - T_L - F_slide - M q'' - C q' - G]_S`` (RNEA), and a stuck
   joint breaks away when its holding torque exceeds ``alpha0 + alpha1``;
 * stops and breakaways are located to 1e-13 of the step and the modes at
-  rest chosen as in the two-link plant (:func:`plant_fmu.model.mode_trials`:
+  rest chosen as in the two-link plant (:func:`plant_fmu.integrator.mode_trials`:
   fewest releases first);
 * Butcher's sixth-order Runge-Kutta method with equal sub-steps no longer
   than ``internal_step`` and ``max_omega_h(lam) / lam``
-  (:func:`plant_fmu.model.max_omega_h`) for ``lam`` the larger of ``omega``
+  (:func:`plant_fmu.integrator.max_omega_h`) for ``lam`` the larger of ``omega``
   and ``rate``, where
   ``omega`` is the highest natural frequency of the arm linearised at
   sampled postures (:meth:`RigidBodyArm.fastest_frequency`, from M, K, J and
@@ -130,7 +130,7 @@ class FlexibleJointChain(SwitchedArm):
         (default one turn).
     compiled : bool, optional
         Whether the Runge-Kutta steps run as compiled kernels, the rigid-body
-        algorithms included (:func:`plant_fmu.model.compiled_kernels`; else
+        algorithms included (:func:`plant_fmu.integrator.compiled_kernels`; else
         numpy around Pinocchio); default: as :mod:`cosim.fmi.jit` decides.
 
     Attributes
@@ -436,7 +436,7 @@ class FlexibleJointChain(SwitchedArm):
         return acc, hold
 
     def _rk6(self, x: np.ndarray, h: float, f) -> np.ndarray:
-        """One step of Butcher's sixth-order method (tableau of :mod:`plant_fmu.model`)."""
+        """One step of Butcher's sixth-order method (tableau of :mod:`plant_fmu.integrator`)."""
         stage = getattr(f, "stage", None)
         if stage is not None:
             return self._rk6_compiled(x, h, *stage)
