@@ -98,9 +98,9 @@ import math
 from dataclasses import dataclass
 from typing import Dict, Optional, Protocol, Sequence, Tuple
 
-from .params import (PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ControllerParams, ParameterError,
-                     StateError)
-from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+from .params import (PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ParameterError,
+                     ReferenceSettings, StateError)
+from .reference import SineReference
 from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
@@ -290,7 +290,7 @@ _BOUNDS = {"Lambda": (0, True, ""), "K_nom": (0, True, ""), "theta_bound": (0, T
 
 
 @dataclass(frozen=True)
-class AdaptiveManifoldParams(ControllerParams):
+class AdaptiveManifoldParams(ReferenceSettings):
     """Gains and settings of the AIM controller (docs/model.md, section 4.3).
 
     Attributes
@@ -329,10 +329,6 @@ class AdaptiveManifoldParams(ControllerParams):
     theta_bound: float = 100.0
     h0_filter: float = 0.01
     theta0: Vec = (0.0,) * N_PARAMETERS
-    A: Vec = DEFAULT_AMPLITUDE
-    offset: Vec = (0.0, 0.0)
-    omega: float = DEFAULT_OMEGA
-    reference: str = "internal"
 
     #: Named variants. ``aim-true`` starts from the nominal plant's theta.
     PRESETS = {

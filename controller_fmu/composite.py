@@ -62,8 +62,8 @@ import numpy as np
 from cosim.fmi.jit import load_kernels, use_numba
 
 from .nn import HiddenLayer, deadzone_scale, draw_first_layers, robust_layer_update
-from .params import PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ControllerParams, StateError
-from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+from .params import PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ReferenceSettings, StateError
+from .reference import SineReference
 from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
@@ -112,7 +112,7 @@ _BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""
 
 
 @dataclass(frozen=True)
-class CompositeParams(ControllerParams):
+class CompositeParams(ReferenceSettings):
     """Gains and settings of the composite controller (docs/model.md, section 3.4).
 
     Attributes
@@ -172,10 +172,6 @@ class CompositeParams(ControllerParams):
     hidden1: int = 10
     seed: int = 0
     v_scale: float = 1.0
-    A: Vec = DEFAULT_AMPLITUDE
-    offset: Vec = (0.0, 0.0)
-    omega: float = DEFAULT_OMEGA
-    reference: str = "internal"
 
     #: Named variants; every one is the same law with some gains changed.
     #: ``composite-tuned`` holds the open settings chosen by the gains study

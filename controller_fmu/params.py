@@ -5,8 +5,10 @@ Standard library only, like the rest of a controller's FMI path.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Dict, Mapping, Optional, Sequence, Tuple
+
+from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, Vec
 
 #: The paper's tracking gains (its section 4), which the composite controller
 #: and the AIM baseline share so that the two laws differ only in what
@@ -112,6 +114,27 @@ class ControllerParams:
             if problem:
                 found.append(problem)
         return found
+
+
+@dataclass(frozen=True)
+class ReferenceSettings(ControllerParams):
+    """The fields of the desired trajectory that every controller's parameters begin with.
+
+    Attributes
+    ----------
+    A, offset : (n,) tuple of float
+        Amplitudes and centres [rad] of the internal reference
+        ``q_d = offset + A sin(omega t)`` (:class:`controller_fmu.reference.SineReference`).
+    omega : float
+        Its angular frequency [rad/s].
+    reference : {"internal", "external"}
+        Where ``q_d, q_d', q_d''`` come from: that sine, or the controller's inputs.
+    """
+
+    A: Vec = DEFAULT_AMPLITUDE
+    offset: Vec = (0.0, 0.0)
+    omega: float = DEFAULT_OMEGA
+    reference: str = "internal"
 
     def reference_problems(self) -> list:
         """The message of a ``reference`` that is neither ``"internal"`` nor ``"external"``, if so."""
