@@ -56,12 +56,11 @@ derivative evaluations) of the paper's arm; at K = 300 it is two.
 
 Compiled kernels
 ----------------
-With numba (:mod:`cosim.fmi.jit`), an arm takes the sub-steps in which no
-mode ends in one call of its compiled kernel
-(:meth:`SwitchedArm._substeps_compiled`), and the Python loop here takes
-only the sub-step that contains a switch.
+With numba (:mod:`cosim.fmi.jit`), an arm takes the sub-steps of a
+communication step up to the first in which a mode ends in one call of its
+compiled kernel (:meth:`SwitchedArm._substeps_compiled`); the Python loop
+here takes that sub-step, locating the switch, and the rest of the step.
 """
-
 from __future__ import annotations
 
 import itertools
