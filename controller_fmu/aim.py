@@ -96,10 +96,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Optional, Protocol, Sequence, Tuple
 
-from .params import ControllerParams, StateError
-from .reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, SineReference
+from .params import (PAPER_GAMMA, PAPER_K_NOM, PAPER_KF, PAPER_KV, PAPER_LAMBDA, ParameterError,
+                     ReferenceSettings, StateError)
+from .reference import SineReference
 from .sampled import SampledController, float_vector
 
 Vec = Tuple[float, ...]
@@ -216,17 +217,80 @@ def filtered_difference(h0: Sequence[float], h0_last: Sequence[float], dh0_last:
     return tuple((T * d + (x - x0)) / den for x, x0, d in zip(h0, h0_last, dh0_last))
 
 
+# ------------------------------------------------------------- the regressor hooks
+class Regressor(Protocol):
+    """What the AIM law needs of an arm's model: its regressor and the vector arithmetic on theta.
+
+    Attributes
+    ----------
+    n : int
+        Number of joints.
+    """
+
+    n: int
+
+    def slow_model(self, theta: Vec, q: Vec, dq: Vec, v: Vec, a: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
+        """The estimated rigid model (6) at one sample.
+
+        Parameters
+        ----------
+        theta : (p,) tuple of float
+            The estimates theta^.
+        q, dq, v, a, r : (n,) tuple of float
+            Link angles and rates, the Slotine-Li reference velocity and
+            acceleration, the filtered error (12).
+
+        Returns
+        -------
+        Ytheta : (n,) tuple
+            ``Y(q, q', v, a) theta^``.
+        J, B : (n,) tuples
+            The estimated motor inertia and damping of (27).
+        grad : (p,) tuple
+            ``Y^T r``, the direction of the update.
+        """
+
+    def norm(self, theta: Vec) -> float:
+        """Euclidean norm of theta (p,)."""
+
+    def update(self, theta: Vec, k: float, grad: Sequence[float], bound: float) -> Vec:
+        """``P(theta + k grad)``, P the projection on ``|theta| <= bound``; (p,) tuple."""
+
+
+class TwoLinkRegressor:
+    """The paper's two-link arm for the AIM law (:class:`Regressor`): :func:`regressor`, in floats."""
+
+    n = N_JOINTS
+
+    @staticmethod
+    def slow_model(theta: Vec, q: Vec, dq: Vec, v: Vec, a: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
+        """:meth:`Regressor.slow_model`; J1^ = J2^ (module docstring)."""
+        Y = regressor(q, dq, v, a)
+        return times(Y, theta), (theta[5], theta[5]), (theta[6], theta[7]), transpose_times(Y, r)
+
+    @staticmethod
+    def norm(theta: Vec) -> float:
+        """:meth:`Regressor.norm`, exactly rounded (``math.fsum``)."""
+        return math.sqrt(math.fsum(t * t for t in theta))
+
+    @staticmethod
+    def update(theta: Vec, k: float, grad: Sequence[float], bound: float) -> Vec:
+        """:meth:`Regressor.update`."""
+        return project(tuple([th + k * g for th, g in zip(theta, grad)]), bound)
+
+
 # --------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Kf", "K_nom")
 _SCALARS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter", "omega")
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+#: Lower bounds (:meth:`~controller_fmu.params.ControllerParams.bound_problems`); omega has none.
+_BOUNDS = {"Lambda": (0, True, ""), "K_nom": (0, True, ""), "theta_bound": (0, True, ""),
+           **{name: (0, False, "") for name in ("Kv", "Kf", "gamma", "Gamma_theta", "h0_filter")}}
 
 
 @dataclass(frozen=True)
-class AdaptiveManifoldParams(ControllerParams):
+class AdaptiveManifoldParams(ReferenceSettings):
     """Gains and settings of the AIM controller (docs/model.md, section 4.3).
 
     Attributes
@@ -256,19 +320,15 @@ class AdaptiveManifoldParams(ControllerParams):
         paper's arm) or ``"external"`` inputs.
     """
 
-    Lambda: Vec = (20.0, 20.0)
-    Kv: Vec = (50.0, 50.0)
-    Kf: Vec = (3.0, 3.0)
-    K_nom: Vec = (100.0, 100.0)
-    gamma: float = 0.1
+    Lambda: Vec = PAPER_LAMBDA
+    Kv: Vec = PAPER_KV
+    Kf: Vec = PAPER_KF
+    K_nom: Vec = PAPER_K_NOM
+    gamma: float = PAPER_GAMMA
     Gamma_theta: float = 0.1
     theta_bound: float = 100.0
     h0_filter: float = 0.01
     theta0: Vec = (0.0,) * N_PARAMETERS
-    A: Vec = DEFAULT_AMPLITUDE
-    offset: Vec = (0.0, 0.0)
-    omega: float = DEFAULT_OMEGA
-    reference: str = "internal"
 
     #: Named variants. ``aim-true`` starts from the nominal plant's theta.
     PRESETS = {
@@ -291,38 +351,14 @@ class AdaptiveManifoldParams(ControllerParams):
 
     def problems(self) -> list:
         """Everything out of range, as messages naming the field and value (empty if none)."""
-        found = []
-        lengths = {name: self.n for name in _VECTOR_GAINS + ("A", "offset")}
-        lengths["theta0"] = self.n_parameters
-        for name, size in lengths.items():
-            value = getattr(self, name)
-            if not isinstance(value, tuple) or len(value) != size:
-                found.append(f"{name} = {value!r} must be a tuple of {size} numbers")
-                continue
-            for i, v in enumerate(value):
-                label = f"{name}[{i + 1}]"
-                if not _is_number(v):
-                    found.append(f"{label} = {v!r} is not a finite number")
-                elif name in ("Lambda", "K_nom") and v <= 0.0:
-                    found.append(f"{label} = {v!r} must be > 0")
-                elif name in ("Kv", "Kf") and v < 0.0:
-                    found.append(f"{label} = {v!r} must be >= 0")
-        for name in _SCALARS:
-            v = getattr(self, name)
-            if not _is_number(v):
-                found.append(f"{name} = {v!r} is not a finite number")
-            elif name == "theta_bound" and v <= 0.0:
-                found.append(f"{name} = {v!r} must be > 0")
-            elif name != "omega" and v < 0.0:
-                found.append(f"{name} = {v!r} must be >= 0")
+        found = (self.bound_problems(_VECTOR_GAINS + ("A", "offset"), self.n, (), _BOUNDS)
+                 + self.bound_problems(("theta0",), self.n_parameters, _SCALARS, _BOUNDS))
         if not found:
             norm = math.sqrt(math.fsum(t * t for t in self.theta0))
             if norm > self.theta_bound:
                 found.append(f"|theta0| = {norm!r} exceeds theta_bound = {self.theta_bound!r}: "
                              "the initial estimate must lie in the projection ball")
-        if self.reference not in ("internal", "external"):
-            found.append(f"reference = {self.reference!r} must be 'internal' or 'external'")
-        return found
+        return found + self.reference_problems()
 
 # ------------------------------------------------------------------- the controller
 _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad", "theta")
@@ -342,23 +378,33 @@ class AdaptiveManifoldController(SampledController):
     Used as every :class:`~controller_fmu.sampled.SampledController`:
     :meth:`output` at each communication point, then :meth:`advance` over the step.
 
+    The law is the same for every arm; what the arm is enters through its
+    :class:`Regressor` (the paper's two-link arm by default,
+    :class:`controller_fmu.aim_n.RigidBodyRegressor` for any URDF arm).
+
     Parameters
     ----------
     params : AdaptiveManifoldParams, optional
-        Defaults to ``AdaptiveManifoldParams()``; validated.
+        Defaults to ``AdaptiveManifoldParams()``; validated, for as many
+        joints as the regressor's.
+    regressor : Regressor, optional
+        The arm's; default :class:`TwoLinkRegressor`.
     """
 
     STATE_FORMAT = "adaptive-manifold-controller"
     STATE_VERSION = 1
-
-    def __init__(self, params: Optional[AdaptiveManifoldParams] = None) -> None:
-        self._configure(AdaptiveManifoldParams() if params is None else params)
-        self.reset()
-
     #: The parameter class (a state's ``params`` are read with it).
     PARAMS = AdaptiveManifoldParams
 
+    def __init__(self, params: Optional[AdaptiveManifoldParams] = None,
+                 regressor: Optional[Regressor] = None) -> None:
+        self._regressor = TwoLinkRegressor() if regressor is None else regressor
+        self._configure(self.PARAMS() if params is None else params)
+        self.reset()
+
     def _configure(self, params: AdaptiveManifoldParams) -> None:
+        if params.n != self._regressor.n:
+            raise ParameterError(f"the parameters are for {params.n} joints, the arm has {self._regressor.n}")
         params.validate()
         self.params = params
         self.n = params.n
@@ -381,11 +427,7 @@ class AdaptiveManifoldController(SampledController):
         self._sample = {key: zero for key in _SAMPLE_VECTORS}
         self._sample["grad"] = (0.0,) * self.params.n_parameters
         self._sample["theta"] = self._theta
-        self._sample["theta_norm"] = self._norm(self._theta)
-
-    @staticmethod
-    def _norm(theta) -> float:
-        return math.sqrt(math.fsum(t * t for t in theta))
+        self._sample["theta_norm"] = self._regressor.norm(self._theta)
 
     # -------------------------------------------------------------------- read-outs
     @property
@@ -413,7 +455,7 @@ class AdaptiveManifoldController(SampledController):
         v = tuple([d + lam * x for d, lam, x in zip(dqd, Lam, e)])
         acc = tuple([d + lam * x for d, lam, x in zip(ddqd, Lam, de)])
         theta = self._theta
-        model, J_hat, B_hat, grad = self._slow_model(q, dq, v, acc, r)
+        model, J_hat, B_hat, grad = self._regressor.slow_model(theta, q, dq, v, acc, r)
         tau0 = tuple([y + kv * ri for y, kv, ri in zip(model, self._Kv, r)])
         # (27) with q'' = a
         h0 = tuple([t0 - j * ai - b * w for t0, j, ai, b, w in zip(tau0, J_hat, acc, B_hat, dq)])
@@ -434,27 +476,11 @@ class AdaptiveManifoldController(SampledController):
         self._sample = {
             "e": e, "r": r, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
             "h0": h0, "dh0": dh0, "grad": grad, "theta": theta,
-            "theta_norm": self._norm(theta),
+            "theta_norm": self._regressor.norm(theta),
         }
         self._time = t
         self._fresh = True
         return tau
-
-    def _slow_model(self, q: Vec, dq: Vec, v: Vec, acc: Vec, r: Vec) -> Tuple[Vec, Vec, Vec, Vec]:
-        """The estimated rigid model at one sample.
-
-        Returns
-        -------
-        Ytheta : (n,) tuple
-            ``Y(q, q', v, a) theta^``.
-        J, B : (n,) tuples
-            The estimated motor inertia and damping of (27); J1^ = J2^ (module docstring).
-        grad : (p,) tuple
-            ``Y^T r``, the direction of the update.
-        """
-        Y = regressor(q, dq, v, acc)
-        theta = self._theta
-        return times(Y, theta), (theta[5], theta[5]), (theta[6], theta[7]), transpose_times(Y, r)
 
     def advance(self, h: float) -> None:
         """Adapt theta^ and move the h0' filter over ``[t, t + h]``.
@@ -474,9 +500,8 @@ class AdaptiveManifoldController(SampledController):
             Step [s], finite and >= 0.
         """
         s = self._sample_to_advance(h)
-        k = h * self.params.Gamma_theta
-        moved = tuple([th + k * g for th, g in zip(self._theta, s["grad"])])
-        self._theta = project(moved, self.params.theta_bound)
+        self._theta = self._regressor.update(self._theta, h * self.params.Gamma_theta, s["grad"],
+                                         self.params.theta_bound)
         self._h0_last = s["h0"]
         self._dh0_last = s["dh0"]
         self._dt = h
@@ -524,9 +549,8 @@ class AdaptiveManifoldController(SampledController):
         StateError
             If the state is malformed or its vectors have the wrong lengths.
         """
-        vec = float_vector
-        try:
-            self._check_format(state)
+        def read(state):
+            vec = float_vector
             params = self.PARAMS.from_dict(state["params"])
             n, p = params.n, params.n_parameters
             theta = vec(state["theta"], p, "theta")
@@ -538,18 +562,9 @@ class AdaptiveManifoldController(SampledController):
             for key in _SAMPLE_VECTORS:
                 sample[key] = vec(sample_in[key], p if key in ("grad", "theta") else n, f"sample {key!r}")
             sample["theta_norm"] = float(sample_in["theta_norm"])
-            inputs = self._read_inputs(state, n)
-            time, fresh = float(state["time"]), bool(state["fresh"])
-        except StateError:
-            raise
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise StateError(f"malformed controller state: {exc!r}") from exc
+            return params, theta, h0_last, dh0_last, dt, sample, self._read_held(state, n)
+
+        params, theta, h0_last, dh0_last, dt, sample, held = self._read_state(state, read)
         self._configure(params)
-        self._theta = theta
-        self._h0_last = h0_last
-        self._dh0_last = dh0_last
-        self._dt = dt
-        self._sample = sample
-        self._inputs = inputs
-        self._time = time
-        self._fresh = fresh
+        self._theta, self._h0_last, self._dh0_last, self._dt = theta, h0_last, dh0_last, dt
+        self._restore_held(sample, *held)
