@@ -6,7 +6,7 @@ without it both are built into a temporary folder; ``--steps``,
 ``--repeats``, ``--controller``). ``flexcosim bench`` times the same FMI 3.0
 loop (composite controller) among its other cases; this script is the
 short way to it, for either controller, and calls the bench's own
-:func:`cosim.tools.bench.measure_fmi3`.
+:func:`cosim.tools.bench.loop.measure_fmi3`.
 
 The plant and the controller run through our master (Gauss-Seidel, h = 1 ms)
 once with the FMI 2.0 FMUs and once with the FMI 3.0 FMUs, in turns, each in
@@ -47,7 +47,8 @@ def main(argv=None) -> int:
         return 2
 
     from cosim.fmi.export import build_all
-    from cosim.tools.bench import FMI3_TARGET, fmi3_folder, measure_fmi3
+    from cosim.tools.bench.loop import fmi3_folder, measure_fmi3
+    from cosim.tools.bench.report import FMI3_TARGET
 
     with tempfile.TemporaryDirectory(prefix="bench_fmi3_") as tmp:
         folder = Path(args.fmu_dir) if args.fmu_dir else Path(tmp)

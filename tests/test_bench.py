@@ -10,7 +10,8 @@ import math
 
 import pytest
 
-from cosim.tools import bench, bench_peers
+from cosim.tools import bench
+from cosim.tools.bench import floor, loop, peers, report
 from cosim.tools.cli import main
 
 HAVE_ECOSPY = importlib.util.find_spec("ecospy") is not None
@@ -50,7 +51,7 @@ def test_bench_smoke_writes_json_markdown_and_readme(tmp_path, capsys):
     assert hosts["flexcosim"]["status"] == "ok" and hosts["flexcosim"]["seconds"] > 0.0
     for name, entry in hosts.items():
         assert entry["status"] == "ok" or entry["status"].startswith("not found"), (name, entry)
-        assert bench.peer_lines(res) and any(bench_peers.LABELS[name] in line for line in bench.peer_lines(res))
+        assert report.peer_lines(res) and any(peers.LABELS[name] in line for line in report.peer_lines(res))
     assert "whole process, same SSP" in printed and "instantiation of CompositeNNController" in printed
     inst = res["instantiation"]
     assert inst["first_s"] > 0.0 and inst["warm_s"] > 0.0
@@ -67,17 +68,17 @@ def test_report_lines_of_missing_peers_and_robots():
                              {"robot": "panda", "us_per_step": 800.0, "ratio": 16.0}]},
         "instantiation": {"fmu": "CompositeNNController", "first_s": 1.234, "warm_s": 0.0456,
                           "cold_s": None, "compiled": False}}
-    lines = bench.peer_lines(res)
+    lines = report.peer_lines(res)
     text = "\n".join(lines)
     assert "OMSimulator" in text and "not found (no OMSimulator on PATH)" in text
     assert "failed: exit status 1: boom" in text
     assert "2.20 x ours" in text and "4.40 s" in text
     assert "robot panda" in text and "RTF 1.25" in text and "16.00 x two-link" in text
     assert "first 1.23 s, warm 46 ms, cold (compiling) -" in text
-    md = "\n".join(bench._peer_markdown(res))
+    md = "\n".join(report.peer_markdown(res))
     assert "| OMSimulator | not found (no OMSimulator on PATH) | | |" in md
     assert "| panda | 800 | 1.25 | 16.00 |" in md
-    assert bench.peer_lines({"robots": {"skipped": "Pinocchio is not installed"}}) == \
+    assert report.peer_lines({"robots": {"skipped": "Pinocchio is not installed"}}) == \
         ["robots not timed: Pinocchio is not installed"]
 
 
@@ -88,19 +89,19 @@ def test_floor_fmus_have_the_ports_of_the_real_ones(tmp_path):
 
     fmus = tmp_path / "fmus"
     build_all(fmus)
-    floor = bench.build_floor_fmus(fmus, tmp_path)
+    floor = floor.build_floor_fmus(fmus, tmp_path)
     for real, trivial in floor.items():
-        a = bench._ports(fmus / f"{real}.fmu")
-        b = bench._ports(trivial)
+        a = floor._ports(fmus / f"{real}.fmu")
+        b = floor._ports(trivial)
         assert a == b
         md = read_model_description(str(trivial))
         assert md.coSimulation.modelIdentifier != real
 
 
 def test_fmi3_loop_is_timed_beside_the_fmi2_one_and_gives_its_angles(fmu_dir):
-    folder, why = bench.fmi3_folder(fmu_dir, log=lambda msg: None)
+    folder, why = loop.fmi3_folder(fmu_dir, log=lambda msg: None)
     assert why is None and (folder / "FlexibleJointRobot.fmu").exists()
-    times, difference = bench.measure_fmi3(fmu_dir, steps=5, repeats=2, check_time=0.01)
+    times, difference = loop.measure_fmi3(fmu_dir, steps=5, repeats=2, check_time=0.01)
     assert set(times) == {"gauss_seidel", "fmi3"}
     assert all(len(v) == 2 and all(x > 0.0 for x in v) for v in times.values())
     assert difference <= 1e-9
@@ -114,20 +115,20 @@ def test_fmi3_loop_that_cannot_be_built_is_a_note(tmp_path, monkeypatch):
 
     monkeypatch.setattr(cosim.fmi.export, "build_all", refuse)
     logged = []
-    folder, why = bench.fmi3_folder(tmp_path, log=logged.append)
+    folder, why = loop.fmi3_folder(tmp_path, log=logged.append)
     assert folder is None and "could not be built" in why and "read-only file system" in why
     assert logged == [f"building the FMI 3.0 FMUs into {tmp_path / 'fmi3'}"]
     res = {"stop_time": 0.02, "repeats": 1, "gauss_seidel_us": 50.0, "ratio_gs_floor": 2.0,
            "ratio_gs_inprocess": 1.1, "peak_rss_mb": 100.0, "fmi3_skipped": why}
-    assert f"FMI 3.0 loop not timed: {why}." in bench.markdown(res)
-    assert "FMI 3.0 FMUs |" not in bench.markdown(res)
+    assert f"FMI 3.0 loop not timed: {why}." in report.markdown(res)
+    assert "FMI 3.0 FMUs |" not in report.markdown(res)
 
 
 def test_fmi3_row_and_ratio_in_the_table():
     res = {"stop_time": 2.0, "repeats": 5, "gauss_seidel_us": 60.0, "fmi3_us": 62.4, "ratio_gs_floor": 2.0,
            "ratio_gs_inprocess": 1.1, "ratio_fmi3_gs": 1.04, "ratio_ranges": {"fmi3_gs": [0.98, 1.07]},
            "fmi3_q_difference": 0.0, "peak_rss_mb": 100.0}
-    table = bench.markdown(res)
+    table = report.markdown(res)
     assert "| our master, Gauss-Seidel, the FMI 3.0 FMUs | 62.4 | 16.0 |" in table
     assert "Gauss-Seidel FMI 3.0 / FMI 2.0 = 1.04 (repeats 0.98-1.07; target <= 1.1)" in table
     assert "differ by at most 0 rad" in table
