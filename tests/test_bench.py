@@ -89,8 +89,8 @@ def test_floor_fmus_have_the_ports_of_the_real_ones(tmp_path):
 
     fmus = tmp_path / "fmus"
     build_all(fmus)
-    floor = floor.build_floor_fmus(fmus, tmp_path)
-    for real, trivial in floor.items():
+    trivial_fmus = floor.build_floor_fmus(fmus, tmp_path)
+    for real, trivial in trivial_fmus.items():
         a = floor._ports(fmus / f"{real}.fmu")
         b = floor._ports(trivial)
         assert a == b
