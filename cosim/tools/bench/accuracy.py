@@ -14,6 +14,7 @@ from typing import Dict
 
 from .timing import H
 
+
 def plant_reference_error(stop_time: float = 2.0) -> Dict[str, float]:
     """Largest error of the plant model against ``solve_ivp`` with friction off.
 
@@ -56,7 +57,6 @@ def plant_reference_error(stop_time: float = 2.0) -> Dict[str, float]:
             err = max(abs(got[2 * j] - x[2 * j]), abs(got[2 * j + 1] - x[2 * j + 1]))
             worst[key] = max(worst[key], err)
     return {f"max_err_{key}": float(v) for key, v in worst.items()} | {"horizon_s": stop_time}
-
 
 
 def tracking_check(fmu_dir: Path, stop_time: float) -> Dict[str, object]:

@@ -53,7 +53,6 @@ class {cls}(Fmi2Slave):
 '''
 
 
-
 def _ports(fmu: Path):
     """Input names, output names and ``{output: [inputs it depends on]}`` of an FMU."""
     from fmpy import read_model_description
@@ -66,7 +65,6 @@ def _ports(fmu: Path):
         if unknown.dependencies is not None:
             deps[unknown.variable.name] = [v.name for v in unknown.dependencies if v.causality == "input"]
     return inputs, outputs, deps
-
 
 
 def _declare_dependencies(fmu: Path, deps: Dict[str, List[str]]) -> None:
@@ -83,7 +81,6 @@ def _declare_dependencies(fmu: Path, deps: Dict[str, List[str]]) -> None:
     with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
         for name, data in members.items():
             zf.writestr(name, data)
-
 
 
 def build_floor_fmus(fmu_dir: Path, workdir: Path) -> Dict[str, Path]:
@@ -120,7 +117,6 @@ def build_floor_fmus(fmu_dir: Path, workdir: Path) -> Dict[str, Path]:
     return out
 
 
-
 def floor_system(floor: Dict[str, Path]):
     """The nominal loop's connections between the floor FMUs of :func:`build_floor_fmus`."""
     from ...engine import System
@@ -134,7 +130,6 @@ def _rss_mb() -> float:
     import psutil
 
     return psutil.Process().memory_info().rss / 2 ** 20
-
 
 
 def memory_check(floor: Dict[str, Path], steps: int, record_every: int = 1000) -> Dict[str, float]:

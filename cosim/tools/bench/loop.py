@@ -14,6 +14,7 @@ from typing import Dict, Optional, Tuple
 
 from .timing import CTRL_ID, PLANT_ID, H, MasterCase, close_all, interleaved
 
+
 class InprocessCase:
     """The plant and controller objects stepped by :func:`cosim.engine.loop.run_inprocess`."""
 
@@ -75,7 +76,6 @@ def fmi3_difference(fmi2: MasterCase, fmi3: MasterCase, stop_time: float = 0.2) 
     return max(float(np.max(np.abs(a[n] - b[n]))) for n in names)
 
 
-
 def fmi3_folder(fmu_dir: Path, log=print):
     """The FMI 3.0 FMUs beside those of ``fmu_dir`` (its ``fmi3`` folder), built there if missing.
 
@@ -94,7 +94,6 @@ def fmi3_folder(fmu_dir: Path, log=print):
     except Exception as exc:  # pythonfmu3 missing, a folder we may not write: a note, not a traceback
         return None, f"the FMI 3.0 FMUs could not be built into {folder}: {type(exc).__name__}: {exc}"
     return folder, None
-
 
 
 def measure_fmi3(fmu_dir: Path, steps: int, repeats: int, controller: str = "composite",

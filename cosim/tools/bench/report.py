@@ -21,6 +21,7 @@ KEYS = ("floor_us", "inprocess_us", "gauss_seidel_us", "fmi3_us", "jacobi_us", "
 #: The FMI 3.0 loop may cost this much times the FMI 2.0 one per step.
 FMI3_TARGET = 1.1
 
+
 def markdown(res: Dict[str, object]) -> str:
     """The table docs/studies/speed.md includes."""
     rows = [("bare FMI floor: two trivial pythonfmu FMUs, our master", "floor_us"),
@@ -71,7 +72,6 @@ def markdown(res: Dict[str, object]) -> str:
     return "\n".join(lines) + "\n"
 
 
-
 def peer_markdown(res: Dict[str, object]) -> List[str]:
     """The peers, instantiation and robots as Markdown (empty for what was not run)."""
     out = []
@@ -100,7 +100,6 @@ def peer_markdown(res: Dict[str, object]) -> List[str]:
         out += ["", f"Controller FMU ready to step: {inst['first_s']:.2f} s in a new process, "
                     f"{inst['warm_s'] * 1e3:.0f} ms for a second instance{cold}."]
     return out
-
 
 
 def peer_lines(res: Dict[str, object]) -> List[str]:
@@ -134,11 +133,9 @@ def peer_lines(res: Dict[str, object]) -> List[str]:
     return lines
 
 
-
 def _error(value) -> str:
     """A tracking error [rad] as printed: 4 decimals, ``-`` for none."""
     return "-" if value is None or not math.isfinite(value) else f"{value:.4f}"
-
 
 
 def print_report(res: Dict[str, object], out=None) -> None:
@@ -187,7 +184,6 @@ def print_report(res: Dict[str, object], out=None) -> None:
               f"(none over t >= {SETTLED_FROM:g} s: the run ends at {tr['stop_time']:g} s)"
     w(f"nominal tracking ({tr['stop_time']:g} s, {tr['status']}): {rms}; "
       f"max e {_error(tr['max_e1'])}, {_error(tr['max_e2'])} rad; result digest {tr['result_sha256']}\n")
-
 
 
 def format_robot_bench(res: Dict[str, object]) -> str:

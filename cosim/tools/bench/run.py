@@ -24,6 +24,7 @@ from .report import BEGIN, END, KEYS, format_robot_bench, markdown, print_report
 from .robots import run_robot_bench
 from .timing import CTRL_ID, PLANT_ID, H, MasterCase, close_all, interleaved, median, peak_rss_mb, ratio_figures
 
+
 def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
                  between=None, fmi3_ssp: Optional[Path] = None,
                  report: Optional[Dict[str, object]] = None) -> Dict[str, List[float]]:
@@ -44,7 +45,6 @@ def measure_ours(ssp: Path, floor: Dict[str, Path], steps: int, repeats: int,
         return interleaved(cases, steps, repeats, between)
     finally:
         close_all(cases)
-
 
 
 def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: int = 5,
@@ -185,7 +185,6 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             own_tmp.cleanup()
 
 
-
 def _robot_figures(robots: Sequence[str], stop_time: float, repeats: int, log) -> Dict[str, object]:
     """The robots' loops against the two-link loop, or why they could not be timed."""
     import importlib.util
@@ -199,7 +198,6 @@ def _robot_figures(robots: Sequence[str], stop_time: float, repeats: int, log) -
         return {"skipped": f"{type(exc).__name__}: {exc}"}
 
 
-
 def _write_files(args, res: Dict[str, object], table: str) -> None:
     """The figures as JSON (``--json``) and the table as Markdown (``--markdown``)."""
     # NaN is not JSON: strict() writes null, as every JSON file of the project does
@@ -207,7 +205,6 @@ def _write_files(args, res: Dict[str, object], table: str) -> None:
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
             Path(path).write_text(text)
-
 
 
 def main(args) -> int:

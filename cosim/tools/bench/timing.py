@@ -7,7 +7,9 @@ measured together take turns within each repeat (:func:`interleaved`), and
 two of them compare through the median of their per-repeat ratios
 (:func:`ratio_figures`): on a shared machine the speed of the moment varies
 by tens of percent within a minute, and cases timed within one repeat share
-the load of the same moment.
+the load of the same moment. What needs a process of its own (a host, a
+first instantiation, a peak RSS) runs through :func:`process_seconds` or
+:func:`child_json`, with a private temporary folder.
 """
 from __future__ import annotations
 
