@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cosim.experiments import gains as gs
-from cosim.experiments import learning as lc
+from cosim.experiments import periods as pm
 from cosim.experiments import scenarios as sc
 from cosim.experiments import sweep as sw
 from cosim.experiments.metrics import reference
@@ -39,18 +39,18 @@ def _record(t, e1, e2, tau=1.0, w0=None):
 
 # --------------------------------------------------------------- per period
 def test_period_metrics_cut_the_run_into_reference_periods():
-    assert lc.PERIOD == pytest.approx(20.0)
+    assert pm.PERIOD == pytest.approx(20.0)
     t = np.linspace(0.0, 60.0, 60001)
     # a constant error per period: 0.3 rad, then 0.2, then 0.1
     level = np.where(t < 20.0, 0.3, np.where(t < 40.0, 0.2, 0.1))
-    rows = lc.period_metrics(_record(t, level, -0.5 * level, tau=3.0, w0=t))
+    rows = pm.period_metrics(_record(t, level, -0.5 * level, tau=3.0, w0=t))
     assert [r["period"] for r in rows] == [1, 2, 3]
     for r, expected in zip(rows, (0.3, 0.2, 0.1)):
         assert r["rms_e_1"] == pytest.approx(expected, abs=1e-12)
         assert r["max_e_2"] == pytest.approx(0.5 * expected, abs=1e-12)
         assert r["rms_tau_1"] == pytest.approx(3.0) and r["rms_tau_2"] == pytest.approx(6.0)
         assert r["W0_norm"] == pytest.approx(r["t_end"])  # the norm at the period's end
-    summary = lc.learning_summary(rows)
+    summary = pm.learning_summary(rows)
     assert summary["periods"] == 3
     assert summary["learning_1"] == pytest.approx(1.0 / 3.0)
     assert summary["monotone_1"] and summary["monotone_2"]
@@ -60,21 +60,21 @@ def test_period_metrics_cut_the_run_into_reference_periods():
 def test_a_rise_beyond_one_percent_is_not_monotone_and_a_diverged_period_is_dropped():
     t = np.linspace(0.0, 60.0, 6001)
     level = np.where(t < 20.0, 0.1, np.where(t < 40.0, 0.1 * 1.009, 0.1 * 1.009 * 1.02))
-    rows = lc.period_metrics(_record(t, level, level))
-    assert lc.is_monotone(rows[:2], 1) and not lc.is_monotone(rows, 1)
+    rows = pm.period_metrics(_record(t, level, level))
+    assert pm.is_monotone(rows[:2], 1) and not pm.is_monotone(rows, 1)
     # leaving |q| <= 100 rad at t = 45 s: the third period is incomplete
     result = _record(t, level, level)
     result["plant.q[2]"][t >= 45.0] = 1e3
-    rows = lc.period_metrics(result)
+    rows = pm.period_metrics(result)
     assert [r["period"] for r in rows] == [1, 2]
-    assert lc.learning_summary([])["monotone_1"] is False
+    assert pm.learning_summary([])["monotone_1"] is False
 
 
 def test_horizon_rejects_a_non_integer_number_of_periods():
-    assert lc.horizon(10) == pytest.approx(200.0)
+    assert pm.horizon(10) == pytest.approx(200.0)
     for bad in (0, -1, 2.5):
         with pytest.raises(ValueError, match="periods"):
-            lc.horizon(bad)
+            pm.horizon(bad)
 
 
 # -------------------------------------------------------------- the study
@@ -173,13 +173,13 @@ def test_gains_study_on_a_tiny_grid_and_its_sample_equals_flexcosim_run(fmu_dir,
     assert info["best"][0]["config"] in ("g000", "g001", "composite")
 
     # the study's sample is the same co-simulation as `flexcosim run` with those settings
-    run = run_scenario("nominal", "composite", fmu_dir, stop_time=lc.PERIOD, progress=False,
+    run = run_scenario("nominal", "composite", fmu_dir, stop_time=pm.PERIOD, progress=False,
                        overrides={"ctrl.k": 0.001, "ctrl.hidden0": 20})
     g0 = rows["g000"]
     for i in (1, 2):
         assert float(g0[f"rms_e_{i}"]) == run.metrics[f"joint{i}"]["rms_e"]
         assert float(g0[f"peak_tau_{i}"]) == run.metrics[f"joint{i}"]["peak_tau"]
-        assert float(g0[f"rms_e_last_{i}"]) == lc.period_metrics(run.result)[0][f"rms_e_{i}"]
+        assert float(g0[f"rms_e_last_{i}"]) == pm.period_metrics(run.result)[0][f"rms_e_{i}"]
 
 
 def test_gains_options_are_refused_by_the_other_sweeps(fmu_dir, tmp_path):

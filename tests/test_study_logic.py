@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cosim.experiments import gains as gs
-from cosim.experiments import learning as lc
+from cosim.experiments import periods as pm
 from cosim.experiments import sweep as sw
 from cosim.experiments.metrics import reference
 from cosim.experiments.runs import run_scenario
@@ -24,7 +24,7 @@ PERIODS = 2
 GRID = {"k": [0.001, 0.05], "hidden0": [20]}
 
 
-def raw_period_rms(result, periods=PERIODS, T=lc.PERIOD):
+def raw_period_rms(result, periods=PERIODS, T=pm.PERIOD):
     """Per period and joint: RMS |e| and RMS |tau|, from the time series alone."""
     t = result["time"]
     qd = reference(t)
@@ -46,9 +46,9 @@ def study(fmu_dir, tmp_path_factory):
                     workers=0, progress=False)
     with open(out / "sweep.csv") as f:
         rows = {r["config"]: r for r in csv.DictReader(f)}
-    raw = {"pd": run_scenario("nominal", "pd", fmu_dir, stop_time=PERIODS * lc.PERIOD, progress=False)}
+    raw = {"pd": run_scenario("nominal", "pd", fmu_dir, stop_time=PERIODS * pm.PERIOD, progress=False)}
     for c, k in enumerate(GRID["k"]):
-        raw[f"g00{c}"] = run_scenario("nominal", "composite", fmu_dir, stop_time=PERIODS * lc.PERIOD,
+        raw[f"g00{c}"] = run_scenario("nominal", "composite", fmu_dir, stop_time=PERIODS * pm.PERIOD,
                                       progress=False, overrides={"ctrl.k": k, "ctrl.hidden0": 20})
     return info, rows, {name: raw_period_rms(run.result) for name, run in raw.items()}, out
 
@@ -108,7 +108,7 @@ def test_a_set_controller_value_never_reaches_the_pd_baseline(fmu_dir, tmp_path)
     assert float(rows["pd"]["W_max"]) == 0.0            # PD stayed Kv r - Kf z': no weights
     assert float(rows["g000"]["W_max"]) > 0.0
     # the plant's value reached every run, the baseline's too: compare with a PD run at K[1] = 90
-    run = run_scenario("nominal", "pd", fmu_dir, stop_time=lc.PERIOD, progress=False,
+    run = run_scenario("nominal", "pd", fmu_dir, stop_time=pm.PERIOD, progress=False,
                        overrides={"plant.K[1]": 90.0})
     assert float(rows["pd"]["rms_e_1"]) == run.metrics["joint1"]["rms_e"]
 
@@ -128,7 +128,7 @@ def _torque_record(fs, seconds, signal):
 
 def test_burst_of_a_14_hz_sine_is_its_rms_and_the_reference_band_gives_none():
     a = 3.0
-    rows = lc.period_metrics(_torque_record(1000.0, 40.0, lambda t: a * np.sin(2 * math.pi * 14.0 * t)))
+    rows = pm.period_metrics(_torque_record(1000.0, 40.0, lambda t: a * np.sin(2 * math.pi * 14.0 * t)))
     assert len(rows) == 2
     for row in rows:
         assert row["burst_1"] == pytest.approx(a / math.sqrt(2), rel=0.01)
@@ -139,11 +139,11 @@ def test_burst_is_the_loudest_one_second_window():
     a = 2.0
     # a 14 Hz burst between t = 10 and 11 s only
     burst = lambda t: np.where((t >= 10.0) & (t < 11.0), a * np.sin(2 * math.pi * 14.0 * t), 0.0)  # noqa: E731
-    row = lc.period_metrics(_torque_record(1000.0, 20.0, burst))[0]
+    row = pm.period_metrics(_torque_record(1000.0, 20.0, burst))[0]
     assert row["burst_1"] == pytest.approx(a / math.sqrt(2), rel=0.05)
 
 
 @pytest.mark.parametrize("fs", [50.0, 40.0])
 def test_burst_is_undefined_when_sampled_at_50_hz_or_less(fs):
-    row = lc.period_metrics(_torque_record(fs, 40.0, lambda t: np.sin(2 * math.pi * 14.0 * t)))[0]
+    row = pm.period_metrics(_torque_record(fs, 40.0, lambda t: np.sin(2 * math.pi * 14.0 * t)))[0]
     assert math.isnan(row["burst_1"]) and math.isnan(row["burst_2"])

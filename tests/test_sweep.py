@@ -10,7 +10,13 @@ import signal
 import numpy as np
 import pytest
 
+from cosim.experiments import execution as ex
+from cosim.experiments import robustness as rb
+from cosim.experiments import stiffness as st
 from cosim.experiments import sweep as sw
+from cosim.experiments import tasks as tk
+from cosim.experiments.journal import Journal
+from cosim.experiments.tables import write_table
 from cosim.tools.cli import main
 
 distributed = pytest.importorskip("distributed")
@@ -20,24 +26,24 @@ distributed = pytest.importorskip("distributed")
 def client():
     """A local cluster of two single-threaded worker processes, shared by the module.
 
-    The project's own (:func:`~cosim.experiments.sweep.local_cluster`), so that
+    The project's own (:func:`~cosim.experiments.execution.local_cluster`), so that
     dask's scratch space goes when the module is done.
     """
-    with sw.local_cluster(2) as cluster, distributed.Client(cluster) as c:
+    with ex.local_cluster(2) as cluster, distributed.Client(cluster) as c:
         yield c
-        c.run(sw.release_cache)
+        c.run(tk.release_cache)
 
 
 # ------------------------------------------------------------------ samples
 def test_robustness_samples_are_seeded_and_within_20_percent():
-    a = sw.robustness_samples(50, seed=7, controllers=["composite", "pd"])
-    b = sw.robustness_samples(50, seed=7, controllers=["composite", "pd"])
-    c = sw.robustness_samples(50, seed=8, controllers=["composite", "pd"])
+    a = rb.robustness_samples(50, seed=7, controllers=["composite", "pd"])
+    b = rb.robustness_samples(50, seed=7, controllers=["composite", "pd"])
+    c = rb.robustness_samples(50, seed=8, controllers=["composite", "pd"])
     assert a == b and a != c
     assert [s.id for s in a] == list(range(100))
     for s in a:
-        for name in sw.ROBUSTNESS_PARAMETERS:
-            assert 0.8 * sw.NOMINAL[name] <= s.plant[name] <= 1.2 * sw.NOMINAL[name]
+        for name in rb.ROBUSTNESS_PARAMETERS:
+            assert 0.8 * tk.NOMINAL[name] <= s.plant[name] <= 1.2 * tk.NOMINAL[name]
             assert s.values[name] == s.plant[name]
     # both controllers see the same plants, draw by draw
     by_draw = {}
@@ -47,7 +53,7 @@ def test_robustness_samples_are_seeded_and_within_20_percent():
 
 
 def test_stiffness_samples_are_a_log_grid_crossed_with_inertias():
-    samples = sw.stiffness_samples(13, controllers=["composite", "pd"], inertias=[0.005, 0.01])
+    samples = st.stiffness_samples(13, controllers=["composite", "pd"], inertias=[0.005, 0.01])
     assert len(samples) == 13 * 2 * 2
     ks = sorted({s.values["K"] for s in samples})
     np.testing.assert_allclose(ks, np.logspace(1, 3, 13))
@@ -55,21 +61,21 @@ def test_stiffness_samples_are_a_log_grid_crossed_with_inertias():
     s = samples[0]
     assert s.plant == {"K[1]": s.values["K"], "K[2]": s.values["K"], "J[1]": s.values["J"], "J[2]": s.values["J"]}
     with pytest.raises(KeyError):
-        sw.stiffness_samples(3, controllers=["nonsense"])
+        st.stiffness_samples(3, controllers=["nonsense"])
 
 
 def test_stability_boundary_from_rows():
     rows = [{"kind": "stiffness", "controller": "pd", "J": 0.01, "K": k, "status": st}
             for k, st in ((10.0, "diverged"), (20.0, "ok"), (30.0, "diverged"), (40.0, "ok"), (50.0, "ok"))]
-    (b,) = sw.stability_boundary(rows)
+    (b,) = st.stability_boundary(rows)
     assert (b["stable_from"], b["unstable_below"], b["stable"]) == (40.0, 30.0, [20.0, 40.0, 50.0])
 
 
 # ------------------------------------------------------------------- runs
 def test_diverging_sample_is_recorded_with_its_time_and_the_sweep_goes_on(fmu_dir):
     # K = 10 N.m/rad is far below what the paper's gains tolerate; K = 100 is nominal
-    samples = sw.stiffness_samples(k_values=[10.0, 100.0], controllers=["pd"])
-    result = sw.run_sweep(samples, fmu_dir, stop_time=4.0, workers=0, progress=False)
+    samples = st.stiffness_samples(k_values=[10.0, 100.0], controllers=["pd"])
+    result = tk.run_sweep(samples, fmu_dir, stop_time=4.0, workers=0, progress=False)
     bad, good = result.rows
     assert bad["status"] == "diverged"
     assert 0.0 < bad["diverged_at"] < 4.0
@@ -92,24 +98,24 @@ def _assert_same(a, b):
 
 
 def test_distributed_sweep_equals_serial_metric_for_metric(fmu_dir, client, tmp_path):
-    samples = sw.stiffness_samples(k_values=[10.0, 100.0], controllers=["composite", "pd"])
-    serial = sw.run_sweep(samples, fmu_dir, stop_time=4.0, workers=0, progress=False)
-    dist = sw.run_sweep(samples, fmu_dir, stop_time=4.0, client=client, progress=False)
+    samples = st.stiffness_samples(k_values=[10.0, 100.0], controllers=["composite", "pd"])
+    serial = tk.run_sweep(samples, fmu_dir, stop_time=4.0, workers=0, progress=False)
+    dist = tk.run_sweep(samples, fmu_dir, stop_time=4.0, client=client, progress=False)
     _assert_same(serial.rows, dist.rows)
     assert [r["status"] for r in dist.rows] == ["diverged", "ok", "diverged", "ok"]
     assert dist.workers == 2 and len(set(dist.pids.values())) == 2  # both workers took part
     # each worker extracted the two FMUs once and keeps one master per controller it ran
-    for info in client.run(sw.cache_info).values():
+    for info in client.run(tk.cache_info).values():
         assert info["folders"] == 2 and 1 <= info["masters"] <= 2
     # the tables are byte for byte the same
-    sw.write_table(serial.rows, tmp_path / "serial")
-    sw.write_table(dist.rows, tmp_path / "dist")
+    write_table(serial.rows, tmp_path / "serial")
+    write_table(dist.rows, tmp_path / "dist")
     assert (tmp_path / "serial" / "sweep.csv").read_bytes() == (tmp_path / "dist" / "sweep.csv").read_bytes()
 
 
 def test_killed_worker_costs_no_sample(fmu_dir, client):
-    samples = sw.robustness_samples(8, seed=11)
-    reference = sw.run_sweep(samples, fmu_dir, stop_time=2.0, workers=0, progress=False)
+    samples = rb.robustness_samples(8, seed=11)
+    reference = tk.run_sweep(samples, fmu_dir, stop_time=2.0, workers=0, progress=False)
     killed = {}
 
     def kill_a_busy_worker(row):
@@ -121,7 +127,7 @@ def test_killed_worker_costs_no_sample(fmu_dir, client):
         os.kill(pid, signal.SIGKILL)
         killed["pid"] = pid
 
-    result = sw.run_sweep(samples, fmu_dir, stop_time=2.0, client=client, progress=False,
+    result = tk.run_sweep(samples, fmu_dir, stop_time=2.0, client=client, progress=False,
                           callback=kill_a_busy_worker)
     assert killed
     assert sorted(r["sample"] for r in result.rows) == [s.id for s in samples]  # all, once each
@@ -135,17 +141,17 @@ def test_killed_worker_costs_no_sample(fmu_dir, client):
 
 def test_own_cluster_leaves_nothing_in_the_temporary_folder(fmu_dir, empty_tempdir):
     """dask's scratch space, with the workers' extracted FMUs, goes with the cluster run_sweep starts."""
-    samples = sw.robustness_samples(1, seed=3, controllers=["pd"])
-    result = sw.run_sweep(samples, fmu_dir, stop_time=0.5, workers=1, progress=False)
+    samples = rb.robustness_samples(1, seed=3, controllers=["pd"])
+    result = tk.run_sweep(samples, fmu_dir, stop_time=0.5, workers=1, progress=False)
     assert result.workers == 1 and [r["status"] for r in result.rows] == ["ok"]
     assert list(empty_tempdir.iterdir()) == []
 
 
 # ------------------------------------------------------------------ output
 def test_table_round_trips_through_csv(fmu_dir, tmp_path):
-    samples = sw.robustness_samples(2, seed=1)
-    rows = sw.run_sweep(samples, fmu_dir, stop_time=0.5, workers=0, progress=False).rows
-    (path, *_) = sw.write_table(rows, tmp_path)
+    samples = rb.robustness_samples(2, seed=1)
+    rows = tk.run_sweep(samples, fmu_dir, stop_time=0.5, workers=0, progress=False).rows
+    (path, *_) = write_table(rows, tmp_path)
     with open(path, newline="") as stream:
         back = list(csv.DictReader(stream))
     assert len(back) == 2
@@ -156,9 +162,9 @@ def test_table_round_trips_through_csv(fmu_dir, tmp_path):
 
 def test_table_as_parquet(fmu_dir, tmp_path):
     pq = pytest.importorskip("pyarrow.parquet")
-    rows = sw.run_sweep(sw.stiffness_samples(k_values=[10.0], controllers=["pd"]), fmu_dir,
+    rows = tk.run_sweep(st.stiffness_samples(k_values=[10.0], controllers=["pd"]), fmu_dir,
                         stop_time=4.0, workers=0, progress=False).rows
-    paths = sw.write_table(rows, tmp_path)
+    paths = write_table(rows, tmp_path)
     assert [p.name for p in paths] == ["sweep.csv", "sweep.parquet"]
     table = pq.read_table(paths[1]).to_pylist()
     assert table[0]["status"] == "diverged" and table[0]["diverged_at"] == rows[0]["diverged_at"]
@@ -199,8 +205,8 @@ def test_an_interrupted_sweep_resumes_with_the_rows_it_had(fmu_dir, tmp_path):
     with open(whole / "sweep.csv") as a, open(cut / "sweep.csv") as b:
         assert a.read() == b.read()
     # a row of another sweep (different K values) is not taken for this one's
-    other = sw.resumed_rows(whole / "rows.jsonl", sw.make_samples("stiffness", 3, controllers=["pd"],
-                                                                  k_range=(20.0, 100.0)))
+    other = Journal(whole / "rows.jsonl", tk.sample_key).rows(st.stiffness_samples(3, controllers=["pd"],
+                                                                                  k_range=(20.0, 100.0)))
     assert sorted(other) == [2]  # only K = 100 is common to both grids
     # nor are the rows of another horizon
     assert sw.sweep("stiffness", cut, fmu_dir, resume=True, **{**kw, "stop_time": 1.0})["resumed"] == 0

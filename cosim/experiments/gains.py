@@ -31,9 +31,13 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from . import scenarios as sc
+from . import lookup
+from .jsonio import write_json
+from .periods import PERIOD, horizon
 from .scenarios import INTEGER_SETTINGS, SETTINGS
 from .scenarios import composite_parameters as fmu_parameters
+from .sweepkind import SweepKind, pyplot, save_figure
+from .tasks import LEARNING_SUMMARY, Sample
 
 #: Controller every configuration is scored against (same plant, same periods).
 BASELINE = "pd"
@@ -49,18 +53,10 @@ EFFORT_LIMIT = 1.1
 
 @dataclass(frozen=True)
 class Setting:
-    """One dimension of the random search.
-
-    Attributes
-    ----------
-    name : str
-        A field of :class:`controller_fmu.composite.CompositeParams`.
-    low, high : float
-        Range; log-uniform if ``log`` else uniform.
-    log : bool
-    choices : tuple, optional
-        Draw uniformly among these instead (integers: hidden sizes, seed).
-    """
+    """One dimension of the random search: the field ``name`` of
+    :class:`controller_fmu.composite.CompositeParams`, drawn log-uniform (``log``)
+    or uniform on ``[low, high]``, or uniformly among ``choices`` when given
+    (integers: hidden sizes, seed)."""
 
     name: str
     low: float = 0.0
@@ -107,14 +103,14 @@ def plant_parameters(spec: str) -> Dict[str, float]:
     ``soft``: their plant) or comma-separated assignments, where a name
     without an index sets both joints: ``"K=50"``, ``"K=50,m[2]=3"``.
     """
-    if spec in sc.SCENARIOS:
-        return dict(sc.scenario(spec).plant)
+    if spec in lookup.scenario_names():
+        return lookup.scenario(spec)[0]
     out: Dict[str, float] = {}
     for part in spec.split(","):
         name, sep, text = part.partition("=")
         name = name.strip()
         if not sep or not name:
-            raise ValueError(f"plant {spec!r}: expected a scenario ({', '.join(sc.SCENARIOS)}) "
+            raise ValueError(f"plant {spec!r}: expected a scenario ({', '.join(lookup.scenario_names())}) "
                              f"or NAME=VALUE[,NAME=VALUE...]")
         try:
             value = float(text)
@@ -198,35 +194,33 @@ def baseline_overrides(overrides: Mapping[str, object]) -> Dict[str, object]:
 
 # ------------------------------------------------------------------ samples
 def gains_samples(configs: Sequence[Mapping[str, float]], plants: Sequence[str] = DEFAULT_PLANTS,
-                  base: str = "composite") -> list:
-    """The study's tasks: every configuration on every plant, plus the references.
+                  base: str = "composite") -> List[Sample]:
+    """The study's tasks: every configuration on every plant, plus the runs it is compared with.
 
     Per plant, the baseline (:data:`BASELINE`) and the unchanged ``base``
     preset come first (``config`` ``"pd"`` and the preset's name), then the
     configurations ``g000``, ``g001``, ... (the base preset with the
     configuration's settings).
     """
-    from .sweep import Sample
-
-    model, _ = sc.controller(base)
+    model, _ = lookup.controller(base)
     if model != "CompositeNNController":
         raise ValueError(f"the gains study varies the composite controller's settings; {base!r} is not one")
     if len(set(plants)) != len(plants):
         raise ValueError(f"plants repeated: {list(plants)}")
     resolved = {p: plant_parameters(p) for p in plants}
     samples = []
-    references = [(BASELINE, BASELINE)] + ([] if base == BASELINE else [(base, base)])
+    compared = [(BASELINE, BASELINE)] + ([] if base == BASELINE else [(base, base)])
     for plant in plants:
-        for config, controller in references:
+        for config, controller in compared:
             samples.append(Sample(len(samples), "gains", controller, {"config": config, "plant": plant},
-                                  resolved[plant]))
+                                  resolved[plant], learning=LEARNING_SUMMARY))
     width = max(3, len(str(len(configs) - 1)))
     for c, settings in enumerate(configs):
         ctrl = fmu_parameters(settings)
         for plant in plants:
             samples.append(Sample(len(samples), "gains", base,
                                   {"config": f"g{c:0{width}d}", "plant": plant, **settings},
-                                  resolved[plant], ctrl))
+                                  resolved[plant], ctrl, learning=LEARNING_SUMMARY))
     return samples
 
 
@@ -330,21 +324,12 @@ def best_table(ranked: Sequence[Mapping[str, object]], top: int = 10) -> str:
 
 
 # ------------------------------------------------------------------ figures
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_settings(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]:
     """Error ratio against each varied setting, coloured by plant; and error against effort.
 
     Diverged runs are drawn as crosses along the top edge.
     """
-    plt = _plt()
+    plt = pyplot()
     out = Path(out)
     studied = [r for r in rows if str(r.get("config", "")).startswith("g")]
     plants = list(dict.fromkeys(r["plant"] for r in rows))
@@ -382,10 +367,7 @@ def plot_settings(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]
         axes.flat[0].legend(fontsize=7, loc="lower left")
         fig.suptitle("Gains study: error against each setting (worst joint; x: diverged; "
                      "solid: PD, dashed: half of PD)", fontsize=10)
-        fig.tight_layout()
-        paths.append(out / "gains_settings.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(save_figure(fig, out / "gains_settings.png"))
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for plant in plants:
         mine = [r for r in studied if r["plant"] == plant and np.isfinite(r["error_ratio"])]
@@ -399,18 +381,13 @@ def plot_settings(rows: Sequence[Mapping[str, object]], out: Path) -> List[Path]
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     ax.set_title("Error against effort (bounded runs)")
-    fig.tight_layout()
-    paths.append(out / "gains_effort.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "gains_effort.png"))
     return paths
 
 
 def write_best(ranked: Sequence[Mapping[str, object]], out: Path, select: Sequence[str],
                plants: Sequence[str], base: str, periods: int) -> List[Path]:
     """``best.md`` (the ten best configurations and their rows per plant) and ``best.json``."""
-    from .jsonio import write_json
-
     out = Path(out)
     held = [p for p in plants if p not in select]
     lines = [f"Configurations of `{base}` ranked on {', '.join(select)} (score: worst last-period RMS |e| "
@@ -432,3 +409,79 @@ def write_best(ranked: Sequence[Mapping[str, object]], out: Path, select: Sequen
     (out / "best.md").write_text("\n".join(lines) + "\n")
     write_json(out / "best.json", [{k: v for k, v in c.items() if k != "plants"} for c in ranked])
     return [out / "best.md", out / "best.json"]
+
+
+# ------------------------------------------------------------------ the sweep kind
+def _ratio(x) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.3f}x"
+
+
+@dataclass(frozen=True)
+class GainsSweep(SweepKind):
+    """The configurations (``n`` random draws of seed ``seed``, or ``grid``) of ``base`` on ``plants``,
+    ranked on ``select``, for ``periods`` periods of the reference."""
+
+    configs: Tuple[Dict[str, float], ...]
+    plants: Tuple[str, ...] = DEFAULT_PLANTS
+    select: Tuple[str, ...] = DEFAULT_SELECT
+    base: str = "composite"
+    periods: int = DEFAULT_PERIODS
+    grid: Optional[Mapping[str, Sequence]] = None
+    name = "gains"
+
+    @classmethod
+    def from_options(cls, *, samples: Optional[int] = None, seed: int = 0,
+                     grid: Optional[Mapping[str, Sequence]] = None, plants: Optional[Sequence[str]] = None,
+                     select: Optional[Sequence[str]] = None, base: str = "composite",
+                     periods: Optional[int] = None, controllers=None, inertias=None, **others) -> "GainsSweep":
+        if controllers or inertias:
+            raise ValueError("the gains study takes --base (the preset it varies), not --controller/--inertia")
+        plants = list(plants or DEFAULT_PLANTS)
+        select = list(select or [p for p in DEFAULT_SELECT if p in plants] or plants[:1])
+        unknown = [p for p in select if p not in plants]
+        if unknown:
+            raise ValueError(f"selection plants {unknown} are not among the plants run {plants}")
+        return cls(tuple(configurations(samples, seed, grid)), tuple(plants), tuple(select), base,
+                   DEFAULT_PERIODS if periods is None else periods, grid)
+
+    def samples(self) -> List[Sample]:
+        return gains_samples(self.configs, list(self.plants), self.base)
+
+    def stop_time(self, given: Optional[float]) -> float:
+        """``periods`` whole periods of the paper's reference; a horizon of one's own is refused."""
+        if given is not None:
+            raise ValueError("the gains study runs whole periods: give --periods, not --stop-time")
+        return horizon(self.periods)
+
+    def referenced_stop_time(self, stop_time: float, reference) -> float:
+        """``periods`` whole periods of a user's reference (of 20 s if it has no period)."""
+        return stop_time if reference.period is None else horizon(self.periods) * reference.period / PERIOD
+
+    def overridden(self, samples: List[Sample], overrides: Mapping[str, object]) -> List[Sample]:
+        """The configurations with ``overrides``, the PD baseline with their plant values only."""
+        clash = override_clash(overrides, self.grid)
+        if clash:
+            raise ValueError(clash)
+        pd_only = baseline_overrides(overrides)
+        return [s.with_overrides(pd_only if s.controller == BASELINE else overrides) for s in samples]
+
+    def report(self, rows, out, stop_time):
+        add_ratios(rows)
+        ranked = rank(rows, list(self.select))
+        files = plot_settings(rows, out)
+        files += write_best(ranked, out, list(self.select), list(self.plants), self.base, self.periods)
+        return files, {"base": self.base, "periods": self.periods, "plants": list(self.plants),
+                       "select": list(self.select),
+                       "best": [{k: v for k, v in c.items() if k != "plants"} for c in ranked[:5]]}
+
+    @staticmethod
+    def lines(info):
+        lines = []
+        for n, c in enumerate(info.get("best", []), start=1):
+            settings = ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}"
+                                 for k, v in c.items()
+                                 if k not in ("config", "score", "held_out", "effort", "learning", "admissible"))
+            lines.append(f"  #{n} {c['config']}{'' if c['admissible'] else ' (not admissible)'}: error "
+                         f"{_ratio(c['score'])} of PD's on {', '.join(info['select'])}, {_ratio(c['held_out'])} "
+                         f"held out; effort {_ratio(c['effort'])}; {settings}")
+        return lines

@@ -27,15 +27,18 @@ link angles.
 """
 from __future__ import annotations
 
-import json
+import dataclasses
 import math
 import time
-import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+
+from .execution import run_tasks
+from .journal import Journal
+from .jsonio import write_json
 
 #: Standard deviations of the measurement noise: angles [rad], rates [rad/s].
 NOISE = {"q": 5e-5, "dq": 1e-2}
@@ -51,25 +54,12 @@ CHUNK = 100.0
 
 @dataclass(frozen=True)
 class Case:
-    """One long run.
-
-    Attributes
-    ----------
-    config : str
-        Name of the configuration (``"pd"`` for the baseline).
-    base : str
-        Preset of :class:`controller_fmu.composite.CompositeParams` it starts from.
-    settings : dict
-        Field changes on top of ``base``.
-    reference : str
-        A :func:`~cosim.experiments.references.parse_reference` text.
-    plant : str
-        Name of the plant (:data:`PLANTS`).
-    noise_seed : int
-        Seed of the measurement noise (-1: no noise).
-    horizon : float
-        Simulated seconds.
-    """
+    """One long run, a task of the study: the configuration ``config`` (``"pd"`` for the
+    baseline), the preset ``base`` of :class:`controller_fmu.composite.CompositeParams` with the
+    field changes ``settings``, on the reference ``reference`` (a
+    :func:`~cosim.experiments.references.parse_reference` text) and the plant ``plant``
+    (:data:`PLANTS`), with the measurement noise of seed ``noise_seed`` (-1: no noise), for
+    ``horizon`` simulated seconds."""
 
     config: str
     base: str
@@ -81,7 +71,12 @@ class Case:
 
     @property
     def key(self) -> str:
+        """The case's key in the journal and among the tasks."""
         return f"{self.config}|{self.reference}|{self.plant}|{self.noise_seed}|{self.horizon:g}"
+
+    def owns(self, row: Mapping[str, object]) -> bool:
+        """Whether a journal row is this case's (its key says all the case is)."""
+        return row.get("key") == self.key
 
 
 #: Plants of the family, as changes of :class:`plant_fmu.dynamics.ArmParameters`.
@@ -366,59 +361,28 @@ def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     return table
 
 
-def _read_rows(path: Path) -> Dict[str, Dict[str, object]]:
-    rows = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut by a kill
-            rows[row["key"]] = {k: (math.nan if v is None and k not in ("diverged_at", "cause") else v)
-                                for k, v in row.items()}
-    return rows
-
-
-def _clean(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    return value
+def case_key(row: Mapping[str, object]) -> Optional[str]:
+    """The key of the case a journal row belongs to."""
+    return row.get("key")
 
 
 def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True
               ) -> List[Dict[str, object]]:
-    """Run what ``rows_file`` lacks of ``cases`` (on ``workers`` dask processes; 0: here), append each row."""
-    from tqdm import tqdm
+    """The rows of ``cases``: those of the journal ``rows_file``, the others run and appended to it.
 
-    from .sweep import local_cluster
-
-    done = _read_rows(rows_file)
+    The missing cases run on a local cluster of ``workers`` dask processes (0, or a single
+    case: here, serially).
+    """
+    journal = Journal(rows_file, case_key)
+    done = journal.rows(cases)
     todo = [c for c in cases if c.key not in done]
-    rows_file.parent.mkdir(parents=True, exist_ok=True)
+    with journal.writer(append=True) as write:
+        def keep(row):
+            done[row["key"]] = row
+            write(row)
 
-    def keep(row):
-        done[row["key"]] = row
-        with open(rows_file, "a") as f:
-            f.write(json.dumps(_clean(row)) + "\n")
-
-    with tqdm(total=len(todo), desc="long runs", unit="run", disable=not progress) as bar:
-        if workers == 0 or len(todo) <= 1:
-            for c in todo:
-                keep(run_case(c))
-                bar.update()
-        else:
-            from distributed import Client, as_completed
-
-            with local_cluster(workers) as cluster, Client(cluster) as client:
-                futures = [client.submit(run_case, c, key=f"longrun-{i}-{abs(hash(c.key))}", pure=False)
-                           for i, c in enumerate(todo)]
-                for fut in as_completed(futures):
-                    keep(fut.result())
-                    bar.update()
+        run_tasks(run_case, todo, workers=0 if len(todo) <= 1 else workers, progress=progress,
+                  desc="long runs", retries=0, callback=keep)
     return [done[c.key] for c in cases]
 
 
@@ -523,8 +487,6 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
     ``summary.json`` (the ranking, the finalists, the cost per simulated second).
     """
-    from .jsonio import write_json
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_file = out / "rows.jsonl"
@@ -566,6 +528,6 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
             "ranking": ranked, "heldout": held, "task_seconds": round(busy, 1),
             "task_seconds_per_simulated_second": busy / simulated if simulated else math.nan,
             "files": [p.name for p in files]}
-    write_json(out / "summary.json", _clean(info))
+    write_json(out / "summary.json", info)
     files.append(out / "summary.json")
     return info

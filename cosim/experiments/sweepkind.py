@@ -1,0 +1,105 @@
+"""What a kind of sweep is: its samples, its horizon, its figures and its summary.
+
+:func:`cosim.experiments.sweep.sweep` runs any kind the same way (overrides,
+a user's reference, the journal, the runs, the table); a kind module
+(:mod:`~cosim.experiments.robustness`, :mod:`~cosim.experiments.stiffness`,
+:mod:`~cosim.experiments.payload`, :mod:`~cosim.experiments.gains`) says
+only what is its own, as a subclass of :class:`SweepKind`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+from .metrics import SETTLED_FROM
+from .scenarios import STOP_TIME
+
+
+class SweepKind:
+    """A sweep kind with its options; subclasses set :attr:`name` and :meth:`samples`.
+
+    Built from the options of ``flexcosim sweep`` by :meth:`from_options`,
+    which refuses the options of other kinds.
+    """
+
+    #: The kind's name on the command line and in the rows' ``kind`` column.
+    name = ""
+
+    @classmethod
+    def from_options(cls, **options) -> "SweepKind":
+        """This kind from ``sweep()``'s options (those of other kinds refused or ignored)."""
+        raise NotImplementedError
+
+    def samples(self) -> list:
+        """The sweep's :class:`~cosim.experiments.tasks.Sample` list, ids 0, 1, ..."""
+        raise NotImplementedError
+
+    def stop_time(self, given: Optional[float]) -> float:
+        """The horizon [s] of every run: ``given``, else 40 s."""
+        return STOP_TIME if given is None else given
+
+    def referenced_stop_time(self, stop_time: float, reference) -> float:
+        """The horizon on a user's ``reference`` (a parsed one): ``stop_time`` unchanged."""
+        return stop_time
+
+    def overridden(self, samples: list, overrides: Mapping[str, object]) -> list:
+        """``samples`` with ``overrides`` (``{"plant.K[1]": 300, "ctrl.k": 0.01}``) applied to every one."""
+        return [s.with_overrides(overrides) for s in samples]
+
+    def report(self, rows: List[Dict[str, object]], out: Path, stop_time: float
+               ) -> Tuple[List[Path], Dict[str, object]]:
+        """The kind's files (figures) in ``out`` and summary entries, from the sweep's ``rows``.
+
+        ``rows`` may gain columns here, before the table is written.
+        """
+        return [], {}
+
+    @staticmethod
+    def lines(info: Mapping[str, object]) -> List[str]:
+        """The kind's lines of the human-readable summary ``info``."""
+        return []
+
+
+def refuse(options: Mapping[str, object], names: Sequence[str], message: str) -> None:
+    """Raise ``ValueError(message)`` when one of ``names`` is given in ``options`` (not None or empty)."""
+    if any(options.get(name) not in (None, [], (), {}) for name in names):
+        raise ValueError(message)
+
+
+def error_metric(stop_time: float) -> Tuple[str, str]:
+    """``(metric, window)`` a sweep of horizon ``stop_time`` reports: over t >= 5 s, or the whole run.
+
+    A horizon that ends before the metric window has no samples in it. Such a
+    sweep (a quick try of a set-up) reports the whole run's error instead,
+    said so in every label, rather than NaN or a refusal: ``flexcosim run``
+    answers a short run the same way.
+    """
+    if stop_time > SETTLED_FROM:
+        return "rms_e_settled", f"t >= {SETTLED_FROM:g} s"
+    return "rms_e", f"whole run; the runs end before t = {SETTLED_FROM:g} s"
+
+
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (sweeps run without a display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (110 dpi) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def legend_if_any(ax, **kwargs) -> None:
+    """A legend on ``ax`` when something on it has a label (an empty panel warns otherwise)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
