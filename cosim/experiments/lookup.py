@@ -8,7 +8,7 @@ and :data:`~cosim.experiments.scenarios.SCENARIOS` for the paper's arm,
 """
 from __future__ import annotations
 
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 from . import scenarios as sc
 

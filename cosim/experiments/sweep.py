@@ -93,12 +93,19 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         <cosim.experiments.tasks.Sample>`); the gains study's periods are then
         that reference's (20 s if it has none).
     **options
-        The kind's own: ``samples``, ``seed``, ``controllers``, ``inertias``,
-        ``k_range`` (robustness, stiffness: :class:`RobustnessSweep`,
-        :class:`StiffnessSweep`), ``samples``, ``seed``, ``grid``, ``plants``,
-        ``select``, ``base``, ``periods`` (:class:`GainsSweep`), ``arm``,
-        ``payloads``, ``k_scales``, ``controllers`` (:class:`PayloadSweep`).
-        Options of another kind are refused where they would change nothing.
+        The kind's own (:data:`KIND_OPTIONS`): ``samples``, ``seed``,
+        ``controllers`` (:class:`~cosim.experiments.robustness.RobustnessSweep`);
+        ``samples``, ``controllers``, ``inertias``, ``k_range``
+        (:class:`~cosim.experiments.stiffness.StiffnessSweep`); ``samples``,
+        ``seed``, ``grid``, ``plants``, ``select``, ``base``, ``periods``
+        (:class:`~cosim.experiments.gains.GainsSweep`); ``arm``, ``payloads``,
+        ``k_scales``, ``controllers`` (:class:`~cosim.experiments.payload.PayloadSweep`).
+        The gains study's ``plants``, ``select``, ``grid`` and ``periods``,
+        and ``inertias`` outside the stiffness sweep, are refused by the
+        other kinds (as are ``controllers`` by the gains study); the rest of
+        another kind's options (which the command line always passes, such as
+        ``seed``, ``k_range`` and ``base``) are ignored. An unknown name is a
+        TypeError.
 
     Returns
     -------
