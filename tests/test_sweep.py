@@ -210,3 +210,57 @@ def test_an_interrupted_sweep_resumes_with_the_rows_it_had(fmu_dir, tmp_path):
     assert sorted(other) == [2]  # only K = 100 is common to both grids
     # nor are the rows of another horizon
     assert sw.sweep("stiffness", cut, fmu_dir, resume=True, **{**kw, "stop_time": 1.0})["resumed"] == 0
+
+
+# ------------------------------------------------------------------ the task layer
+class _Task:
+    def __init__(self, key):
+        self.key = key
+
+    def owns(self, row):
+        return row.get("task") == self.key
+
+
+def _square(task, offset):
+    return {"task": task.key, "value": task.key ** 2 + offset, "metric": math.nan}
+
+
+def test_tasks_run_in_this_process_in_their_order_and_keys_must_be_unique():
+    seen = []
+    done = ex.run_tasks(_square, [_Task(3), _Task(1), _Task(2)], (10,), workers=0, progress=False,
+                        callback=seen.append, teardown=lambda: seen.append("teardown"))
+    assert [r["value"] for r in done.rows] == [19, 11, 14] and done.workers == 0
+    assert seen[-1] == "teardown" and [r["task"] for r in seen[:-1]] == [3, 1, 2]
+    assert set(done.task_times) == {1, 2, 3} and set(done.pids.values()) == {os.getpid()}
+    with pytest.raises(ValueError, match="unique"):
+        ex.run_tasks(_square, [_Task(1), _Task(1)], (0,), workers=0, progress=False)
+
+
+def test_the_journal_resumes_only_its_own_rows_and_restores_nan(tmp_path):
+    journal = Journal(tmp_path / "rows.jsonl", lambda row: row.get("task"))
+    header = {"study": "squares", "step": 0.001}
+    with journal.writer(header) as keep:
+        for key in (1, 2):
+            keep(_square(_Task(key), 0))
+    text = (tmp_path / "rows.jsonl").read_text()
+    assert "NaN" not in text and text.splitlines()[0] == json.dumps(header)
+    # a line cut by a kill is skipped; a row of a task not asked for is not returned
+    (tmp_path / "rows.jsonl").write_text(text + '{"task": 3, "va')
+    rows = journal.rows([_Task(2), _Task(3)], header)
+    assert list(rows) == [2] and rows[2]["value"] == 4 and math.isnan(rows[2]["metric"])
+    # another study's journal (another header) contributes nothing
+    assert journal.rows([_Task(2)], {**header, "step": 0.002}) == {}
+    with journal.writer(append=True) as keep:
+        keep(_square(_Task(5), 0))
+    assert list(journal.rows([_Task(1), _Task(5)], header)) == [1, 5]
+
+
+def test_sweep_refuses_an_unknown_option_and_other_kinds_options(fmu_dir, tmp_path):
+    with pytest.raises(TypeError, match="sampels"):
+        sw.sweep("stiffness", tmp_path, fmu_dir, sampels=3, workers=0, progress=False)
+    with pytest.raises(ValueError, match="--inertia"):
+        sw.sweep("robustness", tmp_path, fmu_dir, inertias=[0.02], workers=0, progress=False)
+    with pytest.raises(ValueError, match="for a robot"):
+        sw.sweep("payload", tmp_path, fmu_dir, workers=0, progress=False)
+    with pytest.raises(ValueError, match="unknown sweep kind"):
+        sw.sweep("mass", tmp_path, fmu_dir)

@@ -90,10 +90,17 @@ class Journal:
         """A function that adds a row to the journal (flushed at once), for the ``with`` block.
 
         The journal is started afresh with ``header`` and ``rows`` (the ones
-        resumed), or with ``append`` continued as it is.
+        resumed), or with ``append`` continued (a line cut by a kill stays
+        behind on a line of its own, unread).
         """
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # a line cut by a kill must not swallow the first row appended after it
+        cut = append and self.path.exists() and self.path.stat().st_size > 0 \
+            and not self.path.read_bytes().endswith(b"\n")
         with open(self.path, "a" if append else "w") as stream:
+            if cut:
+                stream.write("\n")
+
             def keep(row: Mapping[str, object]) -> None:
                 stream.write(line(row) + "\n")
                 stream.flush()
