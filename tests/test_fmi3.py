@@ -24,7 +24,7 @@ from fmpy.validation import validate_fmu
 from cosim.engine import System
 from cosim.engine.master import Master, simulate
 from cosim.experiments.runs import loop_system
-from cosim.fmi.adapter3 import layout
+from cosim.fmi.naming import layout
 from cosim.fmi.export import build_all
 from cosim.fmi.specs import FMUS
 from cosim.tools.cli import main

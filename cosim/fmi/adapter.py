@@ -1,17 +1,21 @@
-"""The FMI side of every FMU of the project, written once.
+"""The model core of every FMU of the project, for both FMI versions, written once.
 
-Each FMU is a thin subclass of :class:`FmuAdapter`: it declares its variables
-as a table of :class:`Variable` and implements four hooks (``build``,
-``compute_outputs``, ``advance``, ``model_state``/``restore_model_state``)
-on top of a plain-Python model. This class provides what pythonfmu leaves to
-each model and users trip over:
+Each FMU's model is a thin subclass of :class:`FmuAdapter`: it declares its
+variables as a table of :class:`Variable` and implements the hooks
+(``build``, ``compute_outputs``, ``advance``, ``model_state`` /
+``restore_model_state``, optionally ``on_tunable_change`` and
+``step_checkpoint`` / ``step_rollback``) on top of a plain-Python model. This
+class provides what pythonfmu and pythonfmu3 leave to each model and users
+trip over:
 
-* the FMI 2.0 call sequence is enforced (setup, initialization, stepping,
-  termination); a call out of order is rejected;
-* bad input never raises into pythonfmu (which would turn any exception into
-  fmi2Fatal): it is logged as an error naming the variable and value, the call
-  is not applied, and the FMU's front binary returns fmi2Error for that call;
-* ``doStep`` rejects a non-finite or non-positive step size with a precise
+* the Co-Simulation call sequence is enforced (setup, initialization,
+  stepping, termination: section 4.2.4 of FMI 2.0, the same states in FMI
+  3.0); a call out of order is rejected;
+* bad input never raises into the FMI layer (pythonfmu turns any exception
+  into fmi2Fatal): it is logged as an error naming the variable and value,
+  the call is not applied, and the FMU's front binary returns an error
+  status for that call;
+* ``do_step`` rejects a non-finite or non-positive step size with a precise
   message, and a communication point that is not the FMU's current time;
 * FMU state save/restore covers everything (model state, inputs, parameters,
   the call-sequence state, time), and serialisation is bit-exact;
@@ -20,33 +24,64 @@ each model and users trip over:
 * in Initialization Mode, reading an output computes it from the parameters
   and inputs set so far: the model is built for the read (and built again
   after a parameter changed), so a host that exchanges values during
-  initialization sees real outputs; ``exitInitializationMode`` still builds
-  the model afresh from the final parameters;
-* inside the project's front binary, the Real values are shared with it (the
-  "value window" of ``fmu_proxy.c``), so that setting plain inputs and
-  getting up-to-date outputs while stepping cost no call into Python.
+  initialization sees real outputs; ``exit_initialization_mode`` still
+  builds the model afresh from the final parameters;
+* inside the project's front binary, the Real values are shared with it
+  (the value window, :mod:`cosim.fmi.window`), so that setting plain inputs
+  and getting up-to-date outputs while stepping cost no call into Python.
 
-This module imports only the standard library and pythonfmu, because it runs
-inside FMI hosts whose Python has nothing else installed.
+The core speaks the FMI 2.0 vocabulary of scalars of four type groups
+(``Real``, ``Integer``, ``Boolean``, ``String``: :data:`cosim.fmi.naming.TYPE_GROUP`)
+and FMI 2.0's entry-point names (``get_real``, ``do_step``, ...), with no
+FMI library behind it: :mod:`cosim.fmi.fmi2` makes it a pythonfmu
+``Fmi2Slave``, :mod:`cosim.fmi.fmi3` puts the FMI 3.0 interface of
+pythonfmu3 in front of it; used directly (tests, the cross-check reference
+runs) it is a plain object.
+
+This module imports only the standard library, because it runs inside FMI
+hosts whose Python has nothing else installed.
 """
 from __future__ import annotations
 
-import ctypes
+import enum
 import json
 import math
-import os
 import struct
-import sys
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence
 
-from pythonfmu import Fmi2Slave
-from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Boolean, Integer, Real, String
+from .window import INPUTS_PENDING, ON, OUTPUTS_VALID, runs
 
-# Call-sequence states of FMI 2.0 Co-Simulation (section 4.2.4 of the standard).
+# Call-sequence states of Co-Simulation (section 4.2.4 of FMI 2.0).
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = "instantiated", "initializationMode", "stepComplete", "terminated"
 
-_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+#: The type groups of the table's scalars.
+TYPES = ("Real", "Integer", "Boolean", "String")
+
+
+class Status(enum.IntEnum):
+    """The status of a logged message: FMI 2.0's and FMI 3.0's (same numbers)."""
+
+    ok = 0
+    warning = 1
+    discard = 2
+    error = 3
+    fatal = 4
+
+
+class LogMessage:
+    """One logged message, as both FMI layers' binaries read it (``status``, ``category``, ``msg``)."""
+
+    __slots__ = ("status", "category", "msg")
+
+    def __init__(self, status: Status, category: str, msg: str):
+        self.status, self.category, self.msg = status, category, msg
+
+    def __repr__(self) -> str:
+        return f"LogMessage({self.status!r}, {self.category!r}, {self.msg!r})"
+
+
+# The log categories of the FMI 2.0 FMUs (pythonfmu's): a status's own, or logAll.
+_CATEGORIES = frozenset(("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal"))
 
 
 class Variable:
@@ -133,163 +168,13 @@ class AdapterError(ValueError):
     """A call the FMU rejects; its message is what the host's log shows."""
 
 
-# The value window shared with the front binary (cosim/fmi/native/fmu_proxy.c):
-# control words and per-variable flags, as the C side numbers them.
-_WIN_ON, _WIN_INPUTS_PENDING, _WIN_OUTPUTS_VALID = 0, 1, 2
-_FAST_SET, _FAST_GET = 1, 2
-
-
-def _runs(indices: Sequence[int]) -> List[tuple]:
-    """Maximal ``(start, stop)`` ranges of consecutive sorted indices."""
-    runs: List[list] = []
-    for i in sorted(indices):
-        if runs and runs[-1][1] == i:
-            runs[-1][1] = i + 1
-        else:
-            runs.append([i, i + 1])
-    return [tuple(r) for r in runs]
-
-
-class _Window:
-    """The Real inputs and outputs this instance shares with its front binary.
-
-    While ``control[ON]`` is set (the FMU is stepping), the front binary
-    serves fmi2SetReal of plain inputs with finite values by writing
-    ``values`` and raising ``control[INPUTS_PENDING]``, and fmi2GetReal of
-    outputs from ``values`` while ``control[OUTPUTS_VALID]`` is set. The
-    adapter takes pending inputs in before every call it handles and, after
-    it, publishes its inputs and up-to-date outputs, so both sides always
-    agree. The memory belongs to this object; the front binary forgets it
-    before the object can go (fmi2Reset, fmi2FreeInstance).
-    """
-
-    def __init__(self, adapter: "FmuAdapter"):
-        n = len(adapter._vars)
-        real_outputs = [vr for vr in adapter._outputs if adapter._vars[vr].type == "Real"]
-        flags = [0] * n
-        for vr in adapter._plain_inputs["Real"]:
-            flags[vr] |= _FAST_SET
-        for vr in real_outputs:
-            flags[vr] |= _FAST_GET
-        self.values = (ctypes.c_double * n)()
-        self.flags = (ctypes.c_ubyte * n)(*flags)
-        self.control = (ctypes.c_int * 3)()
-        # (byte offset, packer) per run of consecutive value references:
-        # struct moves a run in one call, ctypes slices convert item by item
-        self.input_runs = [(8 * a, struct.Struct(f"={b - a}d"), a, b)
-                           for a, b in _runs(adapter._plain_inputs["Real"])]
-        self.output_runs = [(8 * a, struct.Struct(f"={b - a}d"), a, b) for a, b in _runs(real_outputs)]
-
-    @classmethod
-    def attach(cls, adapter: "FmuAdapter") -> Optional["_Window"]:
-        """Share a new window with the front binary; None if there is none.
-
-        Only works during the front binary's fmi2Instantiate or fmi2Reset of
-        this instance (it knows which instance is calling); everywhere else
-        (the FMU class used directly, another host binary) the adapter works
-        as before, every call in Python.
-        """
-        resources = adapter.resources
-        if not resources or not sys.platform.startswith("linux"):
-            return None
-        library = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64",
-                               type(adapter).__name__ + ".so")
-        if not os.path.isfile(library):
-            return None
-        try:
-            # NOLOAD: only the binary that is calling us, never a fresh load
-            # of a file that merely sits there
-            attach = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW).flexcosim_window_attach
-        except (OSError, AttributeError):
-            return None
-        attach.restype = ctypes.c_int
-        attach.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-        window = cls(adapter)
-        if not attach(ctypes.addressof(window.values), ctypes.addressof(window.flags),
-                      ctypes.addressof(window.control), len(window.values), int(adapter._feedthrough)):
-            return None
-        window.library = library
-        return window
-
-    def share_calls(self, adapter: "FmuAdapter") -> bool:
-        """Give the front binary the functions it calls itself, past pythonfmu's C++; False if it takes none.
-
-        ``step`` serves fmi2DoStep (the adapter's own ``do_step``, its status
-        as pythonfmu would make it: fmi2OK, or fmi2Discard turned fmi2Error by
-        the error it logged); ``refresh`` makes the window's outputs current
-        for an fmi2GetReal of outputs that the window then serves (what a get
-        of any of them computes). Only during the front binary's
-        fmi2Instantiate or fmi2Reset, as :meth:`attach`.
-        """
-        do_step, get_real = adapter.do_step, adapter.get_real
-        outputs = [vr for vr in adapter._outputs if adapter._vars[vr].type == "Real"]
-
-        def step(current_time, step_size):
-            return 0 if do_step(current_time, step_size) else 2
-
-        def refresh():
-            get_real(outputs)  # inputs taken in, outputs computed and published to the window
-            return 0
-        return share_direct_calls(self, self.library, ("flexcosim_window_direct", "flexcosim_window_log"),
-                                  adapter.log_queue, step, refresh)
-
-
-def share_direct_calls(owner, library: str, names: Tuple[str, str], queue: list, step, refresh) -> bool:
-    """Hand the front binary ``library`` the two functions it calls itself; False if it takes none.
-
-    Parameters
-    ----------
-    owner : object
-        Keeps the functions alive (the front binary borrows them), as ``owner.direct``.
-    library : str
-        The front binary's file; it must be loaded already (the one calling us).
-    names : (str, str)
-        Its registration and log functions (``flexcosim_window_direct`` and
-        ``flexcosim_window_log``, or the FMI 3.0 ones).
-    queue : list
-        pythonfmu's log queue of the instance: what a call logged goes to the
-        front binary at its end, as pythonfmu passes a call's messages on.
-    step, refresh : callable
-        ``step(t, h)`` and ``refresh()``, each returning an FMI status.
-    """
-    try:
-        lib = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
-        register, log = getattr(lib, names[0]), getattr(lib, names[1])
-    except (OSError, AttributeError):
-        return False
-    register.restype, register.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.py_object]
-    log.restype = None
-    log.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p]
-    handle = [None]
-
-    def pass_on():
-        for m in queue:
-            log(handle[0], int(m.status), (m.category or "").encode("utf-8", "replace"),
-                str(m.msg).encode("utf-8", "replace"))
-        queue.clear()
-
-    def direct_step(current_time, step_size):
-        status = step(current_time, step_size)
-        if queue:
-            pass_on()
-        return status
-
-    def direct_refresh():
-        status = refresh()
-        if queue:
-            pass_on()
-        return status
-    owner.direct = (direct_step, direct_refresh)
-    handle[0] = register(direct_step, direct_refresh)
-    return handle[0] is not None
-
-
 def _guarded(default=None):
-    """Run an FMI entry point so that no exception escapes into pythonfmu.
+    """Run an entry point so that no exception escapes into the FMI layer's binary.
 
     pythonfmu's binary turns any Python exception into fmi2Fatal; instead the
-    message is logged with fmi2Error status (the front binary then returns
-    fmi2Error) and the call returns ``default``, leaving the FMU unchanged.
+    message is logged with error status (the front binary then returns
+    an error status for the call) and the call returns ``default``, leaving
+    the FMU unchanged.
     """
     def wrap(method):
         name = method.__name__
@@ -297,13 +182,13 @@ def _guarded(default=None):
         def guarded(self, *args):
             window = self._window
             try:
-                if window is not None and window.control[_WIN_INPUTS_PENDING]:
+                if window is not None and window.control[INPUTS_PENDING]:
                     self._take_window_inputs()
                 return method(self, *args)
             except AdapterError as exc:
-                self.log(f"{name}: {exc}", Fmi2Status.error)
+                self.log(f"{name}: {exc}", Status.error)
             except Exception as exc:  # a bug must still not take the host down
-                self.log(f"{name}: internal error {type(exc).__name__}: {exc}", Fmi2Status.error)
+                self.log(f"{name}: internal error {type(exc).__name__}: {exc}", Status.error)
             finally:
                 if window is not None:
                     self._publish_window()
@@ -314,19 +199,42 @@ def _guarded(default=None):
     return wrap
 
 
-def _zeros_like(self, vrs, *rest):
-    return [0.0] * len(vrs)
+def _accessors(kind: str, zero, convert):
+    """The get and set entry points of the type group ``kind`` (``get_real``, ``set_real``, ...).
+
+    A rejected get returns ``zero`` for every value reference asked for; a
+    set converts the values with ``convert`` first (a host's ctypes numbers,
+    numpy scalars).
+    """
+    def get(self, vrs):
+        return self._get(vrs, kind)
+
+    def put(self, vrs, values):
+        self._set(vrs, [convert(v) for v in values], kind)
+    get.__name__, put.__name__ = f"get_{kind.lower()}", f"set_{kind.lower()}"
+    return _guarded(default=lambda self, vrs: [zero] * len(vrs))(get), _guarded()(put)
 
 
-class FmuAdapter(Fmi2Slave):
-    """Base class of the project's FMUs (see the module docstring).
+class FmuAdapter:
+    """Base class of the project's models (see the module docstring).
 
     Subclasses set ``VARIABLES`` (a sequence of :class:`Variable`),
     ``DESCRIPTION`` and implement the hooks below.
+
+    Parameters
+    ----------
+    instance_name : str
+        The instance's name (the FMI layers pass the host's).
+    resources : str, optional
+        The FMU's resources folder (the URDF of a robot's FMUs); None outside an FMU.
+    visible : bool
+        Whether the host asked for interaction (ignored).
     """
 
     VARIABLES: Sequence[Variable] = ()
     DESCRIPTION = ""
+    #: Who the modelDescription names as the FMU's author, and its licence.
+    AUTHOR, LICENSE = "flexjoint-cosim", "MIT"
     #: Largest mismatch [s], relative to max(1, |t|), accepted between the
     #: communication point a master passes and the FMU's own time.
     TIME_TOLERANCE = 1e-9
@@ -342,36 +250,27 @@ class FmuAdapter(Fmi2Slave):
     ADVANCE_KEEPS_VALUES = False
 
     def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.description = self.DESCRIPTION
-        self.author = "flexjoint-cosim"
-        self.license = "MIT"
+        self.instance_name = kwargs["instance_name"]
+        self.resources = kwargs.get("resources", None)
+        self.visible = kwargs.get("visible", False)
+        #: What the calls logged, oldest first; the FMI layer passes it on and empties it.
+        self.log_queue: List[LogMessage] = []
         self._vars = list(self.VARIABLES)
         self._values: List[Any] = [v.start for v in self._vars]
         self._index = {v.name: i for i, v in enumerate(self._vars)}
         self._outputs = [i for i, v in enumerate(self._vars) if v.causality == "output"]
         self._output_set = frozenset(self._outputs)
-        self._real_output_runs = _runs([i for i in self._outputs if self._vars[i].type == "Real"])
+        self._real_output_runs = runs([i for i in self._outputs if self._vars[i].type == "Real"])
         self._feedthrough = any(v.depends for v in self._vars if v.causality == "output")
         # Per type: the value references a get may read and those a set may
         # write with no check beyond finiteness (inputs without a range), so
         # the per-step calls skip the per-variable checks below.
         self._gettable = {kind: frozenset(i for i, v in enumerate(self._vars) if v.type == kind)
-                          for kind in _TYPES}
+                          for kind in TYPES}
         self._plain_inputs = {kind: frozenset(i for i, v in enumerate(self._vars)
                                               if v.type == kind and v.causality == "input"
                                               and v.min is None and v.max is None)
-                              for kind in _TYPES}
-        for i, var in enumerate(self._vars):
-            cls = _TYPES[var.type]
-            self.register_variable(cls(
-                var.name,
-                causality=getattr(Fmi2Causality, var.causality),
-                variability=getattr(Fmi2Variability, var.variability),
-                description=var.description or None,
-                getter=(lambda i=i: self._values[i]),
-                setter=(lambda value, i=i: self._values.__setitem__(i, value)),
-            ), nested=False)
+                              for kind in TYPES}
         self._state = INSTANTIATED
         self._time = 0.0
         self._dirty = True
@@ -381,10 +280,9 @@ class FmuAdapter(Fmi2Slave):
         # Whether the model serving reads in Initialization Mode must be built
         # (again): none exists yet, or a parameter or the FMU state changed since.
         self._init_model_stale = True
+        #: The value window (:class:`cosim.fmi.window.Window`) the FMI layer
+        #: attached to its front binary; None: every call is served in Python.
         self._window = None
-        self._window = _Window.attach(self)
-        if self._window is not None:
-            self._window.share_calls(self)
         self._inputs_changed = True
 
     # -------------------------------------------------------------- hooks
@@ -427,6 +325,14 @@ class FmuAdapter(Fmi2Slave):
         self.restore_model_state(checkpoint)
 
     # ------------------------------------------------------------ helpers
+    def log(self, msg: str, status: Status = Status.ok, category: Optional[str] = None) -> None:
+        """Queue a message for the host's logger (category: the status's, as pythonfmu names it)."""
+        if category is None:
+            category = f"logStatus{Status(status).name.capitalize()}"
+            if category not in _CATEGORIES:
+                category = "logAll"
+        self.log_queue.append(LogMessage(status, category, msg))
+
     def value(self, name: str):
         return self._values[self._index[name]]
 
@@ -441,7 +347,7 @@ class FmuAdapter(Fmi2Slave):
     def _take_window_inputs(self) -> None:
         """Take in the inputs the front binary set in the window."""
         window = self._window
-        window.control[_WIN_INPUTS_PENDING] = 0
+        window.control[INPUTS_PENDING] = 0
         vals, shared = self._values, window.values
         for offset, packer, a, b in window.input_runs:
             vals[a:b] = packer.unpack_from(shared, offset)
@@ -465,8 +371,8 @@ class FmuAdapter(Fmi2Slave):
         except (TypeError, ValueError, struct.error):  # not a number: let Python serve it
             stepping = valid = False
             self._inputs_changed = True
-        control[_WIN_OUTPUTS_VALID] = valid
-        control[_WIN_ON] = stepping
+        control[OUTPUTS_VALID] = valid
+        control[ON] = stepping
 
     def _require(self, *states: str) -> None:
         if self._state not in states:
@@ -628,37 +534,11 @@ class FmuAdapter(Fmi2Slave):
         vals = self._values
         return [vals[vr] for vr in vrs]
 
-    @_guarded(default=_zeros_like)
-    def get_real(self, vrs):
-        return self._get(vrs, "Real")
-
-    @_guarded(default=lambda self, vrs: [0] * len(vrs))
-    def get_integer(self, vrs):
-        return self._get(vrs, "Integer")
-
-    @_guarded(default=lambda self, vrs: [False] * len(vrs))
-    def get_boolean(self, vrs):
-        return self._get(vrs, "Boolean")
-
-    @_guarded(default=lambda self, vrs: [""] * len(vrs))
-    def get_string(self, vrs):
-        return self._get(vrs, "String")
-
-    @_guarded()
-    def set_real(self, vrs, values):
-        self._set(vrs, [float(v) for v in values], "Real")
-
-    @_guarded()
-    def set_integer(self, vrs, values):
-        self._set(vrs, [int(v) for v in values], "Integer")
-
-    @_guarded()
-    def set_boolean(self, vrs, values):
-        self._set(vrs, [bool(v) for v in values], "Boolean")
-
-    @_guarded()
-    def set_string(self, vrs, values):
-        self._set(vrs, [str(v) for v in values], "String")
+    # one pair per type group: get_real/set_real, ..., get_string/set_string
+    get_real, set_real = _accessors("Real", 0.0, float)
+    get_integer, set_integer = _accessors("Integer", 0, int)
+    get_boolean, set_boolean = _accessors("Boolean", False, bool)
+    get_string, set_string = _accessors("String", "", str)
 
     # ------------------------------------------------------------- FMU state
     def _snapshot(self) -> Dict[str, Any]:

@@ -17,11 +17,16 @@ C hosts' callers.
   element of an array ``q`` as ``q[1]``, ``q[2]`` (indices from 1, row-major,
   ``A[1,2]`` for several dimensions); :func:`element_name`,
   :func:`element_names` and :func:`split_element` write and read that.
+* **FMI 3.0 layout.** A model declares scalars (FMI 2.0 has nothing else);
+  :func:`layout` groups the runs ``x[1]``, ..., ``x[n]`` of one kind into the
+  FMI 3.0 arrays :class:`Port`, with value reference 0 the independent
+  variable ``time``: the one layout the FMI 3.0 FMUs, their modelDescription
+  and every reader of them share.
 """
 from __future__ import annotations
 
 import re
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, NamedTuple, Optional, Sequence, Tuple
 
 #: FMI version -> the binary folder of 64-bit Linux in an FMU of that version.
 PLATFORM_FOLDER: Dict[int, str] = {2: "linux64", 3: "x86_64-linux"}
@@ -97,5 +102,99 @@ def split_element(name: str) -> Optional[Tuple[str, Tuple[int, ...]]]:
     return match["base"], tuple(int(i) for i in match["index"].split(","))
 
 
+class Port(NamedTuple):
+    """One FMI 3.0 variable of a model: one of its scalars, or a run of them as an array.
+
+    Attributes
+    ----------
+    name : str
+        FMI 3.0 name (``"q"`` for the array of ``q[1]``, ``q[2]``).
+    value_reference : int
+    type : str
+        FMI 3.0 type (:data:`FMI3_TYPE` of the scalars' type group).
+    scalars : tuple of int
+        Indices of the elements in the model's table of scalars, element
+        order; empty for ``time``.
+    dimension : int or None
+        Array size, None for a scalar.
+    """
+
+    name: str
+    value_reference: int
+    type: str
+    scalars: Tuple[int, ...]
+    dimension: Optional[int]
+
+    def element_names(self) -> List[str]:
+        """The scalar names of the port's elements (``q[1]``, ``q[2]``; ``[name]`` for a scalar)."""
+        return element_names(self.name, () if self.dimension is None else (self.dimension,))
+
+
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# the per-element tail of a description ("link angle, joint 2"), which an array's description drops
+_ELEMENT_SUFFIX = re.compile(r", (joint|element|weight) [0-9]+$")
+
+
+def _same_kind(a, b) -> bool:
+    return (a.causality, a.type, a.variability, a.unit, a.min, a.max, a.strict_min) == \
+           (b.causality, b.type, b.variability, b.unit, b.min, b.max, b.strict_min)
+
+
+def _first_element(name: str) -> Optional[str]:
+    """The base ``x`` of ``x[1]`` (one index, an identifier base); None for any other name."""
+    split = split_element(name)
+    if split is None or split[1] != (1,) or not _IDENTIFIER.match(split[0]):
+        return None
+    return split[0]
+
+
+def layout(variables: Sequence) -> List[Port]:
+    """The FMI 3.0 variables of a table of scalars, ``time`` first.
+
+    Parameters
+    ----------
+    variables : sequence
+        The scalars in value-reference order, each with the attributes
+        ``name``, ``type`` (a type group), ``causality``, ``variability``,
+        ``unit``, ``min``, ``max`` and ``strict_min``
+        (:class:`cosim.fmi.adapter.Variable`).
+
+    Returns
+    -------
+    list of Port
+        A run ``x[1]``, ``x[2]``, ..., ``x[n]`` (consecutive in the table,
+        indices from 1 without gap, all of one kind) is the array ``x``; any
+        other variable keeps its name and is a scalar. The same table always
+        gives the same layout, so value references are stable across builds.
+    """
+    ports = [Port("time", 0, "Float64", (), None)]
+    i, variables = 0, list(variables)
+    while i < len(variables):
+        base = _first_element(variables[i].name)
+        if base is not None:
+            j = i + 1
+            while j < len(variables) and variables[j].name == element_name(base, (j - i + 1,)) \
+                    and _same_kind(variables[i], variables[j]):
+                j += 1
+            ports.append(Port(base, len(ports), FMI3_TYPE[variables[i].type], tuple(range(i, j)), j - i))
+            i = j
+        else:
+            ports.append(Port(variables[i].name, len(ports), FMI3_TYPE[variables[i].type], (i,), None))
+            i += 1
+    names = [p.name for p in ports]
+    if len(set(names)) != len(names):
+        raise ValueError(f"the FMI 3.0 names of the table are not unique: {sorted(names)}")
+    return ports
+
+
+def port_description(variables: Sequence, port: Port) -> str:
+    """A port's description: its first element's, without the per-element tail (``", joint 2"``)."""
+    if not port.scalars:
+        return "Simulation time"
+    text = variables[port.scalars[0]].description or ""
+    return _ELEMENT_SUFFIX.sub("", text) if port.dimension is not None else text
+
+
 __all__ = ["PLATFORM_FOLDER", "SHARED_LIBRARY_SUFFIX", "platform_folder", "binary_path", "FMI3_TYPE",
-           "TYPE_GROUP", "element_name", "element_index", "element_names", "split_element"]
+           "TYPE_GROUP", "element_name", "element_index", "element_names", "split_element", "Port", "layout",
+           "port_description"]

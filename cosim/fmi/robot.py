@@ -11,8 +11,8 @@ made from the same record, which travels inside each FMU as JSON
 
 The record is filled from a URDF by :func:`cosim.robots.robot_spec`, which
 needs Pinocchio; this module imports only the standard library, because it
-is bundled into every FMU next to :mod:`cosim.fmi.adapter` and runs inside
-hosts whose Python has nothing else installed.
+is bundled into every FMU next to the model core (:mod:`cosim.fmi.adapter`)
+and runs inside hosts whose Python has nothing else installed.
 """
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
 """What makes each FMU of the project: :class:`FmuSpec`, the list :data:`FMUS`.
 
-Shared by the builder (:mod:`cosim.fmi.export`) and the cross-check writer
-(:mod:`cosim.fmi.crosscheck`), which both need a spec's adapter class.
+Shared by the builder (:mod:`cosim.fmi.export`, :mod:`cosim.fmi.description`)
+and the cross-check writer (:mod:`cosim.fmi.crosscheck`), which all need a
+spec's model class (an :class:`~cosim.fmi.adapter.FmuAdapter` subclass, the
+same for both FMI versions).
 """
 from __future__ import annotations
 
@@ -20,17 +22,17 @@ class FmuSpec:
     Attributes
     ----------
     model_identifier : str
-        FMI model identifier; also the adapter's class name.
+        FMI model identifier; also the model class's name.
     module : str
-        Module holding the adapter class, e.g. ``"plant_fmu.fmu"``.
+        Module holding the model class, e.g. ``"plant_fmu.fmu"``.
     packages : tuple of str
         Top-level packages of this project the FMU bundles (besides the
-        FMI glue ``cosim.fmi.adapter``).
+        FMI glue, :data:`cosim.fmi.export.GLUE`).
     stop_time, step_size : float
         The default experiment written into the modelDescription.
     factory : str
         For an n-joint robot's FMU: the function of ``module`` that makes the
-        adapter class from a :class:`~cosim.fmi.robot.RobotSpec` (empty: the
+        model class from a :class:`~cosim.fmi.robot.RobotSpec` (empty: the
         class is ``module.model_identifier``).
     robot : str
         That spec as JSON (bundled as ``robot.json``).
@@ -40,7 +42,7 @@ class FmuSpec:
         Files ``(name, text)`` put into the FMU's ``resources/`` folder (the URDF).
     resources_dir : str
         A folder here that holds the same files: the resources folder of the
-        adapter's instances in this process (cross-check reference runs).
+        model's instances in this process (cross-check reference runs).
     """
 
     model_identifier: str
@@ -64,7 +66,7 @@ FMUS: List[FmuSpec] = [
 
 
 def adapter_class(spec: FmuSpec):
-    """Import and return the adapter class of ``spec``.
+    """Import and return the model class of ``spec`` (the core's subclass, no FMI layer).
 
     A robot's class comes from its factory; used in this process (the
     cross-check reference runs), an instance created without a resources

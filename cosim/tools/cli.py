@@ -160,10 +160,10 @@ def _build_missing(arm, fmu_dir: Path, missing: Sequence[str], fmi: int = 2) -> 
         spec, text = robot_spec(name)
         specs = robot_fmus(spec, text, str(urdf_path(name)))
     if fmi == 3:
-        from ..fmi.export3 import build_fmu3
+        from ..fmi.export import build_fmu
 
         for spec in [s for s in specs if s.model_identifier in missing]:
-            build_fmu3(spec, fmu_dir)
+            build_fmu(spec, fmu_dir, fmi=3)
         return
     build_all(fmu_dir, [s for s in specs if s.model_identifier in missing])
 

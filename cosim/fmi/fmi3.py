@@ -1,143 +1,65 @@
-"""The FMI 3.0 side of every FMU of the project, written once.
+"""The FMI 3.0 layer of the project's FMUs: the model core behind pythonfmu3's ``Fmi3Slave``.
 
-An FMI 3.0 FMU of the project is the FMI 2.0 adapter of the same model
+An FMI 3.0 FMU of the project is the model core of the same model
 (:class:`cosim.fmi.adapter.FmuAdapter` subclass: its variable table, its
 hooks, its model objects) seen through :class:`Fmi3Adapter`, which only
 translates the FMI 3.0 interface onto it:
 
-* variables ``name[1]``, ..., ``name[n]`` of the FMI 2.0 table that agree in
+* variables ``name[1]``, ..., ``name[n]`` of the table that agree in
   causality, type, variability, unit and range become one FMI 3.0 array
-  variable ``name`` of dimension ``n`` (see :func:`layout`); other variables
-  stay scalars; value reference 0 is the independent variable ``time``;
-* Real, Integer, Boolean, String map to Float64, Int32, Boolean, String;
-* every call goes to the FMI 2.0 adapter's entry point, so the call
-  sequence, the checks of bad input with their messages, ``doStep``'s
-  checks, lazy feedthrough outputs and the bit-exact FMU state are the same;
-* what that adapter logs is logged here with the same status; a ``doStep``
+  variable ``name`` of dimension ``n`` (:func:`cosim.fmi.naming.layout`);
+  other variables stay scalars; value reference 0 is the independent
+  variable ``time``;
+* Real, Integer, Boolean, String map to Float64, Int32, Boolean, String
+  (:data:`cosim.fmi.naming.FMI3_TYPE`);
+* every call goes to the core's entry point, so the call sequence, the
+  checks of bad input with their messages, ``doStep``'s checks, lazy
+  feedthrough outputs and the bit-exact FMU state are the FMI 2.0 FMU's;
+* what the core logs is logged here with the same status; a ``doStep``
   during which an error was logged returns fmi3Error, and the project's FMI
   3.0 front binary (``cosim/fmi/native/fmu3_proxy.c``) turns any other call
   during which an error was logged into an fmi3Error return.
 * inside that front binary, the Float64 values are shared with it (the
   value window, as for FMI 2.0), so that setting plain inputs and getting
   up-to-date outputs while stepping cost no call into Python. The window's
-  memory is the FMI 2.0 adapter's own window, which that adapter keeps up
-  to date around each of its entry points exactly as behind the FMI 2.0
-  front binary; this layer adds no Python work of its own to a call, and
-  the per-step entry points (``do_step``, ``get_float64``) are closures on
-  the instance, which pythonfmu3 finds by name without making a bound
-  method. The front binary also calls two functions of this layer itself,
-  past pythonfmu3's C++ call path: the step, and the refresh of outputs
-  that are out of date, which it then serves from the window
+  memory is the core's own window (:class:`cosim.fmi.window.Window`), which
+  the core keeps up to date around each of its entry points exactly as
+  behind the FMI 2.0 front binary; this layer adds no Python work of its own
+  to a call, and the per-step entry points (``do_step``, ``get_float64``)
+  are closures on the instance, which pythonfmu3 finds by name without
+  making a bound method. The front binary also calls two functions of this
+  layer itself, past pythonfmu3's C++ call path: the step, and the refresh
+  of outputs that are out of date, which it then serves from the window
   (:meth:`_Window3.share_calls`).
 
-Like :mod:`cosim.fmi.adapter`, this module imports only the standard library
-and pythonfmu3 (no numpy), because it runs inside FMI hosts whose Python has
+Like the core, this module imports only the standard library and pythonfmu3
+(no numpy, no pythonfmu), because it runs inside FMI hosts whose Python has
 nothing else installed.
 """
 from __future__ import annotations
 
 import ctypes
-import os
-import re
-import sys
-from typing import List, NamedTuple, Optional, Sequence, Tuple
+from typing import List, Optional
 
 from pythonfmu3 import Fmi3Slave
 from pythonfmu3.enums import Fmi3Causality, Fmi3Status, Fmi3Variability
 from pythonfmu3.fmi3slave import Fmi3StepResult
 from pythonfmu3.variables import Boolean, Dimension, Float64, Int32, String
 
-from .adapter import FmuAdapter, _Window, share_direct_calls
+from .adapter import FmuAdapter
+from .naming import Port, layout, port_description
+from .window import FAST_GET, FAST_SET, Window, front_binary, share_direct_calls
 
-#: FMI 2.0 type of the adapter's table -> FMI 3.0 type.
-FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 _CLASSES = {"Float64": Float64, "Int32": Int32, "Boolean": Boolean, "String": String}
-_ELEMENT = re.compile(r"^(?P<base>[A-Za-z_][A-Za-z0-9_]*)\[(?P<index>[0-9]+)\]$")
-_JOINT_SUFFIX = re.compile(r", (joint|element|weight) [0-9]+$")
-
-
-class Port(NamedTuple):
-    """One FMI 3.0 variable of an FMU: a scalar or an array of the FMI 2.0 table.
-
-    Attributes
-    ----------
-    name : str
-        FMI 3.0 name (``"q"`` for the array of ``q[1]``, ``q[2]``).
-    value_reference : int
-    type : str
-        ``"Float64"``, ``"Int32"``, ``"Boolean"`` or ``"String"``.
-    scalars : tuple of int
-        Indices into the FMI 2.0 table (its value references), element order.
-    dimension : int or None
-        Array size, None for a scalar.
-    """
-
-    name: str
-    value_reference: int
-    type: str
-    scalars: Tuple[int, ...]
-    dimension: Optional[int]
-
-
-def _same_kind(a, b) -> bool:
-    return (a.causality, a.type, a.variability, a.unit, a.min, a.max, a.strict_min) == \
-           (b.causality, b.type, b.variability, b.unit, b.min, b.max, b.strict_min)
-
-
-def layout(variables: Sequence) -> List[Port]:
-    """The FMI 3.0 variables of an FMI 2.0 variable table, ``time`` first.
-
-    A run ``x[1]``, ``x[2]``, ..., ``x[n]`` (consecutive in the table, indices
-    from 1 without gap, all of one kind) is the array ``x``; any other
-    variable keeps its name and is a scalar. The same table always gives
-    the same layout, so value references are stable across builds.
-    """
-    ports = [Port("time", 0, "Float64", (), None)]
-    i, variables = 0, list(variables)
-    while i < len(variables):
-        match = _ELEMENT.match(variables[i].name)
-        if match and match["index"] == "1":
-            base, j = match["base"], i + 1
-            while j < len(variables) and variables[j].name == f"{base}[{j - i + 1}]" \
-                    and _same_kind(variables[i], variables[j]):
-                j += 1
-            ports.append(Port(base, len(ports), FMI3_TYPES[variables[i].type], tuple(range(i, j)), j - i))
-            i = j
-        else:
-            ports.append(Port(variables[i].name, len(ports), FMI3_TYPES[variables[i].type], (i,), None))
-            i += 1
-    names = [p.name for p in ports]
-    if len(set(names)) != len(names):
-        raise ValueError(f"the FMI 3.0 names of the table are not unique: {sorted(names)}")
-    return ports
-
-
-def port_description(variables: Sequence, port: Port) -> str:
-    """A port's description: its first element's, without the per-element suffix."""
-    if not port.scalars:
-        return "Simulation time"
-    text = variables[port.scalars[0]].description or ""
-    return _JOINT_SUFFIX.sub("", text) if port.dimension is not None else text
-
-
-def element_names(port: Port) -> List[str]:
-    """The FMI 2.0-style scalar names of a port's elements (``q[1]``, ``q[2]``)."""
-    if port.dimension is None:
-        return [port.name]
-    return [f"{port.name}[{k}]" for k in range(1, port.dimension + 1)]
-
-
-# The value window shared with the front binary (fmu3_proxy.c numbers them so).
-_FAST_SET, _FAST_GET = 1, 2
 
 
 class _Window3:
     """The Float64 values this instance shares with its front binary.
 
-    The memory is that of the model's FMI 2.0 window (:class:`cosim.fmi.adapter._Window`:
-    one slot per element of the FMI 2.0 table, the control words), which the
-    model's adapter keeps up to date itself around every entry point, as it
-    does behind the FMI 2.0 front binary; this object only adds what the FMI
+    The memory is that of the core's window (:class:`cosim.fmi.window.Window`:
+    one slot per scalar of the model's table, the control words), which the
+    core keeps up to date itself around every entry point, as it does behind
+    the FMI 2.0 front binary; this object only adds what the FMI
     3.0 front binary reads per FMI 3.0 value reference: ``first`` and
     ``count`` (where its elements are) and ``flags`` (whether it may serve
     sets of it, plain Float64 inputs, or gets, Float64 outputs), and the
@@ -146,18 +68,18 @@ class _Window3:
 
     def __init__(self, adapter: "Fmi3Adapter"):
         core, ports = adapter._core, adapter._ports
-        self.shared = _Window(core)
+        self.shared = Window(core)
         self.values, self.control = self.shared.values, self.shared.control
         plain, outputs = core._plain_inputs["Real"], frozenset(core._outputs)
         flags = [0] * len(ports)
         for port in ports:
             if port.type != "Float64" or not port.scalars:
                 continue
-            # the FMI 2.0 window's own rule, per element: every element of a port is of one kind
+            # the core window's own rule, per element: every element of a port is of one kind
             if plain.issuperset(port.scalars):
-                flags[port.value_reference] = _FAST_SET
+                flags[port.value_reference] = FAST_SET
             elif outputs.issuperset(port.scalars):
-                flags[port.value_reference] = _FAST_GET
+                flags[port.value_reference] = FAST_GET
         self.flags = (ctypes.c_ubyte * len(ports))(*flags)
         self.start_time = (ctypes.c_double * 1)()
         self.first = (ctypes.c_uint * len(ports))(*(p.scalars[0] if p.scalars else 0 for p in ports))
@@ -166,17 +88,10 @@ class _Window3:
     @classmethod
     def attach(cls, adapter: "Fmi3Adapter") -> Optional["_Window3"]:
         """Share a new window with the front binary that is instantiating us; None if there is none."""
-        resources = adapter.resources
-        if not resources or not sys.platform.startswith("linux"):
+        found = front_binary(adapter.resources, 3, adapter.modelName, "flexcosim_window3_attach")
+        if found is None:
             return None
-        library = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "x86_64-linux",
-                               adapter.modelName + ".so")
-        if not os.path.isfile(library):
-            return None
-        try:
-            attach = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW).flexcosim_window3_attach
-        except (OSError, AttributeError):
-            return None
+        library, attach = found
         attach.restype = ctypes.c_int
         attach.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_size_t, ctypes.c_size_t, ctypes.c_int, ctypes.c_void_p]
         window = cls(adapter)
@@ -185,7 +100,7 @@ class _Window3:
                       ctypes.addressof(window.count), len(window.flags), len(window.values),
                       int(adapter._core._feedthrough), ctypes.addressof(window.start_time)):
             return None
-        # from now on the model's adapter takes the window's inputs in and publishes to it
+        # from now on the core takes the window's inputs in and publishes to it
         adapter._core._window = window.shared
         window.library = library
         return window
@@ -219,8 +134,9 @@ _STEP_OK, _STEP_FAILED = Fmi3StepResult(status=Fmi3Status.ok), Fmi3StepResult(st
 class Fmi3Adapter(Fmi3Slave):
     """Base class of the project's FMI 3.0 FMUs (see the module docstring).
 
-    Subclasses set ``MODEL``, the FMI 2.0 adapter class of the same model;
-    :func:`fmi3_class` makes them.
+    Subclasses set ``MODEL``, the model class (an
+    :class:`~cosim.fmi.adapter.FmuAdapter` subclass); :func:`fmi3_class`
+    makes them.
     """
 
     MODEL: type = None
@@ -230,13 +146,12 @@ class Fmi3Adapter(Fmi3Slave):
         model = self.MODEL
         self.modelName = model.__name__
         self.description = model.DESCRIPTION
-        self.author = "flexjoint-cosim"
-        self.license = "MIT"
+        self.author, self.license = model.AUTHOR, model.LICENSE
         self._core = model(instance_name=kwargs["instance_name"], resources=kwargs.get("resources"),
                            visible=kwargs.get("visible", False))
         self._ports = layout(model.VARIABLES)
         self._errors = False
-        # (type, value references) -> the FMI 2.0 value references they cover, for valid requests
+        # (type, value references) -> the core's value references they cover, for valid requests
         self._flats = {}
         self._float64_flats = {}
         for port in self._ports:
@@ -295,7 +210,7 @@ class Fmi3Adapter(Fmi3Slave):
 
     # ------------------------------------------------------------ plumbing
     def _drain(self) -> bool:
-        """Move the FMI 2.0 adapter's log messages here; True if one was an error."""
+        """Move the core's log messages here; True if one was an error."""
         queue = self._core.log_queue
         if not queue:
             return False
@@ -387,7 +302,7 @@ class Fmi3Adapter(Fmi3Slave):
         self._drain()
 
     def do_step(self, current_time: float, step_size: float):
-        """One step of the model's adapter; fmi3Error when it failed or logged an error."""
+        """One step of the core; fmi3Error when it failed or logged an error."""
         ok = self._core.do_step(current_time, step_size)
         failed = self._drain()
         return _STEP_FAILED if (failed or not ok) else _STEP_OK
@@ -444,9 +359,9 @@ class Fmi3Adapter(Fmi3Slave):
 
 
 def fmi3_class(model: type) -> type:
-    """The FMI 3.0 adapter class of an FMI 2.0 adapter class (same name)."""
+    """The FMI 3.0 slave class of a model class (same name)."""
     return type(model.__name__, (Fmi3Adapter,), {"MODEL": model, "__module__": __name__,
                                                  "__doc__": model.__doc__})
 
 
-__all__ = ["Fmi3Adapter", "Port", "layout", "fmi3_class", "element_names", "port_description", "FMI3_TYPES"]
+__all__ = ["Fmi3Adapter", "fmi3_class"]
