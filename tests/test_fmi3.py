@@ -67,6 +67,23 @@ def test_fmpy_validates_every_fmi3_fmu_without_problems(fmu3_dir, model):
     assert validate_fmu(str(fmu3_dir / f"{model}.fmu")) == []
 
 
+@pytest.mark.parametrize("model", MODELS)
+def test_each_version_bundles_its_own_packager_and_layer_only(fmu_dir, fmu3_dir, model):
+    """FMI 3.0 FMUs carry pythonfmu3 and no pythonfmu, FMI 2.0 ones the reverse; both the one core."""
+    def python_files(path):
+        with zipfile.ZipFile(path) as z:
+            return [n for n in z.namelist() if n.endswith(".py")]
+
+    fmi2, fmi3 = python_files(fmu_dir / f"{model}.fmu"), python_files(fmu3_dir / f"{model}.fmu")
+    assert any(n.startswith("resources/pythonfmu/") for n in fmi2)
+    assert not any(n.startswith("resources/pythonfmu3/") for n in fmi2)
+    assert any(n.startswith("resources/pythonfmu3/") for n in fmi3)
+    assert not any(n.startswith("resources/pythonfmu/") for n in fmi3)
+    for files, mine, other in ((fmi2, "fmi2.py", "fmi3.py"), (fmi3, "fmi3.py", "fmi2.py")):
+        glue = {n.rsplit("/cosim/fmi/", 1)[1] for n in files if "/cosim/fmi/" in n}
+        assert {"adapter.py", "window.py", "naming.py", mine} <= glue and other not in glue
+
+
 def test_plant_ports_are_arrays_with_units_starts_and_dependencies(fmu_dir, fmu3_dir):
     with zipfile.ZipFile(fmu3_dir / "FlexibleJointRobot.fmu") as z:
         root = ET.fromstring(z.read("modelDescription.xml"))

@@ -318,10 +318,7 @@ class FmuAdapter:
 
     def step_rollback(self, checkpoint: Any) -> None:
         """Return the model to ``checkpoint`` (default: rebuild, then restore)."""
-        try:
-            self.build()
-        except ValueError as exc:
-            raise AdapterError(str(exc)) from None
+        self._build_model(ValueError)
         self.restore_model_state(checkpoint)
 
     # ------------------------------------------------------------ helpers
@@ -374,6 +371,13 @@ class FmuAdapter:
         control[OUTPUTS_VALID] = valid
         control[ON] = stepping
 
+    def _build_model(self, rejected=(ValueError, TypeError)) -> None:
+        """:meth:`build`, a ``rejected`` exception (bad parameters) becoming an :class:`AdapterError`."""
+        try:
+            self.build()
+        except rejected as exc:
+            raise AdapterError(str(exc)) from None
+
     def _require(self, *states: str) -> None:
         if self._state not in states:
             raise AdapterError(f"not allowed in state {self._state} (allowed in: {', '.join(states)})")
@@ -408,10 +412,7 @@ class FmuAdapter:
         same way until the parameter is corrected.
         """
         if self._init_model_stale:
-            try:
-                self.build()
-            except (ValueError, TypeError) as exc:
-                raise AdapterError(str(exc)) from None
+            self._build_model()
             self._init_model_stale = False
             self._dirty = True
         self._fresh_outputs()
@@ -433,10 +434,7 @@ class FmuAdapter:
     @_guarded()
     def exit_initialization_mode(self):
         self._require(INITIALIZATION)
-        try:
-            self.build()
-        except (ValueError, TypeError) as exc:
-            raise AdapterError(str(exc)) from None
+        self._build_model()
         self._built = True
         self._dirty = True
         self._fresh_outputs()
@@ -560,10 +558,7 @@ class FmuAdapter:
         self._state = snap["state"]
         self._time = float(snap["time"])
         if snap["model"] is not None:
-            try:
-                self.build()
-            except ValueError as exc:
-                raise AdapterError(str(exc)) from None
+            self._build_model(ValueError)
             self.restore_model_state(snap["model"])
         self._built = snap["model"] is not None
         self._init_model_stale = True
