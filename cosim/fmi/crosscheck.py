@@ -16,10 +16,10 @@ writes beside each ``<Model>.fmu``
 
 The inputs exercise each FMU: open-loop torques that make the plant slide,
 stick and reverse; a measured arm trajectory for the controllers. The
-reference is computed by the FMU's adapter class run in this process (the
-same code the FMU bundles) with an importer's timing: inputs set at each
-communication point, then ``doStep``, then the outputs read, as
-``fmpy.simulate_fmu`` does.
+reference is computed by the FMU's model class run in this process (the
+model core the FMU bundles, without its FMI layer) with an importer's
+timing: inputs set at each communication point, then ``doStep``, then the
+outputs read, as ``fmpy.simulate_fmu`` does.
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ import math
 from pathlib import Path
 from typing import Callable, Dict, List, Sequence, Tuple
 
+from .naming import split_element
 from .specs import FmuSpec, adapter_class
 
 #: Length of the cross-check runs [s] (short: every build writes them).
@@ -39,11 +40,8 @@ MAX_OUTPUTS = 9
 
 def _base(name: str) -> Tuple[str, int]:
     """``"dq[2]"`` -> ``("dq", 2)``; an unindexed name gets index 1."""
-    if name.endswith("]") and "[" in name:
-        head, _, index = name[:-1].partition("[")
-        if index.isdigit():
-            return head, int(index)
-    return name, 1
+    split = split_element(name)
+    return (name, 1) if split is None else (split[0], split[1][0])
 
 
 def _torque(name: str, t: float) -> float:
@@ -82,7 +80,7 @@ def choose_inputs(adapter) -> Tuple[List[str], Dict[str, Callable[[str, float], 
     Parameters
     ----------
     adapter : type
-        The FMU's :class:`~cosim.fmi.adapter.FmuAdapter` subclass.
+        The FMU's model class (:class:`~cosim.fmi.adapter.FmuAdapter` subclass).
 
     Returns
     -------
@@ -141,7 +139,7 @@ def input_table(spec: FmuSpec, stop_time: float = STOP_TIME) -> Tuple[List[str],
 
 
 def reference(spec: FmuSpec, stop_time: float = STOP_TIME):
-    """Simulate the FMU's adapter in this process over the cross-check inputs.
+    """Simulate the FMU's model in this process over the cross-check inputs.
 
     Returns
     -------
