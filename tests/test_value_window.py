@@ -9,6 +9,10 @@ plain-Python model it wraps.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 try:
     from childproc import run_body
@@ -175,3 +179,32 @@ def test_fmu_class_used_directly_has_no_window():
     slave.set_real([slave._index["tau[1]"]], [45.0])
     assert slave.do_step(0.0, H) is True
     assert slave.get_real([slave._index["q[1]"]])[0] != 0.0
+
+
+def test_the_model_core_is_no_fmi_slave_and_fmi2_class_makes_one():
+    from pythonfmu import Fmi2Slave
+
+    from cosim.fmi.fmi2 import fmi2_class
+    from plant_fmu.fmu import FlexibleJointRobot
+
+    assert not issubclass(FlexibleJointRobot, Fmi2Slave)
+    cls = fmi2_class(FlexibleJointRobot)
+    assert issubclass(cls, Fmi2Slave) and issubclass(cls, FlexibleJointRobot)
+    assert cls.__name__ == "FlexibleJointRobot"
+    # pythonfmu calls the core's entry points themselves: no layer call in between on the step path
+    for name in ("do_step", "get_real", "set_real", "_get_fmu_state", "_fmu_state_to_bytes"):
+        assert getattr(cls, name) is getattr(FlexibleJointRobot, name)
+    slave = cls(instance_name="fmi2")
+    assert slave._window is None and slave._get_log_queue() is slave.log_queue
+    names = [v.get("name") for v in slave.to_xml().find("ModelVariables")]
+    assert names == [v.name for v in FlexibleJointRobot.VARIABLES]
+
+
+def test_the_core_and_the_fmi3_layer_import_no_pythonfmu():
+    code = ("import sys; import cosim.fmi.adapter, cosim.fmi.window, cosim.fmi.naming, cosim.fmi.fmi3, "
+            "plant_fmu.fmu, controller_fmu.fmu; "
+            "assert 'pythonfmu' not in sys.modules, sorted(m for m in sys.modules if 'pythonfmu' in m)")
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root,
+                          env={**os.environ, "PYTHONPATH": str(root)})
+    assert done.returncode == 0, done.stderr
