@@ -285,11 +285,24 @@ def test_attach_refuses_an_fmu_without_linux_binary(built, proxy, tmp_path):
         attach_front_binary(bogus, proxy)
 
 
-def test_missing_compiler_is_reported(monkeypatch, tmp_path):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_missing_compiler_is_reported(monkeypatch, tmp_path, fmi):
     monkeypatch.delenv("CC", raising=False)
     monkeypatch.setenv("PATH", str(tmp_path))
     with pytest.raises(BuildError, match="C compiler"):
-        compile_proxy(tmp_path)
+        compile_proxy(tmp_path, fmi)
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_both_front_binaries_are_compiled_with_cc(monkeypatch, tmp_path, fmi):
+    import shutil
+
+    monkeypatch.setenv("CC", shutil.which("false"))
+    with pytest.raises(BuildError, match=r"compiling fmu3?_proxy\.c with .*false failed"):
+        compile_proxy(tmp_path, fmi)
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    with pytest.raises(BuildError, match="could not be run"):
+        compile_proxy(tmp_path, fmi)
 
 
 # -------------------------------------------------------------------- fmpy

@@ -239,9 +239,12 @@ def compile_proxy(out_dir: Path, fmi: int = 2) -> Path:
            # instances live; the instance count and the core's table must survive that.
            "-Wl,-z,nodelete",
            str(source), "-o", str(out), "-ldl", "-lpthread"]
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        done = subprocess.run(cmd, capture_output=True, text=True)
+    except OSError as exc:  # $CC names nothing runnable
+        raise BuildError(f"the C compiler {cc!r} could not be run ({exc}); install gcc or set CC") from None
     if done.returncode != 0:
-        raise BuildError(f"compiling {source.name} failed:\n{done.stderr}")
+        raise BuildError(f"compiling {source.name} with {cc} failed:\n{done.stderr}")
     return out
 
 
