@@ -241,7 +241,7 @@ class FmuAdapter:
     #: Largest communication step [s] accepted. A model's work grows with the
     #: step (the plant takes h / internal_step Runge-Kutta sub-steps), so without a
     #: bound a step of 1e6 s held the host for hours and 1e300 s for ever;
-    #: a larger step is refused with fmi2Error like any other bad step size.
+    #: a larger step is refused with an error status like any other bad step size.
     MAX_STEP_SIZE = 100.0
     #: Whether :meth:`advance` leaves the value table alone (it only moves the
     #: model). Then, for an FMU with feedthrough (whose outputs wait for the
