@@ -48,6 +48,12 @@ from pathlib import Path
 from typing import Callable, Dict, Iterable, List, Optional, Tuple
 from xml.etree import ElementTree as ET
 
+# The packagers, imported with this module from the installation: an FMU of
+# theirs run in this process first (fmpy) would put its bundled copy, which
+# lacks the packager's binaries, in sys.modules for every later build.
+import pythonfmu  # noqa: F401  (FMI 2.0)
+import pythonfmu3  # noqa: F401  (FMI 3.0)
+
 from .crosscheck import write_crosscheck  # the FMI cross-check files beside each FMU
 from .description import BuildError, model_description2, model_description3
 from .naming import binary_path
