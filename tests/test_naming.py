@@ -25,3 +25,21 @@ def test_every_type_group_round_trips():
     for group, fmi3 in naming.FMI3_TYPE.items():
         assert naming.TYPE_GROUP[fmi3] == group
     assert naming.TYPE_GROUP["Binary"] is None
+
+
+def test_a_port_names_its_elements_as_the_fmi2_table_does():
+    from types import SimpleNamespace
+
+    def scalar(name, causality="input", unit="rad"):
+        return SimpleNamespace(name=name, type="Real", causality=causality, variability="continuous", unit=unit,
+                               min=None, max=None, strict_min=False, description=f"{name}, joint 1")
+
+    table = [scalar("q[1]"), scalar("q[2]"), scalar("dq[1]", unit="rad/s"), scalar("a.b[1]"), scalar("x[1]"),
+             scalar("x[2]", causality="output")]
+    ports = naming.layout(table)
+    assert [p.element_names() for p in ports] == [["time"], ["q[1]", "q[2]"], ["dq[1]"], ["a.b[1]"], ["x[1]"],
+                                                  ["x[2]"]]
+    assert [p.type for p in ports] == ["Float64"] * 6
+    # an array's description drops the per-element tail, a scalar's keeps it
+    assert naming.port_description(table, ports[1]) == "q[1]"
+    assert naming.port_description(table, ports[3]) == "a.b[1], joint 1"
