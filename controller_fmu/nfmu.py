@@ -27,6 +27,7 @@ from cosim.fmi.robot import RobotSpec
 from . import composite
 from .composite import CompositeParams
 from .fmu import CompositeNNController as TwoLinkComposite, ControllerAdapter, composite_variables
+from .presets import COMPOSITE_FMU, ROBOT, presets
 
 #: Torque [N.m] of the paper's drives, the unit of the effort scaling: the
 #: paper's Kv = 50 N.m.s/rad is 100 N.m at Lambda 0.1 rad of error.
@@ -38,12 +39,8 @@ FULL_EFFORT_ERROR = 0.1
 #: ``Kf / (2 sqrt(K J))``, 1.5 for the paper's Kf = 3, K = 100, J = 0.01.
 FAST_DAMPING_RATIO = 1.5
 
-#: FMU parameter values of the named variants, the same as for the two-link FMU.
-PRESET_PARAMETERS: Dict[str, Dict[str, float]] = {
-    "composite": {},
-    "rigid": {"gamma": 0.0},
-    "pd": {"gamma": 0.0, "Gamma0": 0.0},
-}
+#: FMU parameter values of the named variants on a robot (the registry's, :mod:`controller_fmu.presets`).
+PRESET_PARAMETERS: Dict[str, Dict[str, float]] = presets(COMPOSITE_FMU, ROBOT)
 
 
 def robot_gains(spec: RobotSpec) -> CompositeParams:

@@ -102,15 +102,15 @@ def test_regressor_rows_are_the_ones_printed_in_the_reference_model():
 
 
 def test_true_estimates_are_the_nominal_plants_and_match_the_scenario_table():
-    from cosim.experiments.scenarios import CONTROLLERS
+    from controller_fmu.presets import CONTROLLERS
 
     p = ArmParameters()
     fc = tuple(a0 + a2 for a0, a2 in zip(p.alpha0, p.alpha2))
     assert NOMINAL_THETA == pytest.approx(arm_theta(p.l, p.m, p.g0, p.J, p.B, fc), rel=1e-15)
-    model, params = CONTROLLERS["aim-true"]
+    model, params = CONTROLLERS["aim-true"].model, CONTROLLERS["aim-true"].parameters
     assert model == "AdaptiveManifoldController"
     assert [params[f"theta0[{k}]"] for k in range(1, 13)] == pytest.approx(NOMINAL_THETA, rel=1e-12)
-    assert CONTROLLERS["aim"] == ("AdaptiveManifoldController", {})
+    assert (CONTROLLERS["aim"].model, CONTROLLERS["aim"].parameters) == ("AdaptiveManifoldController", {})
     assert AdaptiveManifoldParams.preset("aim-true").theta0 == NOMINAL_THETA
 
 

@@ -13,7 +13,7 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     """Build, run composite and PD on the nominal scenario, print and write the comparison.
 
     On a robot (``arm`` from :func:`cosim.experiments.arms.arm`) the AIM
-    baseline runs too, as the paper compares against it.
+    baseline runs too (the arm's ``DEMO_CONTROLLERS``).
 
     Parameters
     ----------
@@ -26,7 +26,7 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     progress : bool, optional
         The master's progress bar of each run (see :meth:`cosim.engine.Master.run`).
     arm : Arm, optional
-        The robot (default the paper's two-link arm).
+        The arm (default the paper's two-link arm).
 
     Returns
     -------
@@ -44,8 +44,8 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     horizon = sc.STOP_TIME if stop_time is None else stop_time
     out = Path(out)
     runs = []
-    controllers = ("composite", "pd") if arm.is_paper else ("composite", "pd", "aim")
-    where = "nominal" if arm.is_paper else f"{arm.name} ({arm.n} joints), nominal"
+    controllers = arm.DEMO_CONTROLLERS
+    where = f"{arm.tag} ({arm.n} joints), nominal" if arm.tag else "nominal"
     for controller in controllers:
         run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller,
                            progress=progress, arm=arm)

@@ -26,7 +26,7 @@ import re
 from pathlib import Path
 from typing import Dict, List, Mapping, Sequence, Tuple
 
-from . import scenarios as sc
+from controller_fmu import presets
 
 #: FMI 2.0 Integers are 32-bit (``fmi2Integer`` is a C ``int``).
 _INT_RANGE = (-2 ** 31, 2 ** 31 - 1)
@@ -129,7 +129,7 @@ def loop_models(fmu_dir, controllers: Sequence[str]) -> Dict[str, List[_Model]]:
     fmu_dir = Path(fmu_dir)
     by_model: Dict[str, List[str]] = {}
     for name in controllers:
-        model, _ = sc.controller(name)
+        model = presets.model(name)
         by_model.setdefault(model, []).append(name)
     ctrl = [_Model(fmu_dir / f"{model}.fmu",
                    f"{model} (the FMU of controller{'s' if len(names) > 1 else ''} {', '.join(names)})", CTRL)
@@ -152,7 +152,7 @@ def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Seque
     fmu_dir : path-like
         Folder of the built FMUs; their modelDescriptions are read.
     controllers : sequence of str
-        Names of :data:`cosim.experiments.scenarios.CONTROLLERS` the values are
+        Names of :data:`controller_fmu.presets.CONTROLLERS` the values are
         used with; a ``ctrl.`` value must suit each one's FMU.
 
     Returns

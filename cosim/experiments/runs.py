@@ -162,18 +162,11 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     if reference is not None:
         metrics = tracking_metrics(result, PLANT, CTRL, qd=reference.sample(np.asarray(result["time"]))[0])
         metrics["reference"] = reference.describe()
-        if not arm.is_paper:
-            metrics["robot"] = arm.name
-    elif arm.is_paper:
-        metrics = tracking_metrics(result, PLANT, CTRL)
     else:
-        # the reference the FMU runs: the spec's, unless overridden
-        params = system.parameters
-        amplitude = [float(params.get(f"{CTRL}.A[{i}]", a)) for i, a in enumerate(arm.amplitude, start=1)]
-        offset = [float(params.get(f"{CTRL}.offset[{i}]", o)) for i, o in enumerate(arm.offset, start=1)]
-        metrics = tracking_metrics(result, PLANT, CTRL, amplitude, float(params.get(f"{CTRL}.omega", arm.omega)),
-                                   offset=offset)
-        metrics["robot"] = arm.name
+        # the sine the controller FMU runs, with the values this loop gave it
+        ctrl = {k[len(CTRL) + 1:]: v for k, v in system.parameters.items() if k.startswith(f"{CTRL}.")}
+        metrics = tracking_metrics(result, PLANT, CTRL, **arm.sine(ctrl))
+    metrics.update(arm.labels())
     if error is not None:
         metrics["status"] = "diverged"
         metrics["diverged_at"] = float(result["time"][-1])
@@ -244,10 +237,8 @@ def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
         arm = run.arm or _arm()
         if run.reference is not None:
             qd = run.reference.sample(np.asarray(run.result["time"], dtype=float))[0]
-        elif arm.is_paper:
-            qd = reference(run.result["time"])
         else:
-            qd = reference(run.result["time"], arm.amplitude, arm.omega, arm.offset)
+            qd = reference(run.result["time"], **arm.sine({}))
         return run.result[f"{PLANT}.q[{i}]"] - qd[:, i - 1]
 
     _plot_per_joint(runs, path, title, error, "q{i} - q{i}d [rad]")
@@ -306,7 +297,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         where = f" ({arm.figure(s)})" if arm.figure(s) else ""
-        plot_runs(mine, out / f"{s}_tracking_error.png", f"{arm.name + ': ' if not arm.is_paper else ''}"
+        plot_runs(mine, out / f"{s}_tracking_error.png", f"{arm.tag + ': ' if arm.tag else ''}"
                                                          f"{s}{where}: q - q_d")
         plot_torques(mine, out / f"{s}_torque.png", f"{s}: motor torque")
     table = markdown_table(runs)

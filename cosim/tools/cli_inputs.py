@@ -1,0 +1,198 @@
+"""What the options of a ``flexcosim`` command name, resolved and checked before it runs.
+
+The arm of ``--robot`` and the scenarios and controllers it has; the FMUs a
+command opens (built into the default folder when missing, read to catch a
+corrupt one); the ``--set`` values, ``--reference`` and ``--readme``. Each
+bad value is a :class:`~cosim.tools.arguments.UsageError` naming its option
+(exit status 2), raised before anything runs.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional, Sequence
+
+from .arguments import UsageError, check_output, one_line
+
+DEFAULT_FMU_DIR = Path("build/fmus")
+PLANT_MODEL = "FlexibleJointRobot"
+#: How the robots' dependencies are installed, from the package index and from a clone.
+ROBOTS_EXTRA = "pip install 'flexjoint-cosim[robots]' (from a clone: pip install -e '.[robots]')"
+
+
+def _stderr_is_tty() -> bool:
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def progress(args) -> bool:
+    """Whether a command shows its progress bar: in a terminal, unless --no-progress.
+
+    For `run` and `demo` that is the master's bar; `report`, `sweep` and
+    `learn` show one bar over their runs.
+
+    True rather than the master's None, which shows a bar only when the loop
+    alone is expected to take more than 3 s: the loop of a 40 s nominal run
+    takes about that, the whole command 4-6 s (extraction, CSV, figures), and
+    the estimate left those seconds silent.
+    """
+    return not args.no_progress and _stderr_is_tty()
+
+
+def arm_of(args):
+    """The arm of ``--robot`` (the paper's without the option); a robot that cannot be used is a
+    usage error naming it."""
+    from ..experiments.arms import arm
+
+    try:
+        return arm(getattr(args, "robot", "paper"))
+    except ValueError as exc:
+        raise UsageError(f"--robot {args.robot}: {one_line(exc)}") from None
+
+
+def resolve_robot(args) -> None:
+    """Fill ``args.arm`` and the FMU folder a robot's commands default to (build/fmus/ROBOT).
+
+    ``args.fmu_dir_given`` records whether ``--fmu-dir`` was given: a folder of
+    the user's is never written into without ``--build``.
+    """
+    args.fmu_dir_given = getattr(args, "fmu_dir", None) is not None
+    if not hasattr(args, "robot"):
+        if hasattr(args, "fmu_dir") and args.fmu_dir is None and args.command != "bench":
+            args.fmu_dir = str(DEFAULT_FMU_DIR)
+        return
+    args.arm = arm_of(args)
+    for dest in ("fmu_dir", "out") if args.command == "build" else ("fmu_dir",):
+        if getattr(args, dest, "") is None:
+            setattr(args, dest, str(args.arm.fmu_dir(DEFAULT_FMU_DIR)))
+    # `run` takes the scenario as its positional SCENARIO, the others as --scenario
+    positional = args.command == "run"
+    for dest, known in (("scenario", args.arm.scenarios()), ("controller", args.arm.controllers())):
+        value = getattr(args, dest, None)
+        for name in ([value] if isinstance(value, str) else value or ()):
+            if name not in known and name != "all":
+                what = "scenario" if positional and dest == "scenario" else f"--{dest}"
+                raise UsageError(f"{what} {name} does not exist for --robot {args.robot}; "
+                                 f"choose from {', '.join(known)}")
+
+
+def tagged_folder(folder: str, arm) -> str:
+    """``folder``, or ``folder-ROBOT`` on a robot: the default output folder of a command."""
+    return f"{folder}-{arm.tag}" if arm.tag else folder
+
+
+def build_command(args) -> str:
+    """The ``flexcosim build`` command that puts the FMUs of ``args`` into its ``--fmu-dir``."""
+    robot = getattr(args, "robot", "paper")
+    return f"flexcosim build{'' if robot == 'paper' else f' --robot {robot}'} --out {args.fmu_dir}"
+
+
+def loop_fmus(args, controllers: Sequence[str]) -> dict:
+    """``{model identifier: component}`` of the FMUs a run of ``controllers`` opens, plant first."""
+    arm = getattr(args, "arm", None) or arm_of(args)
+    by_model: dict = {}
+    for name in controllers:
+        model = arm.controller(name)[0]
+        by_model.setdefault(model, []).append(name)
+    out = {PLANT_MODEL: "plant"}
+    for model, names in by_model.items():
+        out[model] = f"ctrl, controller{'s' if len(names) > 1 else ''} {', '.join(names)}"
+    return out
+
+
+def _build_missing(arm, fmu_dir: Path, missing: Sequence[str], fmi: int = 2) -> None:
+    """Build the FMUs ``missing`` (model identifiers) of ``arm`` (None: the paper's) into ``fmu_dir``;
+    leave the others.
+
+    ``fmi`` 3 builds FMI 3.0 FMUs, into ``fmu_dir`` itself.
+    """
+    from ..experiments.arms import arm as paper_arm
+    from ..fmi.export import build_all
+
+    specs = (arm or paper_arm()).fmu_specs()
+    if fmi == 3:
+        from ..fmi.export3 import build_fmu3
+
+        for spec in [s for s in specs if s.model_identifier in missing]:
+            build_fmu3(spec, fmu_dir)
+        return
+    build_all(fmu_dir, [s for s in specs if s.model_identifier in missing])
+
+
+def ensure_fmus(args, models, read: bool = True) -> Path:
+    """Make sure the FMUs ``models`` are in ``args.fmu_dir`` and are FMUs; return the folder.
+
+    ``models`` is a sequence of model identifiers or ``{model: component}``
+    (the component is named in errors). With ``read``, each one's
+    modelDescription is read, and a file that is not an FMU is a usage error
+    naming it. Missing FMUs are built when
+    ``--fmu-dir`` was not given (the default folder, said on stderr) or
+    ``--build`` was; otherwise they are a usage error with the command that
+    builds them.
+    """
+    from ..engine.errors import UnsupportedFMUError
+    from ..engine.fmufile import read_description
+
+    components = dict(models) if isinstance(models, dict) else {m: None for m in models}
+    fmu_dir = Path(args.fmu_dir)
+    missing = [m for m in components if not (fmu_dir / f"{m}.fmu").exists()]
+    if missing:
+        names = ", ".join(f"{m}.fmu" for m in missing)
+        if getattr(args, "fmu_dir_given", False) and not getattr(args, "build", False):
+            raise UsageError(f"{names} not found in {fmu_dir}: run `{build_command(args)}` first "
+                             f"(or add --build to build {'them' if len(missing) > 1 else 'it'} there)")
+        print(f"flexcosim {args.command}: {names} not in {fmu_dir}: building "
+              f"{'them' if len(missing) > 1 else 'it'} there", file=sys.stderr, flush=True)
+        _build_missing(getattr(args, "arm", None), fmu_dir, missing, getattr(args, "fmi", 2))
+    for model, component in components.items() if read else ():
+        try:
+            read_description(fmu_dir / f"{model}.fmu", component)
+        except UnsupportedFMUError as exc:
+            hint = "" if getattr(args, "fmu_dir_given", False) else f"; rebuild it with `{build_command(args)}`"
+            raise UsageError(f"{exc}{hint}") from None
+    return fmu_dir
+
+
+def overrides_of(args, controllers: Sequence[str]) -> dict:
+    """The ``--set`` values of ``args`` for a run of ``controllers``, checked against their FMUs.
+
+    Every command with --set goes through here and so through
+    :func:`cosim.experiments.overrides.check_overrides`; a bad value is a
+    usage error (exit status 2) that names it.
+    """
+    from ..experiments.overrides import OverrideError, check_overrides, parse_assignments
+
+    if not args.set:
+        return {}
+    try:
+        return check_overrides(parse_assignments(args.set), args.fmu_dir, controllers)
+    except OverrideError as exc:
+        raise UsageError(f"--set {exc}") from None
+
+
+def check_readme(path: Optional[str], begin: str, end: str) -> None:
+    """A --readme that cannot take the table fails before the runs, not after them."""
+    if path is None:
+        return
+    readme = Path(path)
+    if not readme.is_file():
+        raise UsageError(f"--readme {path}: no such file")
+    check_output(readme, "--readme", "file")
+    content = readme.read_text()
+    if begin not in content or end not in content:
+        raise UsageError(f"--readme {path} has no markers ({begin} ... {end})")
+
+
+def reference_of(args, n: int = 2):
+    """The parsed ``--reference`` of ``args`` (None if not given); a bad one is a usage error."""
+    from ..experiments.references import ReferenceError, parse_reference
+
+    if args.reference is None:
+        return None
+    try:
+        return parse_reference(args.reference, n)
+    except ReferenceError as exc:
+        text = one_line(exc)
+        raise UsageError(text if text.startswith("--reference") else f"--reference {args.reference}: {text}") from None
