@@ -180,8 +180,8 @@ def holding_motor_angles(spec: RobotSpec, urdf_text: str, q0: Optional[Sequence[
     from plant_fmu.rigid_body import RigidBodyArm  # needs Pinocchio
 
     q0 = spec.q0 if q0 is None else tuple(q0)
-    arm = RigidBodyArm(urdf_text, spec.joints, spec.locked, spec.g0, spec.payload if payload is None else payload)
-    g = arm.gravity(list(q0))
+    body = RigidBodyArm(urdf_text, spec.joints, spec.locked, spec.g0, spec.payload if payload is None else payload)
+    g = body.gravity(list(q0))
     return tuple(float(q + gi / k) for q, gi, k in zip(q0, g, spec.K))
 
 

@@ -147,7 +147,7 @@ class Arm(ABC):
 
     def sine(self, parameters: Mapping[str, object]) -> Dict[str, object]:
         """The internal reference of a controller set to ``parameters``, as keywords of
-        :func:`~cosim.experiments.metrics.reference` (empty: its defaults, the paper's sine).
+        :func:`~cosim.experiments.metrics.sine` (empty: its defaults, the paper's sine).
 
         ``parameters`` are the controller FMU's values by variable name (``{"A[1]": 1.0}``).
         """

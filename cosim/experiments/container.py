@@ -117,14 +117,14 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
         ``{"plant.K[1]": 300.0}``: applied on top of the scenario's and the
         controller's parameters, as in :func:`~cosim.experiments.runs.loop_system`.
     arm : Arm, optional
-        The robot; default the paper's arm.
+        The arm; default the paper's.
     scheduling : {"parallel", "sequential"}
         See the module's docstring: ``parallel`` equals our Jacobi master.
 
     Returns
     -------
     pathlib.Path
-        ``path``.
+        ``path``, the container written.
 
     Raises
     ------

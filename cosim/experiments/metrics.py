@@ -20,16 +20,26 @@ DEFAULT_AMPLITUDE = (2.0, 3.0)
 DEFAULT_OMEGA = 0.1 * math.pi
 
 
-def reference(t: np.ndarray, amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA,
-              offset: Optional[Sequence[float]] = None):
-    """``q_d = offset + A sin(w t)``, shape (len(t), n) with ``n = len(amplitude)``.
+def sine(t: np.ndarray, amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA,
+         offset: Optional[Sequence[float]] = None) -> np.ndarray:
+    """The controllers' internal reference ``q_d = offset + A sin(w t)`` at the times ``t``.
 
-    Without ``offset`` it is the paper's ``A sin(w t)``, computed as before (no added zero).
+    A user's reference is a :class:`~cosim.experiments.references.Reference`
+    instead. Without ``offset`` it is the paper's ``A sin(w t)``, with no zero added.
+
+    Returns
+    -------
+    ndarray, shape (len(t), n)
+        ``n = len(amplitude)``.
     """
     qd = np.outer(np.sin(omega * np.asarray(t)), np.asarray(amplitude, dtype=float))
     if offset is not None and any(offset):
         qd = qd + np.asarray(offset, dtype=float)
     return qd
+
+
+#: :func:`sine` by the name the learning study imports.
+reference = sine
 
 
 def joint_count(result: np.ndarray, plant: str = "plant") -> int:
@@ -62,7 +72,7 @@ def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str =
     plant, controller : str
         Instance names used in the column names.
     amplitude, omega, offset
-        The reference (:func:`reference`); ``len(amplitude)`` joints.
+        The internal reference (:func:`sine`); ``len(amplitude)`` joints.
     qd : ndarray, shape (rows, n), optional
         The reference at the result's times, instead of the sine (a user's reference).
 
@@ -74,7 +84,7 @@ def tracking_metrics(result: np.ndarray, plant: str = "plant", controller: str =
         ``rms_tau``, ``peak_tau`` per joint.
     """
     t = np.asarray(result["time"], dtype=float)
-    qd = reference(t, amplitude, omega, offset) if qd is None else np.asarray(qd, dtype=float)
+    qd = sine(t, amplitude, omega, offset) if qd is None else np.asarray(qd, dtype=float)
     status, diverged_at = divergence(result, plant)
     out: Dict[str, object] = {"status": status, "diverged_at": diverged_at,
                               "stop_time": float(t[-1]) if t.size else 0.0}

@@ -19,7 +19,7 @@ import numpy as np
 from . import scenarios as sc
 from .arms import Arm, arm as _arm
 from .jsonio import write_json
-from .metrics import DIVERGENCE_BOUND, joint_count, reference, tracking_metrics
+from .metrics import DIVERGENCE_BOUND, joint_count, sine, tracking_metrics
 
 PLANT, CTRL = "plant", "ctrl"
 
@@ -48,7 +48,7 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path,
 
     ``overrides`` (``{"plant.K[1]": 300.0, "ctrl.k": 0.01}``) are applied on
     top of the scenario's and the controller preset's parameters; ``arm``
-    (default the paper's) says which robot the FMUs in ``fmu_dir`` are for.
+    (default the paper's) says which arm the FMUs in ``fmu_dir`` are for.
     """
     from ..engine import System
 
@@ -112,7 +112,25 @@ def reference_table(reference, stop_time: float, step: float, t0: float = 0.0) -
 
 @dataclass
 class Run:
-    """Outcome of one closed-loop run."""
+    """Outcome of one closed-loop run.
+
+    Attributes
+    ----------
+    scenario, controller : str
+        What ran.
+    result : numpy structured array
+        ``time`` and the loop's outputs, one row per communication point.
+    metrics : dict
+        :func:`~cosim.experiments.metrics.tracking_metrics` and what identifies the run.
+    wall_time : float
+        Seconds the co-simulation took.
+    error : str or None
+        Why the run stopped early, if it did.
+    arm : Arm or None
+        The arm it ran on (None: the paper's).
+    reference : Reference or None
+        A user's reference it tracked, or None for the controllers' internal sine.
+    """
 
     scenario: str
     controller: str
@@ -121,7 +139,7 @@ class Run:
     wall_time: float
     error: Optional[str] = None
     arm: Optional[Arm] = None
-    reference: object = None   # a user's Reference, or None for the FMU's internal sine
+    reference: object = None
 
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
@@ -238,7 +256,7 @@ def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
         if run.reference is not None:
             qd = run.reference.sample(np.asarray(run.result["time"], dtype=float))[0]
         else:
-            qd = reference(run.result["time"], **arm.sine({}))
+            qd = sine(run.result["time"], **arm.sine({}))
         return run.result[f"{PLANT}.q[{i}]"] - qd[:, i - 1]
 
     _plot_per_joint(runs, path, title, error, "q{i} - q{i}d [rad]")
@@ -280,7 +298,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
 
     ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
-    states them under its header. ``arm``: the robot (default the paper's arm).
+    states them under its header. ``arm``: the arm (default the paper's).
     """
     from tqdm import tqdm
 
