@@ -29,6 +29,8 @@ from . import scenarios as sc
 from .metrics import DEFAULT_AMPLITUDE, DEFAULT_OMEGA
 
 PAPER = presets.PAPER
+#: Model identifier of the plant FMU of every arm (an arm's FMUs differ by their folder).
+PLANT_MODEL = "FlexibleJointRobot"
 #: Where ``flexcosim build`` puts the paper's FMUs; a robot's go into a sub-folder.
 FMU_ROOT = Path("build/fmus")
 
@@ -116,6 +118,25 @@ class Arm(ABC):
         except KeyError as exc:
             raise KeyError(self._no_controller(name, exc.args[0])) from None
         return entry.model, dict(entry.parameters)
+
+    def models(self, controller: str) -> Tuple[str, str]:
+        """Model identifiers of the plant's and ``controller``'s FMUs (``<model>.fmu`` in :meth:`fmu_dir`)."""
+        return PLANT_MODEL, self.controller(controller)[0]
+
+    def parameters(self, scenario: str, controller: str) -> Tuple[Dict[str, float], Dict[str, float]]:
+        """``(plant, controller)`` FMU parameter values of one scenario x controller on this arm.
+
+        The controller's are its preset with the scenario's controller values
+        on top (``lambda-literal`` sets ``Lambda`` of every controller).
+
+        Raises
+        ------
+        KeyError
+            A scenario or controller that does not exist for this arm.
+        """
+        plant, scenario_ctrl = self.scenario_parameters(scenario)
+        _, preset = self.controller(controller)
+        return plant, {**preset, **scenario_ctrl}
 
     @abstractmethod
     def scenario_parameters(self, name: str) -> Tuple[Dict[str, float], Dict[str, float]]:

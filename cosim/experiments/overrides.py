@@ -28,9 +28,10 @@ from typing import Dict, List, Mapping, Sequence, Tuple
 
 from controller_fmu import presets
 
+from .arms import PLANT_MODEL
+
 #: FMI 2.0 Integers are 32-bit (``fmi2Integer`` is a C ``int``).
 _INT_RANGE = (-2 ** 31, 2 ** 31 - 1)
-_PLANT_MODEL = "FlexibleJointRobot"
 #: ``Kv[2]`` -> ``("Kv", "2")``: an element of an array variable, as the FMUs name them.
 _ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
 
@@ -134,7 +135,7 @@ def loop_models(fmu_dir, controllers: Sequence[str]) -> Dict[str, List[_Model]]:
     ctrl = [_Model(fmu_dir / f"{model}.fmu",
                    f"{model} (the FMU of controller{'s' if len(names) > 1 else ''} {', '.join(names)})", CTRL)
             for model, names in by_model.items()]
-    return {PLANT: [_Model(fmu_dir / f"{_PLANT_MODEL}.fmu", _PLANT_MODEL, PLANT)], CTRL: ctrl}
+    return {PLANT: [_Model(fmu_dir / f"{PLANT_MODEL}.fmu", PLANT_MODEL, PLANT)], CTRL: ctrl}
 
 
 def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Sequence[str]) -> Dict[str, object]:

@@ -34,12 +34,8 @@ def loop_connections(n: int = 2) -> List[tuple]:
 
 def loop_parameters(scenario: str, controller: str, arm: Optional[Arm] = None) -> Dict[str, object]:
     """``{"instance.variable": value}`` of one scenario x controller (on ``arm``, default the paper's)."""
-    arm = arm or _arm()
-    plant, ctrl_scenario = arm.scenario_parameters(scenario)
-    _, ctrl_params = arm.controller(controller)
-    params = {f"{PLANT}.{k}": v for k, v in plant.items()}
-    params.update({f"{CTRL}.{k}": v for k, v in {**ctrl_params, **ctrl_scenario}.items()})
-    return params
+    plant, ctrl = (arm or _arm()).parameters(scenario, controller)
+    return {**{f"{PLANT}.{k}": v for k, v in plant.items()}, **{f"{CTRL}.{k}": v for k, v in ctrl.items()}}
 
 
 def loop_system(scenario: str, controller: str, fmu_dir: Path,
@@ -53,8 +49,8 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path,
     from ..engine import System
 
     arm = arm or _arm()
-    model, _ = arm.controller(controller)
-    components = {PLANT: Path(fmu_dir) / "FlexibleJointRobot.fmu", CTRL: Path(fmu_dir) / f"{model}.fmu"}
+    components = {instance: Path(fmu_dir) / f"{model}.fmu"
+                  for instance, model in zip((PLANT, CTRL), arm.models(controller))}
     for path in components.values():
         if not path.exists():
             raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {fmu_dir}` first")
@@ -75,8 +71,7 @@ def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "com
     from ..engine.ssp import write_ssp
 
     arm = arm or _arm()
-    model, _ = arm.controller(controller)
-    if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in ("FlexibleJointRobot", model)):
+    if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in arm.models(controller)):
         arm.build(fmu_dir)
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     Path(path).parent.mkdir(parents=True, exist_ok=True)

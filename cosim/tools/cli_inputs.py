@@ -15,7 +15,6 @@ from typing import Optional, Sequence
 from .arguments import UsageError, check_output, one_line
 
 DEFAULT_FMU_DIR = Path("build/fmus")
-PLANT_MODEL = "FlexibleJointRobot"
 #: How the robots' dependencies are installed, from the package index and from a clone.
 ROBOTS_EXTRA = "pip install 'flexjoint-cosim[robots]' (from a clone: pip install -e '.[robots]')"
 
@@ -91,11 +90,12 @@ def build_command(args) -> str:
 
 def loop_fmus(args, controllers: Sequence[str]) -> dict:
     """``{model identifier: component}`` of the FMUs a run of ``controllers`` opens, plant first."""
+    from ..experiments.arms import PLANT_MODEL
+
     arm = getattr(args, "arm", None) or arm_of(args)
     by_model: dict = {}
     for name in controllers:
-        model = arm.controller(name)[0]
-        by_model.setdefault(model, []).append(name)
+        by_model.setdefault(arm.controller(name)[0], []).append(name)
     out = {PLANT_MODEL: "plant"}
     for model, names in by_model.items():
         out[model] = f"ctrl, controller{'s' if len(names) > 1 else ''} {', '.join(names)}"
