@@ -34,7 +34,7 @@ def test_the_n_joint_fmus_presets_are_the_registrys():
 
 def test_the_paper_arm_gives_the_scenario_and_the_preset_together():
     paper = arm()
-    assert isinstance(paper, PaperArm) and paper.is_paper and paper.tag == "" and paper.source == "paper"
+    assert isinstance(paper, PaperArm) and paper.KIND == presets.PAPER and paper.tag == "" and paper.source == "paper"
     assert paper.models("aim-true") == (PLANT_MODEL, "AdaptiveManifoldController")
     plant, ctrl = paper.parameters("lambda-literal", "pd")
     assert plant == {}
@@ -58,7 +58,7 @@ def test_a_robot_arm_without_its_urdf_scales_the_springs_and_reads_its_sine():
         K = (100.0, 200.0)
 
     robot = RobotArm("two", 2, (0.5, 0.25), (0.1, 0.0), 1.0, Spec())
-    assert not robot.is_paper and robot.tag == "two" and robot.source == "two"
+    assert robot.KIND == presets.ROBOT and robot.tag == "two" and robot.source == "two"
     assert str(robot.fmu_dir("build/fmus")) == "build/fmus/two"
     assert robot.parameters("stiff", "pd") == ({"K[1]": 300.0, "K[2]": 600.0}, {"gamma": 0.0, "Gamma0": 0.0})
     assert robot.parameters("payload", "aim") == ({"payload": 2.0}, {})

@@ -6,18 +6,17 @@ link angles and the reference, so every controller is judged the same way.
 """
 from __future__ import annotations
 
-import math
 from typing import Dict, Optional, Sequence
 
 import numpy as np
+
+# the reference of section 2 of docs/model.md: amplitudes [rad] and frequency [rad/s] of q_d
+from controller_fmu.reference import DEFAULT_AMPLITUDE, DEFAULT_OMEGA
 
 #: Start of the "after the transient" window [s].
 SETTLED_FROM = 5.0
 #: Beyond this |q| [rad] (or on NaN) a run counts as diverged.
 DIVERGENCE_BOUND = 100.0
-#: The reference of section 2 of docs/model.md: amplitudes [rad] and frequency [rad/s] of q_d.
-DEFAULT_AMPLITUDE = (2.0, 3.0)
-DEFAULT_OMEGA = 0.1 * math.pi
 
 
 def sine(t: np.ndarray, amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: float = DEFAULT_OMEGA,
