@@ -26,11 +26,12 @@ import re
 from pathlib import Path
 from typing import Dict, List, Mapping, Sequence, Tuple
 
-from . import scenarios as sc
+from controller_fmu import presets
+
+from .arms import PLANT_MODEL
 
 #: FMI 2.0 Integers are 32-bit (``fmi2Integer`` is a C ``int``).
 _INT_RANGE = (-2 ** 31, 2 ** 31 - 1)
-_PLANT_MODEL = "FlexibleJointRobot"
 #: ``Kv[2]`` -> ``("Kv", "2")``: an element of an array variable, as the FMUs name them.
 _ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
 
@@ -129,12 +130,12 @@ def loop_models(fmu_dir, controllers: Sequence[str]) -> Dict[str, List[_Model]]:
     fmu_dir = Path(fmu_dir)
     by_model: Dict[str, List[str]] = {}
     for name in controllers:
-        model, _ = sc.controller(name)
+        model = presets.model(name)
         by_model.setdefault(model, []).append(name)
     ctrl = [_Model(fmu_dir / f"{model}.fmu",
                    f"{model} (the FMU of controller{'s' if len(names) > 1 else ''} {', '.join(names)})", CTRL)
             for model, names in by_model.items()]
-    return {PLANT: [_Model(fmu_dir / f"{_PLANT_MODEL}.fmu", _PLANT_MODEL, PLANT)], CTRL: ctrl}
+    return {PLANT: [_Model(fmu_dir / f"{PLANT_MODEL}.fmu", PLANT_MODEL, PLANT)], CTRL: ctrl}
 
 
 def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Sequence[str]) -> Dict[str, object]:
@@ -152,7 +153,7 @@ def check_overrides(overrides: Mapping[str, object], fmu_dir, controllers: Seque
     fmu_dir : path-like
         Folder of the built FMUs; their modelDescriptions are read.
     controllers : sequence of str
-        Names of :data:`cosim.experiments.scenarios.CONTROLLERS` the values are
+        Names of :data:`controller_fmu.presets.CONTROLLERS` the values are
         used with; a ``ctrl.`` value must suit each one's FMU.
 
     Returns

@@ -19,7 +19,7 @@ import numpy as np
 from . import scenarios as sc
 from .arms import Arm, arm as _arm
 from .jsonio import write_json
-from .metrics import DIVERGENCE_BOUND, joint_count, reference, tracking_metrics
+from .metrics import DIVERGENCE_BOUND, joint_count, sine, tracking_metrics
 
 PLANT, CTRL = "plant", "ctrl"
 
@@ -34,12 +34,8 @@ def loop_connections(n: int = 2) -> List[tuple]:
 
 def loop_parameters(scenario: str, controller: str, arm: Optional[Arm] = None) -> Dict[str, object]:
     """``{"instance.variable": value}`` of one scenario x controller (on ``arm``, default the paper's)."""
-    arm = arm or _arm()
-    plant, ctrl_scenario = arm.scenario_parameters(scenario)
-    _, ctrl_params = arm.controller(controller)
-    params = {f"{PLANT}.{k}": v for k, v in plant.items()}
-    params.update({f"{CTRL}.{k}": v for k, v in {**ctrl_params, **ctrl_scenario}.items()})
-    return params
+    plant, ctrl = (arm or _arm()).parameters(scenario, controller)
+    return {**{f"{PLANT}.{k}": v for k, v in plant.items()}, **{f"{CTRL}.{k}": v for k, v in ctrl.items()}}
 
 
 def loop_system(scenario: str, controller: str, fmu_dir: Path,
@@ -48,13 +44,13 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path,
 
     ``overrides`` (``{"plant.K[1]": 300.0, "ctrl.k": 0.01}``) are applied on
     top of the scenario's and the controller preset's parameters; ``arm``
-    (default the paper's) says which robot the FMUs in ``fmu_dir`` are for.
+    (default the paper's) says which arm the FMUs in ``fmu_dir`` are for.
     """
     from ..engine import System
 
     arm = arm or _arm()
-    model, _ = arm.controller(controller)
-    components = {PLANT: Path(fmu_dir) / "FlexibleJointRobot.fmu", CTRL: Path(fmu_dir) / f"{model}.fmu"}
+    components = {instance: Path(fmu_dir) / f"{model}.fmu"
+                  for instance, model in zip((PLANT, CTRL), arm.models(controller))}
     for path in components.values():
         if not path.exists():
             raise FileNotFoundError(f"{path} not found: run `flexcosim build --out {fmu_dir}` first")
@@ -75,8 +71,7 @@ def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "com
     from ..engine.ssp import write_ssp
 
     arm = arm or _arm()
-    model, _ = arm.controller(controller)
-    if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in ("FlexibleJointRobot", model)):
+    if not all((Path(fmu_dir) / f"{m}.fmu").exists() for m in arm.models(controller)):
         arm.build(fmu_dir)
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
@@ -112,7 +107,25 @@ def reference_table(reference, stop_time: float, step: float, t0: float = 0.0) -
 
 @dataclass
 class Run:
-    """Outcome of one closed-loop run."""
+    """Outcome of one closed-loop run.
+
+    Attributes
+    ----------
+    scenario, controller : str
+        What ran.
+    result : numpy structured array
+        ``time`` and the loop's outputs, one row per communication point.
+    metrics : dict
+        :func:`~cosim.experiments.metrics.tracking_metrics` and what identifies the run.
+    wall_time : float
+        Seconds the co-simulation took.
+    error : str or None
+        Why the run stopped early, if it did.
+    arm : Arm or None
+        The arm it ran on (None: the paper's).
+    reference : Reference or None
+        A user's reference it tracked, or None for the controllers' internal sine.
+    """
 
     scenario: str
     controller: str
@@ -121,7 +134,7 @@ class Run:
     wall_time: float
     error: Optional[str] = None
     arm: Optional[Arm] = None
-    reference: object = None   # a user's Reference, or None for the FMU's internal sine
+    reference: object = None
 
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
@@ -162,18 +175,11 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     if reference is not None:
         metrics = tracking_metrics(result, PLANT, CTRL, qd=reference.sample(np.asarray(result["time"]))[0])
         metrics["reference"] = reference.describe()
-        if not arm.is_paper:
-            metrics["robot"] = arm.name
-    elif arm.is_paper:
-        metrics = tracking_metrics(result, PLANT, CTRL)
     else:
-        # the reference the FMU runs: the spec's, unless overridden
-        params = system.parameters
-        amplitude = [float(params.get(f"{CTRL}.A[{i}]", a)) for i, a in enumerate(arm.amplitude, start=1)]
-        offset = [float(params.get(f"{CTRL}.offset[{i}]", o)) for i, o in enumerate(arm.offset, start=1)]
-        metrics = tracking_metrics(result, PLANT, CTRL, amplitude, float(params.get(f"{CTRL}.omega", arm.omega)),
-                                   offset=offset)
-        metrics["robot"] = arm.name
+        # the sine the controller FMU runs, with the values this loop gave it
+        ctrl = {k[len(CTRL) + 1:]: v for k, v in system.parameters.items() if k.startswith(f"{CTRL}.")}
+        metrics = tracking_metrics(result, PLANT, CTRL, **arm.sine(ctrl))
+    metrics.update(arm.labels())
     if error is not None:
         metrics["status"] = "diverged"
         metrics["diverged_at"] = float(result["time"][-1])
@@ -244,10 +250,8 @@ def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
         arm = run.arm or _arm()
         if run.reference is not None:
             qd = run.reference.sample(np.asarray(run.result["time"], dtype=float))[0]
-        elif arm.is_paper:
-            qd = reference(run.result["time"])
         else:
-            qd = reference(run.result["time"], arm.amplitude, arm.omega, arm.offset)
+            qd = sine(run.result["time"], **arm.sine({}))
         return run.result[f"{PLANT}.q[{i}]"] - qd[:, i - 1]
 
     _plot_per_joint(runs, path, title, error, "q{i} - q{i}d [rad]")
@@ -289,7 +293,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
 
     ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
-    states them under its header. ``arm``: the robot (default the paper's arm).
+    states them under its header. ``arm``: the arm (default the paper's).
     """
     from tqdm import tqdm
 
@@ -306,7 +310,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         where = f" ({arm.figure(s)})" if arm.figure(s) else ""
-        plot_runs(mine, out / f"{s}_tracking_error.png", f"{arm.name + ': ' if not arm.is_paper else ''}"
+        plot_runs(mine, out / f"{s}_tracking_error.png", f"{arm.tag + ': ' if arm.tag else ''}"
                                                          f"{s}{where}: q - q_d")
         plot_torques(mine, out / f"{s}_torque.png", f"{s}: motor torque")
     table = markdown_table(runs)
