@@ -16,7 +16,7 @@ from cosim.fmi.adapter import Variable
 # The law class has the same name as the adapter below, so it is reached
 # only through its module.
 from . import aim
-from .fmu import (_JOINTS, ControllerAdapter, _deps, _inputs, error_outputs, gain_variables,
+from .fmu import (TWO_JOINTS, ControllerAdapter, joint_names, input_variables, error_outputs, gain_variables,
                   reference_knowns, reference_variables)
 
 _D = aim.AdaptiveManifoldParams()
@@ -31,7 +31,7 @@ def _row_entries():
     of cos or sin), so the declaration follows the regressor if it changes.
     """
     rows = aim.regressor((0.3, 0.7), (0.2, -0.5), (0.4, 0.9), (1.1, -0.6))
-    return {i: tuple(k for k, y in zip(_THETA, row) if y != 0.0) for i, row in zip(_JOINTS, rows)}
+    return {i: tuple(k for k, y in zip(_THETA, row) if y != 0.0) for i, row in zip(TWO_JOINTS, rows)}
 
 
 def _outputs():
@@ -41,18 +41,18 @@ def _outputs():
     # In Initialization Mode the estimates are theta0 and h0' is zero (no
     # earlier sample): tau0[i] = Y_i theta0 + Kv r[i] sees the theta0[k] its
     # row multiplies, and tau1 is zero.
-    rigid = _deps("q", "dq", "qd", "dqd", "ddqd")
+    rigid = joint_names("q", "dq", "qd", "dqd", "ddqd")
     rows = _row_entries()
 
     def rigid_at_start(i):
-        return (_deps("q", "dq") + _deps("Lambda") + (f"Kv[{i}]",)
+        return (joint_names("q", "dq") + joint_names("Lambda") + (f"Kv[{i}]",)
                 + tuple(f"theta0[{k}]" for k in rows[i])
-                + sum((reference_knowns(j, "qd", "dqd", "ddqd") for j in _JOINTS), ()))
+                + sum((reference_knowns(j, "qd", "dqd", "ddqd") for j in TWO_JOINTS), ()))
 
     def damping(i):
         return (f"dq[{i}]", f"dqf[{i}]", f"Kf[{i}]")
 
-    return aim_outputs(_JOINTS, rigid, rigid_at_start, damping,
+    return aim_outputs(TWO_JOINTS, rigid, rigid_at_start, damping,
                        [f"Estimate of {name}" for name in aim.PARAMETER_NAMES], aim.PARAMETER_UNITS)
 
 
@@ -104,7 +104,7 @@ def _gain(name, unit, description, strict=False):
 
 
 VARIABLES = tuple(
-    _inputs() + _outputs()
+    input_variables() + _outputs()
     + _gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
     + _gain("Kv", "N.m.s/rad", "Kv: gain on r in tau0")
     + _gain("Kf", "N.m.s/rad", "Kf: fast damping gain on z' (14) and of the manifold correction")

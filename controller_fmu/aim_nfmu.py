@@ -22,7 +22,7 @@ from . import aim_fmu
 from .aim_n import (BODY_PARAMETERS, DRIVE_PARAMETERS, ArmManifoldController, ArmManifoldParams,
                     RigidBodyRegressor, arm_model, nominal_theta, parameter_descriptions, parameter_names,
                     parameter_units)
-from .fmu import ControllerAdapter, _deps, _inputs, gain_variables, reference_knowns, reference_variables
+from .fmu import ControllerAdapter, joint_names, input_variables, gain_variables, reference_knowns, reference_variables
 from .nfmu import check_reference, robot_gains
 
 #: The scalar settings of the law, declared as for the two-link FMU.
@@ -67,7 +67,7 @@ def _outputs(joints, descriptions, units):
     # the bodies from link i outwards (the torque at a joint of a serial chain
     # carries the links beyond it) and joint i's own drive entries; tau1 is zero.
     n = len(joints)
-    rigid = _deps("q", "dq", "qd", "dqd", "ddqd", joints=joints)
+    rigid = joint_names("q", "dq", "qd", "dqd", "ddqd", joints=joints)
     body = len(BODY_PARAMETERS)
     references = sum((reference_knowns(j, "qd", "dqd", "ddqd", offset=True) for j in joints), ())
 
@@ -77,7 +77,7 @@ def _outputs(joints, descriptions, units):
         return tuple(f"theta0[{k}]" for k in (*bodies, *drives))
 
     def rigid_at_start(i):
-        return (_deps("q", "dq", "Lambda", joints=joints) + (f"Kv[{i}]",) + row_entries(i) + references)
+        return (joint_names("q", "dq", "Lambda", joints=joints) + (f"Kv[{i}]",) + row_entries(i) + references)
 
     def damping(i):
         return (f"dq[{i}]", f"dqf[{i}]", f"Kf[{i}]")
@@ -129,7 +129,7 @@ def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
         return gain_variables(defaults, name, unit, description, strict, joints)
 
     variables = tuple(
-        _inputs(joints) + _outputs(joints, descriptions, units)
+        input_variables(joints) + _outputs(joints, descriptions, units)
         + gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
         + gain("Kv", "N.m.s/rad", "Kv: gain on r in tau0")
         + gain("Kf", "N.m.s/rad", "Kf: fast damping gain on z' (14) and of the manifold correction")

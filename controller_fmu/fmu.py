@@ -22,12 +22,17 @@ _D = CompositeParams()
 #: Largest hidden layer accepted: a bound so that a typo cannot exhaust the
 #: host's memory (W1 alone enters y, so y grows with s1 n).
 MAX_HIDDEN = 1000
-_JOINTS = (1, 2)
+TWO_JOINTS = (1, 2)
 _MEASURED = ("q", "dq", "qf", "dqf")
 _REFERENCE = ("qd", "dqd", "ddqd")
 
 
-def _inputs(joints=_JOINTS):
+def input_variables(joints=TWO_JOINTS):
+    """The inputs every controller FMU has: measured ``q, dq, qf, dqf`` and external ``qd, dqd, ddqd``.
+
+    One scalar variable per signal and joint of ``joints``, each signal's joints
+    consecutive (the order the value references and the front binary's batches rely on).
+    """
     units = {"q": "rad", "dq": "rad/s", "qf": "rad", "dqf": "rad/s",
              "qd": "rad", "dqd": "rad/s", "ddqd": "rad/s2"}
     text = {"q": "Measured link angle", "dq": "Measured link rate", "qf": "Measured motor angle",
@@ -37,7 +42,8 @@ def _inputs(joints=_JOINTS):
             for n in _MEASURED + _REFERENCE for i in joints]
 
 
-def _deps(*names, joints=_JOINTS):
+def joint_names(*names, joints=TWO_JOINTS):
+    """``("q[1]", "q[2]", "dq[1]", ...)``: the element names of the signals ``names`` for ``joints``."""
     return tuple(f"{n}[{i}]" for n in names for i in joints)
 
 
@@ -52,7 +58,7 @@ def reference_knowns(i, *signals, offset=False):
             + ("omega", "external_reference"))
 
 
-def error_outputs(joints=_JOINTS, offset=False):
+def error_outputs(joints=TWO_JOINTS, offset=False):
     """The outputs ``e[i]`` (11) and ``r[i]`` (12), which every controller FMU has.
 
     ``offset``: whether the internal reference has the centres ``offset[i]``.
@@ -66,7 +72,7 @@ def error_outputs(joints=_JOINTS, offset=False):
                            + reference_knowns(i, "qd", "dqd", offset=offset)) for i in joints]
 
 
-def reference_variables(defaults, joints=_JOINTS, offset=False):
+def reference_variables(defaults, joints=TWO_JOINTS, offset=False):
     """The internal reference's parameters ``A[i]``, ``omega`` and the ``external_reference`` switch.
 
     With ``offset``, also the centres ``offset[i]`` (``q_d = offset + A sin(omega t)``, the
@@ -87,7 +93,7 @@ def reference_variables(defaults, joints=_JOINTS, offset=False):
                         type="Boolean")])
 
 
-def _outputs(joints=_JOINTS, offset=False):
+def _outputs(joints=TWO_JOINTS, offset=False):
     # x (33) takes every joint's q, q', q_d', q_d'' (but not q_d), so tau0[i] sees
     # q_d only through its own r[i]; y (47) takes every tau0, so tau1 and tau
     # see the whole reference; z' enters tau[i] through its own joint only, and
@@ -95,8 +101,8 @@ def _outputs(joints=_JOINTS, offset=False):
     # In Initialization Mode W0, W1 and phi are zero (Remark 2), so the
     # networks and phi contribute nothing: tau0[i] = Kv r[i], tau1 = 0 and
     # tau[i] = Kv r[i] - Kf z'[i] see their own joint only.
-    x_inputs = _deps("q", "dq", "dqd", "ddqd", joints=joints)
-    nn = x_inputs + _deps("qd", joints=joints)
+    x_inputs = joint_names("q", "dq", "dqd", "ddqd", joints=joints)
+    nn = x_inputs + joint_names("qd", joints=joints)
 
     def rigid_at_start(i):
         return (f"q[{i}]", f"dq[{i}]", f"Lambda[{i}]", f"Kv[{i}]") + reference_knowns(i, "qd", "dqd", offset=offset)
@@ -126,13 +132,13 @@ def _outputs(joints=_JOINTS, offset=False):
     return out
 
 
-def gain_variables(defaults, name, unit, description, strict=False, joints=_JOINTS):
+def gain_variables(defaults, name, unit, description, strict=False, joints=TWO_JOINTS):
     """The per-joint parameters ``name[i]`` (>= 0, or > 0 if ``strict``) of a gain."""
     return [Variable(f"{name}[{i}]", "parameter", float(getattr(defaults, name)[i - 1]), unit,
                      f"{description}, joint {i}", min=0.0, strict_min=strict) for i in joints]
 
 
-def composite_variables(defaults, joints=_JOINTS, offset=False):
+def composite_variables(defaults, joints=TWO_JOINTS, offset=False):
     """Every variable of a composite controller FMU with these defaults and joints.
 
     Parameters
@@ -148,7 +154,7 @@ def composite_variables(defaults, joints=_JOINTS, offset=False):
         return gain_variables(defaults, name, unit, description, strict, joints)
 
     return (
-        _inputs(joints) + _outputs(joints, offset)
+        input_variables(joints) + _outputs(joints, offset)
         + gain("Lambda", "1/s", "Lambda of the filtered error (12)", strict=True)
         + gain("Kv", "N.m.s/rad", "Kv: gain on r (35)")
         + gain("Ku", "1/s", "Ku: gain on phi (48)")
@@ -203,7 +209,7 @@ class ControllerAdapter(FmuAdapter):
         The joint numbers of the ports, ``(1, ..., n)``.
     """
 
-    JOINTS: Tuple[int, ...] = _JOINTS
+    JOINTS: Tuple[int, ...] = TWO_JOINTS
     # advance() moves the law only; the outputs are computed from the next inputs
     ADVANCE_KEEPS_VALUES = True
     LAW: type = None
@@ -228,7 +234,7 @@ class ControllerAdapter(FmuAdapter):
     def build(self) -> None:
         self.ctrl = self.make_law(self.parameters())
         index = self._index
-        # each input signal's joints are consecutive value references (see _inputs)
+        # each input signal's joints are consecutive value references (see input_variables)
         self._in_slices = []
         joints = len(self.JOINTS)
         for n in _MEASURED + _REFERENCE:
