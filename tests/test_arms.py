@@ -6,7 +6,10 @@ import pytest
 from controller_fmu import presets
 from controller_fmu.nfmu import PRESET_PARAMETERS
 from cosim.experiments import scenarios as sc
+from cosim.experiments import lookup
 from cosim.experiments.arms import PLANT_MODEL, PaperArm, RobotArm, arm
+from cosim.experiments.payload import payload_samples
+from cosim.experiments.tasks import Sample, check_controllers, run_sweep
 from cosim.fmi.specs import FMUS
 
 
@@ -39,7 +42,8 @@ def test_the_paper_arm_gives_the_scenario_and_the_preset_together():
     plant, ctrl = paper.parameters("lambda-literal", "pd")
     assert plant == {}
     assert ctrl == {"gamma": 0.0, "Gamma0": 0.0, "Lambda[1]": 20.0, "Lambda[2]": 1.0}
-    assert paper.controller("rigid-tuned") == sc.controller("rigid-tuned")
+    tuned = presets.CONTROLLERS["rigid-tuned"]
+    assert paper.controller("rigid-tuned") == (tuned.model, dict(tuned.parameters))
     assert paper.sine({"A[1]": 1.0}) == {}  # the paper's sine, whatever the loop sets
     assert paper.labels() == {}
 
@@ -69,3 +73,35 @@ def test_a_robot_arm_without_its_urdf_scales_the_springs_and_reads_its_sine():
         robot.controller("aim-true")
     with pytest.raises(KeyError, match="scenario 'robustness' does not exist for two"):
         robot.scenario_parameters("robustness")
+
+
+def test_a_robots_sweep_looks_its_controllers_up_in_the_robots_registry(tmp_path):
+    class Spec:
+        K = (100.0, 200.0)
+        payload = 0.0
+
+    robot = RobotArm("two", 2, (0.5, 0.25), (0.1, 0.0), 1.0, Spec())
+    samples = payload_samples(robot, (0.0,), (1.0,), ("composite", "aim"))
+    assert {s.arm_kind for s in samples} == {presets.ROBOT}
+    assert [lookup.preset(s.controller, s.arm_kind) for s in samples] == [robot.controller("composite"),
+                                                                          robot.controller("aim")]
+    # a controller of the paper's arm only is refused on a robot's sample, though its name is known
+    with pytest.raises(KeyError, match="does not exist for two"):
+        check_controllers(["aim-true"], robot)
+    stray = Sample(0, "payload", "aim-true", {}, {}, joints=2, arm_kind=presets.ROBOT)
+    with pytest.raises(KeyError, match="unknown controller 'aim-true'; choose from composite, rigid, pd, aim\"$"):
+        run_sweep([stray], tmp_path, workers=0, progress=False)
+    assert check_controllers(["aim-true"]) == ["aim-true"]  # the paper's arm has it
+
+
+def test_each_kind_of_arm_names_the_sweeps_that_vary_it():
+    class Spec:
+        K = (100.0,)
+
+    robot = RobotArm("one", 1, (0.5,), (0.0,), 1.0, Spec())
+    assert [k for k in ("robustness", "stiffness", "gains", "payload") if lookup.varies(None, k)] == \
+        ["robustness", "stiffness", "gains"]
+    assert lookup.varies(arm(), "gains") and not lookup.varies(arm(), "payload")
+    assert lookup.varies(robot, "payload") and not lookup.varies(robot, "robustness")
+    with pytest.raises(ValueError, match="for a robot"):
+        payload_samples(arm())

@@ -9,11 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller_fmu import presets
 from cosim.experiments import gains as gs
+from cosim.experiments import lookup
 from cosim.experiments import periods as pm
 from cosim.experiments import scenarios as sc
 from cosim.experiments import sweep as sw
-from cosim.experiments.metrics import reference
+from cosim.experiments.metrics import sine
 from cosim.experiments.runs import run_scenario
 from cosim.tools.cli import main
 
@@ -26,7 +28,7 @@ def _record(t, e1, e2, tau=1.0, w0=None):
     if w0 is not None:
         fields.append("ctrl.W0_norm")
     out = np.zeros(len(t), dtype=[(f, float) for f in fields])
-    qd = reference(t)
+    qd = sine(t)
     out["time"] = t
     out["plant.q[1]"] = qd[:, 0] - e1
     out["plant.q[2]"] = qd[:, 1] - e2
@@ -195,19 +197,19 @@ def test_gains_options_are_refused_by_the_other_sweeps(fmu_dir, tmp_path):
 def test_tuned_presets_change_only_the_open_settings():
     from controller_fmu.composite import TUNED, CompositeParams
 
-    model, tuned = sc.controller("composite-tuned")
+    model, tuned = lookup.controller("composite-tuned")
     assert model == "CompositeNNController"
     # the studies' values (docs/studies/gains.md, docs/studies/longrun.md), documented in docs/model.md
-    assert tuned == sc.composite_parameters(TUNED)
+    assert tuned == presets.composite_parameters(TUNED)
     doc = (Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
     for name, value in TUNED.items():
         shown = f"{value[0]:g}" if isinstance(value, tuple) else f"{value:g}"
         assert f"{name} = {shown}" in doc, (name, shown)
     # claim 5: no high-gain feedback, so the feedback gains stay the paper's
     assert not any(name.startswith(("Kv[", "Lambda[")) for name in tuned)
-    rigid = sc.controller("rigid-tuned")[1]
+    rigid = lookup.controller("rigid-tuned")[1]
     assert rigid == {**tuned, "gamma": 0.0}
     params = CompositeParams.preset("composite-tuned")
     assert params.gamma == CompositeParams().gamma and params.Kv == CompositeParams().Kv
     assert not params.problems()
-    assert sc.composite_parameters({"Kf": (2.0, 3.0), "seed": 4.0}) == {"Kf[1]": 2.0, "Kf[2]": 3.0, "seed": 4}
+    assert presets.composite_parameters({"Kf": (2.0, 3.0), "seed": 4.0}) == {"Kf[1]": 2.0, "Kf[2]": 3.0, "seed": 4}

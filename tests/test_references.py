@@ -128,9 +128,9 @@ def test_a_table_is_refused_outside_its_time_range(tmp_path):
 def test_fmu_loop_on_a_reference_equals_the_in_process_study_loop(fmu_dir):
     """The master's input table and the study's in-process loop feed the same reference: the
     trajectories agree to 1e-9 rad (the study's cross-check), on a plant the presets never saw."""
+    from controller_fmu.presets import composite_parameters
     from cosim.experiments.longrun import Case, run_case
     from cosim.experiments.runs import run_scenario
-    from cosim.experiments.scenarios import composite_parameters
 
     settings = {"M0": 20.0, "M1": 10.0, "r_dead": 0.02, "sigma_mod": 0.001}
     row = run_case(Case("x", "composite-tuned", settings, "random:3", "K50", -1, 2.0), window=1.0)

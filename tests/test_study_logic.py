@@ -16,7 +16,7 @@ import pytest
 from cosim.experiments import gains as gs
 from cosim.experiments import periods as pm
 from cosim.experiments import sweep as sw
-from cosim.experiments.metrics import reference
+from cosim.experiments.metrics import sine
 from cosim.experiments.runs import run_scenario
 from cosim.tools.cli import main
 
@@ -27,7 +27,7 @@ GRID = {"k": [0.001, 0.05], "hidden0": [20]}
 def raw_period_rms(result, periods=PERIODS, T=pm.PERIOD):
     """Per period and joint: RMS |e| and RMS |tau|, from the time series alone."""
     t = result["time"]
-    qd = reference(t)
+    qd = sine(t)
     e_rms, tau_rms = np.zeros((periods, 2)), np.zeros((periods, 2))
     for p in range(periods):
         sel = (t >= p * T - 1e-9) & (t < (p + 1) * T - 1e-9)
@@ -119,7 +119,7 @@ def _torque_record(fs, seconds, signal):
     rec = np.zeros(t.size, dtype=[(n, float) for n in ("time", "plant.q[1]", "plant.q[2]", "ctrl.tau[1]",
                                                        "ctrl.tau[2]")])
     rec["time"] = t
-    qd = reference(t)
+    qd = sine(t)
     rec["plant.q[1]"], rec["plant.q[2]"] = qd[:, 0], qd[:, 1]
     rec["ctrl.tau[1]"] = signal(t)
     rec["ctrl.tau[2]"] = 40.0 * np.sin(2 * math.pi * 0.05 * t)   # the reference's own band: no burst

@@ -81,11 +81,6 @@ class Arm(ABC):
     SWEEPS: ClassVar[Tuple[str, ...]] = ()
 
     @property
-    def is_paper(self) -> bool:
-        """Whether this is the paper's two-link arm."""
-        return self.KIND == PAPER
-
-    @property
     @abstractmethod
     def source(self) -> str:
         """What ``--robot`` names to get this arm: ``"paper"``, a catalogue name or a URDF file."""

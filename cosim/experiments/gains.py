@@ -31,11 +31,12 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from controller_fmu.presets import INTEGER_SETTINGS, SETTINGS
+from controller_fmu.presets import composite_parameters as fmu_parameters
+
 from . import lookup
 from .jsonio import write_json
 from .periods import PERIOD, horizon
-from .scenarios import INTEGER_SETTINGS, SETTINGS
-from .scenarios import composite_parameters as fmu_parameters
 from .sweepkind import SweepKind, pyplot, save_figure
 from .tasks import LEARNING_SUMMARY, Sample
 
@@ -433,7 +434,10 @@ class GainsSweep(SweepKind):
     def from_options(cls, *, samples: Optional[int] = None, seed: int = 0,
                      grid: Optional[Mapping[str, Sequence]] = None, plants: Optional[Sequence[str]] = None,
                      select: Optional[Sequence[str]] = None, base: str = "composite",
-                     periods: Optional[int] = None, controllers=None, inertias=None, **others) -> "GainsSweep":
+                     periods: Optional[int] = None, controllers=None, inertias=None, arm=None,
+                     **others) -> "GainsSweep":
+        if not lookup.varies(arm, cls.name):
+            raise ValueError("the gains study varies the paper's arm; on a robot, sweep payload")
         if controllers or inertias:
             raise ValueError("the gains study takes --base (the preset it varies), not --controller/--inertia")
         plants = list(plants or DEFAULT_PLANTS)

@@ -37,10 +37,6 @@ def sine(t: np.ndarray, amplitude: Sequence[float] = DEFAULT_AMPLITUDE, omega: f
     return qd
 
 
-#: :func:`sine` by the name the learning study imports.
-reference = sine
-
-
 def joint_count(result: np.ndarray, plant: str = "plant") -> int:
     """Number of joints of a result: how many ``<plant>.q[i]`` columns it has."""
     n = 0

@@ -14,7 +14,7 @@ from typing import List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .lookup import is_robot, robot_values
+from .lookup import robot_values, varies
 from .sweepkind import SweepKind, error_metric, legend_if_any, pyplot, refuse, save_figure
 from .tasks import Sample, check_controllers
 
@@ -49,7 +49,7 @@ def payload_samples(arm, payloads: Sequence[float] = PAYLOADS, k_scales: Sequenc
         Ordered controller, then stiffness factor, then payload; columns
         ``payload`` and ``k_scale``.
     """
-    if not is_robot(arm):
+    if not varies(arm, "payload"):
         raise ValueError(_NOT_A_ROBOT)
     bad = [m for m in payloads if not (math.isfinite(m) and m >= 0.0)]
     bad += [f for f in k_scales if not (math.isfinite(f) and f > 0.0)]
@@ -65,7 +65,8 @@ def payload_samples(arm, payloads: Sequence[float] = PAYLOADS, k_scales: Sequenc
                 plant = {"payload": float(m), **{f"K[{i}]": float(f) * k for i, k in enumerate(stiffness, start=1)}}
                 samples.append(Sample(len(samples), "payload", controller,
                                       {"payload": float(m), "k_scale": float(f)}, plant,
-                                      nominal=nominal, joints=len(sine[0]), sine=sine))
+                                      nominal=nominal, joints=len(sine[0]), sine=sine,
+                                      arm_kind=arm.KIND))
     return samples
 
 

@@ -18,8 +18,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .metrics import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, divergence
-from .metrics import reference as sine
+from .metrics import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, divergence, sine
 
 #: Period of the paper's reference [s]: 2 pi / w.
 PERIOD = 2.0 * math.pi / DEFAULT_OMEGA

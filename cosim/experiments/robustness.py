@@ -14,7 +14,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .lookup import is_robot
+from .lookup import varies
 from .metrics import SETTLED_FROM
 from .sweepkind import SweepKind, error_metric, legend_if_any, pyplot, refuse, save_figure
 from .tasks import NOMINAL, Sample, check_controllers
@@ -136,7 +136,7 @@ class RobustnessSweep(SweepKind):
                      controllers: Optional[Sequence[str]] = None, arm=None, **others) -> "RobustnessSweep":
         refuse(others, ("plants", "select", "grid", "periods"), "--plant, --select, --grid and --periods belong "
                "to the gains study")
-        if is_robot(arm):
+        if not varies(arm, cls.name):
             raise ValueError("the robustness sweep varies the paper's arm; on a robot, sweep payload")
         refuse(others, ("inertias",), "--inertia only applies to the stiffness sweep")
         return cls(DEFAULT_SAMPLES if samples is None else samples, seed,

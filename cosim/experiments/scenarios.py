@@ -8,12 +8,7 @@ loop, our master, SSP files and third-party tools.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, Tuple
-
-from controller_fmu import presets
-# the composite controller's settings, which the gains study varies, are the registry's
-from controller_fmu.presets import (INTEGER_SETTINGS, SCALAR_SETTINGS, SETTINGS,  # noqa: F401
-                                    VECTOR_SETTINGS, composite_parameters)
+from typing import Dict
 
 #: Default horizon [s] (two periods of the reference) and communication step [s].
 STOP_TIME = 40.0
@@ -57,12 +52,3 @@ def scenario(name: str) -> Scenario:
     except KeyError:
         raise KeyError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}") from None
 
-
-def controller(name: str) -> Tuple[str, Dict[str, float]]:
-    """Model identifier and FMU parameter values of a named controller of the paper's arm.
-
-    What ``arms.arm("paper").controller(name)`` gives, for the callers that
-    know only the two-link arm. Raises KeyError naming the known ones.
-    """
-    entry = presets.controller(name, presets.PAPER)
-    return entry.model, dict(entry.parameters)

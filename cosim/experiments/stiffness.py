@@ -14,7 +14,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .lookup import is_robot
+from .lookup import varies
 from .sweepkind import SweepKind, error_metric, legend_if_any, pyplot, refuse, save_figure
 from .tasks import NOMINAL, Sample, check_controllers
 
@@ -168,7 +168,7 @@ class StiffnessSweep(SweepKind):
                      arm=None, **others) -> "StiffnessSweep":
         refuse(others, ("plants", "select", "grid", "periods"), "--plant, --select, --grid and --periods belong "
                "to the gains study")
-        if is_robot(arm):
+        if not varies(arm, cls.name):
             raise ValueError("the stiffness sweep varies the paper's arm; on a robot, sweep payload")
         if not 0.0 < k_range[0] <= k_range[1]:
             raise ValueError(f"the K range must satisfy 0 < K_min <= K_max, got {tuple(k_range)}")

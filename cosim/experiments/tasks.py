@@ -47,8 +47,10 @@ class Sample:
 
     ``id`` is unique within the sweep (the row of the table) and ``kind`` the
     sweep's (``"robustness"``, ``"stiffness"``, ``"gains"``, ``"payload"`` or
-    ``"learn"``). ``controller`` names a controller of
-    :func:`cosim.experiments.lookup.controller`. ``values`` are the sampled
+    ``"learn"``). ``controller`` names a controller of the registry
+    :data:`controller_fmu.presets.CONTROLLERS` for the kind of arm
+    ``arm_kind`` (default ``"paper"``, the paper's; ``"robot"`` for a robot's
+    sweep, :attr:`Arm.KIND <cosim.experiments.arms.Arm>`). ``values`` are the sampled
     quantities as table columns (``{"K": 30.0, "J": 0.01}``) and ``plant``
     the plant FMU parameters they translate to (``{"K[1]": 30.0, "K[2]": 30.0}``).
     ``settings`` are controller FMU parameters set on top of the
@@ -79,6 +81,7 @@ class Sample:
     sine: Optional[lookup.Sine] = None
     reference: Optional[str] = None
     learning: Optional[str] = None
+    arm_kind: str = lookup.PAPER
 
     def __post_init__(self):
         if self.sine is not None and len(self.sine[0]) != self.joints:
@@ -174,11 +177,12 @@ def _fmu_files(fmu_dir: Path, model: str) -> Dict[str, Path]:
     return {PLANT: Path(fmu_dir) / _PLANT_FMU, CTRL: Path(fmu_dir) / f"{model}.fmu"}
 
 
-def _master(fmu_dir: Path, controller: str, joints: int):
-    """``(key, master)``: the cached Master of ``controller`` on ``joints`` joints in this process and thread."""
+def _master(fmu_dir: Path, controller: str, joints: int, arm_kind: str):
+    """``(key, master)``: the cached Master of ``controller`` (of arms of ``arm_kind``) on ``joints``
+    joints in this process and thread."""
     from ..engine import Master, System
 
-    model, preset = lookup.controller(controller)
+    model, preset = lookup.preset(controller, arm_kind)
     files = _fmu_files(fmu_dir, model)
     for path in files.values():
         if not path.exists():
@@ -252,7 +256,7 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
     """
     from ..engine import CosimulationError, DivergenceError
 
-    key, master = _master(Path(fmu_dir), sample.controller, sample.joints)
+    key, master = _master(Path(fmu_dir), sample.controller, sample.joints, sample.arm_kind)
     # every swept plant parameter is set on every run, so a sample never
     # depends on which samples the same master ran before it
     nominal = NOMINAL if sample.nominal is None else sample.nominal
@@ -362,7 +366,8 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
         raise ValueError("sample ids must be unique")
     fmu_dir = str(Path(fmu_dir).resolve())
     # a missing FMU would fail every task on the workers: say so once, here
-    needed = [_PLANT_FMU] + [f"{lookup.controller(c)[0]}.fmu" for c in dict.fromkeys(s.controller for s in samples)]
+    models = dict.fromkeys(lookup.preset(s.controller, s.arm_kind)[0] for s in samples)
+    needed = [_PLANT_FMU] + [f"{model}.fmu" for model in models]
     for name in needed:
         if not (Path(fmu_dir) / name).exists():
             raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")

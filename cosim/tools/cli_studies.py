@@ -157,11 +157,12 @@ def _outputs(p, out: str) -> None:
 
 def add_study_commands(sub) -> None:
     """The parsers of learn, sweep and longrun, in that order."""
+    from controller_fmu.presets import SETTINGS
+
     from ..experiments.arms import PaperArm
     from ..experiments.gains import DEFAULT_PERIODS as STUDY_PERIODS
     from ..experiments.gains import DEFAULT_PLANTS as STUDY_PLANTS
     from ..experiments.gains import DEFAULT_SELECT as STUDY_SELECT
-    from ..experiments.gains import SETTINGS
     from ..experiments.learning import DEFAULT_CONTROLLERS as DEFAULT_LEARNERS
     from ..experiments.learning import DEFAULT_PERIODS
     from ..experiments.scenarios import SCENARIOS, STEP, STOP_TIME
