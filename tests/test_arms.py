@@ -9,6 +9,7 @@ from cosim.experiments import scenarios as sc
 from cosim.experiments import lookup
 from cosim.experiments.arms import PLANT_MODEL, PaperArm, RobotArm, arm
 from cosim.experiments.payload import payload_samples
+from cosim.experiments.sweep import SWEEP_KINDS
 from cosim.experiments.tasks import Sample, check_controllers, run_sweep
 from cosim.fmi.specs import FMUS
 
@@ -105,3 +106,9 @@ def test_each_kind_of_arm_names_the_sweeps_that_vary_it():
     assert lookup.varies(robot, "payload") and not lookup.varies(robot, "robustness")
     with pytest.raises(ValueError, match="for a robot"):
         payload_samples(arm())
+    for kind in ("robustness", "stiffness", "gains"):
+        SWEEP_KINDS[kind].from_options(arm=arm())
+        with pytest.raises(ValueError, match="varies the paper's arm; on a robot, sweep payload"):
+            SWEEP_KINDS[kind].from_options(arm=robot)
+    with pytest.raises(ValueError, match="for a robot"):
+        SWEEP_KINDS["payload"].from_options(arm=arm()).samples()

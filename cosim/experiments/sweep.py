@@ -98,8 +98,11 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         ``samples``, ``controllers``, ``inertias``, ``k_range``
         (:class:`~cosim.experiments.stiffness.StiffnessSweep`); ``samples``,
         ``seed``, ``grid``, ``plants``, ``select``, ``base``, ``periods``
-        (:class:`~cosim.experiments.gains.GainsSweep`); ``arm``, ``payloads``,
+        (:class:`~cosim.experiments.gains.GainsSweep`); ``payloads``,
         ``k_scales``, ``controllers`` (:class:`~cosim.experiments.payload.PayloadSweep`).
+        Every kind takes ``arm`` (an :class:`~cosim.experiments.arms.Arm`,
+        None for the paper's; the payload sweep needs a robot) and refuses one
+        it does not vary (:attr:`Arm.SWEEPS <cosim.experiments.arms.Arm>`).
         The gains study's ``plants``, ``select``, ``grid`` and ``periods``,
         and ``inertias`` outside the stiffness sweep, are refused by the
         other kinds (as are ``controllers`` by the gains study); the rest of

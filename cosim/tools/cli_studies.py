@@ -88,7 +88,7 @@ def _cmd_sweep(args) -> int:
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
                  progress=progress(args), k_range=tuple(args.k_range), plants=args.plant,
                  select=args.select, grid=grid, base=args.base, periods=args.periods,
-                 overrides=overrides, resume=args.resume, arm=args.arm if args.kind == "payload" else None,
+                 overrides=overrides, resume=args.resume, arm=args.arm,
                  payloads=args.payload, k_scales=args.k_scale,
                  reference=None if reference is None else args.reference)
     print(format_summary(info))
