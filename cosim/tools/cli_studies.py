@@ -88,7 +88,7 @@ def _cmd_sweep(args) -> int:
                  step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
                  progress=progress(args), k_range=tuple(args.k_range), plants=args.plant,
                  select=args.select, grid=grid, base=args.base, periods=args.periods,
-                 overrides=overrides, resume=args.resume, arm=args.arm if args.kind == "payload" else None,
+                 overrides=overrides, resume=args.resume, arm=args.arm,
                  payloads=args.payload, k_scales=args.k_scale,
                  reference=None if reference is None else args.reference)
     print(format_summary(info))
@@ -157,11 +157,12 @@ def _outputs(p, out: str) -> None:
 
 def add_study_commands(sub) -> None:
     """The parsers of learn, sweep and longrun, in that order."""
+    from controller_fmu.presets import SETTINGS
+
     from ..experiments.arms import PaperArm
     from ..experiments.gains import DEFAULT_PERIODS as STUDY_PERIODS
     from ..experiments.gains import DEFAULT_PLANTS as STUDY_PLANTS
     from ..experiments.gains import DEFAULT_SELECT as STUDY_SELECT
-    from ..experiments.gains import SETTINGS
     from ..experiments.learning import DEFAULT_CONTROLLERS as DEFAULT_LEARNERS
     from ..experiments.learning import DEFAULT_PERIODS
     from ..experiments.scenarios import SCENARIOS, STEP, STOP_TIME
