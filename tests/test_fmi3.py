@@ -467,7 +467,7 @@ def test_whole_array_exchanges_call_the_fmu_directly_and_partial_sets_keep_the_r
         assert all(isinstance(op[0], functools.partial) for op in plan.pre_ops)
         plant = master.instances["plant"]
         tau1, tau2 = plant.order["tau[1]"], plant.order["tau[2]"]
-        assert plant.slave.getReal([tau1, tau2]) == [result["ctrl.tau[1]"][-1], result["ctrl.tau[2]"][-1]]
-        plant.slave.setReal([tau1], [5.0])
-        assert plant.slave.getReal([tau1, tau2]) == [5.0, result["ctrl.tau[2]"][-1]]
+        assert plant.get_values("Real", [tau1, tau2]) == [result["ctrl.tau[1]"][-1], result["ctrl.tau[2]"][-1]]
+        plant.set_values("Real", [tau1], [5.0])
+        assert plant.get_values("Real", [tau1, tau2]) == [5.0, result["ctrl.tau[2]"][-1]]
         assert result["ctrl.tau[2]"][-1] != 0.0

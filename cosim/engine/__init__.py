@@ -1,9 +1,12 @@
-"""The co-simulation engine: runs FMI 2.0 Co-Simulation FMUs, the project's or anyone's.
+"""The co-simulation engine: runs FMI 2.0 and 3.0 Co-Simulation FMUs, the project's or anyone's.
 
 The master, one idea per module, each importing only those listed before it:
 
 * ``errors``: what a failed run, a bad system or an unusable FMU raises;
-* ``instance``: one FMU instance on fmpy (model description, library, life cycle);
+* ``fmufile``: opening an FMU file, its ``fmiVersion``;
+* ``instance``: one FMU instance on fmpy (model description, library, life
+  cycle), the operations the plan calls; ``instance2`` and ``instance3`` bind
+  them to the C functions of FMI 2.0 and FMI 3.0, ``factory`` picks one;
 * ``system``: what is co-simulated (:class:`System`, :class:`Connection`),
   ``instance.variable`` names and the checks of the connections;
 * ``loops``: algebraic loops found, torn and solved (fixed point, Newton);

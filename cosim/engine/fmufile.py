@@ -127,3 +127,19 @@ def extract_fmu(path: PathLike, component: Optional[str] = None, prefix: str = "
         if isinstance(exc, Exception) and not isinstance(exc, OSError):
             raise UnsupportedFMUError(f"{label(path, component)} cannot be unpacked: {exc}") from None
         raise
+
+
+def fmi_version(path: PathLike) -> str:
+    """The ``fmiVersion`` of an FMU file or extracted folder ('' if unreadable)."""
+    from xml.etree import ElementTree as ET
+
+    path = Path(path)
+    try:
+        if path.is_dir():
+            data = (path / "modelDescription.xml").read_bytes()
+        else:
+            with zipfile.ZipFile(path) as z:
+                data = z.read("modelDescription.xml")
+        return ET.fromstring(data).get("fmiVersion", "")
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return ""

@@ -1,11 +1,22 @@
-"""One FMU instance as the master drives it: fmpy's ``FMU2Slave`` and the model description.
+"""One FMU instance as the master drives it, whatever its FMI version: the base class.
 
-:class:`_Instance` extracts the FMU (or uses an extracted folder in place),
-reads what the master needs from its modelDescription (variables,
-causalities, the inputs each output depends on directly), loads and
-instantiates the library, resets it, and frees it without raising. An FMI
-3.0 FMU given to ``_Instance`` is opened as :class:`~cosim.engine.instance3._Instance3`,
-which the master drives through the same attributes and methods.
+An :class:`Instance` extracts the FMU (or uses an extracted folder in place),
+knows its variables, causalities and the inputs each output depends on
+directly, loads and instantiates the library, resets it, and frees it
+without raising. :class:`~cosim.engine.instance2.Instance2` (fmpy's
+``FMU2Slave``) and :class:`~cosim.engine.instance3.Instance3` (``FMU3Slave``)
+bind it to the C functions of their FMI version;
+:func:`~cosim.engine.factory.open_instance` picks the class from the FMU's
+``fmiVersion``.
+
+The vocabulary is the same for both versions. Variables are scalars (an FMI
+3.0 array ``q`` is seen as its elements ``q[1]``, ``q[2]``, see
+:mod:`cosim.fmi.naming`), each of one type group (``Real``, ``Integer``,
+``Boolean``, ``String``). An *operation* of the plan is ``get_real``,
+``set_real``, ``get_integer``, ... (:func:`operation`) or ``do_step``;
+:meth:`Instance.call` and :meth:`Instance.step_call` return the bound C
+function of that operation with its prepared arguments, and
+:meth:`Instance.c_name` the C function's name for messages.
 """
 from __future__ import annotations
 
@@ -18,14 +29,23 @@ import os
 import shutil
 from pathlib import Path
 
-from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
 
-from .errors import UnknownVariableError, UnsupportedFMUError
+from .errors import UnknownVariableError
 from .fmufile import extract_fmu
 
 logger = logging.getLogger(__name__)
+#: the logger of the FMUs' own messages (the master's, where users look for them)
+fmu_logger = logging.getLogger("cosim.engine.master")
+
+#: the operations of a plan, by action and type group: ``get_real``, ``set_boolean``, ...
+ACTIONS = ("get", "set")
+DO_STEP = "do_step"
+
+
+def operation(action: str, group: str) -> str:
+    """The plan's name of reading (``action="get"``) or writing a batch of ``group``: ``get_real``."""
+    return f"{action}_{group.lower()}"
 
 
 def unconverted(function):
@@ -40,15 +60,44 @@ def unconverted(function):
     return raw
 
 
-class _Common:
-    """What an FMI 2.0 and an FMI 3.0 instance share: their files, messages, life cycle and freeing.
+class Instance:
+    """An FMU instance with its model description, library and state.
 
-    Subclasses provide ``load`` (library loaded and instantiated),
-    ``free`` (through :meth:`_release`) and ``_reset_library``.
+    ``state`` follows the FMI life cycle as far as the master needs it:
+    ``"loaded"`` -> ``"instantiated"`` -> ``"initializing"`` ->
+    ``"initialized"``, plus ``"error"``/``"fatal"`` after a failed call and
+    ``"freed"``.
+
+    Attributes
+    ----------
+    name, model_identifier : str
+    md : fmpy ModelDescription
+        As :func:`fmpy.read_model_description` read it.
+    variables : dict
+        Scalar name -> variable (``valueReference``, ``type`` as a type group,
+        ``causality``, ``variability``, ``start``, ...).
+    inputs, outputs : list of str
+        Scalar names by causality, in model-description order.
+    order : dict
+        Scalar name -> its position in the model description.
+    dependencies : dict
+        Output name -> frozenset of the inputs it depends on directly.
+    undeclared : set
+        Outputs whose dependencies the FMU leaves undeclared.
+    messages : deque of (status, text)
+        The FMU's last log messages.
+
+    Subclasses set ``fmi_version``, ``STATUS`` (status code -> name) and
+    ``C_NAMES`` (operation -> C function), and provide ``_read``,
+    ``load``, ``free``, ``_reset_library``, the life-cycle calls and
+    :meth:`call` / :meth:`step_call`.
     """
 
-    def _open(self, name: str, path: str | os.PathLike, logging_on: bool) -> None:
-        """The attributes every instance starts with; the FMU extracted unless it is a folder."""
+    fmi_version = 0
+    STATUS: dict = {}
+    C_NAMES: dict = {}
+
+    def __init__(self, name: str, path: str | os.PathLike, validate: bool = True, logging_on: bool = True):
         self.name = name
         self.logging_on = logging_on
         self.path = Path(path)
@@ -61,6 +110,38 @@ class _Common:
         else:
             self.unzip_dir = extract_fmu(self.path, name)
             self.owned_dir = self.unzip_dir
+        try:
+            self._read(validate)
+            self.load()
+        except BaseException:
+            self.remove_files()
+            raise
+
+    def _read(self, validate: bool) -> None:
+        raise NotImplementedError
+
+    def load(self) -> None:
+        raise NotImplementedError
+
+    def free(self, terminate: bool = False) -> None:
+        raise NotImplementedError
+
+    def _reset_library(self) -> None:
+        raise NotImplementedError
+
+    def c_name(self, op: str) -> str:
+        """The C function behind the operation ``op`` (``get_real``, ``do_step``, ...), for messages."""
+        return self.C_NAMES.get(op, op)
+
+    def status_name(self, status: int) -> str:
+        """``fmi2Error`` / ``fmi3Error`` for status 3, and so on."""
+        return self.STATUS.get(status, str(status))
+
+    def log(self, status: int, text: str) -> None:
+        """Keep a message of the FMU and pass it on (warnings and worse at WARNING level)."""
+        self.messages.append((status, text))
+        level = logging.WARNING if status >= 1 else logging.DEBUG
+        fmu_logger.log(level, "[%s] %s: %s", self.name, self.status_name(status), text)
 
     def variable(self, var: str):
         """The model variable ``var``, with a helpful error if missing."""
@@ -72,6 +153,24 @@ class _Common:
             raise UnknownVariableError(
                 f"unknown variable '{self.name}.{var}': instance '{self.name}' "
                 f"({self.model_identifier}) has no variable '{var}'{hint}") from None
+
+    def _dependencies(self, names_of) -> dict[str, frozenset[str]]:
+        """Output name -> names of the inputs it depends on directly; sets :attr:`undeclared`.
+
+        ``names_of(variable)`` is the list of scalar names of a model
+        variable of ``md`` (one, or an array's elements).
+        """
+        all_inputs = frozenset(self.inputs)
+        deps = {name: all_inputs for name in self.outputs}
+        self.undeclared = set(self.outputs)
+        for unknown in self.md.outputs:
+            if unknown.dependencies is None:
+                continue  # no attribute means every input
+            inputs = frozenset(n for v in unknown.dependencies if v.causality == "input" for n in names_of(v))
+            for name in names_of(unknown.variable):
+                deps[name] = inputs
+                self.undeclared.discard(name)
+        return deps
 
     def reset(self) -> None:
         """Return to the instantiated state, re-instantiating if reset fails."""
@@ -116,90 +215,3 @@ class _Common:
         if self.owned_dir is not None:
             shutil.rmtree(self.owned_dir, ignore_errors=True)
             self.owned_dir = None
-
-
-class _Instance(_Common):
-    """An FMU instance with its model description, library and state.
-
-    ``state`` follows the FMI 2.0 life cycle as far as the master needs it:
-    ``"loaded"`` -> ``"instantiated"`` -> ``"initializing"`` ->
-    ``"initialized"``, plus ``"error"``/``"fatal"`` after a failed call and
-    ``"freed"``.
-    """
-
-    def __new__(cls, name: str, path: str | os.PathLike, *args, **kwargs):
-        # An FMI 3.0 FMU is driven through the same interface (see instance3).
-        if cls is _Instance:
-            from .instance3 import _Instance3, fmi_version
-
-            if fmi_version(path).startswith("3."):
-                return _Instance3(name, path, *args, **kwargs)
-        return super().__new__(cls)
-
-    def __init__(self, name: str, path: str | os.PathLike, callbacks,
-                 validate: bool = True, logging_on: bool = True):
-        self._callbacks = callbacks
-        self._open(name, path, logging_on)
-        self.slave: FMU2Slave | None = None
-        try:
-            self.md = read_model_description(self.unzip_dir, validate=validate)
-            if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
-                raise UnsupportedFMUError(
-                    f"instance '{name}': {self.path.name} is not an FMI 2.0 "
-                    "Co-Simulation FMU")
-            self.model_identifier = self.md.coSimulation.modelIdentifier
-            self.variables = {v.name: v for v in self.md.modelVariables}
-            self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
-            self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
-            self.order = {v.name: i for i, v in enumerate(self.md.modelVariables)}
-            self.dependencies = self._read_dependencies()
-            self.load()
-        except BaseException:
-            self.remove_files()
-            raise
-
-    def _read_dependencies(self) -> dict[str, frozenset[str]]:
-        """Output name -> names of the inputs it depends on directly."""
-        all_inputs = frozenset(self.inputs)
-        deps = {name: all_inputs for name in self.outputs}
-        #: outputs whose dependencies the FMU leaves undeclared
-        self.undeclared = set(self.outputs)
-        for unknown in self.md.outputs:
-            if unknown.dependencies is None:
-                continue  # FMI 2.0: no attribute means every input
-            deps[unknown.variable.name] = frozenset(
-                v.name for v in unknown.dependencies if v.causality == "input")
-            self.undeclared.discard(unknown.variable.name)
-        return deps
-
-    def load(self) -> None:
-        """Load the shared library (an ``FMU2Slave``) and instantiate."""
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                               modelIdentifier=self.model_identifier,
-                               instanceName=self.name)
-        self.slave.instantiate(callbacks=self._callbacks, loggingOn=self.logging_on)
-        self.state = "instantiated"
-
-    def function(self, name: str):
-        """The ctypes function ``name`` of the library (argtypes set by fmpy).
-
-        Calling it directly skips fmpy's per-call Python wrapper; the master
-        checks the returned status itself.
-        """
-        return getattr(self.slave.dll, name)
-
-    def call(self, name: str, vrs, nvr: int, pointer):
-        """The plan's call of the FMI function ``name`` on a batch: ``(function, a, b, c, d)``.
-
-        The plan calls ``function(a, b, c, d)``; here that is
-        ``name(component, vrs, nvr, pointer)``.
-        """
-        return (self.function(name), self.slave.component, vrs, nvr, pointer)
-
-    def _reset_library(self) -> None:
-        self.slave.reset()
-
-    def free(self, terminate: bool = False) -> None:
-        """Terminate (if asked and legal) and free the instance; never raises."""
-        slave, self.slave = self.slave, None
-        self._release(slave, "fmi2FreeInstance", terminate)

@@ -1,8 +1,11 @@
-"""Fixed-step co-simulation master for FMI 2.0 Co-Simulation FMUs.
+"""Fixed-step co-simulation master for FMI 2.0 and FMI 3.0 Co-Simulation FMUs.
 
 The master is built on fmpy (``read_model_description``, ``extract``,
-``FMU2Slave``) and co-simulates any FMI 2.0 Co-Simulation FMU, not only the
-project's own.
+``FMU2Slave``, ``FMU3Slave``) and co-simulates any FMI 2.0 or FMI 3.0
+Co-Simulation FMU, not only the project's own, both in one system (an FMI 3.0
+array is seen as its elements, see :mod:`cosim.engine.instance3`). The steps
+below name the FMI 2.0 functions; an FMI 3.0 instance calls their FMI 3.0
+counterparts.
 
 Sequence of a run
 -----------------
@@ -70,7 +73,6 @@ port graph and its ordering, the prepared plan of a run and the result array.
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import math
 import sys
@@ -80,12 +82,6 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-)
 
 from .errors import (
     CosimulationError,
@@ -97,7 +93,8 @@ from .errors import (
     _SetupFailure,
 )
 from .graph import GAUSS_SEIDEL
-from .instance import _Instance
+from .factory import open_instance
+from .instance import Instance
 from .loops import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AUTO, LoopConvergenceError, _LoopFailed
 from .plan import LoopOptions, _build_plan, _call_ops, _Plan, with_input_table
 from .result import _to_result
@@ -108,9 +105,6 @@ __all__ = ["Master", "simulate", "step_count"]
 logger = logging.getLogger(__name__)
 
 _OK, _WARNING, _DISCARD, _ERROR, _FATAL = 0, 1, 2, 3, 4
-_STATUS_NAMES = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard",
-                 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
-
 # Progress bars are only worth it for runs longer than this (seconds).
 _PROGRESS_THRESHOLD = 3.0
 # Steps between progress checks: a power of two keeps the test cheap.
@@ -151,19 +145,17 @@ class Master:
                  logging_on: bool = True):
         self.system = system
         self.close_on_error = close_on_error
-        self.instances: dict[str, _Instance] = {}
+        self.instances: dict[str, Instance] = {}
         self._used = False
         self._closed = False
         self._loops_reported = False
         self.loops: tuple = ()
-        self._callbacks = self._make_callbacks()
         self.connections = system.connection_list()
         try:
             for name, path in system.components.items():
                 if not name or name.startswith(".") or name.endswith("."):
                     raise ValueError(f"invalid instance name {name!r}")
-                self.instances[name] = _Instance(name, path, self._callbacks,
-                                                 validate=validate, logging_on=logging_on)
+                self.instances[name] = open_instance(name, path, validate=validate, logging_on=logging_on)
             # fail early on bad names rather than at the first run
             _validate_connections(self.instances, self.connections)
             self._resolve_parameters(system.parameters)
@@ -172,31 +164,6 @@ class Master:
             raise
 
     # -- life cycle --------------------------------------------------------
-
-    def _make_callbacks(self):
-        """FMI callbacks whose logger keeps the last messages per instance."""
-        from fmpy import calloc, free
-
-        def log(env, instance_name, status, category, message):
-            name = instance_name.decode("utf-8", "replace") if instance_name else "?"
-            text = message.decode("utf-8", "replace") if message else ""
-            inst = self.instances.get(name)
-            if inst is not None:
-                inst.messages.append((status, text))
-            level = logging.WARNING if status >= _WARNING else logging.DEBUG
-            logger.log(level, "[%s] %s: %s", name, _STATUS_NAMES.get(status, status), text)
-
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:  # formats printf-style messages natively before calling `log`
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(ctypes.byref(callbacks))
-        except Exception:  # pragma: no cover - platform without the proxy
-            pass
-        self._log = log  # the C callback must outlive every instance
-        return callbacks
 
     def reset(self) -> None:
         """Return every instance to the instantiated state (``fmi2Reset``).
@@ -259,13 +226,11 @@ class Master:
         return grouped
 
     def _apply_parameters(self, grouped: Mapping[str, Mapping[str, tuple]]) -> None:
-        setters = {"Real": "setReal", "Integer": "setInteger",
-                   "Boolean": "setBoolean", "String": "setString"}
         for inst, by_kind in grouped.items():
-            slave = self.instances[inst].slave
+            instance = self.instances[inst]
             for kind, (vrs, values, names) in by_kind.items():
                 try:
-                    getattr(slave, setters[kind])(vrs, values)
+                    instance.set_values(kind, vrs, values)
                 except FMICallException as exc:
                     raise _SetupFailure(inst, f"setting {', '.join(names)} failed: {exc}") from exc
 
@@ -417,22 +382,22 @@ class Master:
         """setupExperiment, parameters, initialization mode with ordered exchange."""
         for name, inst in self.instances.items():
             try:
-                inst.slave.setupExperiment(startTime=t0, stopTime=stop)
+                inst.setup_experiment(t0, stop)
             except FMICallException as exc:
-                raise _SetupFailure(name, f"fmi2SetupExperiment failed: {exc}") from exc
+                raise _SetupFailure(name, f"{inst.c_name('setup_experiment')} failed: {exc}") from exc
         self._apply_parameters(grouped)
         for name, inst in self.instances.items():
             try:
-                inst.slave.enterInitializationMode()
+                inst.enter_initialization_mode()
             except FMICallException as exc:
-                raise _SetupFailure(name, f"fmi2EnterInitializationMode failed: {exc}") from exc
+                raise _SetupFailure(name, f"{inst.c_name('enter_initialization_mode')} failed: {exc}") from exc
             inst.state = "initializing"
         _call_ops(plan.init_ops)
         for name, inst in self.instances.items():
             try:
-                inst.slave.exitInitializationMode()
+                inst.exit_initialization_mode()
             except FMICallException as exc:
-                raise _SetupFailure(name, f"fmi2ExitInitializationMode failed: {exc}") from exc
+                raise _SetupFailure(name, f"{inst.c_name('exit_initialization_mode')} failed: {exc}") from exc
             inst.state = "initialized"
 
     @staticmethod
@@ -497,11 +462,11 @@ class Master:
         """Readable message for a failure and the name of the failing instance."""
         names = list(self.instances)
         if isinstance(exc, _FMIStatus):
-            rank, fname = exc.tag
+            rank, op = exc.tag
             inst = self.instances[names[rank]]
             inst.state = "fatal" if exc.status >= _FATAL else "error"
-            text = (f"instance '{inst.name}' ({inst.model_identifier}): {fname} returned "
-                    f"{_STATUS_NAMES.get(exc.status, exc.status)} at t={t:.17g}")
+            text = (f"instance '{inst.name}' ({inst.model_identifier}): {inst.c_name(op)} returned "
+                    f"{inst.status_name(exc.status)} at t={t:.17g}")
         elif isinstance(exc, _SetupFailure):
             inst = self.instances[exc.instance]
             inst.state = "error"

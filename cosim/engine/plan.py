@@ -21,13 +21,14 @@ from typing import TYPE_CHECKING, Mapping, Sequence
 import numpy as np
 
 from .errors import _FMIStatus
+from .instance import DO_STEP, operation
 from .graph import _ALGORITHMS, GAUSS_SEIDEL, _batches_in_order, _check_loops, _jacobi_batches, _port_graph
 from .loops import (AUTO, DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, METHODS, LoopSolver, _cycle, _subgraph,
                     block, describe, strongly_connected, tear)
 from .system import _GROUP_OF_TYPE, _GROUPS, Connection, _validate_connections, split_name
 
 if TYPE_CHECKING:
-    from .instance import _Instance
+    from .instance import Instance
 
 _CTYPE = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}
 _MV_FORMAT = {"Real": "d", "Integer": "i", "Boolean": "i"}
@@ -94,10 +95,11 @@ class _Plan:
     """Everything the stepping loop needs, prepared once per run.
 
     Each op is ``(function, a, b, c, d, copy, tag)``: ``function(a, b, c, d)``
-    is the call (for FMI 2.0 ``(component, vr_array, n, value_pointer)``,
-    for FMI 3.0 whatever the instance prepared, see ``_Instance3.call``),
-    ``copy`` None or a callable run before the call and ``tag`` = (instance
-    rank, FMI 2.0 function name) for error reports.
+    is the call the instance prepared (:meth:`~cosim.engine.instance.Instance.call`;
+    for FMI 2.0 ``(component, vr_array, n, value_pointer)``), ``copy`` None or
+    a callable run before the call and ``tag`` = (instance rank, operation:
+    ``get_real``, ``set_integer``, ..., ``do_step`` or ``loop``) for error
+    reports. A step op is ``(function, component, tag)``.
     """
 
     init_ops: tuple
@@ -112,14 +114,13 @@ class _Plan:
     loops: tuple = ()                 # the LoopSolver of each algebraic loop
 
 
-def _make_op(inst: _Instance, rank: int, kind: str, group: str, names: Sequence[str],
+def _make_op(inst: Instance, rank: int, kind: str, group: str, names: Sequence[str],
              pointer, copy=None, keep: list | None = None) -> tuple:
-    """Prepare one fmi2Get*/fmi2Set* call of a batch of variables."""
-    fname = f"fmi2{'Get' if kind == 'get' else 'Set'}{group}"
+    """Prepare the get (``kind="get"``) or set (``"set"``) call of a batch of variables of one group."""
     vrs = (ctypes.c_uint * len(names))(*(inst.variables[n].valueReference for n in names))
     if keep is not None:
         keep.append(vrs)
-    return inst.call(fname, vrs, len(names), pointer) + (copy, (rank, fname))
+    return inst.call(kind, group, vrs, len(names), pointer) + (copy, (rank, operation(kind, group)))
 
 
 @dataclass(frozen=True)
@@ -163,7 +164,7 @@ def _call_ops(ops: Sequence[tuple]) -> None:
             raise _FMIStatus(tag, status)
 
 
-def _tear_preference(instances: Mapping[str, _Instance], graph: Mapping[tuple, list]):
+def _tear_preference(instances: Mapping[str, Instance], graph: Mapping[tuple, list]):
     """Key of :func:`~cosim.engine.loops.tear`: which outputs of a loop to tear first.
 
     Outputs whose dependencies the FMU does not declare come first (they
@@ -180,7 +181,7 @@ def _tear_preference(instances: Mapping[str, _Instance], graph: Mapping[tuple, l
     return preference
 
 
-def _build_plan(instances: Mapping[str, _Instance], connections: Sequence[Connection],
+def _build_plan(instances: Mapping[str, Instance], connections: Sequence[Connection],
                 algorithm: str, outputs: Sequence[str] | None,
                 loop_options: LoopOptions | None = None) -> _Plan:
     """Check the connections and prepare the calls of a run.
@@ -280,12 +281,11 @@ def _build_plan(instances: Mapping[str, _Instance], connections: Sequence[Connec
 
     init_ops = ops_of(ordered)
     all_ops = init_ops if algorithm == GAUSS_SEIDEL else ops_of(batches)
-    pre_ops = tuple(op for op in all_ops if algorithm == GAUSS_SEIDEL or op[6][1].startswith("fmi2Get"))
+    pre_ops = tuple(op for op in all_ops if algorithm == GAUSS_SEIDEL or op[6][1].startswith("get_"))
     post_ops = () if algorithm == GAUSS_SEIDEL else tuple(
-        op for op in all_ops if op[6][1].startswith("fmi2Set"))
+        op for op in all_ops if op[6][1].startswith("set_"))
     record_ops = tuple(get_op(inst, group, names) for (inst, group), names in record_only.items())
-    step_ops = tuple((instances[n].function("fmi2DoStep"), instances[n].slave.component,
-                      (rank[n], "fmi2DoStep")) for n in instances)
+    step_ops = tuple(instances[n].step_call() + ((rank[n], DO_STEP),) for n in instances)
     record_copies = _record_copies(columns, instances, position, bus, group_of)
     return _Plan(init_ops, pre_ops, record_ops, post_ops, step_ops, record_copies,
                  [(name, group_of(*split_name(name, instances))) for name in columns],
@@ -302,7 +302,7 @@ def _get_batches(batches: Sequence[tuple]):
             yield from _get_batches(batch[2])
 
 
-def _record_columns(instances: Mapping[str, _Instance],
+def _record_columns(instances: Mapping[str, Instance],
                     outputs: Sequence[str] | None) -> list[str]:
     """Names of the recorded variables (``instance.variable``)."""
     if outputs is None:
@@ -340,7 +340,7 @@ def _record_copies(columns, instances, position, bus: _Bus, group_of) -> tuple:
     return tuple(copies)
 
 
-def with_input_table(plan: _Plan, instances: Mapping[str, "_Instance"], connections: Sequence[Connection],
+def with_input_table(plan: _Plan, instances: Mapping[str, "Instance"], connections: Sequence[Connection],
                      table: np.ndarray, t0: float, h: float, n_steps: int) -> _Plan:
     """``plan`` with the inputs of ``table`` set at every communication point (and at initialization).
 
@@ -348,7 +348,7 @@ def with_input_table(plan: _Plan, instances: Mapping[str, "_Instance"], connecti
     (strictly increasing, covering ``[t0, t0 + n_steps h]``), then one Real column per
     ``instance.variable`` input that no connection drives. Values are linear in time between
     rows, as fmpy's; a table sampled at the communication points is used exactly. Each
-    instance's inputs are set in one fmi2SetReal before anything is read at that point.
+    instance's inputs are set in one ``set_real`` before anything is read at that point.
 
     Raises
     ------

@@ -1,0 +1,148 @@
+"""An FMI 2.0 Co-Simulation FMU instance: fmpy's ``FMU2Slave`` behind :class:`~cosim.engine.instance.Instance`.
+
+The plan's operations are the FMI 2.0 functions themselves: ``get_real`` is
+``fmi2GetReal(component, vrs, nvr, values)`` called straight on the
+library's ctypes function (argument types set by fmpy), ``do_step`` is
+``fmi2DoStep``.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from .errors import UnsupportedFMUError
+from .instance import DO_STEP, Instance, operation
+
+_GROUPS = ("Real", "Integer", "Boolean", "String")
+
+
+def _c_names() -> dict:
+    names = {operation(a, g): f"fmi2{a.capitalize()}{g}" for a in ("get", "set") for g in _GROUPS}
+    names.update({DO_STEP: "fmi2DoStep", "setup_experiment": "fmi2SetupExperiment",
+                  "enter_initialization_mode": "fmi2EnterInitializationMode",
+                  "exit_initialization_mode": "fmi2ExitInitializationMode"})
+    return names
+
+
+class Instance2(Instance):
+    """An FMI 2.0 Co-Simulation FMU instance (see :class:`~cosim.engine.instance.Instance`).
+
+    Each instance makes its own FMI callbacks; its logger keeps the FMU's
+    messages in :attr:`messages` (printf-style arguments formatted by fmpy's
+    native proxy).
+    """
+
+    fmi_version = 2
+    STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
+    C_NAMES = _c_names()
+
+    def __init__(self, name: str, path: str | os.PathLike, validate: bool = True, logging_on: bool = True):
+        self._callbacks = self._make_callbacks()
+        super().__init__(name, path, validate, logging_on)
+
+    def _read(self, validate: bool) -> None:
+        self.md = read_model_description(self.unzip_dir, validate=validate)
+        if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
+            raise UnsupportedFMUError(f"instance '{self.name}': {self.path.name} is not an FMI 2.0 "
+                                      "Co-Simulation FMU")
+        self.model_identifier = self.md.coSimulation.modelIdentifier
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+        self.order = {v.name: i for i, v in enumerate(self.md.modelVariables)}
+        self.dependencies = self._dependencies(lambda v: [v.name])
+
+    def _make_callbacks(self):
+        from fmpy import calloc, free
+
+        def log(env, instance_name, status, category, message):
+            self.log(status, message.decode("utf-8", "replace") if message else "")
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:  # formats printf-style messages natively before calling `log`
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(callbacks))
+        except Exception:  # pragma: no cover - platform without the proxy
+            pass
+        self._log = log  # the C callback must outlive the instance
+        return callbacks
+
+    def load(self) -> None:
+        """Load the shared library (an ``FMU2Slave``) and instantiate."""
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                               modelIdentifier=self.model_identifier, instanceName=self.name)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=self.logging_on)
+        self.state = "instantiated"
+
+    # -- the plan's calls ---------------------------------------------------
+    def call(self, action: str, group: str, vrs, nvr: int, pointer):
+        """The plan's call of a batch: ``(function, a, b, c, d)``, called ``function(a, b, c, d)``.
+
+        Here ``fmi2Get<group>``/``fmi2Set<group>`` with ``(component, vrs, nvr, pointer)``.
+        """
+        return (getattr(self.slave.dll, self.C_NAMES[operation(action, group)]), self.slave.component,
+                vrs, nvr, pointer)
+
+    def step_call(self):
+        """``(function, component)`` of the step: ``function(component, t, h, no_set_prior_state)``."""
+        return (self.slave.dll.fmi2DoStep, self.slave.component)
+
+    # -- life cycle ---------------------------------------------------------
+    def setup_experiment(self, start: float, stop: float | None) -> None:
+        self.slave.setupExperiment(startTime=start, stopTime=stop)
+
+    def enter_initialization_mode(self) -> None:
+        self.slave.enterInitializationMode()
+
+    def exit_initialization_mode(self) -> None:
+        self.slave.exitInitializationMode()
+
+    def set_values(self, group: str, vrs, values) -> None:
+        """Set variables of one type group (``Real``, ``Integer``, ``Boolean``, ``String``) by reference."""
+        getattr(self.slave, f"set{group}")(list(vrs), list(values))
+
+    def get_values(self, group: str, vrs) -> list:
+        """Values of variables of one type group, by reference."""
+        return getattr(self.slave, f"get{group}")(list(vrs))
+
+    def do_step(self, t: float, h: float) -> None:
+        self.slave.doStep(t, h)
+
+    def terminate(self) -> None:
+        self.slave.terminate()
+
+    # -- state (FMU state capabilities) --------------------------------------
+    def get_state(self):
+        return self.slave.getFMUstate()
+
+    def set_state(self, state) -> None:
+        self.slave.setFMUstate(state)
+
+    def free_state(self, state) -> None:
+        self.slave.freeFMUstate(state)
+
+    def serialize_state(self, state) -> bytes:
+        return self.slave.serializeFMUstate(state)
+
+    def deserialize_state(self, blob: bytes):
+        return self.slave.deSerializeFMUstate(blob)
+
+    def _reset_library(self) -> None:
+        self.slave.reset()
+
+    def free(self, terminate: bool = False) -> None:
+        """Terminate (if asked and legal) and free the instance; never raises."""
+        slave, self.slave = self.slave, None
+        self._release(slave, "fmi2FreeInstance", terminate)
