@@ -6,7 +6,7 @@ import io
 import pytest
 
 from cosim.fmi.specs import FMUS
-from cosim.tools import hosts
+from cosim.tools.hosts import libcosim as libcosim_host
 from cosim.tools.check import CHECKS, FAILED, NOT_RUN, OK, SKIPPED, check_fmu, check_fmus, read_info
 from cosim.tools.hosts import compare, find_hosts, format_hosts
 from cosim.tools.cli import main
@@ -60,10 +60,10 @@ def test_the_table_says_which_hosts_were_found(plant_fmu, monkeypatch):
     out = io.StringIO()
     check_fmus([plant_fmu], out=out)
     assert ("hosts found: fmpy (fmpy " in out.getvalue() and "libcosim (libcosimpy " in out.getvalue()
-            and "c (fmi2_runner, compiled with " in out.getvalue())
+            and "c-host (fmi2_runner and fmi3_runner, compiled with " in out.getvalue())
     # a host that is not installed is named with what installs it, and skips rather than fails
-    real_find_spec = hosts.importlib.util.find_spec
-    monkeypatch.setattr(hosts.importlib.util, "find_spec",
+    real_find_spec = libcosim_host.importlib.util.find_spec
+    monkeypatch.setattr(libcosim_host.importlib.util, "find_spec",
                         lambda name, *a: None if name == "libcosimpy" else real_find_spec(name, *a))
     outcomes = {}
     assert check_fmu(plant_fmu, outcomes=outcomes) == []
@@ -162,3 +162,15 @@ def test_read_info_of_the_plant(plant_fmu):
     assert [v.name for v in info.inputs] == ["tau[1]", "tau[2]", "tau_load[1]", "tau_load[2]"]
     assert all(info.dependencies[v.name] == [] for v in info.outputs)
     assert info.step_size == 1e-3 and info.can_get_set_state and info.can_serialize
+
+
+def test_the_docs_host_table_is_the_registrys():
+    """docs/guide/checking.md's host table is written from cosim.tools.hosts (write_host_table), never by hand."""
+    from pathlib import Path
+
+    from cosim.tools.hosts import CHECK_HOSTS, TABLE_BEGIN, TABLE_END, host_table
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "guide" / "checking.md").read_text()
+    assert text.split(TABLE_BEGIN, 1)[1].split(TABLE_END, 1)[0] == "\n" + host_table()
+    # check has a column per host of the registry it runs, in the registry's order
+    assert CHECKS[-len(CHECK_HOSTS):] == CHECK_HOSTS

@@ -305,9 +305,9 @@ def test_cli_set_names_fmi3_elements_and_checks_them(fmu3_dir, tmp_path, capsys)
 @pytest.fixture(scope="module")
 def runner3(tmp_path_factory):
     """The FMI 3.0 C host (cosim/fmi/native/fmi3_runner.c): no Python in the process."""
-    from cosim.tools.hosts3 import compile_runner3
+    from cosim.tools.hosts.c_host import compile_runner
 
-    return compile_runner3(tmp_path_factory.mktemp("runner3"))
+    return compile_runner(tmp_path_factory.mktemp("runner3"), fmi=3)
 
 
 @pytest.fixture(scope="module")
@@ -323,7 +323,7 @@ def venv_without_numpy3(tmp_path_factory):
 def _c_rows(runner3, fmu, tmp_path, variable, **kw):
     from fmpy import extract
 
-    from cosim.tools.hosts3 import run_in_c_host3
+    from cosim.tools.hosts.c_host import run_in_c_host3
 
     md = read_model_description(str(fmu))
     vr = next(v.valueReference for v in md.modelVariables if v.name == variable)

@@ -48,9 +48,9 @@ class Opened:
         self.unzipdir = extract(path)
 
     def instance(self, name, parameters=None):
-        from cosim.tools.check import Instance
+        from cosim.tools.check import CheckedInstance
 
-        inst = Instance(self.info, self.unzipdir, name)
+        inst = CheckedInstance(self.info, self.unzipdir, name)
         inst.init(parameters or {})
         return inst
 

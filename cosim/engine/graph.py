@@ -19,14 +19,14 @@ from .loops import _cycle
 from .system import _GROUPS, Connection
 
 if TYPE_CHECKING:
-    from .instance import _Instance
+    from .instance import Instance
 
 GAUSS_SEIDEL = "gauss-seidel"
 JACOBI = "jacobi"
 _ALGORITHMS = (GAUSS_SEIDEL, JACOBI)
 
 
-def _port_graph(instances: Mapping[str, _Instance], connections: Sequence[Connection]):
+def _port_graph(instances: Mapping[str, Instance], connections: Sequence[Connection]):
     """Graph of connected ports.
 
     Nodes are ``("get", inst, output)`` and ``("set", inst, input)``; edges
@@ -63,7 +63,7 @@ def _check_loops(graph: Mapping[tuple, list]) -> None:
         raise AlgebraicLoopError([f"{inst}.{var}" for _, inst, var in cycle])
 
 
-def _batches_in_order(graph: Mapping[tuple, list], instances: Mapping[str, _Instance],
+def _batches_in_order(graph: Mapping[tuple, list], instances: Mapping[str, Instance],
                       group_of, loops: Sequence[tuple[list, list]] = ()) -> list[tuple]:
     """Topological order of ``graph`` grouped into FMI calls.
 
@@ -150,7 +150,7 @@ def _batches_in_order(graph: Mapping[tuple, list], instances: Mapping[str, _Inst
     return batches
 
 
-def _jacobi_batches(graph: Mapping[tuple, list], instances: Mapping[str, _Instance],
+def _jacobi_batches(graph: Mapping[tuple, list], instances: Mapping[str, Instance],
                     group_of) -> list[tuple[str, str, str, list[str]]]:
     """All gets (one batch per instance and type), then all sets."""
     batches = []

@@ -89,8 +89,14 @@ class Instance:
 
     Subclasses set ``fmi_version``, ``STATUS`` (status code -> name) and
     ``C_NAMES`` (operation -> C function), and provide ``_read``,
-    ``load``, ``free``, ``_reset_library``, the life-cycle calls and
-    :meth:`call` / :meth:`step_call`.
+    ``load``, ``free``, ``reset_library``, :meth:`call` / :meth:`step_call`
+    (the plan's prepared calls) and the life-cycle and state calls, which
+    raise fmpy's ``FMICallException`` on a status worse than a warning:
+    ``setup_experiment(start, stop)``, ``enter_initialization_mode()``,
+    ``exit_initialization_mode()``, ``set_values(group, vrs, values)``,
+    ``get_values(group, vrs)``, ``do_step(t, h)``, ``terminate()``,
+    ``get_state()``, ``set_state(state)``, ``free_state(state)``,
+    ``serialize_state(state)`` and ``deserialize_state(blob)``.
     """
 
     fmi_version = 0
@@ -126,7 +132,8 @@ class Instance:
     def free(self, terminate: bool = False) -> None:
         raise NotImplementedError
 
-    def _reset_library(self) -> None:
+    def reset_library(self) -> None:
+        """The FMI reset of the library; raises if it fails (:meth:`reset` recovers instead)."""
         raise NotImplementedError
 
     def c_name(self, op: str) -> str:
@@ -179,7 +186,7 @@ class Instance:
             self.load()
             return
         try:
-            self._reset_library()
+            self.reset_library()
             self.state = "instantiated"
         except FMICallException:
             self.free()

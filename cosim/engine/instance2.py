@@ -29,7 +29,9 @@ def _c_names() -> dict:
     names = {operation(a, g): f"fmi2{a.capitalize()}{g}" for a in ("get", "set") for g in _GROUPS}
     names.update({DO_STEP: "fmi2DoStep", "setup_experiment": "fmi2SetupExperiment",
                   "enter_initialization_mode": "fmi2EnterInitializationMode",
-                  "exit_initialization_mode": "fmi2ExitInitializationMode"})
+                  "exit_initialization_mode": "fmi2ExitInitializationMode", "reset": "fmi2Reset",
+                  "get_state": "fmi2GetFMUstate", "set_state": "fmi2SetFMUstate", "free_state": "fmi2FreeFMUstate",
+                  "serialize_state": "fmi2SerializeFMUstate", "deserialize_state": "fmi2DeSerializeFMUstate"})
     return names
 
 
@@ -139,7 +141,8 @@ class Instance2(Instance):
     def deserialize_state(self, blob: bytes):
         return self.slave.deSerializeFMUstate(blob)
 
-    def _reset_library(self) -> None:
+    def reset_library(self) -> None:
+        """fmi2Reset; raises ``FMICallException`` if it fails (:meth:`reset` recovers instead)."""
         self.slave.reset()
 
     def free(self, terminate: bool = False) -> None:

@@ -63,7 +63,9 @@ def _c_names() -> dict:
     names = {operation(a, g): _c_function(a, FMI3_TYPE[g]) for a in ("get", "set") for g in FMI3_TYPE}
     names.update({DO_STEP: "fmi3DoStep", "setup_experiment": "fmi3EnterInitializationMode",
                   "enter_initialization_mode": "fmi3EnterInitializationMode",
-                  "exit_initialization_mode": "fmi3ExitInitializationMode"})
+                  "exit_initialization_mode": "fmi3ExitInitializationMode", "reset": "fmi3Reset",
+                  "get_state": "fmi3GetFMUState", "set_state": "fmi3SetFMUState", "free_state": "fmi3FreeFMUState",
+                  "serialize_state": "fmi3SerializeFMUState", "deserialize_state": "fmi3DeserializeFMUState"})
     return names
 
 
@@ -430,7 +432,8 @@ class Instance3(Instance):
     def deserialize_state(self, blob: bytes):
         return self.slave.deserializeFMUState(blob)
 
-    def _reset_library(self) -> None:
+    def reset_library(self) -> None:
+        """fmi3Reset; raises ``FMICallException`` if it fails (:meth:`reset` recovers instead)."""
         self.slave.reset()
         self.shadow = [e.start for e in self.elements]
         self._unshadowed = set()

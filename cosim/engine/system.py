@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Mapping, NamedTuple, Sequence
 from .errors import ConnectionSpecError, UnknownVariableError
 
 if TYPE_CHECKING:
-    from .instance import _Instance
+    from .instance import Instance
 
 # Enumerations travel through fmi2Get/SetInteger, so they share the group.
 _GROUP_OF_TYPE = {"Real": "Real", "Integer": "Integer",
@@ -110,7 +110,7 @@ def split_name(name: str, instances: Iterable[str]) -> tuple[str, str]:
     return best, name[len(best) + 1:]
 
 
-def _validate_connections(instances: Mapping[str, _Instance],
+def _validate_connections(instances: Mapping[str, Instance],
                           connections: Sequence[Connection]) -> None:
     """Check names, causalities, types and that no input is driven twice."""
     driven: dict[tuple[str, str], Connection] = {}
