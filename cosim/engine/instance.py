@@ -102,6 +102,8 @@ class Instance:
     fmi_version = 0
     STATUS: dict = {}
     C_NAMES: dict = {}
+    #: operation -> the method of fmpy's slave that does it (where only the spelling differs by version)
+    SLAVE_METHODS: dict = {}
 
     def __init__(self, name: str, path: str | os.PathLike, validate: bool = True, logging_on: bool = True):
         self.name = name
@@ -135,6 +137,35 @@ class Instance:
     def reset_library(self) -> None:
         """The FMI reset of the library; raises if it fails (:meth:`reset` recovers instead)."""
         raise NotImplementedError
+
+    def _slave_call(self, op: str, *args):
+        return getattr(self.slave, self.SLAVE_METHODS[op])(*args)
+
+    def exit_initialization_mode(self) -> None:
+        self.slave.exitInitializationMode()
+
+    def do_step(self, t: float, h: float) -> None:
+        self.slave.doStep(t, h)
+
+    def terminate(self) -> None:
+        self.slave.terminate()
+
+    def get_state(self):
+        """A copy of the FMU's state (``canGetAndSetFMUstate``)."""
+        return self._slave_call("get_state")
+
+    def set_state(self, state) -> None:
+        self._slave_call("set_state", state)
+
+    def free_state(self, state) -> None:
+        self._slave_call("free_state", state)
+
+    def serialize_state(self, state) -> bytes:
+        """The state as bytes (``canSerializeFMUstate``)."""
+        return self._slave_call("serialize_state", state)
+
+    def deserialize_state(self, blob: bytes):
+        return self._slave_call("deserialize_state", blob)
 
     def c_name(self, op: str) -> str:
         """The C function behind the operation ``op`` (``get_real``, ``do_step``, ...), for messages."""

@@ -29,7 +29,7 @@ def _c_names() -> dict:
     names = {operation(a, g): f"fmi2{a.capitalize()}{g}" for a in ("get", "set") for g in _GROUPS}
     names.update({DO_STEP: "fmi2DoStep", "setup_experiment": "fmi2SetupExperiment",
                   "enter_initialization_mode": "fmi2EnterInitializationMode",
-                  "exit_initialization_mode": "fmi2ExitInitializationMode", "reset": "fmi2Reset",
+                  "exit_initialization_mode": "fmi2ExitInitializationMode", "reset_library": "fmi2Reset",
                   "get_state": "fmi2GetFMUstate", "set_state": "fmi2SetFMUstate", "free_state": "fmi2FreeFMUstate",
                   "serialize_state": "fmi2SerializeFMUstate", "deserialize_state": "fmi2DeSerializeFMUstate"})
     return names
@@ -46,6 +46,8 @@ class Instance2(Instance):
     fmi_version = 2
     STATUS = {0: "fmi2OK", 1: "fmi2Warning", 2: "fmi2Discard", 3: "fmi2Error", 4: "fmi2Fatal", 5: "fmi2Pending"}
     C_NAMES = _c_names()
+    SLAVE_METHODS = {"get_state": "getFMUstate", "set_state": "setFMUstate", "free_state": "freeFMUstate",
+                     "serialize_state": "serializeFMUstate", "deserialize_state": "deSerializeFMUstate"}
 
     def __init__(self, name: str, path: str | os.PathLike, validate: bool = True, logging_on: bool = True):
         self._callbacks = self._make_callbacks()
@@ -108,9 +110,6 @@ class Instance2(Instance):
     def enter_initialization_mode(self) -> None:
         self.slave.enterInitializationMode()
 
-    def exit_initialization_mode(self) -> None:
-        self.slave.exitInitializationMode()
-
     def set_values(self, group: str, vrs, values) -> None:
         """Set variables of one type group (``Real``, ``Integer``, ``Boolean``, ``String``) by reference."""
         getattr(self.slave, f"set{group}")(list(vrs), list(values))
@@ -118,28 +117,6 @@ class Instance2(Instance):
     def get_values(self, group: str, vrs) -> list:
         """Values of variables of one type group, by reference."""
         return getattr(self.slave, f"get{group}")(list(vrs))
-
-    def do_step(self, t: float, h: float) -> None:
-        self.slave.doStep(t, h)
-
-    def terminate(self) -> None:
-        self.slave.terminate()
-
-    # -- state (FMU state capabilities) --------------------------------------
-    def get_state(self):
-        return self.slave.getFMUstate()
-
-    def set_state(self, state) -> None:
-        self.slave.setFMUstate(state)
-
-    def free_state(self, state) -> None:
-        self.slave.freeFMUstate(state)
-
-    def serialize_state(self, state) -> bytes:
-        return self.slave.serializeFMUstate(state)
-
-    def deserialize_state(self, blob: bytes):
-        return self.slave.deSerializeFMUstate(blob)
 
     def reset_library(self) -> None:
         """fmi2Reset; raises ``FMICallException`` if it fails (:meth:`reset` recovers instead)."""

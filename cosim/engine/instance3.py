@@ -63,7 +63,7 @@ def _c_names() -> dict:
     names = {operation(a, g): _c_function(a, FMI3_TYPE[g]) for a in ("get", "set") for g in FMI3_TYPE}
     names.update({DO_STEP: "fmi3DoStep", "setup_experiment": "fmi3EnterInitializationMode",
                   "enter_initialization_mode": "fmi3EnterInitializationMode",
-                  "exit_initialization_mode": "fmi3ExitInitializationMode", "reset": "fmi3Reset",
+                  "exit_initialization_mode": "fmi3ExitInitializationMode", "reset_library": "fmi3Reset",
                   "get_state": "fmi3GetFMUState", "set_state": "fmi3SetFMUState", "free_state": "fmi3FreeFMUState",
                   "serialize_state": "fmi3SerializeFMUState", "deserialize_state": "fmi3DeserializeFMUState"})
     return names
@@ -195,6 +195,8 @@ class Instance3(Instance):
     fmi_version = 3
     STATUS = {0: "fmi3OK", 1: "fmi3Warning", 2: "fmi3Discard", 3: "fmi3Error", 4: "fmi3Fatal"}
     C_NAMES = _c_names()
+    SLAVE_METHODS = {"get_state": "getFMUState", "set_state": "setFMUState", "free_state": "freeFMUState",
+                     "serialize_state": "serializeFMUState", "deserialize_state": "deserializeFMUState"}
 
     def __init__(self, name: str, path: str | os.PathLike, validate: bool = True, logging_on: bool = True):
         self._start, self._stop = 0.0, None
@@ -386,9 +388,6 @@ class Instance3(Instance):
     def enter_initialization_mode(self) -> None:
         self.slave.enterInitializationMode(startTime=self._start, stopTime=self._stop)
 
-    def exit_initialization_mode(self) -> None:
-        self.slave.exitInitializationMode()
-
     def set_values(self, group: str, vrs, values) -> None:
         """Set elements of one type group (``Real``, ``Integer``, ``Boolean``, ``String``) by element reference."""
         vrs = list(vrs)
@@ -409,28 +408,6 @@ class Instance3(Instance):
         out: list = []
         self.getter(group)(self.slave.component, array, len(vrs), out)
         return out
-
-    def do_step(self, t: float, h: float) -> None:
-        self.slave.doStep(t, h)
-
-    def terminate(self) -> None:
-        self.slave.terminate()
-
-    # -- state (FMU state capabilities) --------------------------------------
-    def get_state(self):
-        return self.slave.getFMUState()
-
-    def set_state(self, state) -> None:
-        self.slave.setFMUState(state)
-
-    def free_state(self, state) -> None:
-        self.slave.freeFMUState(state)
-
-    def serialize_state(self, state) -> bytes:
-        return self.slave.serializeFMUState(state)
-
-    def deserialize_state(self, blob: bytes):
-        return self.slave.deserializeFMUState(blob)
 
     def reset_library(self) -> None:
         """fmi3Reset; raises ``FMICallException`` if it fails (:meth:`reset` recovers instead)."""

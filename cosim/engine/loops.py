@@ -6,7 +6,7 @@ direct feedthrough, on themselves. Most FMUs in the wild declare no
 ``dependencies`` for their outputs, which FMI 2.0 reads as "depends on every
 input", so a plant without any real feedthrough still closes a loop with a
 controller that has some. The master solves such loops instead of refusing
-them, with fmi2Set*/fmi2Get* calls only (never an extra fmi2DoStep).
+them, with the get and set calls of the plan only (never an extra step).
 
 Tearing
 -------
@@ -282,8 +282,8 @@ def block(graph: Mapping[tuple, list], loop: Sequence[tuple], others: Sequence[S
 class LoopSolver:
     """Solves one torn loop at each call, with prepared FMI calls only.
 
-    Used as an op of the master's plan: ``solver(component, vrs, n, ptr)``
-    (the arguments are ignored) runs the solve and returns fmi2OK, raises the
+    Used as an op of the master's plan: ``solver(a, b, c, d)``
+    (the arguments are ignored) runs the solve and returns 0 (OK), raises the
     status of a failing FMI call as the plan's other ops do, or raises
     :class:`_LoopFailed`.
 

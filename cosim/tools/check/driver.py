@@ -54,6 +54,10 @@ class CheckedInstance:
             name = what or self.instance.c_name(op)
             raise FmiCallError(f"{name} returned status {exc.status}: {logged}") from None
 
+    def fmi(self, op: str, *args):
+        """The engine instance's operation ``op`` (``get_state``, ``reset_library``, ...) through :meth:`call`."""
+        return self.call(op, getattr(self.instance, op), *args)
+
     def init(self, values: Optional[Dict[str, object]] = None) -> None:
         """Set up the experiment at the default start time, set ``values`` in initialization mode, exit it."""
         inst = self.instance

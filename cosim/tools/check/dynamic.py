@@ -159,18 +159,22 @@ def _initialised(fresh, name: str):
         inst.free()
 
 
+def _warmed_up(inst: CheckedInstance):
+    """Run ``inst`` through the warm-up and return its saved state."""
+    run_rows(inst, 0, WARMUP_STEPS)
+    return inst.fmi("get_state")
+
+
 def _state(info: Info, unzipdir: str, fresh) -> List[str]:
     names = [v.name for v in info.outputs]
     with _initialised(fresh, "state") as inst:
-        fmu = inst.instance
-        run_rows(inst, 0, WARMUP_STEPS)
-        saved = inst.call("get_state", fmu.get_state)
+        saved = _warmed_up(inst)
         first = run_rows(inst, WARMUP_STEPS, REPLAY_STEPS)
-        inst.call("set_state", fmu.set_state, saved)
+        inst.fmi("set_state", saved)
         again = run_rows(inst, WARMUP_STEPS, REPLAY_STEPS)
-        inst.call("free_state", fmu.free_state, saved)
+        inst.fmi("free_state", saved)
     if bits(first) != bits(again):
-        return [f"the replay after {fmu.c_name('set_state')} differs: "
+        return [f"the replay after {inst.instance.c_name('set_state')} differs: "
                 + _first_difference(first, again, names, WARMUP_STEPS, info)]
     return []
 
@@ -178,17 +182,14 @@ def _state(info: Info, unzipdir: str, fresh) -> List[str]:
 def _serialize(info: Info, unzipdir: str, fresh) -> List[str]:
     names = [v.name for v in info.outputs]
     with _initialised(fresh, "serialize_a") as a:
-        fmu = a.instance
-        run_rows(a, 0, WARMUP_STEPS)
-        saved = a.call("get_state", fmu.get_state)
-        blob = a.call("serialize_state", fmu.serialize_state, saved)
-        a.call("free_state", fmu.free_state, saved)
+        saved = _warmed_up(a)
+        blob = a.fmi("serialize_state", saved)
+        a.fmi("free_state", saved)
         first = run_rows(a, WARMUP_STEPS, REPLAY_STEPS)
     with _initialised(fresh, "serialize_b") as b:
-        fmu = b.instance
-        restored = b.call("deserialize_state", fmu.deserialize_state, blob)
-        b.call("set_state", fmu.set_state, restored)
-        b.call("free_state", fmu.free_state, restored)
+        restored = b.fmi("deserialize_state", blob)
+        b.fmi("set_state", restored)
+        b.fmi("free_state", restored)
         again = run_rows(b, WARMUP_STEPS, REPLAY_STEPS)
     if bits(first) != bits(again):
         return [f"a second instance restored from the {len(blob)} serialized bytes replays differently: "
@@ -211,7 +212,6 @@ def _reset(info: Info, unzipdir: str, fresh) -> List[str]:
     with _initialised(fresh, "reset_reference") as ref:
         expected = run_rows(ref, 0, WARMUP_STEPS)
     inst = fresh("reset")
-    fmu = inst.instance
     note = ""
     try:
         changed = _changed_parameter(info)
@@ -219,16 +219,16 @@ def _reset(info: Info, unzipdir: str, fresh) -> List[str]:
             inst.init(changed)
             note = f" (first run with {', '.join(f'{k} = {v!r}' for k, v in changed.items())})" if changed else ""
         except FmiCallError:
-            inst.call("reset", fmu.reset_library)
+            inst.fmi("reset_library")
             inst.init()
         run_rows(inst, 0, WARMUP_STEPS // 2)
-        inst.call("reset", fmu.reset_library)
+        inst.fmi("reset_library")
         inst.init()
         again = run_rows(inst, 0, WARMUP_STEPS)
     finally:
         inst.free()
     if bits(expected) != bits(again):
-        return [f"a run after {fmu.c_name('reset')}{note} differs from a fresh instance's: "
+        return [f"a run after {inst.instance.c_name('reset_library')}{note} differs from a fresh instance's: "
                 + _first_difference(expected, again, names, 0, info)]
     return []
 
