@@ -29,9 +29,10 @@ import os
 import shutil
 from pathlib import Path
 
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
-from .errors import UnknownVariableError
+from .errors import UnknownVariableError, UnsupportedFMUError
 from .fmufile import extract_fmu
 
 logger = logging.getLogger(__name__)
@@ -127,6 +128,14 @@ class Instance:
 
     def _read(self, validate: bool) -> None:
         raise NotImplementedError
+
+    def _read_description(self, validate: bool) -> None:
+        """``md`` and ``model_identifier``; the FMU must be a Co-Simulation FMU of this class's FMI version."""
+        self.md = read_model_description(self.unzip_dir, validate=validate)
+        if not str(self.md.fmiVersion).startswith(f"{self.fmi_version}.") or self.md.coSimulation is None:
+            raise UnsupportedFMUError(f"instance '{self.name}': {self.path.name} is not an FMI "
+                                      f"{self.fmi_version}.0 Co-Simulation FMU")
+        self.model_identifier = self.md.coSimulation.modelIdentifier
 
     def load(self) -> None:
         raise NotImplementedError

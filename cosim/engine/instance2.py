@@ -10,7 +10,6 @@ from __future__ import annotations
 import ctypes
 import os
 
-from fmpy import read_model_description
 from fmpy.fmi2 import (
     FMU2Slave,
     fmi2CallbackAllocateMemoryTYPE,
@@ -19,7 +18,6 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from .errors import UnsupportedFMUError
 from .instance import DO_STEP, Instance, operation
 
 _GROUPS = ("Real", "Integer", "Boolean", "String")
@@ -54,11 +52,7 @@ class Instance2(Instance):
         super().__init__(name, path, validate, logging_on)
 
     def _read(self, validate: bool) -> None:
-        self.md = read_model_description(self.unzip_dir, validate=validate)
-        if not str(self.md.fmiVersion).startswith("2.") or self.md.coSimulation is None:
-            raise UnsupportedFMUError(f"instance '{self.name}': {self.path.name} is not an FMI 2.0 "
-                                      "Co-Simulation FMU")
-        self.model_identifier = self.md.coSimulation.modelIdentifier
+        self._read_description(validate)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.inputs = [v.name for v in self.md.modelVariables if v.causality == "input"]
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]

@@ -33,7 +33,6 @@ import ctypes
 import functools
 import os
 
-from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from ..fmi.naming import FMI3_TYPE, TYPE_GROUP, element_index
@@ -203,11 +202,7 @@ class Instance3(Instance):
         super().__init__(name, path, validate, logging_on)
 
     def _read(self, validate: bool) -> None:
-        self.md = read_model_description(self.unzip_dir, validate=validate)
-        if not str(self.md.fmiVersion).startswith("3.") or self.md.coSimulation is None:
-            raise UnsupportedFMUError(f"instance '{self.name}': {self.path.name} is not an FMI 3.0 "
-                                      "Co-Simulation FMU")
-        self.model_identifier = self.md.coSimulation.modelIdentifier
+        self._read_description(validate)
         self.elements = elements_of(self.md)
         self.sizes, self.first_element = {}, {}
         for e in self.elements:
