@@ -14,7 +14,11 @@ order. A new host is a new module and one line here. The table of
 docs/guide/hosts.md is written from this registry (:func:`host_table`).
 
 A host that is missing is reported as not found, with what installs it, and
-is never a problem of the FMU.
+is never a problem of the FMU. A peer of the bench is timed as::
+
+    host = HOSTS[name]                      # name in SSP_HOSTS
+    why = host.available()                  # None, or "not found" with what installs it
+    seconds = host.time_ssp(ssp, stop_time, step, workdir, timeout)
 """
 from __future__ import annotations
 

@@ -6,8 +6,7 @@ nanoseconds, so the step start times it passes differ from ``start + k h``
 in the last bit (``9e6 / 1e9`` against ``9 * 0.001``): it agrees with fmpy
 to :data:`RTOL`. libcosimpy starts every run at t = 0.
 
-``python -m cosim.tools.hosts.libcosim FMU STEP STEPS NAMES_JSON`` is the
-child: it prints the rows as one tagged JSON line.
+The child is :mod:`cosim.tools.hosts.libcosim_child`.
 """
 from __future__ import annotations
 
@@ -24,7 +23,7 @@ from .common import Host, Skip, compare, package_version, real_columns, timed_pr
 
 #: Relative agreement asked of libcosim (measured: a few units in the last place after 100 steps).
 RTOL = 1e-12
-_TAG = "@@rows "
+TAG = "@@rows "
 
 
 def _available() -> Optional[str]:
@@ -41,15 +40,15 @@ def run_in_libcosim(fmu: Path, step: float, steps: int, names: Sequence[str], ti
     subprocess.TimeoutExpired
     """
     with tempfile.TemporaryDirectory(prefix="flexcosim_libcosim_") as scratch:
-        run = subprocess.run([sys.executable, "-m", __name__, str(fmu), repr(step), str(steps),
+        run = subprocess.run([sys.executable, "-m", "cosim.tools.hosts.libcosim_child", str(fmu), repr(step), str(steps),
                               json.dumps(list(names))], capture_output=True, text=True, timeout=timeout,
                              env=dict(os.environ, TMPDIR=scratch))
-    rows = [line for line in run.stdout.splitlines() if line.startswith(_TAG)]
+    rows = [line for line in run.stdout.splitlines() if line.startswith(TAG)]
     if run.returncode != 0 or not rows:
         tail = " | ".join(line for line in run.stderr.strip().splitlines()[-2:])
         status = f"signal {-run.returncode}" if run.returncode < 0 else f"exit status {run.returncode}"
         raise RuntimeError(f"libcosim ended with {status}: {tail or 'no message'}")
-    return json.loads(rows[-1][len(_TAG):])
+    return json.loads(rows[-1][len(TAG):])
 
 
 def run(fmu: Path, info, reference: List[list], timeout: float) -> List[str]:
@@ -80,22 +79,6 @@ def time_ssp(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: f
     return timed_process([sys.executable, "-c", code, str(ssp), repr(stop_time), repr(step)], Path(workdir), timeout)
 
 
-def _child(argv: Sequence[str]) -> int:
-    from ...engine.libcosim import run_libcosim_fmu
-
-    fmu, step, steps, names = argv
-    h, n = float(step), int(steps)
-    wanted = json.loads(names)
-    rows = run_libcosim_fmu(fmu, n * h, h, [f"instance.{name}" for name in wanted])
-    print(_TAG + json.dumps([[float(row[f"instance.{name}"]) for name in wanted] for row in rows]), flush=True)
-    sys.stdout.flush()
-    # libcosim's in-process engine may crash the interpreter's shutdown (as ecospy's does); the rows are out
-    os._exit(0)
-
-
 HOST = Host(name="libcosim", label="OSP libcosim (libcosimpy)", fmi_versions=(2,), available=_available,
             version=lambda: f"libcosimpy {package_version('libcosimpy')}",
             tolerance=f"{RTOL:g} relative (its clock counts integer nanoseconds)", run=run, time_ssp=time_ssp)
-
-if __name__ == "__main__":
-    sys.exit(_child(sys.argv[1:]))
