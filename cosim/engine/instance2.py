@@ -8,7 +8,9 @@ library's ctypes function (argument types set by fmpy), ``do_step`` is
 from __future__ import annotations
 
 import ctypes
+import itertools
 import os
+import weakref
 
 from fmpy.fmi2 import (
     FMU2Slave,
@@ -21,6 +23,27 @@ from fmpy.fmi2 import (
 from .instance import DO_STEP, Instance, operation
 
 _GROUPS = ("Real", "Integer", "Boolean", "String")
+
+# fmpy's logger proxy keeps the last logger registered in a process-wide
+# global, so there is one logger for the process; it files each message under
+# its instance through the componentEnvironment of the instance's callbacks.
+_SINKS: dict = {}
+_KEYS = itertools.count(1)
+_LOGGER = []
+
+
+def _dispatch(env, instance_name, status, category, message):
+    ref = _SINKS.get(env)
+    inst = ref() if ref is not None else None
+    if inst is not None:
+        inst.log(status, message.decode("utf-8", "replace") if message else "")
+
+
+def _logger():
+    """The process's one FMI 2.0 logger callback (made at the first instance)."""
+    if not _LOGGER:
+        _LOGGER.append(fmi2CallbackLoggerTYPE(_dispatch))
+    return _LOGGER[0]
 
 
 def _c_names() -> dict:
@@ -36,9 +59,9 @@ def _c_names() -> dict:
 class Instance2(Instance):
     """An FMI 2.0 Co-Simulation FMU instance (see :class:`~cosim.engine.instance.Instance`).
 
-    Each instance makes its own FMI callbacks; its logger keeps the FMU's
-    messages in :attr:`messages` (printf-style arguments formatted by fmpy's
-    native proxy).
+    Each instance has its own FMI callbacks; the process's one logger keeps
+    the FMU's messages in the instance's :attr:`messages` (printf-style
+    arguments formatted by fmpy's native proxy).
     """
 
     fmi_version = 2
@@ -62,19 +85,19 @@ class Instance2(Instance):
     def _make_callbacks(self):
         from fmpy import calloc, free
 
-        def log(env, instance_name, status, category, message):
-            self.log(status, message.decode("utf-8", "replace") if message else "")
-
+        self._key = next(_KEYS)
+        _SINKS[self._key] = weakref.ref(self)
+        weakref.finalize(self, _SINKS.pop, self._key, None)
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
+        callbacks.logger = _logger()
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:  # formats printf-style messages natively before calling `log`
+        callbacks.componentEnvironment = self._key
+        try:  # formats printf-style messages natively before calling the logger
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(callbacks))
         except Exception:  # pragma: no cover - platform without the proxy
             pass
-        self._log = log  # the C callback must outlive the instance
         return callbacks
 
     def load(self) -> None:
