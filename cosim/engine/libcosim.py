@@ -91,6 +91,15 @@ def _decode(name) -> str:
     return name.decode() if isinstance(name, bytes) else str(name)
 
 
+def _prepare(lib, path: Path, kind: str, stop_time: float, step_size: float, log_level: str):
+    """``(h, steps)`` of a run of the file ``path`` (an SSP or an FMU), checked, with libcosim's log level set."""
+    if not path.is_file():
+        raise ValueError(f"{path}: no such {kind} file")
+    h, steps = _steps(stop_time, step_size)
+    _set_log_level(lib, log_level)
+    return h, steps
+
+
 def run_libcosim(ssp_path: PathLike, stop_time: float, step_size: float,
                  variables: Optional[Sequence[str]] = None, log_level: str = "warning") -> np.ndarray:
     """Run ``ssp_path`` in libcosim with a fixed step; return its rows.
@@ -127,10 +136,7 @@ def run_libcosim(ssp_path: PathLike, stop_time: float, step_size: float,
     """
     lib = _libcosimpy()
     path = Path(ssp_path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such SSP file")
-    h, steps = _steps(stop_time, step_size)
-    _set_log_level(lib, log_level)
+    h, steps = _prepare(lib, path, "SSP", stop_time, step_size, log_level)
     try:
         execution = lib[1].CosimExecution.from_ssp_file(str(path), step_size=h)
     except AssertionError:
@@ -148,10 +154,7 @@ def run_libcosim_fmu(fmu_path: PathLike, stop_time: float, step_size: float,
     """
     lib = _libcosimpy()
     path = Path(fmu_path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such FMU file")
-    h, steps = _steps(stop_time, step_size)
-    _set_log_level(lib, log_level)
+    h, steps = _prepare(lib, path, "FMU", stop_time, step_size, log_level)
     execution = lib[1].CosimExecution.from_step_size(h)
     slave = lib[4].CosimLocalSlave(fmu_path=str(path.resolve()), instance_name="instance")
     if execution.add_local_slave(slave) < 0:

@@ -26,7 +26,6 @@ Instantiation
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -36,7 +35,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence
 
-from .timing import H, child_json, median, process_seconds, ratio_figures
+from ..hosts import HOSTS, SSP_HOSTS, ecos
+from ..hosts.common import timed_process
+from .timing import H, child_json, median, ratio_figures
 
 
 # ------------------------------------------------------------- Ecos per step
@@ -66,17 +67,6 @@ def measure_ecospy(ssp: Path, steps: int, repeats: int, workdir: Path,
     return child_json(code, what="ecospy child", cwd=workdir)["us"]
 
 
-def ecos_cli_seconds(ssp: Path, step: float, stop_time: float, workdir: Path, extra: Sequence[str] = (),
-                     timeout: float = 600.0) -> float:
-    """Wall time [s] of one ``ecos simulate`` of ``ssp`` (default parameter set, results in ``workdir/ecos``)."""
-    from ...engine.ecos import run_ecos_cli
-
-    started = time.perf_counter()
-    run_ecos_cli(ssp, step, stop_time, workdir / "ecos", ("--parameterSet", "default", *extra),
-                 timeout=timeout, check=True)
-    return time.perf_counter() - started
-
-
 def measure_ecos_cli(ssp: Path, steps: int, repeats: int, workdir: Path,
                      extra: Sequence[str] = ()) -> List[float]:
     """Per-step time of ``ecos simulate`` from a short and a long run (startup cancels)."""
@@ -85,26 +75,19 @@ def measure_ecos_cli(ssp: Path, steps: int, repeats: int, workdir: Path,
     short = max(MIN_STEPS, 20)
     out = []
     for _ in range(repeats):
-        t_short = ecos_cli_seconds(ssp, H, short * H, workdir, extra)
-        t_long = ecos_cli_seconds(ssp, H, (short + steps) * H, workdir, extra)
+        t_short = ecos.time_ssp(ssp, short * H, H, workdir, extra=extra)
+        t_long = ecos.time_ssp(ssp, (short + steps) * H, H, workdir, extra=extra)
         out.append(max(t_long - t_short, 1e-9) / steps * 1e6)
     return out
 
 
 def ecos_unavailable() -> Optional[str]:
-    """Why Ecos cannot be timed in this environment (ecospy or libtbb missing), or None.
+    """Why Ecos cannot be timed in this environment (ecospy, its program or libtbb missing), or None.
 
     ecospy comes with the test extras only, so a plain install has no Ecos:
     the bench then times the rest and says so, as ``flexcosim check`` does.
     """
-    from ...engine.ecos import EcosUnavailableError, check_tbb, find_ecos_executable
-
-    try:
-        find_ecos_executable()
-        check_tbb()
-    except EcosUnavailableError as exc:
-        return str(exc)
-    return None
+    return ecos.HOST.available()
 
 
 # ------------------------------------------------------------- whole process
@@ -140,42 +123,14 @@ def _flexcosim_cmd() -> List[str]:
 
 
 def _run_flexcosim(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float) -> float:
-    return process_seconds(_flexcosim_cmd() + ["simulate", str(ssp), "--stop-time", repr(stop_time), "--step",
-                                              repr(step), "--out", str(workdir / "flexcosim")], workdir, timeout)
+    return timed_process(_flexcosim_cmd() + ["simulate", str(ssp), "--stop-time", repr(stop_time), "--step",
+                                             repr(step), "--out", str(workdir / "flexcosim")], workdir, timeout)
 
 
-def _libcosim_unavailable() -> Optional[str]:
-    return "pip install libcosimpy" if importlib.util.find_spec("libcosimpy") is None else None
-
-
-def _run_libcosim(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float) -> float:
-    code = ("import sys; from cosim.engine.libcosim import run_libcosim; "
-            "run_libcosim(sys.argv[1], float(sys.argv[2]), float(sys.argv[3]))")
-    return process_seconds([sys.executable, "-c", code, str(ssp), repr(stop_time), repr(step)], workdir, timeout)
-
-
-def _run_ecos(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float) -> float:
-    return ecos_cli_seconds(ssp, step, stop_time, workdir, timeout=timeout)
-
-
-def _omsimulator_unavailable() -> Optional[str]:
-    return "no OMSimulator on PATH" if shutil.which("OMSimulator") is None else None
-
-
-def _run_omsimulator(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float) -> float:
-    from ...engine.ecos import _python_path_for_fmus
-
-    # pythonfmu FMUs embed Python: they need this interpreter's packages
-    env = {"PYTHONPATH": _python_path_for_fmus(os.environ)}
-    return process_seconds([shutil.which("OMSimulator"), f"--stopTime={stop_time!r}", f"--stepSize={step!r}",
-                            f"--resultFile={workdir / 'oms_result.mat'}", str(ssp)], workdir, timeout, env)
-
-
-#: The hosts, in the order they are run and printed; ours first (every ratio is to it).
+#: The hosts, in the order they are run and printed: ours first (every ratio is to it), then every
+#: host of the registry that runs a whole SSP file (:data:`cosim.tools.hosts.SSP_HOSTS`).
 PEERS = (Peer("flexcosim", "our master (`flexcosim simulate`)", lambda: None, _run_flexcosim),
-         Peer("libcosim", "OSP libcosim (libcosimpy)", _libcosim_unavailable, _run_libcosim),
-         Peer("ecos", "Ecos, `ecos` program", ecos_unavailable, _run_ecos),
-         Peer("omsimulator", "OMSimulator", _omsimulator_unavailable, _run_omsimulator))
+         *(Peer(name, HOSTS[name].label, HOSTS[name].available, HOSTS[name].time_ssp) for name in SSP_HOSTS))
 LABELS = {peer.name: peer.label for peer in PEERS}
 
 

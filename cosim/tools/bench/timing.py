@@ -8,22 +8,20 @@ two of them compare through the median of their per-repeat ratios
 (:func:`ratio_figures`): on a shared machine the speed of the moment varies
 by tens of percent within a minute, and cases timed within one repeat share
 the load of the same moment. What needs a process of its own (a host, a
-first instantiation, a peak RSS) runs through :func:`process_seconds` or
+first instantiation, a peak RSS) runs through the hosts' :func:`~cosim.tools.hosts.common.timed_process` or
 :func:`child_json`, with a private temporary folder.
 """
 from __future__ import annotations
 
 import json
-import os
 import resource
-import shutil
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+from ..hosts.common import scratch_run
 
 #: The communication step of every timed loop [s].
 H = 1e-3
@@ -132,34 +130,6 @@ def high_water_mb() -> float:
     return peak_rss_mb()
 
 
-def _scratch_run(cmd: List[str], cwd: Optional[Path], timeout: float,
-                 env: Optional[Dict[str, str]]) -> Tuple[subprocess.CompletedProcess, float]:
-    """Run ``cmd`` with a private TMPDIR, removed afterwards; the process and its wall time [s].
-
-    Hosts unpack FMUs into the temporary folder and may leave them there
-    (ecospy cannot remove its own: its child ends with ``os._exit``).
-    """
-    scratch = tempfile.mkdtemp(prefix="flexcosim_bench_")
-    child_env = dict(os.environ, TMPDIR=scratch)
-    child_env.update(env or {})
-    try:
-        started = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=None if cwd is None else str(cwd), capture_output=True, text=True,
-                              timeout=timeout, env=child_env)
-        return proc, time.perf_counter() - started
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-
-
-def process_seconds(cmd: List[str], cwd: Path, timeout: float, env: Optional[Dict[str, str]] = None) -> float:
-    """Wall time of a child process [s]; RuntimeError with its last line of output if it fails."""
-    proc, wall = _scratch_run(cmd, cwd, timeout, env)
-    if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
-        raise RuntimeError(f"exit status {proc.returncode}: {tail[0][:300]}")
-    return wall
-
-
 def child_json(code: str, args: Sequence[str] = (), what: str = "child", cwd: Optional[Path] = None,
                env: Optional[Dict[str, str]] = None, timeout: float = 600.0) -> dict:
     """Run ``code`` in a fresh interpreter (``sys.argv[1:]`` = ``args``); the last JSON line it prints.
@@ -173,7 +143,7 @@ def child_json(code: str, args: Sequence[str] = (), what: str = "child", cwd: Op
     RuntimeError
         The child printed no JSON line (the message has its exit status and the end of its stderr).
     """
-    proc, _ = _scratch_run([sys.executable, "-c", code, *map(str, args)], cwd, timeout, env)
+    proc, _ = scratch_run([sys.executable, "-c", code, *map(str, args)], cwd, timeout, env)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     if not lines:
         raise RuntimeError(f"{what} failed ({proc.returncode}): {proc.stderr[-2000:]}")

@@ -112,22 +112,34 @@ def ended(run: subprocess.CompletedProcess, host: str) -> RuntimeError:
     return RuntimeError(f"{host} ended with {status}: {tail or 'no message'}")
 
 
+def scratch_run(cmd: List[str], cwd: Optional[Path], timeout: float,
+                env: Optional[Dict[str, str]] = None) -> Tuple[subprocess.CompletedProcess, float]:
+    """Run ``cmd`` with a private TMPDIR, removed afterwards; the finished process and its wall time [s].
+
+    Hosts unpack FMUs into the temporary folder and may leave them there
+    (ecospy cannot remove its own: its child ends with ``os._exit``).
+    """
+    scratch = tempfile.mkdtemp(prefix="flexcosim_peer_")
+    child_env = dict(os.environ, TMPDIR=scratch)
+    child_env.update(env or {})
+    try:
+        started = time.perf_counter()
+        proc = subprocess.run(cmd, cwd=None if cwd is None else str(cwd), env=child_env, capture_output=True,
+                              text=True, timeout=timeout)
+        return proc, time.perf_counter() - started
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 def timed_process(cmd: List[str], cwd: Path, timeout: float, env: Optional[Dict[str, str]] = None) -> float:
-    """Wall time of a child process [s], in a private TMPDIR removed afterwards.
+    """Wall time of a child process [s], in a private TMPDIR removed afterwards (:func:`scratch_run`).
 
     Raises
     ------
     RuntimeError
         The process failed; the message has its exit status and last line.
     """
-    scratch = tempfile.mkdtemp(prefix="flexcosim_peer_")
-    child_env = dict(os.environ, TMPDIR=scratch, **(env or {}))
-    try:
-        started = time.perf_counter()
-        proc = subprocess.run(cmd, cwd=str(cwd), env=child_env, capture_output=True, text=True, timeout=timeout)
-        wall = time.perf_counter() - started
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    proc, wall = scratch_run(cmd, cwd, timeout, env)
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
         raise RuntimeError(f"exit status {proc.returncode}: {tail[0][:300]}")

@@ -14,7 +14,7 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Optional, Sequence
 
 from .common import Host, Skip, bare_env, linux_only, package_version
 
@@ -68,12 +68,16 @@ def run(fmu: Path, info, reference: List[list], timeout: float) -> List[str]:
     return problems
 
 
-def time_ssp(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float = 1800.0) -> float:
-    """Wall time [s] of the ``ecos`` program on the SSP file (its ``default`` parameter set)."""
+def time_ssp(ssp: Path, stop_time: float, step: float, workdir: Path, timeout: float = 1800.0,
+             extra: Sequence[str] = ()) -> float:
+    """Wall time [s] of the ``ecos`` program on the SSP file (its ``default`` parameter set).
+
+    ``extra`` are more arguments of ``ecos simulate`` (``--noParallel``).
+    """
     from ...engine.ecos import run_ecos_cli
 
     started = time.perf_counter()
-    run_ecos_cli(ssp, step, stop_time, Path(workdir) / "ecos", ("--parameterSet", "default"),
+    run_ecos_cli(ssp, step, stop_time, Path(workdir) / "ecos", ("--parameterSet", "default", *extra),
                  timeout=timeout, check=True)
     return time.perf_counter() - started
 
