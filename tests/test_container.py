@@ -6,16 +6,21 @@ host would.
 """
 from __future__ import annotations
 
+import importlib.metadata
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
-from fmpy import read_model_description, simulate_fmu
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
 
+import cosim
 from cosim.engine import simulate
-from cosim.experiments.container import ContainerError, container_outputs, write_loop_container
+from cosim.experiments.container import (RUNTIME_MESSAGES, ContainerError, container_outputs,
+                                         write_loop_container)
 from cosim.experiments.runs import loop_system
 from cosim.tools.check import check_fmu
 
@@ -27,7 +32,7 @@ def quiet(*args) -> None:
     """A logger of our own for fmpy (see ``simulate_container``)."""
 
 
-def simulate_container(path: Path, stop_time: float = T) -> np.ndarray:
+def simulate_container(path: Path, stop_time: float = T, start_values=None, logger=quiet) -> np.ndarray:
     """fmpy's ``simulate_fmu`` on a container, with a logger given.
 
     Without one, fmpy instantiates with its shared default callbacks, and the
@@ -36,7 +41,15 @@ def simulate_container(path: Path, stop_time: float = T) -> np.ndarray:
     enough); with a logger, fmpy's logger proxy formats the messages and the
     runtime runs (cosim.experiments.container).
     """
-    return simulate_fmu(str(path), stop_time=stop_time, step_size=H, output_interval=H, logger=quiet)
+    return simulate_fmu(str(path), stop_time=stop_time, step_size=H, output_interval=H, logger=logger,
+                        start_values=start_values or {})
+
+
+class Messages(list):
+    """fmpy's logger that keeps every message as (status, category, text)."""
+
+    def __call__(self, component, instance, status, category, message) -> None:
+        self.append((status, category.decode(), message.decode()))
 
 
 def _difference(rows: np.ndarray, ours: np.ndarray, n: int = 2) -> float:
@@ -73,6 +86,48 @@ def test_set_values_reach_the_container(fmu_dir, tmp_path):
     assert _difference(simulate_container(path), jacobi) <= 1e-9
 
 
+def test_container_parameters_tune_the_loop_as_our_masters_set_values(stiff_container, fmu_dir):
+    """Bit-identical: a parameter set on the container gives our Jacobi master's trajectory with that
+    ``--set``, in every output (states, torques, errors)."""
+    md = read_model_description(str(stiff_container))
+    parameters = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    for name in ("plant.K[1]", "plant.J[2]", "plant.m[2]", "ctrl.Kv[1]", "ctrl.Lambda[2]", "ctrl.Gamma0",
+                 "ctrl.k", "ctrl.A[1]", "ctrl.omega"):
+        assert name in parameters and parameters[name].variability == "fixed", name
+    assert "ctrl.external_reference" not in parameters
+    # the scenario's value is the start: stiff is K = 300
+    assert float(parameters["plant.K[1]"].start) == 300.0 and parameters["plant.K[1]"].unit == "N.m/rad"
+    tuned = {"plant.K[1]": 250.0, "ctrl.Kv[1]": 40.0, "ctrl.omega": 0.5}
+    rows = simulate_container(stiff_container, start_values=tuned)
+    jacobi = simulate(loop_system("stiff", "composite", fmu_dir, tuned), T, H, algorithm="jacobi", progress=False)
+    assert _difference(rows, jacobi) == 0.0
+    assert all(np.array_equal(rows[out], jacobi[f"{c}.{v}"]) for out, (c, v) in container_outputs(2).items())
+    assert np.max(np.abs(rows["e[1]"] - simulate_container(stiff_container)["e[1]"])) > 1e-3
+
+
+def test_container_names_our_licence_and_version(stiff_container):
+    md = read_model_description(str(stiff_container))
+    assert md.license == "MIT" and md.author == "flexjoint-cosim"
+    assert md.version == cosim.__version__ == importlib.metadata.version("flexjoint-cosim")
+    with zipfile.ZipFile(stiff_container) as z:
+        assert b"Proprietary" not in z.read("modelDescription.xml")
+
+
+def test_a_correct_run_logs_only_the_runtimes_start_messages(stiff_container, tmp_path):
+    """The toolbox's runtime logs three messages under "Error" at every start (module docstring of
+    cosim.experiments.container); nothing else comes, from it or from our FMUs, in a correct run. A
+    refused value does: the embedded plant's message reaches the same logger."""
+    messages = Messages()
+    simulate_container(stiff_container, logger=messages)
+    assert messages == list(RUNTIME_MESSAGES)
+    refused = Messages()
+    # extracted here: fmpy leaves its own extraction behind when the run raises
+    unzipped = extract(str(stiff_container), unzipdir=str(tmp_path / "unzipped"))
+    with pytest.raises(FMICallException, match="fmi2SetReal failed"):
+        simulate_container(unzipped, start_values={"plant.K[1]": -1.0}, logger=refused)
+    assert (3, "Error", "plant.fmu: set_real: K[1] = -1.0 must be > 0.0") in refused[len(RUNTIME_MESSAGES):]
+
+
 def test_sequential_container_is_neither_of_our_masters(fmu_dir, tmp_path):
     """The plant steps first, then the controller on its new outputs; the torque is read after the
     controller's step, where our Gauss-Seidel master reads it before (module docstring)."""
@@ -92,6 +147,8 @@ def test_container_passes_our_checks_with_units_and_the_scenario_stop_time(stiff
     md = read_model_description(str(stiff_container))
     units = {v.name: v.unit for v in md.modelVariables}
     assert units["q[1]"] == "rad" and units["dqf[2]"] == "rad/s" and units["tau[1]"] == "N.m"
+    assert units["e[2]"] == "rad" and units["ctrl.Kv[1]"] == "N.m.s/rad"
+    assert validate_fmu(str(stiff_container)) == []
     assert float(md.defaultExperiment.stopTime) == T
     with zipfile.ZipFile(stiff_container) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
@@ -122,6 +179,8 @@ def test_flexcosim_container_writes_the_loop_and_refuses_bad_input(fmu_dir, tmp_
     assert main(["container", "--scenario", "stiff", "--fmu-dir", str(fmu_dir), "--out", str(out),
                  "--stop-time", str(T), "--set", "ctrl.k=0.01"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
+    starts = {v.name: v.start for v in read_model_description(str(out)).modelVariables}
+    assert float(starts["ctrl.k"]) == 0.01 and float(starts["plant.K[2]"]) == 300.0
     system = loop_system("stiff", "composite", fmu_dir, {"ctrl.k": 0.01})
     jacobi = simulate(system, T, H, algorithm="jacobi", progress=False)
     assert _difference(simulate_container(out), jacobi) <= 1e-9

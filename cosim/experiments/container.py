@@ -5,9 +5,19 @@ benches, a PLC runtime. FMU Manipulation Toolbox (``fmu-manipulation-toolbox``,
 the ``container`` extra) embeds the plant and controller FMUs in a container
 FMU whose own binary steps them; :func:`write_loop_container` describes the
 loop to it: the links of :func:`~cosim.experiments.runs.loop_connections`,
-the scenario's, the controller's and the user's parameters as start values of
-the embedded FMUs, and as the container's outputs the plant's states
-``q[i]``, ``dq[i]``, ``qf[i]``, ``dqf[i]`` and the torques ``tau[i]``.
+every parameter of the plant and the controller as a parameter of the
+container, named as ``--set`` names it (``plant.K[1]``, ``ctrl.Kv[2]``,
+``ctrl.Gamma0``, ``ctrl.A[1]``, ``ctrl.omega``) with the scenario's, the
+controller's and the user's values as its start, and as the container's
+outputs the plant's states ``q[i]``, ``dq[i]``, ``qf[i]``, ``dqf[i]``, the
+torques ``tau[i]`` and the controller's tracking error ``e[i] = q_d - q``.
+
+What the container does not expose
+    ``ctrl.external_reference``: the container has no reference inputs, so the
+    controllers follow their internal reference ``q_d = A sin(omega t)``
+    (``offset + A sin(omega t)`` on the n-joint arms), tuned by its
+    parameters. ``q_d`` itself is no output: no controller FMU outputs it (a
+    host recovers it as ``q + e``).
 
 Scheduling (measured, tests/test_container.py)
     ``parallel`` (the toolbox's default, and ours): every embedded FMU steps
@@ -28,11 +38,23 @@ A crash of the toolbox's runtime, and how to avoid it
     (``simulate_fmu(..., logger=print)``) or use our master, whose callbacks
     go through fmpy's logger proxy: no crash then.
 
-What the toolbox leaves out, added here
+Messages of the toolbox's runtime in every run
+    The runtime (FMU Manipulation Toolbox 2.0) reports three messages to the
+    host's logger at instantiation, whatever the host's debug setting: the
+    banner ``FMUContainer 'V2.0'`` and ``Container use PARALLEL mode with MONO
+    thread.`` with status warning, and ``Solver configure....`` with status
+    error; it files all three under its category ``Error``. They are its
+    trace of a correct start (its solver file logs the third at error
+    level), not a fault of the loop: :data:`RUNTIME_MESSAGES` lists them, and
+    the tests require that a run logs nothing else.
+
+What the toolbox leaves out or gets wrong, set here
     Its modelDescription declares no units; the container's variables take
     those of the embedded variables they expose (with their unit
     definitions), so that the units check of ``flexcosim check`` holds. Its
     default experiment stops at 10 s; it is set to the scenario's stop time.
+    It writes ``license="Proprietary"`` and no version; the container gets
+    the licence, author and version of the FMUs it embeds (this package's).
 """
 from __future__ import annotations
 
@@ -45,6 +67,8 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple
 from xml.etree import ElementTree as ET
 
+from .. import __version__
+from ..fmi.adapter import FmuAdapter
 from . import scenarios as sc
 from .arms import Arm, arm as _arm
 from .runs import CTRL, PLANT, loop_system
@@ -53,6 +77,13 @@ from .runs import CTRL, PLANT, loop_system
 SCHEDULING = ("parallel", "sequential")
 #: The plant's outputs the container exposes, per joint.
 STATE_OUTPUTS = ("q", "dq", "qf", "dqf")
+#: The controller's outputs the container exposes, per joint.
+CONTROLLER_OUTPUTS = ("tau", "e")
+#: Parameters the container keeps at their start value (module docstring).
+HIDDEN_PARAMETERS = (f"{CTRL}.external_reference",)
+#: What the toolbox's runtime logs in every correct run: (status, category, message); module docstring.
+RUNTIME_MESSAGES = ((1, "Error", "FMUContainer 'V2.0'"), (3, "Error", "Solver configure...."),
+                    (1, "Error", "Container use PARALLEL mode with MONO thread."))
 
 
 class ContainerError(RuntimeError):
@@ -90,8 +121,31 @@ def container_outputs(n: int) -> Dict[str, Tuple[str, str]]:
     dict of str to (str, str)
     """
     outputs = {f"{v}[{i}]": (PLANT, f"{v}[{i}]") for v in STATE_OUTPUTS for i in range(1, n + 1)}
-    outputs.update({f"tau[{i}]": (CTRL, f"tau[{i}]") for i in range(1, n + 1)})
+    outputs.update({f"{v}[{i}]": (CTRL, f"{v}[{i}]") for v in CONTROLLER_OUTPUTS for i in range(1, n + 1)})
     return outputs
+
+
+def container_parameters(system) -> Dict[str, Tuple[str, str]]:
+    """The container's parameters: name -> (component, variable) of the loop.
+
+    Every parameter of every component but :data:`HIDDEN_PARAMETERS`, named
+    ``<component>.<variable>`` as ``--set`` names it.
+
+    Parameters
+    ----------
+    system : cosim.engine.System
+        The loop (:func:`~cosim.experiments.runs.loop_system`).
+
+    Returns
+    -------
+    dict of str to (str, str)
+    """
+    out = {}
+    for name, fmu in system.components.items():
+        for variable, (causality, _) in _variables(fmu)[0].items():
+            if causality == "parameter" and f"{name}.{variable}" not in HIDDEN_PARAMETERS:
+                out[f"{name}.{variable}"] = (name, variable)
+    return out
 
 
 def write_loop_container(path: Path, scenario: str = "nominal", controller: str = "composite",
@@ -115,7 +169,9 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
         The default experiment's stop time [s].
     overrides : mapping, optional
         ``{"plant.K[1]": 300.0}``: applied on top of the scenario's and the
-        controller's parameters, as in :func:`~cosim.experiments.runs.loop_system`.
+        controller's parameters, as in :func:`~cosim.experiments.runs.loop_system`;
+        they become the start values of the container's parameters
+        (:func:`container_parameters`), or of the embedded inputs they set.
     arm : Arm, optional
         The arm; default the paper's.
     scheduling : {"parallel", "sequential"}
@@ -146,6 +202,7 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
     system = loop_system(scenario, controller, Path(fmu_dir), overrides, arm)
     embedded = {name: f"{name}.fmu" for name in system.components}
     outputs = container_outputs(arm.n)
+    parameters = container_parameters(system)
     with tempfile.TemporaryDirectory(prefix="flexcosim_container_") as tmp:
         work = Path(tmp)
         for name, fmu in system.components.items():
@@ -159,6 +216,8 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
                 raise ValueError(f"{src}.{src_var} -> {dst}.{dst_var}: the container links values as they "
                                  "are, without a linear transformation")
             node.add_link(embedded[src], src_var, embedded[dst], dst_var)
+        for name, (component, variable) in parameters.items():
+            node.add_input(name, embedded[component], variable)
         for full, value in system.parameters.items():
             component, variable = full.split(".", 1)
             node.add_start_value(embedded[component], variable, _start_text(value))
@@ -173,7 +232,7 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
         built = work / f"{path.stem}.fmu"
         if not built.is_file():
             raise ContainerError(f"FMU Manipulation Toolbox wrote no {built.name}{_tail(log)}")
-        _complete_description(built, system, outputs, stop_time)
+        _complete_description(built, system, {**outputs, **parameters}, stop_time)
         path.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(built), str(path))
     return path
@@ -184,7 +243,7 @@ def _toolbox_log():
     """Keep the toolbox's log records instead of printing them.
 
     It warns about every output left unexposed (by design here: the
-    container exposes the plant's states and the torques) and that the plant
+    container exposes the states, the torques and the errors) and that the plant
     is initialised without the torque of the loop (as our masters do); only
     a failure's records are worth showing.
     """
@@ -208,32 +267,33 @@ def _tail(records, n: int = 5) -> str:
     return f" (toolbox: {' | '.join(lines)})" if lines else ""
 
 
-def _units(fmu: Path) -> Tuple[Dict[str, str], Dict[str, ET.Element]]:
-    """An FMU's Real variables' units (direct or through their type) and its unit definitions."""
+def _variables(fmu: Path) -> Tuple[Dict[str, Tuple[str, Optional[str]]], Dict[str, ET.Element]]:
+    """An FMU's variables, name -> (causality, unit of a Real, direct or through its type), and its units."""
     with zipfile.ZipFile(fmu) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
     type_units = {t.get("name"): t.find("Real").get("unit") for t in root.iter("SimpleType")
                   if t.find("Real") is not None and t.find("Real").get("unit")}
-    units = {}
+    variables = {}
     for v in root.iter("ScalarVariable"):
         real = v.find("Real")
-        if real is not None:
-            unit = real.get("unit") or type_units.get(real.get("declaredType"))
-            if unit:
-                units[v.get("name")] = unit
+        unit = None if real is None else real.get("unit") or type_units.get(real.get("declaredType"))
+        variables[v.get("name")] = (v.get("causality", "local"), unit)
     definitions = {u.get("name"): u for u in root.iter("Unit")}
-    return units, definitions
+    return variables, definitions
 
 
-def _complete_description(container: Path, system, outputs: Mapping[str, Tuple[str, str]],
+def _complete_description(container: Path, system, exposed: Mapping[str, Tuple[str, str]],
                           stop_time: float) -> None:
-    """Give the container's variables the units of what they expose, and the scenario's stop time."""
+    """Give the container's variables the units of what they expose, our licence and version, the stop time.
+
+    ``exposed``: the container's outputs and parameters, name -> (component, variable).
+    """
     units, definitions = {}, {}
     for name, fmu in system.components.items():
-        own, defs = _units(fmu)
-        units.update({f"{name}.{v}": u for v, u in own.items()})
+        own, defs = _variables(fmu)
+        units.update({f"{name}.{v}": u for v, (_, u) in own.items() if u})
         definitions.update(defs)
-    exposed = {name: f"{component}.{variable}" for name, (component, variable) in outputs.items()}
+    exposed = {name: f"{component}.{variable}" for name, (component, variable) in exposed.items()}
     with zipfile.ZipFile(container) as z:
         members = [(info, z.read(info)) for info in z.infolist()]
     text = dict((info.filename, data) for info, data in members)["modelDescription.xml"]
@@ -253,6 +313,9 @@ def _complete_description(container: Path, system, outputs: Mapping[str, Tuple[s
         # after ModelExchange/CoSimulation, before everything else (the schema's order)
         kinds = [i for i, child in enumerate(root) if child.tag in ("ModelExchange", "CoSimulation")]
         root.insert(kinds[-1] + 1 if kinds else 0, block)
+    root.set("license", FmuAdapter.LICENSE)
+    root.set("author", FmuAdapter.AUTHOR)
+    root.set("version", __version__)
     experiment = root.find("DefaultExperiment")
     if experiment is not None:
         experiment.set("stopTime", repr(float(stop_time)))
