@@ -153,10 +153,11 @@ def test_robot_fmus_run_where_the_project_is_not_importable(ur5_fmus, model):
 
 
 def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
-    """Six joints: the plant's 24 states and 6 torques as outputs, equal to our Jacobi master."""
-    from fmpy import simulate_fmu
+    """Six joints: the plant's 24 states, 6 torques and 6 errors as outputs, equal to our Jacobi master."""
+    from fmpy import read_model_description, simulate_fmu
 
     from cosim.experiments.arms import arm
+    from cosim.experiments.container import container_outputs
     from cosim.experiments.runs import loop_system
 
     out = tmp_path / "ur5_loop.fmu"
@@ -164,9 +165,11 @@ def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
                  "--stop-time", "0.1"]) == 0
     # with a logger of its own, as tests/test_container.py explains
     rows = simulate_fmu(str(out), stop_time=0.1, step_size=1e-3, output_interval=1e-3, logger=lambda *args: None)
-    assert len(rows.dtype.names) == 1 + 5 * 6
+    parameters = {v.name for v in read_model_description(str(out)).modelVariables if v.causality == "parameter"}
+    assert {"plant.K[6]", "ctrl.Kv[6]", "ctrl.offset[6]", "ctrl.omega"} <= parameters
+    outputs = container_outputs(6)
+    assert len(outputs) == 6 * 6 and set(rows.dtype.names) == {"time", *outputs}
     ours = simulate(loop_system("nominal", "composite", ur5_fmus, arm=arm("ur5")), 0.1, 1e-3, algorithm="jacobi",
                     progress=False)
-    for name in rows.dtype.names[1:]:
-        column = f"ctrl.{name}" if name.startswith("tau") else f"plant.{name}"
-        assert np.max(np.abs(rows[name] - ours[column])) <= 1e-9, name
+    for name, (component, variable) in outputs.items():
+        assert np.max(np.abs(rows[name] - ours[f"{component}.{variable}"])) <= 1e-9, name

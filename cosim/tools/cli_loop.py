@@ -255,7 +255,9 @@ def add_loop_commands(sub) -> None:
     p.set_defaults(func=_cmd_ssp)
 
     p = sub.add_parser("container", help="write the closed loop of a scenario as one FMI 2.0 Co-Simulation FMU "
-                                          "(needs the [container] extra)")
+                                          "whose parameters are the plant's and the controller's (plant.K[1], "
+                                          "ctrl.Kv[1], ...; --set gives their start values) and whose outputs are "
+                                          "q, dq, qf, dqf, tau and e (needs the [container] extra)")
     closed_loop_options(p)
     p.add_argument("--out", required=True, help="the container FMU to write, <identifier>.fmu (its folder is "
                                                 "created)")
