@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import math
 import os
-from typing import Optional, Sequence
+from typing import Dict, List, Optional, Sequence
 
 from cosim.fmi.adapter import Variable
 from cosim.fmi.robot import RobotSpec
@@ -86,6 +86,18 @@ def _outputs(joints, descriptions, units):
                                [f"Estimate of {text}" for text in descriptions], units, offset=True)
 
 
+def nominal_estimates(spec: RobotSpec, urdf: str) -> Dict[str, List[float]]:
+    """The keywords of :func:`aim_adapter` computed when its FMU is built: ``{"theta0": [...]}``.
+
+    ``theta0`` (14 n floats) are the URDF's nominal parameters
+    (:func:`~controller_fmu.aim_n.nominal_theta`), read with Pinocchio from
+    the file ``urdf``; the FMU gets the values, so it needs no URDF parsing
+    to declare its start values.
+    """
+    spec.validate()
+    return {"theta0": [float(t) for t in nominal_theta(RigidBodyRegressor(arm_model(spec, urdf)), spec)]}
+
+
 def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
                 theta0: Optional[Sequence[float]] = None) -> type:
     """The FMI adapter class ``AdaptiveManifoldController`` of the AIM baseline for ``spec``.
@@ -118,7 +130,7 @@ def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
     if theta0 is None:
         if urdf is None:
             raise ValueError("aim_adapter needs the URDF's path or theta0 for the initial estimates")
-        theta0 = nominal_theta(RigidBodyRegressor(arm_model(spec, urdf)), spec)
+        theta0 = nominal_estimates(spec, urdf)["theta0"]
     theta0 = tuple(float(t) for t in theta0)
     if len(theta0) != len(names):
         raise ValueError(f"theta0 has {len(theta0)} values; a {n}-joint arm has {len(names)} parameters")

@@ -1,7 +1,8 @@
 """The named controllers, one registry: which FMU each is, its preset parameters, the arms it runs on.
 
 A named controller (``composite``, ``pd``, ``aim-true``, ...) is one of the
-controller FMUs with some of its parameters set: ``rigid`` and ``pd`` are the
+controller FMUs (a law of :data:`controller_fmu.laws.LAWS`) with some of its
+parameters set: ``rigid`` and ``pd`` are the
 composite FMU with ``gamma = 0`` (and ``Gamma0 = 0``), ``aim-true`` the AIM
 FMU started from the nominal plant's parameters. :data:`CONTROLLERS` lists
 them once; the n-joint composite FMU takes its presets from it
@@ -11,13 +12,14 @@ controllers up in it, through the arm an experiment runs on
 
 Kinds of arm (:data:`PAPER`, :data:`ROBOT`): the paper's two-link arm, whose
 FMUs are the analytic two-link ones, and any robot read from a URDF, whose
-FMUs are built for its n joints. A controller names the kinds it exists for:
-its parameters must mean the same on every arm of that kind (``aim-true``'s
-twelve estimates are the two-link arm's; the tuned presets were chosen on it).
+FMUs are built for its n joints. A controller exists for the kinds its law has
+an FMU for, or for those of them it names: its parameters must mean the same
+on every arm of that kind (``aim-true``'s twelve estimates are the two-link
+arm's; the tuned presets were chosen on it).
 
-Adding a controller: its FMU (a spec of :mod:`cosim.fmi.specs`) and one
-:class:`Controller` here. Bundled into the controller FMUs, so it imports
-only the standard library and this package.
+Adding a controller: one :class:`Controller` here, naming a law's FMU (a new
+law: first its entry in :data:`controller_fmu.laws.LAWS`). Bundled into the
+controller FMUs, so it imports only the standard library and this package.
 """
 from __future__ import annotations
 
@@ -25,10 +27,7 @@ from dataclasses import dataclass
 from typing import Dict, Mapping, Tuple
 
 from .composite import CompositeParams
-
-#: The kinds of arm a controller can run on: the paper's two-link arm, a robot of any n joints.
-PAPER, ROBOT = "paper", "robot"
-ARM_KINDS = (PAPER, ROBOT)
+from .laws import ARM_KINDS, LAWS, PAPER, ROBOT  # noqa: F401 -- the experiments read the kinds of arm here
 
 COMPOSITE_FMU = "CompositeNNController"
 AIM_FMU = "AdaptiveManifoldController"
@@ -76,23 +75,41 @@ class Controller:
     name : str
         What the user types (``--controller``).
     model : str
-        Model identifier of its FMU (the file ``<model>.fmu``).
+        Model identifier of its FMU (the file ``<model>.fmu``): a key of
+        :data:`controller_fmu.laws.LAWS`.
     parameters : dict of str to float
         FMU parameter values set on top of the FMU's defaults (``{"gamma": 0.0}``).
     description : str
         One line: what the controller is.
     arms : tuple of str
-        The kinds of arm it exists for (:data:`ARM_KINDS`).
+        The kinds of arm it exists for (:data:`ARM_KINDS`); not given, every
+        kind its law has an FMU for.
+
+    Raises
+    ------
+    ValueError
+        A model that is not a law's, or a kind of arm its law has no FMU for.
     """
 
     name: str
     model: str
     parameters: Mapping[str, float]
     description: str
-    arms: Tuple[str, ...] = ARM_KINDS
+    arms: Tuple[str, ...] = ()
+
+    def __post_init__(self):
+        law = LAWS.get(self.model)
+        if law is None:
+            raise ValueError(f"controller {self.name!r}: {self.model!r} is not the FMU of a law "
+                             f"({', '.join(LAWS)})")
+        if not self.arms:
+            object.__setattr__(self, "arms", law.arms)
+        missing = [kind for kind in self.arms if kind not in law.arms]
+        if missing:
+            raise ValueError(f"controller {self.name!r}: {self.model} has no FMU for the {', '.join(missing)} arm")
 
 
-def _composite(name: str, description: str, arms: Tuple[str, ...] = ARM_KINDS) -> Controller:
+def _composite(name: str, description: str, arms: Tuple[str, ...] = ()) -> Controller:
     """A preset of the composite FMU: the law's named variant (``CompositeParams.PRESETS``)."""
     return Controller(name, COMPOSITE_FMU, composite_parameters(CompositeParams.PRESETS[name]), description, arms)
 

@@ -18,14 +18,16 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from controller_fmu import laws
+
 from .metrics import DEFAULT_AMPLITUDE, DEFAULT_OMEGA, divergence, sine
 
 #: Period of the paper's reference [s]: 2 pi / w.
 PERIOD = 2.0 * math.pi / DEFAULT_OMEGA
 #: Relative tolerance of "no higher than the period before".
 MONOTONE_TOLERANCE = 0.01
-#: Outputs that measure how far the adaptation has gone, when the controller has them.
-NORMS = ("W0_norm", "W1_norm", "theta_norm")
+#: Outputs that measure how far the adaptation has gone, when the controller has them: the laws' norms.
+NORMS = laws.NORMS
 #: Band [Hz] and window [s] of the burst measure: the arm's motor-on-spring mode, 12-16 Hz at
 #: the nominal stiffness, that the paper's feedback gains destabilise while the second link
 #: is stretched out (docs/studies/bursts.md).

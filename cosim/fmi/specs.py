@@ -1,4 +1,7 @@
-"""What makes each FMU of the project: :class:`FmuSpec`, the list :data:`FMUS`.
+"""What makes each FMU of the project: :class:`FmuSpec`, the list :data:`FMUS`, :func:`robot_fmus`.
+
+The plant's specs are here; a controller's follow from its law's entry in
+:data:`controller_fmu.laws.LAWS`.
 
 Shared by the builder (:mod:`cosim.fmi.export`, :mod:`cosim.fmi.description`)
 and the cross-check writer (:mod:`cosim.fmi.crosscheck`), which all need a
@@ -13,6 +16,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import List, Tuple
+
+from controller_fmu.laws import LAWS, function
 
 
 @dataclass(frozen=True)
@@ -57,12 +62,18 @@ class FmuSpec:
     resources_dir: str = ""
 
 
-#: Every FMU of the project, in build order.
-FMUS: List[FmuSpec] = [
-    FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",)),
-    FmuSpec("CompositeNNController", "controller_fmu.fmu", ("controller_fmu",), stop_time=40.0),
-    FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_fmu", ("controller_fmu",), stop_time=40.0),
-]
+#: The plant's FMU of the paper's arm; the controllers' come from :data:`controller_fmu.laws.LAWS`.
+PLANT = FmuSpec("FlexibleJointRobot", "plant_fmu.fmu", ("plant_fmu",))
+
+
+def _packages(module: str) -> Tuple[str, ...]:
+    """The packages an FMU bundles: its module's own (a law lives in one package)."""
+    return (module.partition(".")[0],)
+
+
+#: Every FMU of the project, in build order: the plant, then each law that exists for the paper's arm.
+FMUS: List[FmuSpec] = [PLANT] + [FmuSpec(law.model, law.paper, _packages(law.paper), stop_time=law.stop_time)
+                                 for law in LAWS.values() if law.paper]
 
 
 def adapter_class(spec: FmuSpec):
@@ -97,7 +108,7 @@ def _robot_class(spec: FmuSpec):
 
 
 def robot_fmus(robot, urdf_text: str, urdf_file: str) -> List[FmuSpec]:
-    """The FMUs of an n-joint robot: plant, composite controller, AIM controller.
+    """The FMUs of an n-joint robot: the plant, then each law that exists for robots.
 
     Parameters
     ----------
@@ -106,20 +117,20 @@ def robot_fmus(robot, urdf_text: str, urdf_file: str) -> List[FmuSpec]:
         The URDF, put into each FMU's resources as ``robot.urdf`` (the spec's name).
     urdf_file : str
         The same URDF as a file here, with that name: its folder is the
-        resources folder of in-process instances, and the AIM controller's
-        nominal initial estimates are computed from it at build time (the
-        FMU gets the values, so it is the class that was built).
+        resources folder of in-process instances, and a law's build keywords
+        (:attr:`controller_fmu.laws.Law.build`, the AIM controller's nominal
+        initial estimates) are computed from it.
     """
     if Path(urdf_file).name != robot.urdf:
         raise ValueError(f"the URDF file {urdf_file} is not named {robot.urdf!r} as the spec says")
     common = dict(robot=robot.to_json(), resources=((robot.urdf, urdf_text),),
                   resources_dir=str(Path(urdf_file).resolve().parent))
-    plant = FmuSpec("FlexibleJointRobot", "plant_fmu.nfmu", ("plant_fmu",), factory="plant_adapter", **common)
-    composite = FmuSpec("CompositeNNController", "controller_fmu.nfmu", ("controller_fmu",), stop_time=40.0,
-                        factory="composite_adapter", **common)
-    aim = FmuSpec("AdaptiveManifoldController", "controller_fmu.aim_nfmu", ("controller_fmu",), stop_time=40.0,
-                  factory="aim_adapter", factory_kwargs=json.dumps({"urdf": str(urdf_file)}), **common)
-    theta0 = [v.start for v in adapter_class(aim).VARIABLES if v.name.startswith("theta0[")]
-    aim = FmuSpec(aim.model_identifier, aim.module, aim.packages, aim.stop_time, aim.step_size,
-                  factory="aim_adapter", factory_kwargs=json.dumps({"theta0": theta0}), **common)
-    return [plant, composite, aim]
+    out = [FmuSpec("FlexibleJointRobot", "plant_fmu.nfmu", ("plant_fmu",), factory="plant_adapter", **common)]
+    for law in LAWS.values():
+        if not law.robot:
+            continue
+        module, factory = law.robot.split(":")
+        keywords = function(law.build)(robot, str(urdf_file)) if law.build else {}
+        out.append(FmuSpec(law.model, module, _packages(module), law.stop_time, factory=factory,
+                           factory_kwargs=json.dumps(keywords), **common))
+    return out
