@@ -109,7 +109,7 @@ def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
         ``resources`` folder at exitInitializationMode.
     urdf : str, optional
         Path of the robot's URDF, read (with Pinocchio) for the nominal
-        initial estimates (:func:`nominal_theta`) when ``theta0`` is not given.
+        initial estimates (:func:`nominal_estimates`) when ``theta0`` is not given.
     theta0 : (14 n,) sequence of float, optional
         Start values of the initial estimates ``theta0[k]``; given, the URDF is
         not read here (so an FMU's entry module can pass the values its build
