@@ -16,9 +16,19 @@ from .model import DEFAULT_INTERNAL_STEP, FlexibleJointArm
 _DEFAULTS = ArmParameters()
 
 
+def strict_note(bounds) -> str:
+    """The words that say a ``min`` is exclusive, for the modelDescription.
+
+    FMI has only inclusive ranges: a variable whose ``strict_min`` rejects the
+    value ``min`` itself (a stiffness, a mass) still declares ``min="0.0"``, and
+    its description says that 0 is refused.
+    """
+    return f", > {bounds['min']:g} (min exclusive)" if bounds.get("strict_min") else ""
+
+
 def _pair(name, start, unit, description, **kw):
     return [Variable(f"{name}[{i}]", "parameter", float(start[i - 1]), unit,
-                     f"{description}, joint {i}", **kw) for i in (1, 2)]
+                     f"{description}, joint {i}{strict_note(kw)}", **kw) for i in (1, 2)]
 
 
 def _ports(name, causality, unit, description):

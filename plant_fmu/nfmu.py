@@ -18,6 +18,7 @@ import os
 from cosim.fmi.adapter import FmuAdapter, Variable
 from cosim.fmi.robot import RobotSpec
 
+from .fmu import strict_note
 from .model import DEFAULT_INTERNAL_STEP
 
 # Imported here, not in build(): inside an FMU the bundle's packages are only
@@ -63,7 +64,7 @@ def plant_variables(spec: RobotSpec):
     for field, unit, description, bounds in _PER_JOINT:
         values = getattr(spec, field)
         out += [Variable(f"{field}[{i}]", "parameter", float(values[i - 1]), unit,
-                         f"{description}, joint {i}", **bounds) for i in range(1, n + 1)]
+                         f"{description}, joint {i}{strict_note(bounds)}", **bounds) for i in range(1, n + 1)]
     out += [
         Variable("g0", "parameter", float(spec.g0), "m/s2", "Gravitational acceleration, along -z of the base",
                  min=0.0),
