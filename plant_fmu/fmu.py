@@ -21,14 +21,15 @@ def strict_note(bounds) -> str:
 
     FMI has only inclusive ranges: a variable whose ``strict_min`` rejects the
     value ``min`` itself (a stiffness, a mass) still declares ``min="0.0"``, and
-    its description says that 0 is refused.
+    its description says that 0 is refused. The words go before the element's
+    ", joint i", which an FMI 3.0 array's description drops.
     """
-    return f", > {bounds['min']:g} (min exclusive)" if bounds.get("strict_min") else ""
+    return f" (> {bounds['min']:g}: the min is exclusive)" if bounds.get("strict_min") else ""
 
 
 def _pair(name, start, unit, description, **kw):
     return [Variable(f"{name}[{i}]", "parameter", float(start[i - 1]), unit,
-                     f"{description}, joint {i}{strict_note(kw)}", **kw) for i in (1, 2)]
+                     f"{description}{strict_note(kw)}, joint {i}", **kw) for i in (1, 2)]
 
 
 def _ports(name, causality, unit, description):

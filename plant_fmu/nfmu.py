@@ -64,7 +64,7 @@ def plant_variables(spec: RobotSpec):
     for field, unit, description, bounds in _PER_JOINT:
         values = getattr(spec, field)
         out += [Variable(f"{field}[{i}]", "parameter", float(values[i - 1]), unit,
-                         f"{description}, joint {i}{strict_note(bounds)}", **bounds) for i in range(1, n + 1)]
+                         f"{description}{strict_note(bounds)}, joint {i}", **bounds) for i in range(1, n + 1)]
     out += [
         Variable("g0", "parameter", float(spec.g0), "m/s2", "Gravitational acceleration, along -z of the base",
                  min=0.0),
