@@ -104,3 +104,16 @@ def test_ci_files_the_counts_pytest_printed(tmp_path):
     assert re.fullmatch(r"\| default suite \| \d+ \| 700 passed, 3 skipped, 12 deselected in 480.12s "
                         r"\(0:08:00\) \|", rows[3])
     assert (tmp_path / "build" / "ci" / "summary.md").read_text() == done.stdout
+
+
+def test_the_cross_check_files_are_written_for_fmi2_only(tmp_path):
+    # the README's command table and the checking guide: beside each FMI 2.0 FMU, none for FMI 3.0
+    from cosim.fmi.export import build_all
+    from cosim.fmi.specs import FMUS
+
+    plant = [s for s in FMUS if s.model_identifier == "FlexibleJointRobot"]
+    built = build_all(tmp_path, specs=plant, fmi=(2, 3))
+    assert built == [tmp_path / "FlexibleJointRobot.fmu", tmp_path / "fmi3" / "FlexibleJointRobot.fmu"]
+    assert {p.name for p in tmp_path.glob("FlexibleJointRobot_*")} == {
+        "FlexibleJointRobot_in.csv", "FlexibleJointRobot_ref.csv", "FlexibleJointRobot_ref.opt"}
+    assert sorted(p.name for p in (tmp_path / "fmi3").iterdir()) == ["FlexibleJointRobot.fmu"]
