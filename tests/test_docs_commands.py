@@ -13,6 +13,7 @@ command's point is not its length.
 """
 from __future__ import annotations
 
+import functools
 import re
 import shlex
 import shutil
@@ -96,10 +97,16 @@ def test_the_docs_show_commands():
     assert len(COMMANDS) >= 50
 
 
+@functools.lru_cache(maxsize=None)
+def _the_parser():
+    # built once: parsing leaves a parser as it was, and building one imports every sub-command
+    return _parser()
+
+
 def _accepted(argv: List[str]) -> None:
     """Parse ``argv`` as ``main`` does before it runs anything (SystemExit or UsageError if refused)."""
     try:
-        args = _parser().parse_args(argv)
+        args = _the_parser().parse_args(argv)
     except SystemExit as exc:
         if argv == ["--version"] and exc.code == 0:
             return
