@@ -16,9 +16,20 @@ from .model import DEFAULT_INTERNAL_STEP, FlexibleJointArm
 _DEFAULTS = ArmParameters()
 
 
+def strict_note(bounds) -> str:
+    """The words that say a ``min`` is exclusive, for the modelDescription.
+
+    FMI has only inclusive ranges: a variable whose ``strict_min`` rejects the
+    value ``min`` itself (a stiffness, a mass) still declares ``min="0.0"``, and
+    its description says that 0 is refused. The words go before the element's
+    ", joint i", which an FMI 3.0 array's description drops.
+    """
+    return f" (> {bounds['min']:g}: the min is exclusive)" if bounds.get("strict_min") else ""
+
+
 def _pair(name, start, unit, description, **kw):
     return [Variable(f"{name}[{i}]", "parameter", float(start[i - 1]), unit,
-                     f"{description}, joint {i}", **kw) for i in (1, 2)]
+                     f"{description}{strict_note(kw)}, joint {i}", **kw) for i in (1, 2)]
 
 
 def _ports(name, causality, unit, description):
