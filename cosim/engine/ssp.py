@@ -43,9 +43,10 @@ from xml.etree import ElementTree as ET
 from fmpy.ssp import ssd as fmpy_ssd
 
 from .fmufile import read_description, why_not_an_fmu
-from .system import Connection, System, split_name
+from .errors import UnknownVariableError
+from .system import Connection, System, connection_problems, split_name
 
-__all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "EXPERIMENT_ANNOTATION", "OMS_ANNOTATION"]
+__all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "unconnected_inputs", "EXPERIMENT_ANNOTATION", "OMS_ANNOTATION"]
 
 NS_SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 NS_SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -69,7 +70,18 @@ for _prefix, _uri in _PREFIXES.items():
 
 
 class SSPError(ValueError):
-    """The SSP archive is malformed or uses a feature that is not supported."""
+    """The SSP archive is malformed or uses a feature that is not supported.
+
+    Attributes
+    ----------
+    problems : list of str
+        One line per fault found (a single one for most errors; every fault
+        of the connections and connectors when :func:`read_ssp` checks them).
+    """
+
+    def __init__(self, message: str, problems: Sequence[str] | None = None):
+        super().__init__(message)
+        self.problems = list(problems) if problems else [message]
 
 
 @dataclass
@@ -281,8 +293,6 @@ def _resource_names(components, models) -> dict:
 
 def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
     """``{"inst.var": v}`` -> ``{inst: {var: (FMI type, v)}}``, names checked."""
-    from .errors import UnknownVariableError
-
     out: dict[str, dict[str, tuple[str, Any]]] = {}
     for full, value in parameters.items():
         inst, var = split_name(full, models)
@@ -296,8 +306,6 @@ def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
 
 def _ports_used(conns: Sequence[Connection], models) -> set[tuple[str, str]]:
     """(instance, variable) of every connection end, names checked."""
-    from .errors import UnknownVariableError
-
     used = set()
     for c in conns:
         for inst, var in ((c.src_inst, c.src_var), (c.dst_inst, c.dst_var)):
@@ -336,7 +344,13 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
     Raises
     ------
     SSPError
-        Unsupported content (non-FMU components, unresolvable connections).
+        Unsupported content (non-FMU components, unresolvable connections),
+        or connections that cannot run, each fault one line of ``problems``:
+        a connection to a connector the SSD does not declare, a connector
+        that names no variable of its FMU (for an FMI 3.0 FMU, its scalars
+        and array elements ``q[1]`` count), an input with two sources, a
+        connection from a variable that is not an output or into one that is
+        not an input, or between variables of different types.
     """
     path = Path(path)
     try:
@@ -361,7 +375,12 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
             if why is not None:
                 member = Path(os.path.relpath(fmu, unzipdir)).as_posix()
                 raise SSPError(f"{path.name}: {member} (component {name}) is not an FMU: {why}")
-        connections = _resolve_connections(ssd.system, components, _read_transformations(path))
+        problems: list[str] = []
+        connections = _resolve_connections(ssd.system, components, _read_transformations(path), problems)
+        problems += _fmu_problems(ssd.system, components, connections)
+        if problems:
+            raise SSPError(f"{path.name}: " + "; ".join(problems),
+                           [f"{path.name}: {line}" for line in problems])
         parameters = _collect_parameters(ssd.system, "", path, components)
     except BaseException:
         # the System that would own the unpacked files is never made
@@ -396,11 +415,12 @@ def _collect_components(system, prefix: str, base: Path, out: dict[str, str]) ->
             _collect_components(element, _child_prefix(prefix, element.name), base, out)
 
 
-def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
+def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping, problems: list) -> list:
     """Flatten connections of ``system`` (recursively) to qualified endpoints.
 
     Returns a list of ``(start, end, factor, offset)`` with endpoint names
-    ``("component"|"system", qualified name)``.
+    ``("component"|"system", qualified name)``; a connection to a connector
+    its component does not declare adds a line to ``problems``.
     """
     edges = []
     element_kind = {}
@@ -412,7 +432,7 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
         elif isinstance(element, fmpy_ssd.System):
             element_kind[element.name] = "system"
             edges += _endpoints(element, _child_prefix(prefix, element.name), kinds,
-                                transforms)
+                                transforms, problems)
     for c in system.connections:
         ends = []
         for elem, conn in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
@@ -422,6 +442,9 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
                 ends.append(("system", f"{prefix}{elem}.{conn}"))
             elif element_kind.get(elem) == "component":
                 ends.append(("component", f"{prefix}{elem}.{conn}"))
+                if ends[-1] not in kinds:
+                    problems.append(f"component '{prefix}{elem}': connector '{conn}' is connected "
+                                    "but not declared in the SSD")
             else:
                 raise SSPError(f"connection refers to unknown element '{prefix}{elem}'")
         key = (prefix, c.startElement, c.startConnector, c.endElement, c.endConnector)
@@ -430,11 +453,15 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
     return edges
 
 
-def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) -> list[Connection]:
-    """Component-to-component connections, traced through system connectors."""
+def _resolve_connections(root, instances: Iterable[str], transforms: Mapping,
+                         problems: list) -> list[Connection]:
+    """Component-to-component connections, traced through system connectors.
+
+    An end with two sources keeps the first and adds a line to ``problems``.
+    """
     instances = list(instances)
     kinds: dict = {}
-    edges = _endpoints(root, "", kinds, transforms)
+    edges = _endpoints(root, "", kinds, transforms, problems)
     driver: dict = {}
     for start, end, factor, offset in edges:
         # SSP connections run from start to end; tolerate reversed ones
@@ -442,6 +469,10 @@ def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) ->
             if factor != 1.0 or offset != 0.0:
                 raise SSPError(f"reversed connection {start[1]} <- {end[1]} with a transformation")
             start, end = end, start
+        if end in driver:
+            problems.append(f"{_end_name(end, instances)} has two sources: {driver[end][0][1]} "
+                            f"and {start[1]}")
+            continue
         driver[end] = (start, factor, offset)
     result = []
     for end, (start, factor, offset) in driver.items():
@@ -461,6 +492,73 @@ def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) ->
         dst_inst, dst_var = split_name(end[1], instances)
         result.append(Connection(src_inst, src_var, dst_inst, dst_var, factor, offset))
     return result
+
+
+def _end_name(end: tuple, instances: Sequence[str]) -> str:
+    """``component 'plant': connector 'tau[1]'`` (or ``system connector 'sub.in'``) of an endpoint."""
+    if end[0] != "component":
+        return f"system connector '{end[1]}'"
+    inst, var = split_name(end[1], instances)
+    return f"component '{inst}': connector '{var}'"
+
+
+def _models(components: Mapping[str, str]) -> dict:
+    """Instance -> its model description, FMI 3.0 arrays seen as their elements (``q[1]``)."""
+    from .instance3 import element_view
+
+    return {inst: element_view(read_description(fmu, inst)) for inst, fmu in components.items()}
+
+
+def _fmu_problems(root, components: Mapping[str, str], connections: Sequence[Connection]) -> list[str]:
+    """What the FMUs say against the SSD: connectors they lack, connections they cannot run."""
+    models = _models(components)
+    variables = {inst: {v.name: v for v in md.modelVariables} for inst, md in models.items()}
+    problems = []
+    for inst, connector in _declared_connectors(root, ""):
+        if connector not in variables[inst]:
+            problems.append(f"component '{inst}': connector '{connector}' names no variable of its FMU "
+                            f"({Path(components[inst]).name})")
+
+    def variable(inst, var):
+        if var not in variables[inst]:
+            raise UnknownVariableError(f"component '{inst}' has no variable '{var}'")
+        return variables[inst][var]
+
+    for error, message in connection_problems(variable, connections):
+        if error is not UnknownVariableError:  # a connector its FMU lacks is said above
+            problems.append(message)
+    return problems
+
+
+def _declared_connectors(system, prefix: str):
+    """(instance, connector name) of every component connector declared in ``system`` and below."""
+    for element in system.elements:
+        if isinstance(element, fmpy_ssd.Component):
+            for con in element.connectors:
+                yield prefix + element.name, con.name
+        elif isinstance(element, fmpy_ssd.System):
+            yield from _declared_connectors(element, _child_prefix(prefix, element.name))
+
+
+def unconnected_inputs(system: System) -> list[str]:
+    """``instance.variable`` of every input of ``system``'s FMUs that no connection drives.
+
+    Such an input keeps its start value (or the value a parameter binding
+    gives it) for the whole run.
+
+    Parameters
+    ----------
+    system : System
+
+    Returns
+    -------
+    list of str
+        In component order, then the FMU's variable order (FMI 3.0 arrays as
+        their elements).
+    """
+    driven = {(c.dst_inst, c.dst_var) for c in system.connection_list()}
+    return [f"{inst}.{v.name}" for inst, md in _models(system.components).items()
+            for v in md.modelVariables if v.causality == "input" and (inst, v.name) not in driven]
 
 
 def _collect_parameters(system, prefix: str, archive: Path, components: Mapping[str, str]) -> dict:

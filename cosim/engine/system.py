@@ -110,34 +110,70 @@ def split_name(name: str, instances: Iterable[str]) -> tuple[str, str]:
     return best, name[len(best) + 1:]
 
 
-def _validate_connections(instances: Mapping[str, Instance],
-                          connections: Sequence[Connection]) -> None:
-    """Check names, causalities, types and that no input is driven twice."""
+def connection_problems(variable, connections: Sequence[Connection]):
+    """Every fault of ``connections``, in order: ``(error class, message)`` pairs.
+
+    Parameters
+    ----------
+    variable : callable
+        ``variable(instance, name)`` -> the model variable (with ``causality``
+        and ``type``); raises :class:`UnknownVariableError` for a name that
+        does not exist (an unknown instance included).
+    connections : sequence of Connection
+
+    Yields
+    ------
+    (type, str)
+        :class:`UnknownVariableError` for a name that does not exist,
+        :class:`ConnectionSpecError` for a wrong causality or type, a linear
+        transformation of non-Real values or an input driven twice.
+    """
     driven: dict[tuple[str, str], Connection] = {}
     for c in connections:
-        for inst in (c.src_inst, c.dst_inst):
-            if inst not in instances:
-                raise UnknownVariableError(f"connection {_fmt(c)}: unknown instance '{inst}'")
-        src = instances[c.src_inst].variable(c.src_var)
-        dst = instances[c.dst_inst].variable(c.dst_var)
-        if src.causality != "output":
-            raise ConnectionSpecError(f"connection {_fmt(c)}: '{c.src_inst}.{c.src_var}' "
-                                      f"is not an output (causality {src.causality})")
-        if dst.causality != "input":
-            raise ConnectionSpecError(f"connection {_fmt(c)}: '{c.dst_inst}.{c.dst_var}' "
-                                      f"is not an input (causality {dst.causality})")
-        gs, gd = _GROUP_OF_TYPE.get(src.type), _GROUP_OF_TYPE.get(dst.type)
-        if gs is None or gs != gd:
-            raise ConnectionSpecError(f"connection {_fmt(c)}: types {src.type} -> {dst.type} "
-                                      "are not compatible")
-        if gs != "Real" and (c.factor != 1.0 or c.offset != 0.0):
-            raise ConnectionSpecError(f"connection {_fmt(c)}: a linear transformation "
-                                      "needs Real variables")
+        ends = []
+        for inst, var in ((c.src_inst, c.src_var), (c.dst_inst, c.dst_var)):
+            try:
+                ends.append(variable(inst, var))
+            except UnknownVariableError as exc:
+                yield UnknownVariableError, f"connection {_fmt(c)}: {exc}"
+        yield from _end_problems(c, ends)
         key = (c.dst_inst, c.dst_var)
         if key in driven:
-            raise ConnectionSpecError(f"input '{c.dst_inst}.{c.dst_var}' is driven by both "
-                                      f"{_fmt(driven[key])} and {_fmt(c)}")
-        driven[key] = c
+            yield ConnectionSpecError, (f"input '{c.dst_inst}.{c.dst_var}' is driven by both "
+                                        f"{_fmt(driven[key])} and {_fmt(c)}")
+        driven.setdefault(key, c)
+
+
+def _end_problems(c: Connection, ends: list):
+    """The faults of one connection whose ends are the variables ``ends`` (none when one is unknown)."""
+    if len(ends) < 2:
+        return
+    src, dst = ends
+    if src.causality != "output":
+        yield ConnectionSpecError, (f"connection {_fmt(c)}: '{c.src_inst}.{c.src_var}' "
+                                    f"is not an output (causality {src.causality})")
+    if dst.causality != "input":
+        yield ConnectionSpecError, (f"connection {_fmt(c)}: '{c.dst_inst}.{c.dst_var}' "
+                                    f"is not an input (causality {dst.causality})")
+    gs, gd = _GROUP_OF_TYPE.get(src.type), _GROUP_OF_TYPE.get(dst.type)
+    if gs is None or gs != gd:
+        yield ConnectionSpecError, (f"connection {_fmt(c)}: types {src.type} -> {dst.type} "
+                                    "are not compatible")
+    elif gs != "Real" and (c.factor != 1.0 or c.offset != 0.0):
+        yield ConnectionSpecError, (f"connection {_fmt(c)}: a linear transformation "
+                                    "needs Real variables")
+
+
+def _validate_connections(instances: Mapping[str, Instance],
+                          connections: Sequence[Connection]) -> None:
+    """Check names, causalities, types and that no input is driven twice; raise the first fault."""
+    def variable(inst, var):
+        if inst not in instances:
+            raise UnknownVariableError(f"unknown instance '{inst}'")
+        return instances[inst].variable(var)
+
+    for error, message in connection_problems(variable, connections):
+        raise error(message)
 
 
 def _fmt(c: Connection) -> str:

@@ -157,20 +157,41 @@ def _cmd_container(args) -> int:
     return 0
 
 
+def _bounded_outputs(system) -> List[str]:
+    """Every output ``q[i]`` of the system's FMUs (the link angles of our plants), which `simulate` bounds."""
+    from ..engine.fmufile import read_description
+    from ..engine.instance3 import element_view
+    from ..fmi.naming import split_element
+
+    names = []
+    for inst, fmu in system.components.items():
+        for v in element_view(read_description(fmu, inst)).modelVariables:
+            split = split_element(v.name)
+            if v.causality == "output" and v.type == "Real" and split and split[0] == "q" and len(split[1]) == 1:
+                names.append(f"{inst}.{v.name}")
+    return names
+
+
 def _cmd_simulate(args) -> int:
-    from ..engine import CosimulationError, simulate, write_csv
+    from ..engine import CosimulationError, DivergenceError, simulate, write_csv
+    from ..engine.errors import CosimulationInterrupted
     from ..engine.master import step_count
-    from ..engine.ssp import SSPError, read_ssp
+    from ..engine.ssp import SSPError, read_ssp, unconnected_inputs
 
     if not Path(args.file).is_file():
         raise UsageError(f"{args.file}: no such file")
     check_output(args.out, "--out")
+    if not (math.isfinite(args.bound) and args.bound > 0):
+        raise UsageError(f"--bound {args.bound!r} must be a finite number > 0")
     if not zipfile.is_zipfile(args.file):
         raise UsageError(f"{args.file} is not an SSP archive: not a ZIP archive")
     try:
         system, experiment = read_ssp(args.file)
     except SSPError as exc:
-        raise UsageError(str(exc)) from None
+        # every fault of the file on its own line, then the usual exit status of bad input
+        for line in exc.problems[:-1]:
+            print(f"flexcosim simulate: error: {one_line(line)}", file=sys.stderr)
+        raise UsageError(exc.problems[-1]) from None
     except (zipfile.BadZipFile, KeyError) as exc:
         raise UsageError(f"{args.file} is not an SSP archive: {one_line(exc)}") from None
     stop = args.stop_time if args.stop_time is not None else experiment.stop_time
@@ -182,11 +203,27 @@ def _cmd_simulate(args) -> int:
         step_count(start, stop, step)
     except ValueError as exc:
         raise UsageError(f"{args.file} with --stop-time {stop!r} and --step {step!r}: {exc}") from None
+    free = unconnected_inputs(system)
+    if free:
+        print(f"note: {len(free)} input(s) without a connection keep their start value: {', '.join(free)}",
+              file=sys.stderr)
+    bounded = _bounded_outputs(system)
     out = Path(args.out)
+    status = "ok"
     try:
         result = simulate(system, stop_time=stop, step_size=step, start_time=start, algorithm=args.master,
                           loop_tolerance=args.loop_tolerance, loop_iterations=args.loop_iterations,
-                          loop_method=args.loop_method)
+                          loop_method=args.loop_method, bounds={name: args.bound for name in bounded})
+    except DivergenceError as exc:
+        # a diverged run is a result, as for `run`: its rows up to the bound are kept
+        result, status = exc.result, f"diverged at t = {exc.time:.3f} s ({one_line(exc)})"
+    except CosimulationInterrupted as exc:
+        if exc.result is not None and len(exc.result):
+            out.mkdir(parents=True, exist_ok=True)
+            write_csv(exc.result, out / "results.csv")
+            print(f"status: interrupted at t = {exc.time:.3f} s ({len(exc.result)} rows in "
+                  f"{out / 'results.csv'})")
+        raise
     except CosimulationError as exc:
         # keep what was computed before the failure
         if exc.result is not None and len(exc.result):
@@ -198,11 +235,14 @@ def _cmd_simulate(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_csv(result, out / "results.csv")
     print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {out / 'results.csv'}")
+    print(f"bound: |q[i]| <= {args.bound:g} on " + (", ".join(bounded) if bounded else "nothing (no output q[i])"))
+    print(f"status: {status}")
     return 0
 
 
 def add_loop_commands(sub) -> None:
     """The parsers of build, demo, run, report, ssp, container and simulate, in that order."""
+    from ..experiments.metrics import DIVERGENCE_BOUND
     from ..experiments.scenarios import STEP, STOP_TIME
 
     p = sub.add_parser("build", help="build every FMU of the project (of one arm)")
@@ -284,5 +324,9 @@ def add_loop_commands(sub) -> None:
     p.add_argument("--loop-method", default="auto", choices=["auto", "fixed-point", "newton", "none"],
                    help="algebraic loops: fixed-point iteration with Newton when it stalls (auto), one "
                         "of the two only, or refuse a system with a loop (none) (default: %(default)s)")
+    p.add_argument("--bound", type=float, default=DIVERGENCE_BOUND,
+                   help="the run counts as diverged, and stops, when an output q[i] of any component (the link "
+                        "angles of our plants) leaves [-BOUND, BOUND] or is NaN, as in `run` "
+                        "(default: %(default)g)")
     p.add_argument("--out", default="results/simulate", help="output folder (default: %(default)s)")
     p.set_defaults(func=_cmd_simulate)
