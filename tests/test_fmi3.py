@@ -416,13 +416,16 @@ def test_check_sees_an_undeclared_fmi3_dependency(fmu3_dir, tmp_path):
 
 @pytest.mark.parametrize("fmi3_part", [("plant", "ctrl"), ("plant",)])
 def test_ssp_with_fmi3_components_runs_as_the_fmi2_loop(fmu_dir, fmu3_dir, tmp_path, fmi3_part):
-    from cosim.engine.ssp import read_ssp, write_ssp
+    from cosim.engine.ssp import SSPError, read_ssp, write_ssp
 
     reference = loop_system("nominal", "composite", fmu_dir)
     fmi3 = loop_system("nominal", "composite", fmu3_dir)
     components = {name: (fmi3 if name in fmi3_part else reference).components[name] for name in ("plant", "ctrl")}
+    # SSP 1.0 connectors name variables of the FMU: the arrays' elements are not
+    with pytest.raises(SSPError, match=r"component 'plant' .*--scalar-ports"):
+        write_ssp(tmp_path / "refused.ssp", components, reference.connections, reference.parameters)
     path = write_ssp(tmp_path / "loop.ssp", components, reference.connections, reference.parameters,
-                     name="loop", stop_time=0.2, step_size=1e-3)
+                     name="loop", stop_time=0.2, step_size=1e-3, array_elements=True)
     with zipfile.ZipFile(path) as z:
         ssd = z.read("SystemStructure.ssd").decode()
     assert 'name="q[1]"' in ssd and 'name="tau[2]"' in ssd

@@ -175,7 +175,8 @@ def _xml_bytes(root: ET.Element) -> bytes:
 def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLike],
               connections: Iterable[Sequence] = (), parameters: Mapping[str, Any] | None = None,
               name: str = "System", start_time: float = 0.0, stop_time: float | None = None,
-              step_size: float | None = None, parameter_set: str = "default") -> Path:
+              step_size: float | None = None, parameter_set: str = "default",
+              array_elements: bool = False) -> Path:
     """Write an SSP 1.0 archive for a set of FMUs.
 
     Parameters
@@ -202,6 +203,14 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         tools that select parameter sets by name apply all of them at once
         (the Ecos CLI applies component bindings only when given
         ``--parameterSet <name>``).
+    array_elements : bool, default False
+        Write an element of an FMI 3.0 array ``q`` as the connector ``q[1]``.
+        SSP 1.0 connectors are scalars and name variables of the FMU, and
+        ``q[1]`` is none of an FMI 3.0 FMU with the array ``q``: only this
+        project's master (:func:`read_ssp`) runs such a file, other tools
+        refuse it ("Unknown signal"). By default an FMI 3.0 FMU whose
+        connectors would be array elements is refused; build it with scalar
+        ports (``flexcosim build --fmi 3 --scalar-ports``) instead.
 
     Returns
     -------
@@ -213,14 +222,13 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
     UnknownVariableError
         A connection or parameter names a variable that does not exist.
     SSPError
-        Two different FMU files share a model identifier.
+        Two different FMU files share a model identifier, or (without
+        ``array_elements``) a connector would be an element of an FMI 3.0 array.
     """
     path = Path(path)
     # names and types are all that is needed: do not reject FMUs that fmpy's
-    # stricter checks flag
-    from .instance3 import element_view  # an FMI 3.0 FMU's arrays as their elements q[1], q[2]
-
-    models = {inst: element_view(read_description(fmu, inst)) for inst, fmu in components.items()}
+    # stricter checks flag; an FMI 3.0 FMU's arrays as their elements q[1], q[2]
+    models = _models(components)
     resources = _resource_names(components, models)
     conns = [c if isinstance(c, Connection) else Connection(*c) for c in connections]
     bound = _parameters_by_instance(parameters or {}, models)
@@ -239,6 +247,8 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         variables = {v.name: v for v in md.modelVariables}
         wanted = [v for v in md.modelVariables if v.causality in ("input", "output")
                   or v.name in bound.get(inst, {}) or (inst, v.name) in used]
+        if not array_elements:
+            _refuse_array_elements(inst, components[inst], wanted)
         if wanted:
             cons = _sub(comp, "ssd", "Connectors")
             for v in wanted:
@@ -273,6 +283,18 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
             if values:
                 zf.writestr(f"resources/{inst}.ssv", _parameter_set(parameter_set, values))
     return path
+
+
+def _refuse_array_elements(inst: str, fmu, variables) -> None:
+    """Raise :class:`SSPError` if one of ``variables`` is an element of an FMI 3.0 array."""
+    from .instance3 import shape
+
+    arrays = list(dict.fromkeys(v.variable.name for v in variables
+                                if getattr(v, "variable", None) is not None and shape(v.variable)))
+    if arrays:
+        raise SSPError(f"component '{inst}' ({Path(fmu).name}): the FMI 3.0 arrays {', '.join(arrays)} cannot be "
+                       "SSP 1.0 connectors (SSP 1.0 has no array connectors, and an element is no variable of the "
+                       "FMU); build the FMI 3.0 FMUs with `flexcosim build --fmi 3 --scalar-ports`")
 
 
 def _resource_names(components, models) -> dict:

@@ -151,11 +151,14 @@ class Arm(ABC):
     def fmu_specs(self) -> list:
         """The :class:`~cosim.fmi.specs.FmuSpec` of every FMU of this arm (plant first)."""
 
-    def build(self, fmu_dir: Path, fmi: Tuple[int, ...] = (2,)) -> List[Path]:
-        """Build this arm's FMUs into ``fmu_dir`` (FMI 3.0 ones into its ``fmi3``); the paths of the FMUs."""
+    def build(self, fmu_dir: Path, fmi: Tuple[int, ...] = (2,), scalar_ports: bool = False) -> List[Path]:
+        """Build this arm's FMUs into ``fmu_dir`` (FMI 3.0 ones into its ``fmi3``); the paths of the FMUs.
+
+        ``scalar_ports``: the FMI 3.0 FMUs without arrays (:func:`cosim.fmi.export.build_fmu`).
+        """
         from ..fmi.export import build_all
 
-        return build_all(fmu_dir, robot=self.source, fmi=fmi)
+        return build_all(fmu_dir, robot=self.source, fmi=fmi, scalar_ports=scalar_ports)
 
     def figure(self, scenario: str) -> str:
         """Where the paper shows a scenario (empty if it does not)."""

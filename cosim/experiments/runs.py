@@ -61,12 +61,13 @@ def loop_system(scenario: str, controller: str, fmu_dir: Path,
 def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "composite",
                    fmu_dir: Path = Path("build/fmus"), stop_time: float = sc.STOP_TIME,
                    step: float = sc.STEP, overrides: Optional[Mapping[str, object]] = None,
-                   arm: Optional[Arm] = None) -> Path:
+                   arm: Optional[Arm] = None, array_elements: bool = False) -> Path:
     """The closed loop of one scenario x controller as an SSP 1.0 archive (FMUs built if missing).
 
     ``overrides`` and ``arm`` as in :func:`loop_system`; the archive's
     ParameterSet carries them with the scenario's values. The folder of
-    ``path`` is created.
+    ``path`` is created. FMI 3.0 FMUs need scalar ports, unless
+    ``array_elements`` (:func:`cosim.engine.ssp.write_ssp`).
     """
     from ..engine.ssp import write_ssp
 
@@ -76,7 +77,8 @@ def write_loop_ssp(path: Path, scenario: str = "nominal", controller: str = "com
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     return write_ssp(path, system.components, system.connections, system.parameters,
-                     name=f"{scenario}_{controller}", stop_time=stop_time, step_size=step)
+                     name=f"{scenario}_{controller}", stop_time=stop_time, step_size=step,
+                     array_elements=array_elements)
 
 
 def reference_parameters(reference, n: int) -> Dict[str, object]:

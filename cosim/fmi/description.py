@@ -175,7 +175,7 @@ def _starts(variables, port) -> str:
     return " ".join(fmt(variables[i].start) for i in port.scalars)
 
 
-def model_description3(xml: bytes, adapter, spec: FmuSpec) -> bytes:
+def model_description3(xml: bytes, adapter, spec: FmuSpec, arrays: bool = True) -> bytes:
     """The FMI 3.0 modelDescription of the model class ``adapter``, its scalars laid out as arrays.
 
     Parameters
@@ -186,10 +186,13 @@ def model_description3(xml: bytes, adapter, spec: FmuSpec) -> bytes:
     adapter : type
         The model class (:class:`~cosim.fmi.adapter.FmuAdapter` subclass).
     spec : FmuSpec
+    arrays : bool, default True
+        False: one scalar variable per scalar of the model, named as in FMI
+        2.0 (``q[1]``), for hosts without FMI 3.0 arrays.
     """
     old = ET.fromstring(xml)
     variables = list(adapter.VARIABLES)
-    ports = layout(variables)
+    ports = layout(variables, arrays)
     root = ET.Element("fmiModelDescription", dict(old.attrib))
     _describe(root, adapter, "pythonfmu3")
     cs = ET.SubElement(root, "CoSimulation", modelIdentifier=spec.model_identifier)

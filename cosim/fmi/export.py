@@ -120,11 +120,12 @@ def _model_expression(spec: FmuSpec) -> str:
             f'**__import__("json").loads({spec.factory_kwargs!r}))')
 
 
-def _slave_expression(spec: FmuSpec, fmi: int) -> str:
+def _slave_expression(spec: FmuSpec, fmi: int, scalar_ports: bool = False) -> str:
     """What the entry script evaluates, inside the bundle, to get the FMI ``fmi`` slave class."""
     # evaluated inside the bundle's import window, where its cosim is the one imported
     _, module, function = LAYERS[fmi]
-    return f'importlib.import_module("{module}").{function}({_model_expression(spec)})'
+    scalars = ", arrays=False" if scalar_ports else ""
+    return f'importlib.import_module("{module}").{function}({_model_expression(spec)}{scalars})'
 
 
 _ENTRY_HEAD = '''"""{packager} entry point of {mid} (written by `flexcosim build`).
@@ -188,16 +189,17 @@ class {mid}(Fmi3Slave):
 '''
 
 
-def entry_script(spec: FmuSpec, bundle: str, tops: Tuple[str, ...], fmi: int) -> str:
+def entry_script(spec: FmuSpec, bundle: str, tops: Tuple[str, ...], fmi: int, scalar_ports: bool = False) -> str:
     """The packager's entry script of ``spec``'s FMU whose bundle folder is ``bundle``.
 
     ``tops`` are the bundle's top-level packages. The script loads the model
     class from the bundle and makes the slave class of FMI version ``fmi``
-    from it, under the model identifier.
+    from it, under the model identifier (FMI 3.0 with ``scalar_ports``: one
+    scalar variable per scalar of the model, no arrays).
     """
     head = _ENTRY_HEAD.format(mid=spec.model_identifier, bundle=bundle, tops=tops,
                               packager="pythonfmu" if fmi == 2 else "pythonfmu3",
-                              make=_slave_expression(spec, fmi))
+                              make=_slave_expression(spec, fmi, scalar_ports))
     tail = _ENTRY2_TAIL if fmi == 2 else _ENTRY3_TAIL
     return head + tail.format(mid=spec.model_identifier)
 
@@ -297,13 +299,19 @@ def attach_front_binary(fmu_path, proxy: Optional[Path] = None) -> None:
 
 
 # ----------------------------------------------------------------- building
-def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None, fmi: int = 2) -> Path:
+def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None, fmi: int = 2,
+              scalar_ports: bool = False) -> Path:
     """Build the FMI ``fmi`` (2 or 3) FMU of ``spec`` into ``out_dir``; return ``<model_identifier>.fmu``.
 
     ``proxy`` is a front binary of that version (:func:`compile_proxy`);
-    None compiles one.
+    None compiles one. ``scalar_ports`` (FMI 3.0 only): declare every scalar
+    of the model as a scalar variable named as in FMI 2.0 (``tau[1]``)
+    instead of arrays (``tau``), for hosts and SSP 1.0 files without FMI 3.0
+    arrays; the values and the behaviour are the same.
     """
     fmi = _version(fmi)
+    if scalar_ports and fmi != 3:
+        raise ValueError("scalar ports are an FMI 3.0 option (FMI 2.0 has only scalars)")
     if fmi == 2:
         from pythonfmu.builder import FmuBuilder
     else:
@@ -314,6 +322,8 @@ def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None, fmi: int = 2
     model = adapter_class(spec)
     files = bundle_files(spec, fmi)
     extra = (("robot.json", spec.robot), ("factory", spec.factory_kwargs)) + spec.resources if spec.factory else ()
+    if scalar_ports:  # its entry script differs: a name of its own, which hosts import once per process
+        extra += (("ports", "scalar"),)
     bundle = f"{_PREFIX[fmi]}_{spec.model_identifier}_{_content_hash(files, extra)}"
     with tempfile.TemporaryDirectory(prefix="flexcosim_build_") as tmp:
         tmp = Path(tmp)
@@ -326,7 +336,7 @@ def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None, fmi: int = 2
             shutil.copy2(src, dst)
         script = stage / f"{bundle}.py"
         tops = tuple(sorted({rel.split("/")[0] for rel in files}))
-        script.write_text(entry_script(spec, bundle, tops, fmi))
+        script.write_text(entry_script(spec, bundle, tops, fmi, scalar_ports))
         project_files = [stage / bundle]
         if spec.factory:
             (stage / bundle / "robot.json").write_text(spec.robot, encoding="utf-8")
@@ -339,14 +349,18 @@ def build_fmu(spec: FmuSpec, out_dir, proxy: Optional[Path] = None, fmi: int = 2
             sys.modules.pop(name, None)
         sys.path[:] = [p for p in sys.path if p != str(stage)]
         target = out_dir / f"{spec.model_identifier}.fmu"
-        writer = model_description2 if fmi == 2 else model_description3
-        _rewrite(raw, target, spec.model_identifier, Path(proxy).read_bytes(), fmi,
-                 lambda data: writer(data, model, spec))
+        if fmi == 2:
+            def describe(data):
+                return model_description2(data, model, spec)
+        else:
+            def describe(data):
+                return model_description3(data, model, spec, arrays=not scalar_ports)
+        _rewrite(raw, target, spec.model_identifier, Path(proxy).read_bytes(), fmi, describe)
     return target
 
 
 def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None,
-              robot: str = "paper", fmi: Iterable[int] = (2,)) -> List[Path]:
+              robot: str = "paper", fmi: Iterable[int] = (2,), scalar_ports: bool = False) -> List[Path]:
     """Build every FMU of the project (or ``specs``) into ``out_dir``.
 
     ``robot`` other than ``"paper"`` (a name of :mod:`cosim.robots` or a URDF
@@ -354,7 +368,8 @@ def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None,
     (:func:`cosim.fmi.specs.robot_fmus`); ``"paper"`` builds the two-link FMUs.
     ``fmi`` names the FMI versions to build: 2 into ``out_dir`` (with the
     cross-check files beside each FMU), 3 into its subfolder ``fmi3``; the
-    FMI 2.0 paths come first in the list returned.
+    FMI 2.0 paths come first in the list returned. ``scalar_ports``: the
+    FMI 3.0 FMUs without arrays (:func:`build_fmu`).
     """
     fmi = tuple(fmi)
     if not fmi or set(fmi) - {2, 3}:
@@ -373,7 +388,7 @@ def build_all(out_dir="build/fmus", specs: Optional[Iterable[FmuSpec]] = None,
         folder = Path(out_dir) if version == 2 else Path(out_dir) / "fmi3"
         with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
             proxy = compile_proxy(Path(tmp), version)
-            built = [build_fmu(spec, folder, proxy, version) for spec in specs]
+            built = [build_fmu(spec, folder, proxy, version, scalar_ports and version == 3) for spec in specs]
         if version == 2:
             for spec, path in zip(specs, built):
                 write_crosscheck(spec, path)

@@ -140,6 +140,8 @@ class Fmi3Adapter(Fmi3Slave):
     """
 
     MODEL: type = None
+    #: False: every scalar of the model is a scalar port (:func:`cosim.fmi.naming.layout`).
+    ARRAYS: bool = True
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -149,7 +151,7 @@ class Fmi3Adapter(Fmi3Slave):
         self.author, self.license = model.AUTHOR, model.LICENSE
         self._core = model(instance_name=kwargs["instance_name"], resources=kwargs.get("resources"),
                            visible=kwargs.get("visible", False))
-        self._ports = layout(model.VARIABLES)
+        self._ports = layout(model.VARIABLES, self.ARRAYS)
         self._errors = False
         # (type, value references) -> the core's value references they cover, for valid requests
         self._flats = {}
@@ -358,9 +360,9 @@ class Fmi3Adapter(Fmi3Slave):
         return errors
 
 
-def fmi3_class(model: type) -> type:
-    """The FMI 3.0 slave class of a model class (same name)."""
-    return type(model.__name__, (Fmi3Adapter,), {"MODEL": model, "__module__": __name__,
+def fmi3_class(model: type, arrays: bool = True) -> type:
+    """The FMI 3.0 slave class of a model class (same name); ``arrays=False``: scalar ports only."""
+    return type(model.__name__, (Fmi3Adapter,), {"MODEL": model, "ARRAYS": bool(arrays), "__module__": __name__,
                                                  "__doc__": model.__doc__})
 
 

@@ -148,7 +148,7 @@ def _first_element(name: str) -> Optional[str]:
     return split[0]
 
 
-def layout(variables: Sequence) -> List[Port]:
+def layout(variables: Sequence, arrays: bool = True) -> List[Port]:
     """The FMI 3.0 variables of a table of scalars, ``time`` first.
 
     Parameters
@@ -158,6 +158,10 @@ def layout(variables: Sequence) -> List[Port]:
         ``name``, ``type`` (a type group), ``causality``, ``variability``,
         ``unit``, ``min``, ``max`` and ``strict_min``
         (:class:`cosim.fmi.adapter.Variable`).
+    arrays : bool, default True
+        False: every scalar is a scalar port under its own name (``x[1]``,
+        valid in the structured naming convention), for hosts without FMI 3.0
+        arrays (``flexcosim build --fmi 3 --scalar-ports``).
 
     Returns
     -------
@@ -170,7 +174,7 @@ def layout(variables: Sequence) -> List[Port]:
     ports = [Port("time", 0, "Float64", (), None)]
     i, variables = 0, list(variables)
     while i < len(variables):
-        base = _first_element(variables[i].name)
+        base = _first_element(variables[i].name) if arrays else None
         if base is not None:
             j = i + 1
             while j < len(variables) and variables[j].name == element_name(base, (j - i + 1,)) \

@@ -61,7 +61,10 @@ def _fmi_versions(text: str) -> tuple:
 
 def _cmd_build(args) -> int:
     check_output(args.out, "--out")
-    paths = args.arm.build(Path(args.out), _fmi_versions(args.fmi))
+    versions = _fmi_versions(args.fmi)
+    if args.scalar_ports and 3 not in versions:
+        raise UsageError("--scalar-ports is an FMI 3.0 option: give --fmi 3 or --fmi 2,3")
+    paths = args.arm.build(Path(args.out), versions, scalar_ports=args.scalar_ports)
     for path in paths:
         print(path)
     return 0
@@ -125,13 +128,17 @@ def _cmd_report(args) -> int:
 
 
 def _cmd_ssp(args) -> int:
+    from ..engine.ssp import SSPError
     from ..experiments.runs import write_loop_ssp
 
     check_output(args.out, "--out", "file")
     ensure_fmus(args, loop_fmus(args, [args.controller]))
     overrides = overrides_of(args, [args.controller])
-    path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
-                          overrides=overrides, arm=args.arm)
+    try:
+        path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
+                              overrides=overrides, arm=args.arm)
+    except SSPError as exc:  # FMUs an SSP 1.0 file cannot name (FMI 3.0 arrays): bad input
+        raise UsageError(str(exc)) from None
     print(path)
     return 0
 
@@ -250,6 +257,9 @@ def add_loop_commands(sub) -> None:
                    help=f"output folder (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
     p.add_argument("--fmi", default="2", metavar="VERSIONS",
                    help="FMI versions: 2 (default), 3, or 2,3; FMI 3.0 FMUs go into the subfolder fmi3 of --out")
+    p.add_argument("--scalar-ports", action="store_true",
+                   help="FMI 3.0: one scalar variable per element (tau[1], tau[2]) instead of arrays (tau), for "
+                        "hosts and SSP 1.0 files without FMI 3.0 arrays (`flexcosim ssp` needs them)")
     robot_option(p)
     p.set_defaults(func=_cmd_build)
 

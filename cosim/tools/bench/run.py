@@ -115,8 +115,9 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
         if fmi3_dir is None:
             log(f"note: the FMI 3.0 loop is not timed: {fmi3_skipped}")
         else:
+            # read by our master only: its connectors are elements of the FMI 3.0 arrays
             fmi3_ssp = write_loop_ssp(workdir / "nominal_fmi3.ssp", "nominal", "composite", fmi3_dir,
-                                      stop_time=stop_time, step=H)
+                                      stop_time=stop_time, step=H, array_elements=True)
         floor = build_floor_fmus(fmu_dir, workdir)
         between = None
         if ecos:
