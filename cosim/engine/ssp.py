@@ -486,8 +486,11 @@ def _resolve_connections(root, instances: Iterable[str], transforms: Mapping,
     edges = _endpoints(root, "", kinds, transforms, problems)
     driver: dict = {}
     for start, end, factor, offset in edges:
-        # SSP connections run from start to end; tolerate reversed ones
-        if kinds.get(start) == "input" or kinds.get(end) == "output":
+        # SSP connections run from start to end; tolerate reversed ones (one
+        # end says so and the other does not contradict it: two inputs are
+        # reported as they are written)
+        ks, ke = kinds.get(start), kinds.get(end)
+        if (ks == "input" and ke != "input") or (ke == "output" and ks != "output"):
             if factor != 1.0 or offset != 0.0:
                 raise SSPError(f"reversed connection {start[1]} <- {end[1]} with a transformation")
             start, end = end, start
