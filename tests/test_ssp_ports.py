@@ -121,3 +121,27 @@ def test_scalar_ports_need_fmi3(tmp_path, capsys):
                                                 "give --fmi 3 or --fmi 2,3")
     with pytest.raises(ValueError, match="FMI 3.0 option"):
         build_fmu(FMUS[0], tmp_path / "g", fmi=2, scalar_ports=True)
+
+
+def test_reading_an_array_connector_says_it_is_an_array(fmi3_dirs, tmp_path):
+    from cosim.engine.ssp import SSPError, read_ssp, write_ssp
+
+    system = loop_system("nominal", "composite", fmi3_dirs["arrays"])
+    path = write_ssp(tmp_path / "elements.ssp", system.components, system.connections, system.parameters,
+                     array_elements=True)
+    assert read_ssp(path)[0].connections  # our master reads element connectors
+    edited = tmp_path / "array.ssp"
+    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(edited, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "SystemStructure.ssd":
+                data = data.replace(b'<ssd:Connector name="tau[1]" kind="input">',
+                                    b'<ssd:Connector name="tau" kind="input">', 1)
+            zout.writestr(item, data)
+    with pytest.raises(SSPError) as info:
+        read_ssp(edited)
+    # the connection to tau[1] now ends on no declared connector, and the declared one is the array
+    assert info.value.problems == [
+        "array.ssp: component 'plant': connector 'tau[1]' is connected but not declared in the SSD",
+        "array.ssp: component 'plant': connector 'tau' is an FMI 3.0 array, which an SSP 1.0 connector cannot be; "
+        "connect its elements (tau[1], ...)"]

@@ -540,7 +540,13 @@ def _fmu_problems(root, components: Mapping[str, str], connections: Sequence[Con
     variables = {inst: {v.name: v for v in md.modelVariables} for inst, md in models.items()}
     problems = []
     for inst, connector in _declared_connectors(root, ""):
-        if connector not in variables[inst]:
+        if connector in variables[inst]:
+            continue
+        arrays = {v.name for v in getattr(models[inst], "_md", models[inst]).modelVariables}
+        if connector in arrays:  # an FMI 3.0 array itself
+            problems.append(f"component '{inst}': connector '{connector}' is an FMI 3.0 array, which an SSP 1.0 "
+                            f"connector cannot be; connect its elements ({connector}[1], ...)")
+        else:
             problems.append(f"component '{inst}': connector '{connector}' names no variable of its FMU "
                             f"({Path(components[inst]).name})")
 
