@@ -158,3 +158,22 @@ def test_a_diverged_run_is_a_result_with_its_status(loop_ssp, tmp_path, capsys):
 def test_a_bound_that_is_no_bound_is_bad_input(loop_ssp, tmp_path, capsys, bound):
     code, _, err = _simulate(capsys, loop_ssp, "--bound", bound, out=tmp_path / "sim")
     assert code == 2 and err[-1].startswith(f"flexcosim simulate: error: --bound {float(bound)!r} must be")
+
+
+def test_an_interrupted_run_keeps_its_rows_and_says_so(loop_ssp, tmp_path, capsys, monkeypatch):
+    import numpy as np
+
+    import cosim.engine as engine
+    from cosim.engine.errors import CosimulationInterrupted
+
+    rows = np.zeros(3, dtype=[("time", float), ("plant.q[1]", float)])
+    rows["time"] = [0.0, 0.001, 0.002]
+
+    def interrupted(*args, **kwargs):
+        raise CosimulationInterrupted("co-simulation interrupted at t=0.002", rows, 0.002)
+
+    monkeypatch.setattr(engine, "simulate", interrupted)
+    code, out, err = _simulate(capsys, loop_ssp, out=tmp_path / "sim")
+    assert code == 130 and err[-1] == "interrupted"
+    assert out.splitlines() == [f"status: interrupted at t = 0.002 s (3 rows in {tmp_path / 'sim' / 'results.csv'})"]
+    assert len(read_csv(str(tmp_path / "sim" / "results.csv"))) == 3
