@@ -43,9 +43,10 @@ from xml.etree import ElementTree as ET
 from fmpy.ssp import ssd as fmpy_ssd
 
 from .fmufile import read_description, why_not_an_fmu
-from .system import Connection, System, split_name
+from .errors import UnknownVariableError
+from .system import Connection, System, connection_problems, split_name
 
-__all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "EXPERIMENT_ANNOTATION", "OMS_ANNOTATION"]
+__all__ = ["Experiment", "SSPError", "read_ssp", "write_ssp", "unconnected_inputs", "EXPERIMENT_ANNOTATION", "OMS_ANNOTATION"]
 
 NS_SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 NS_SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -69,7 +70,18 @@ for _prefix, _uri in _PREFIXES.items():
 
 
 class SSPError(ValueError):
-    """The SSP archive is malformed or uses a feature that is not supported."""
+    """The SSP archive is malformed or uses a feature that is not supported.
+
+    Attributes
+    ----------
+    problems : list of str
+        One line per fault found (a single one for most errors; every fault
+        of the connections and connectors when :func:`read_ssp` checks them).
+    """
+
+    def __init__(self, message: str, problems: Sequence[str] | None = None):
+        super().__init__(message)
+        self.problems = list(problems) if problems else [message]
 
 
 @dataclass
@@ -163,7 +175,8 @@ def _xml_bytes(root: ET.Element) -> bytes:
 def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLike],
               connections: Iterable[Sequence] = (), parameters: Mapping[str, Any] | None = None,
               name: str = "System", start_time: float = 0.0, stop_time: float | None = None,
-              step_size: float | None = None, parameter_set: str = "default") -> Path:
+              step_size: float | None = None, parameter_set: str = "default",
+              array_elements: bool = False) -> Path:
     """Write an SSP 1.0 archive for a set of FMUs.
 
     Parameters
@@ -190,6 +203,14 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         tools that select parameter sets by name apply all of them at once
         (the Ecos CLI applies component bindings only when given
         ``--parameterSet <name>``).
+    array_elements : bool, default False
+        Write an element of an FMI 3.0 array ``q`` as the connector ``q[1]``.
+        SSP 1.0 connectors are scalars and name variables of the FMU, and
+        ``q[1]`` is none of an FMI 3.0 FMU with the array ``q``: only this
+        project's master (:func:`read_ssp`) runs such a file, other tools
+        refuse it ("Unknown signal"). By default an FMI 3.0 FMU whose
+        connectors would be array elements is refused; build it with scalar
+        ports (``flexcosim build --fmi 3 --scalar-ports``) instead.
 
     Returns
     -------
@@ -201,14 +222,13 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
     UnknownVariableError
         A connection or parameter names a variable that does not exist.
     SSPError
-        Two different FMU files share a model identifier.
+        Two different FMU files share a model identifier, or (without
+        ``array_elements``) a connector would be an element of an FMI 3.0 array.
     """
     path = Path(path)
     # names and types are all that is needed: do not reject FMUs that fmpy's
-    # stricter checks flag
-    from .instance3 import element_view  # an FMI 3.0 FMU's arrays as their elements q[1], q[2]
-
-    models = {inst: element_view(read_description(fmu, inst)) for inst, fmu in components.items()}
+    # stricter checks flag; an FMI 3.0 FMU's arrays as their elements q[1], q[2]
+    models = _models(components)
     resources = _resource_names(components, models)
     conns = [c if isinstance(c, Connection) else Connection(*c) for c in connections]
     bound = _parameters_by_instance(parameters or {}, models)
@@ -227,6 +247,8 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         variables = {v.name: v for v in md.modelVariables}
         wanted = [v for v in md.modelVariables if v.causality in ("input", "output")
                   or v.name in bound.get(inst, {}) or (inst, v.name) in used]
+        if not array_elements:
+            _refuse_array_elements(inst, components[inst], wanted)
         if wanted:
             cons = _sub(comp, "ssd", "Connectors")
             for v in wanted:
@@ -263,6 +285,18 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
     return path
 
 
+def _refuse_array_elements(inst: str, fmu, variables) -> None:
+    """Raise :class:`SSPError` if one of ``variables`` is an element of an FMI 3.0 array."""
+    from .instance3 import shape
+
+    arrays = list(dict.fromkeys(v.variable.name for v in variables
+                                if getattr(v, "variable", None) is not None and shape(v.variable)))
+    if arrays:
+        raise SSPError(f"component '{inst}' ({Path(fmu).name}): the FMI 3.0 arrays {', '.join(arrays)} cannot be "
+                       "SSP 1.0 connectors (SSP 1.0 has no array connectors, and an element is no variable of the "
+                       "FMU); build the FMI 3.0 FMUs with `flexcosim build --fmi 3 --scalar-ports`")
+
+
 def _resource_names(components, models) -> dict:
     """FMU file -> (archive member, model identifier), each file stored once."""
     names: dict = {}
@@ -281,8 +315,6 @@ def _resource_names(components, models) -> dict:
 
 def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
     """``{"inst.var": v}`` -> ``{inst: {var: (FMI type, v)}}``, names checked."""
-    from .errors import UnknownVariableError
-
     out: dict[str, dict[str, tuple[str, Any]]] = {}
     for full, value in parameters.items():
         inst, var = split_name(full, models)
@@ -296,8 +328,6 @@ def _parameters_by_instance(parameters: Mapping[str, Any], models) -> dict:
 
 def _ports_used(conns: Sequence[Connection], models) -> set[tuple[str, str]]:
     """(instance, variable) of every connection end, names checked."""
-    from .errors import UnknownVariableError
-
     used = set()
     for c in conns:
         for inst, var in ((c.src_inst, c.src_var), (c.dst_inst, c.dst_var)):
@@ -336,7 +366,13 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
     Raises
     ------
     SSPError
-        Unsupported content (non-FMU components, unresolvable connections).
+        Unsupported content (non-FMU components, unresolvable connections),
+        or connections that cannot run, each fault one line of ``problems``:
+        a connection to a connector the SSD does not declare, a connector
+        that names no variable of its FMU (for an FMI 3.0 FMU, its scalars
+        and array elements ``q[1]`` count), an input with two sources, a
+        connection from a variable that is not an output or into one that is
+        not an input, or between variables of different types.
     """
     path = Path(path)
     try:
@@ -361,7 +397,12 @@ def read_ssp(path: str | os.PathLike, unzipdir: str | os.PathLike | None = None,
             if why is not None:
                 member = Path(os.path.relpath(fmu, unzipdir)).as_posix()
                 raise SSPError(f"{path.name}: {member} (component {name}) is not an FMU: {why}")
-        connections = _resolve_connections(ssd.system, components, _read_transformations(path))
+        problems: list[str] = []
+        connections = _resolve_connections(ssd.system, components, _read_transformations(path), problems)
+        problems += _fmu_problems(ssd.system, components, connections)
+        if problems:
+            raise SSPError(f"{path.name}: " + "; ".join(problems),
+                           [f"{path.name}: {line}" for line in problems])
         parameters = _collect_parameters(ssd.system, "", path, components)
     except BaseException:
         # the System that would own the unpacked files is never made
@@ -396,11 +437,12 @@ def _collect_components(system, prefix: str, base: Path, out: dict[str, str]) ->
             _collect_components(element, _child_prefix(prefix, element.name), base, out)
 
 
-def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
+def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping, problems: list) -> list:
     """Flatten connections of ``system`` (recursively) to qualified endpoints.
 
     Returns a list of ``(start, end, factor, offset)`` with endpoint names
-    ``("component"|"system", qualified name)``.
+    ``("component"|"system", qualified name)``; a connection to a connector
+    its component does not declare adds a line to ``problems``.
     """
     edges = []
     element_kind = {}
@@ -412,7 +454,7 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
         elif isinstance(element, fmpy_ssd.System):
             element_kind[element.name] = "system"
             edges += _endpoints(element, _child_prefix(prefix, element.name), kinds,
-                                transforms)
+                                transforms, problems)
     for c in system.connections:
         ends = []
         for elem, conn in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
@@ -422,6 +464,9 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
                 ends.append(("system", f"{prefix}{elem}.{conn}"))
             elif element_kind.get(elem) == "component":
                 ends.append(("component", f"{prefix}{elem}.{conn}"))
+                if ends[-1] not in kinds:
+                    problems.append(f"component '{prefix}{elem}': connector '{conn}' is connected "
+                                    "but not declared in the SSD")
             else:
                 raise SSPError(f"connection refers to unknown element '{prefix}{elem}'")
         key = (prefix, c.startElement, c.startConnector, c.endElement, c.endConnector)
@@ -430,18 +475,29 @@ def _endpoints(system, prefix: str, kinds: dict, transforms: Mapping) -> list:
     return edges
 
 
-def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) -> list[Connection]:
-    """Component-to-component connections, traced through system connectors."""
+def _resolve_connections(root, instances: Iterable[str], transforms: Mapping,
+                         problems: list) -> list[Connection]:
+    """Component-to-component connections, traced through system connectors.
+
+    An end with two sources keeps the first and adds a line to ``problems``.
+    """
     instances = list(instances)
     kinds: dict = {}
-    edges = _endpoints(root, "", kinds, transforms)
+    edges = _endpoints(root, "", kinds, transforms, problems)
     driver: dict = {}
     for start, end, factor, offset in edges:
-        # SSP connections run from start to end; tolerate reversed ones
-        if kinds.get(start) == "input" or kinds.get(end) == "output":
+        # SSP connections run from start to end; tolerate reversed ones (one
+        # end says so and the other does not contradict it: two inputs are
+        # reported as they are written)
+        ks, ke = kinds.get(start), kinds.get(end)
+        if (ks == "input" and ke != "input") or (ke == "output" and ks != "output"):
             if factor != 1.0 or offset != 0.0:
                 raise SSPError(f"reversed connection {start[1]} <- {end[1]} with a transformation")
             start, end = end, start
+        if end in driver:
+            problems.append(f"{_end_name(end, instances)} has two sources: {driver[end][0][1]} "
+                            f"and {start[1]}")
+            continue
         driver[end] = (start, factor, offset)
     result = []
     for end, (start, factor, offset) in driver.items():
@@ -461,6 +517,79 @@ def _resolve_connections(root, instances: Iterable[str], transforms: Mapping) ->
         dst_inst, dst_var = split_name(end[1], instances)
         result.append(Connection(src_inst, src_var, dst_inst, dst_var, factor, offset))
     return result
+
+
+def _end_name(end: tuple, instances: Sequence[str]) -> str:
+    """``component 'plant': connector 'tau[1]'`` (or ``system connector 'sub.in'``) of an endpoint."""
+    if end[0] != "component":
+        return f"system connector '{end[1]}'"
+    inst, var = split_name(end[1], instances)
+    return f"component '{inst}': connector '{var}'"
+
+
+def _models(components: Mapping[str, str]) -> dict:
+    """Instance -> its model description, FMI 3.0 arrays seen as their elements (``q[1]``)."""
+    from .instance3 import element_view
+
+    return {inst: element_view(read_description(fmu, inst)) for inst, fmu in components.items()}
+
+
+def _fmu_problems(root, components: Mapping[str, str], connections: Sequence[Connection]) -> list[str]:
+    """What the FMUs say against the SSD: connectors they lack, connections they cannot run."""
+    models = _models(components)
+    variables = {inst: {v.name: v for v in md.modelVariables} for inst, md in models.items()}
+    problems = []
+    for inst, connector in _declared_connectors(root, ""):
+        if connector in variables[inst]:
+            continue
+        arrays = {v.name for v in getattr(models[inst], "_md", models[inst]).modelVariables}
+        if connector in arrays:  # an FMI 3.0 array itself
+            problems.append(f"component '{inst}': connector '{connector}' is an FMI 3.0 array, which an SSP 1.0 "
+                            f"connector cannot be; connect its elements ({connector}[1], ...)")
+        else:
+            problems.append(f"component '{inst}': connector '{connector}' names no variable of its FMU "
+                            f"({Path(components[inst]).name})")
+
+    def variable(inst, var):
+        if var not in variables[inst]:
+            raise UnknownVariableError(f"component '{inst}' has no variable '{var}'")
+        return variables[inst][var]
+
+    for error, message in connection_problems(variable, connections):
+        if error is not UnknownVariableError:  # a connector its FMU lacks is said above
+            problems.append(message)
+    return problems
+
+
+def _declared_connectors(system, prefix: str):
+    """(instance, connector name) of every component connector declared in ``system`` and below."""
+    for element in system.elements:
+        if isinstance(element, fmpy_ssd.Component):
+            for con in element.connectors:
+                yield prefix + element.name, con.name
+        elif isinstance(element, fmpy_ssd.System):
+            yield from _declared_connectors(element, _child_prefix(prefix, element.name))
+
+
+def unconnected_inputs(system: System) -> list[str]:
+    """``instance.variable`` of every input of ``system``'s FMUs that no connection drives.
+
+    Such an input keeps its start value (or the value a parameter binding
+    gives it) for the whole run.
+
+    Parameters
+    ----------
+    system : System
+
+    Returns
+    -------
+    list of str
+        In component order, then the FMU's variable order (FMI 3.0 arrays as
+        their elements).
+    """
+    driven = {(c.dst_inst, c.dst_var) for c in system.connection_list()}
+    return [f"{inst}.{v.name}" for inst, md in _models(system.components).items()
+            for v in md.modelVariables if v.causality == "input" and (inst, v.name) not in driven]
 
 
 def _collect_parameters(system, prefix: str, archive: Path, components: Mapping[str, str]) -> dict:
