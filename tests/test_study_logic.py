@@ -18,6 +18,7 @@ from cosim.experiments import periods as pm
 from cosim.experiments import sweep as sw
 from cosim.experiments.metrics import sine
 from cosim.experiments.runs import run_scenario
+from cosim.experiments.sweepkind import refused_set
 from cosim.tools.cli import main
 
 PERIODS = 2
@@ -88,16 +89,18 @@ def test_admissibility_and_ranking_follow_from_the_raw_runs(study):
 
 
 def test_a_set_value_that_the_grid_varies_is_refused_naming_both(fmu_dir, tmp_path, capsys):
-    with pytest.raises(ValueError, match=r"--set ctrl.k and --grid k=\.\.\. both set k"):
+    with pytest.raises(ValueError, match=r"--set ctrl.k=0.5: the gains study varies ctrl.k; give its values in "
+                                         r"--grid k="):
         sw.sweep("gains", tmp_path, fmu_dir, grid={"k": [0.001]}, plants=["nominal"], select=["nominal"],
                  periods=1, workers=0, progress=False, overrides={"ctrl.k": 0.5})
     code = main(["sweep", "gains", "--grid", "k=0.001", "--plant", "nominal", "--select", "nominal",
                  "--periods", "1", "--workers", "0", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "cli"),
                  "--no-progress", "--set", "ctrl.k=0.5"])
     err = capsys.readouterr().err
-    assert code == 2 and "--set ctrl.k" in err and "--grid k" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "--set ctrl.k=0.5" in err and "--grid k" in err and len(err.strip().splitlines()) == 1
     # random draws vary every setting of the space: the same refusal
-    assert "random draw of Gamma0" in gs.override_clash({"ctrl.Gamma0": 5.0})
+    draws = sw.sweep_kind("gains", samples=2, plants=["nominal"], select=["nominal"])
+    assert "the random draws set it" in refused_set(draws, [("ctrl.Gamma0", "ctrl.Gamma0=5")])
 
 
 def test_a_set_controller_value_never_reaches_the_pd_baseline(fmu_dir, tmp_path):

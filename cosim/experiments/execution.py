@@ -16,10 +16,18 @@ Three places, chosen by ``workers`` and ``scheduler``:
     (default: one per CPU), closed at the end;
 ``scheduler=ADDRESS``
     the workers of an existing dask scheduler.
+
+Closing a cluster is noisy in dask.distributed: a worker whose scheduler
+closed first logs a ``CommClosedError`` traceback from its heartbeat, a nanny
+warns that it killed a worker slow to stop. Neither says anything about the
+study, so distributed's loggers are silenced while our own client and
+cluster close (and only then: what goes wrong in a task comes back as that
+task's row, see ``lost``).
 """
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import shutil
 import tempfile
@@ -107,15 +115,20 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
 
     from distributed import Client
 
-    with contextlib.ExitStack() as stack:  # closed in reverse: workers tidied, client, cluster
+    # closed in reverse: the workers tidied and silenced, then the client, then the cluster
+    with contextlib.ExitStack() as stack:
         started = time.perf_counter()
         if client is None:
             if scheduler is not None:
-                client = stack.enter_context(Client(scheduler))
+                client = Client(scheduler)
+                stack.callback(_close_quietly, client)
             else:
                 n = workers if workers is not None else (os.cpu_count() or 1)
                 cluster = stack.enter_context(local_cluster(n))
-                client = stack.enter_context(Client(cluster))
+                client = Client(cluster)
+                stack.callback(_close_quietly, client)
+                # our workers only: a user's scheduler's workers log where their owner chose
+                stack.callback(_run_on_workers, client, quiet_logs)
                 if teardown is not None:
                     stack.callback(_run_on_workers, client, teardown)
         startup = time.perf_counter() - started
@@ -151,22 +164,63 @@ def local_cluster(n_workers: int):
         # folder on to the workers it (re)starts
         with dask.config.set({"temporary-directory": scratch}):
             # one thread per process: the FMUs run Python under the GIL, so
-            # only processes give parallel co-simulations
+            # only processes give parallel co-simulations. No dashboard; the
+            # scheduler's HTTP server (health checks) takes a free port rather
+            # than warn that 8787 is taken by another cluster.
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
         try:
             yield cluster
         finally:
-            cluster.close()
+            levels = quiet_logs()
+            try:
+                cluster.close()
+            finally:
+                restore_logs(levels)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _run_on_workers(client, teardown: Callable[[], object]) -> None:
-    """``teardown`` on every worker that still answers."""
+#: The loggers of dask.distributed and of the tornado server under it.
+_NOISY = ("distributed", "tornado")
+
+
+def quiet_logs() -> Dict[str, int]:
+    """Silence distributed's and tornado's loggers in this process; returns their levels before.
+
+    Every logger of those trees is set, not only the roots: a child with a
+    level of its own (``distributed.client``) would still reach the root's
+    handler.
+    """
+    names = [n for n in logging.Logger.manager.loggerDict if n.split(".", 1)[0] in _NOISY] + list(_NOISY)
+    levels = {}
+    for name in dict.fromkeys(names):
+        logger = logging.getLogger(name)
+        levels[name] = logger.level
+        logger.setLevel(logging.CRITICAL + 1)
+    return levels
+
+
+def restore_logs(levels: Dict[str, int]) -> None:
+    """The loggers' ``levels`` again, as :func:`quiet_logs` returned them."""
+    for name, level in levels.items():
+        logging.getLogger(name).setLevel(level)
+
+
+def _close_quietly(client) -> None:
+    """Close ``client`` with distributed's loggers silenced here."""
+    levels = quiet_logs()
     try:
-        client.run(teardown)
-    except Exception:  # noqa: BLE001 - a dead worker's folder goes with the scratch space
+        client.close()
+    finally:
+        restore_logs(levels)
+
+
+def _run_on_workers(client, function: Callable[[], object]) -> None:
+    """``function()`` on every worker that still answers."""
+    try:
+        client.run(function)
+    except Exception:  # noqa: BLE001 - a dead worker has nothing left to tidy or to say
         pass
 
 

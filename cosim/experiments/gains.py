@@ -166,24 +166,6 @@ def configurations(n: Optional[int] = None, seed: int = 0, grid: Optional[Mappin
     return [{s.name: s.draw(rng) for s in space} for _ in range(n)]
 
 
-def override_clash(overrides: Mapping[str, object], grid: Optional[Mapping[str, Sequence]] = None
-                   ) -> Optional[str]:
-    """Why ``overrides`` (``{"ctrl.k": 0.5}``) cannot go with this study, or None.
-
-    A controller value set on top of the configurations must not be one the study varies (the
-    ``grid``'s settings, or every setting of :data:`SPACE` for random draws): it would replace
-    the varied value in every run while the rows still reported the varied one.
-    """
-    varied = list(grid) if grid else [s.name for s in SPACE]
-    for name in overrides:
-        instance, _, variable = name.partition(".")
-        setting = variable.split("[", 1)[0]
-        if instance == "ctrl" and setting in varied:
-            where = f"--grid {setting}=..." if grid else f"the random draw of {setting} (a --grid without it)"
-            return f"--set {name} and {where} both set {setting}: give it in one place"
-    return None
-
-
 def baseline_overrides(overrides: Mapping[str, object]) -> Dict[str, object]:
     """What of ``overrides`` reaches the PD baseline: the plant's values only.
 
@@ -429,6 +411,7 @@ class GainsSweep(SweepKind):
     periods: int = DEFAULT_PERIODS
     grid: Optional[Mapping[str, Sequence]] = None
     name = "gains"
+    title = "the gains study"
 
     @classmethod
     def from_options(cls, *, samples: Optional[int] = None, seed: int = 0,
@@ -463,11 +446,18 @@ class GainsSweep(SweepKind):
 
     def overridden(self, samples: List[Sample], overrides: Mapping[str, object]) -> List[Sample]:
         """The configurations with ``overrides``, the PD baseline with their plant values only."""
-        clash = override_clash(overrides, self.grid)
-        if clash:
-            raise ValueError(clash)
         pd_only = baseline_overrides(overrides)
         return [s.with_overrides(pd_only if s.controller == BASELINE else overrides) for s in samples]
+
+    def choose(self, variable):
+        instance, _, name = variable.partition(".")
+        if instance == "plant":
+            return "choose the plants with --plant (a scenario or NAME=VALUE, such as --plant K=50)"
+        setting = name.split("[", 1)[0]
+        if self.grid:
+            return f"give its values in --grid {setting}=V1,V2,..."
+        return (f"the random draws set it: give the values to try with --grid {setting}=V1,V2,... "
+                f"(a grid replaces the draws)")
 
     def report(self, rows, out, stop_time):
         add_ratios(rows)

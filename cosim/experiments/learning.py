@@ -15,10 +15,13 @@ import math
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
 
+import numpy as np
+
 from . import lookup
 from .jsonio import write_json
 from .periods import PERIOD, horizon
 from .scenarios import STEP
+from .sweepkind import legend_if_any, pyplot, save_figure
 from .tables import write_table
 from .tasks import LEARNING_CURVES, Sample, run_sweep
 
@@ -88,13 +91,16 @@ def _norms(row: Mapping[str, object]) -> str:
     return _cell(last.get("theta_norm"), "{:.2f}")
 
 
-def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
+def ablation_table(rows: Sequence[Mapping[str, object]], periods: Optional[int] = None) -> str:
     """Markdown: per scenario x controller, the first and last period's RMS |e|, the last's RMS |tau|.
 
-    With one period, first and last are the same: one column per joint, no
-    ratio and no growth (a table of ``P1/P1 = 1.000`` would read as a result).
+    ``periods`` is the number of periods the runs were asked for (default: the
+    most any row completed); a run that completed fewer has ``-`` for the last
+    period. With one period, first and last are the same: one column per
+    joint, no ratio and no growth (a table of ``P1/P1 = 1.000`` would read as a result).
     """
-    periods = max((r["periods"] for r in rows), default=0)
+    if periods is None:
+        periods = max((r["periods"] for r in rows), default=0)
     if periods <= 1:
         lines = ["| scenario | controller | RMS e1, P1 | RMS e2, P1 | RMS tau1, P1 | RMS tau2, P1 "
                  "| burst tau1/tau2, P1 | W0, W1, P1 | status |", "|---|---|---|---|---|---|---|---|---|"]
@@ -125,35 +131,42 @@ def ablation_table(rows: Sequence[Mapping[str, object]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, period: float = PERIOD) -> Path:
+def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, period: float = PERIOD,
+                periods: Optional[int] = None) -> Path:
     """Per period: RMS |e| of joints 1 and 2, RMS |tau| and the adapted norms, one colour per controller.
 
     The bottom panel shows |W0| (solid) and |W1| (dashed) at each period's end (|theta^| for
-    AIM, solid), so drift shows as a line that keeps rising.
+    AIM, solid), so drift shows as a line that keeps rising. A run that diverged shows the
+    periods it completed; one that completed none is named in a note on the top panel, with
+    the time it diverged. The error panels are logarithmic when they have a positive value.
+    The x axis spans the ``periods`` the runs were asked for (default: the most any completed).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 10.5), sharex=True)
+    unplotted = []
     for n, row in enumerate(rows):
-        periods = row.get("period_rows", [])
+        completed = row.get("period_rows", [])
+        if not completed:
+            unplotted.append(f"{row['controller']}: {_status(row)}, no complete period")
+            continue
         label = row["controller"] if row["status"] == "ok" else f"{row['controller']} ({_status(row)})"
-        x = [p["period"] for p in periods]
+        x = [p["period"] for p in completed]
         color = f"C{n % 10}"
         for i, ax in enumerate(axes[:2], start=1):
-            ax.plot(x, [p[f"rms_e_{i}"] for p in periods], "o-", ms=3, lw=1, color=color, label=label)
-        axes[2].plot(x, [0.5 * (p["rms_tau_1"] + p["rms_tau_2"]) for p in periods], "o-", ms=3, lw=1,
+            ax.plot(x, [p[f"rms_e_{i}"] for p in completed], "o-", ms=3, lw=1, color=color, label=label)
+        axes[2].plot(x, [0.5 * (p["rms_tau_1"] + p["rms_tau_2"]) for p in completed], "o-", ms=3, lw=1,
                      color=color)
         for name, style in (("W0_norm", "o-"), ("W1_norm", "o--"), ("theta_norm", "o-")):
-            values = [p[name] for p in periods if name in p]
+            values = [p[name] for p in completed if name in p]
             if values and max(values) > 0.0:
                 # markers: a run of one period is a point, which a bare line does not draw
                 axes[3].plot(x[:len(values)], values, style, ms=3, lw=1, color=color)
     for i, ax in enumerate(axes[:2], start=1):
-        ax.set_yscale("log")
+        # a log axis without a positive value is an error in matplotlib, not an empty panel
+        if any(np.any(np.asarray(line.get_ydata(), dtype=float) > 0.0) for line in ax.get_lines()):
+            ax.set_yscale("log")
         ax.set_ylabel(f"RMS |e{i}| per period [rad]")
         ax.grid(alpha=0.3, which="both")
     axes[2].set_ylabel("RMS |tau| per period,\nmean of joints [N.m]")
@@ -163,14 +176,14 @@ def plot_curves(rows: Sequence[Mapping[str, object]], path: Path, title: str, pe
     axes[3].set_xlabel(f"period of the reference ({period:g} s each)")
     # periods are whole numbers: no 0.96 ... 1.04 ticks around a single period
     axes[3].xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
-    last = max((p["period"] for row in rows for p in row.get("period_rows", [])), default=1)
+    last = periods or max((p["period"] for row in rows for p in row.get("period_rows", [])), default=1)
     axes[3].set_xlim(0.5, last + 0.5)
-    axes[0].legend(fontsize=7, loc="best")
+    legend_if_any(axes[0], fontsize=7, loc="best")
+    if unplotted:
+        axes[0].text(0.02, 0.97, "\n".join(unplotted), transform=axes[0].transAxes, va="top", fontsize=8,
+                     color="C3")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
@@ -238,11 +251,11 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
         head = (f"First and last of {count} ({period:g} s each, {step * 1e3:g} ms communication "
                 f"step); RMS |e| in rad, RMS |tau| in N.m; |W0|, |W1| growth over the last tenth of the "
                 f"periods.")
-    (out / "ablation.md").write_text(f"{head}{where}\n\n" + ablation_table(rows))
+    (out / "ablation.md").write_text(f"{head}{where}\n\n" + ablation_table(rows, periods))
     files += [out / "learning.md", out / "ablation.md"]
     for s in scenarios:
         mine = [r for r in rows if r["scenario"] == s]
-        files.append(plot_curves(mine, out / f"learning_{s}.png", f"{s}: learning curves", period))
+        files.append(plot_curves(mine, out / f"learning_{s}.png", f"{s}: learning curves", period, periods))
     files.append(out / "learning.json")
     write_json(files[-1], {"periods": periods, "period": period, "reference": reference, "step": step,
                            "wall_time_s": round(result.wall_time, 3),

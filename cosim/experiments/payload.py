@@ -115,6 +115,7 @@ class PayloadSweep(SweepKind):
     k_scales: Sequence[float] = K_SCALES
     controllers: Sequence[str] = DEFAULT_CONTROLLERS
     name = "payload"
+    title = "the payload sweep"
 
     @classmethod
     def from_options(cls, *, arm=None, payloads: Optional[Sequence[float]] = None,
@@ -129,6 +130,11 @@ class PayloadSweep(SweepKind):
 
     def samples(self) -> List[Sample]:
         return payload_samples(self.arm, self.payloads, self.k_scales, list(self.controllers))
+
+    def choose(self, variable):
+        if variable == "plant.payload":
+            return "choose the payload masses with --payload"
+        return "scale the robot's stiffness with --k-scale"
 
     def report(self, rows, out, stop_time):
         metric, window = error_metric(stop_time)

@@ -130,6 +130,7 @@ class RobustnessSweep(SweepKind):
     seed: int = 0
     controllers: Sequence[str] = DEFAULT_CONTROLLERS
     name = "robustness"
+    title = "the robustness sweep"
 
     @classmethod
     def from_options(cls, *, samples: Optional[int] = None, seed: int = 0,
@@ -144,6 +145,10 @@ class RobustnessSweep(SweepKind):
 
     def samples(self) -> List[Sample]:
         return robustness_samples(self.n, self.seed, list(self.controllers))
+
+    def choose(self, variable):
+        return (f"its draws (within +-{SPREAD:.0%} of the nominal values) set them in every run: drop this "
+                f"--set, or run one plant with flexcosim run --set")
 
     def report(self, rows, out, stop_time):
         metric, window = error_metric(stop_time)

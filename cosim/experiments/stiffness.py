@@ -161,6 +161,7 @@ class StiffnessSweep(SweepKind):
     inertias: Optional[Sequence[float]] = None
     k_range: Tuple[float, float] = K_RANGE
     name = "stiffness"
+    title = "the stiffness sweep"
 
     @classmethod
     def from_options(cls, *, samples: Optional[int] = None, controllers: Optional[Sequence[str]] = None,
@@ -177,6 +178,11 @@ class StiffnessSweep(SweepKind):
 
     def samples(self) -> List[Sample]:
         return stiffness_samples(self.n, list(self.controllers), self.inertias, k_range=self.k_range)
+
+    def choose(self, variable):
+        if variable.startswith("plant.J"):
+            return "choose the motor inertias with --inertia (repeatable)"
+        return "choose the K grid with --k-range KMIN KMAX and --samples"
 
     def report(self, rows, out, stop_time):
         metric, _ = error_metric(stop_time)

@@ -40,7 +40,7 @@ from .payload import PayloadSweep
 from .robustness import RobustnessSweep
 from .scenarios import STEP
 from .stiffness import StiffnessSweep
-from .sweepkind import SweepKind
+from .sweepkind import SweepKind, refused_set
 from .tables import same_rows, write_table
 from .tasks import run_sweep, sample_key
 
@@ -54,6 +54,26 @@ KIND_OPTIONS = ("samples", "seed", "controllers", "inertias", "k_range", "grid",
 #: Controllers swept when none is given, by kind (the gains study varies ``--base`` instead).
 DEFAULT_CONTROLLERS = {"robustness": robustness.DEFAULT_CONTROLLERS, "stiffness": stiffness.DEFAULT_CONTROLLERS,
                        "payload": payload.DEFAULT_CONTROLLERS}
+
+
+def sweep_kind(kind: str, **options) -> SweepKind:
+    """The sweep kind ``kind`` built from :func:`sweep`'s kind ``options`` (:data:`KIND_OPTIONS`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind, or options the kind refuses.
+    TypeError
+        For an option of no kind.
+    """
+    try:
+        chosen = SWEEP_KINDS[kind]
+    except KeyError:
+        raise ValueError(f"unknown sweep kind {kind!r}; choose from {', '.join(KINDS)}") from None
+    unknown = sorted(set(options) - set(KIND_OPTIONS))
+    if unknown:
+        raise TypeError(f"sweep() got unknown options {unknown}")
+    return chosen.from_options(**options)
 
 
 def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: float = STEP,
@@ -80,7 +100,9 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         must be > 1), record both wall times and check the tables agree.
     progress : bool
     overrides : dict, optional
-        ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied to every sample.
+        ``{"plant.K[1]": 300, "ctrl.k": 0.01}`` applied to every sample; one
+        the kind varies (:meth:`SweepKind.varied
+        <cosim.experiments.sweepkind.SweepKind.varied>`) is a ValueError.
     resume : bool, default False
         Keep the rows of an earlier, interrupted run of the same sweep in
         ``out`` (its ``rows.jsonl``) and run only the samples it lacks. A row
@@ -115,14 +137,11 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
     dict
         The summary (also written to ``summary.json``).
     """
-    try:
-        chosen = SWEEP_KINDS[kind]
-    except KeyError:
-        raise ValueError(f"unknown sweep kind {kind!r}; choose from {', '.join(KINDS)}") from None
-    unknown = sorted(set(options) - set(KIND_OPTIONS))
-    if unknown:
-        raise TypeError(f"sweep() got unknown options {unknown}")
-    study = chosen.from_options(**options)
+    study = sweep_kind(kind, **options)
+    if overrides:
+        clash = refused_set(study, [(name, f"{name}={value}") for name, value in overrides.items()])
+        if clash:
+            raise ValueError(clash)
     stop_time = study.stop_time(stop_time)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,8 @@ from .scenarios import STOP_TIME
 
 
 class SweepKind:
-    """A sweep kind with its options; subclasses set :attr:`name` and :meth:`samples`.
+    """A sweep kind with its options; subclasses set :attr:`name`, :attr:`title`, :meth:`samples`
+    and :meth:`choose`.
 
     Built from the options of ``flexcosim sweep`` by :meth:`from_options`,
     which refuses the options of other kinds.
@@ -24,6 +25,8 @@ class SweepKind:
 
     #: The kind's name on the command line and in the rows' ``kind`` column.
     name = ""
+    #: What the messages call it: "the stiffness sweep".
+    title = ""
 
     @classmethod
     def from_options(cls, **options) -> "SweepKind":
@@ -32,6 +35,24 @@ class SweepKind:
 
     def samples(self) -> list:
         """The sweep's :class:`~cosim.experiments.tasks.Sample` list, ids 0, 1, ..."""
+        raise NotImplementedError
+
+    def varied(self) -> Tuple[str, ...]:
+        """The FMU variables this kind sets run by run, ``("plant.K[1]", "plant.K[2]", ...)``.
+
+        Those its samples set (:attr:`Sample.plant
+        <cosim.experiments.tasks.Sample>` and ``settings``), in the order they
+        first appear, so that what a kind varies is never declared apart from
+        what it does.
+        """
+        names: Dict[str, None] = {}
+        for s in self.samples():
+            names.update(dict.fromkeys(f"plant.{k}" for k in s.plant))
+            names.update(dict.fromkeys(f"ctrl.{k}" for k in s.settings))
+        return tuple(names)
+
+    def choose(self, variable: str) -> str:
+        """How a user gives the values of ``variable`` (one of :meth:`varied`) to this kind instead."""
         raise NotImplementedError
 
     def stop_time(self, given: Optional[float]) -> float:
@@ -64,6 +85,40 @@ def refuse(options: Mapping[str, object], names: Sequence[str], message: str) ->
     """Raise ``ValueError(message)`` when one of ``names`` is given in ``options`` (not None or empty)."""
     if any(options.get(name) not in (None, [], (), {}) for name in names):
         raise ValueError(message)
+
+
+def element_base(name: str) -> str:
+    """``"plant.K[1]"`` -> ``"plant.K"``: the array an element belongs to (a scalar's own name)."""
+    return name.split("[", 1)[0]
+
+
+def refused_set(study: SweepKind, given: Sequence[Tuple[str, str]]) -> Optional[str]:
+    """The one-line refusal of a ``--set`` of what ``study`` varies, or None if there is none.
+
+    A value set on every run on top of the kind's would replace the varied
+    value in every run while the rows still reported the varied one: a sweep
+    that does not sweep.
+
+    Parameters
+    ----------
+    study : SweepKind
+    given : sequence of (str, str)
+        ``(variable, text)``: a ``--set``'s variable (``"plant.K"``, the
+        array's bare name that sets every element, or ``"plant.K[1]"``) and
+        how it was written (``"plant.K=50"``).
+
+    Returns
+    -------
+    str or None
+        ``"--set plant.K=50: the stiffness sweep varies plant.K[1], plant.K[2]; <how to vary it>"``.
+    """
+    varied = study.varied()
+    for variable, text in given:
+        hit = next((v for v in varied if variable in (v, element_base(v))), None)
+        if hit is not None:
+            array = [v for v in varied if element_base(v) == element_base(hit)]
+            return f"--set {text}: {study.title} varies {', '.join(array)}; {study.choose(hit)}"
+    return None
 
 
 def error_metric(stop_time: float) -> Tuple[str, str]:

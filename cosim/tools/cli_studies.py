@@ -41,11 +41,31 @@ def _sweep_grid_and_plants(args, gs):
     return grid
 
 
+def _refuse_varied_sets(texts, study) -> None:
+    """A ``--set`` of what the sweep ``study`` varies is a usage error, before anything runs.
+
+    The variables are compared as written (a bare array name stands for its
+    elements); a malformed ``--set`` is left to :func:`overrides_of`, which says why.
+    """
+    from ..experiments.overrides import OverrideError, parse_assignment
+    from ..experiments.sweepkind import refused_set
+
+    given = []
+    for text in texts or ():
+        try:
+            given.append((parse_assignment(text)[0], text))
+        except OverrideError:
+            continue
+    clash = refused_set(study, given)
+    if clash:
+        raise UsageError(clash)
+
+
 def _cmd_sweep(args) -> int:
     from ..experiments import gains as gs
     from ..experiments.learning import horizon
     from ..experiments.scenarios import STOP_TIME
-    from ..experiments.sweep import DEFAULT_CONTROLLERS, format_summary, sweep
+    from ..experiments.sweep import DEFAULT_CONTROLLERS, format_summary, sweep, sweep_kind
 
     if args.kind != "gains":
         given = [opt for opt, value in (("--grid", args.grid), ("--plant", args.plant), ("--select", args.select),
@@ -74,23 +94,20 @@ def _cmd_sweep(args) -> int:
     if args.kind != "payload" and (args.payload or args.k_scale):
         raise UsageError("--payload and --k-scale belong to sweep payload")
     reference = reference_of(args, args.arm.n)
+    options = dict(samples=args.samples, seed=args.seed, controllers=args.controller, inertias=args.inertia,
+                   k_range=tuple(args.k_range), plants=args.plant, select=args.select, grid=grid,
+                   base=args.base, periods=args.periods, arm=args.arm, payloads=args.payload,
+                   k_scales=args.k_scale)
+    _refuse_varied_sets(args.set, sweep_kind(args.kind, **options))
     out = Path(args.out or tagged_folder(f"results/sweep-{args.kind}", args.arm))
     check_output(out, "--out")
     ensure_fmus(args, loop_fmus(args, controllers))
     # the gains study's PD baseline takes the plant's values only (gains.baseline_overrides)
     overrides = overrides_of(args, [args.base] if args.kind == "gains" else controllers)
-    if args.kind == "gains" and overrides:
-        clash = gs.override_clash(overrides, grid)
-        if clash:
-            raise UsageError(clash)
-    info = sweep(args.kind, out, Path(args.fmu_dir), samples=args.samples, seed=args.seed,
-                 controllers=args.controller, inertias=args.inertia, stop_time=args.stop_time,
-                 step=args.step, workers=args.workers, scheduler=args.scheduler, speedup=args.speedup,
-                 progress=progress(args), k_range=tuple(args.k_range), plants=args.plant,
-                 select=args.select, grid=grid, base=args.base, periods=args.periods,
-                 overrides=overrides, resume=args.resume, arm=args.arm,
-                 payloads=args.payload, k_scales=args.k_scale,
-                 reference=None if reference is None else args.reference)
+    info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
+                 workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
+                 overrides=overrides, resume=args.resume, reference=None if reference is None else args.reference,
+                 **options)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -122,7 +139,8 @@ def _cmd_learn(args) -> int:
     if args.readme:
         replace_between_markers(Path(args.readme), table, *_LEARNING_MARKERS)
         print(f"updated the learning section of {args.readme}")
-    print(f"{len(done['rows'])} runs in {done['wall_time_s']:.1f} s; tables and figures in {out}/")
+    n = len(done['rows'])
+    print(f"{n} run{'s' if n != 1 else ''} in {done['wall_time_s']:.1f} s; tables and figures in {out}/")
     return 0
 
 
