@@ -86,6 +86,19 @@ def test_study_ranks_prunes_holds_out_and_resumes(tmp_path):
     assert len((tmp_path / "rows.jsonl").read_text().splitlines()) == count
 
 
+def test_a_study_whose_every_configuration_diverges_writes_its_tables_and_figures(tmp_path):
+    plan = tiny_plan(configs={"wild": {"Gamma0": 400.0, "k": 0.0}}, plants=["nominal"], claim_plants=())
+    info = lr.study(tmp_path, plan, workers=0, progress=False)
+    [wild] = info["ranking"]
+    assert wild["config"] == "wild" and not wild["bounded"] and not wild["admissible"]
+    assert len(wild["diverged"]) == 1 and " at " in wild["diverged"][0]
+    # no admissible configuration: the best of the rest is held out, and is said to diverge there too
+    assert info["finalists"] == ["wild"]
+    assert "diverged at" in (tmp_path / "heldout.md").read_text()
+    for name in info["files"] + ["summary.json"]:
+        assert (tmp_path / name).stat().st_size > 0, name
+
+
 def test_rank_puts_admissible_first_and_penalises_growth():
     def row(config, plant, e, tau=40.0, growth=0.0, status="ok"):
         return {"config": config, "reference": "r", "plant": plant, "noise_seed": 0, "status": status,

@@ -39,6 +39,7 @@ import numpy as np
 from .execution import run_tasks
 from .journal import Journal
 from .jsonio import write_json
+from .sweepkind import legend_if_any, pyplot, save_figure
 
 #: Standard deviations of the measurement noise: angles [rad], rates [rad/s].
 NOISE = {"q": 5e-5, "dq": 1e-2}
@@ -452,11 +453,7 @@ def ranking_table(ranked: Sequence[Mapping[str, object]], configs: Mapping[str, 
 
 def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> Path:
     """|W0| (solid) and |W1| (dashed) against time, one panel per configuration, a line per member."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     configs = [c for c in dict.fromkeys(r["config"] for r in rows) if c != "pd"]
     fig, axes = plt.subplots(len(configs), 1, figsize=(7.5, 2.2 * len(configs) + 0.8), sharex=True, squeeze=False)
     members = list(dict.fromkeys((r["reference"], r["plant"]) for r in rows))
@@ -471,13 +468,10 @@ def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> 
             ax.plot(t, [w["W1_norm"] for w in r["windows"]], "--", lw=1, color=color)
         ax.set_ylabel(f"{config}\n|W0|, |W1|--")
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=6, loc="upper left", ncol=2)
+    legend_if_any(axes[0, 0], fontsize=6, loc="upper left", ncol=2)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True) -> Dict[str, object]:
