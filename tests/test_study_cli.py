@@ -135,3 +135,17 @@ def test_a_study_on_two_workers_prints_no_dask_traceback_error_or_warning(fmu_di
         for word in ("Traceback", "ERROR", "WARNING", "Warning"):
             assert word not in done.stderr, done.stderr
         assert "2 workers" in done.stdout and (out / "sweep.csv").exists()
+
+
+def test_a_task_that_could_not_run_is_one_line_of_the_summary():
+    rows = [{"sample": 0, "controller": "pd", "status": "ok", "cause": ""},
+            {"sample": 1, "controller": "composite", "status": "error",
+             "cause": "FileNotFoundError: no such file\nsecond line"}]
+    info = sw.summary("stiffness", sw.Outcome(rows, 1.0, workers=2), 1.0, 1e-3)
+    assert info["errors"] == [{"sample": 1, "controller": "composite",
+                               "cause": "FileNotFoundError: no such file\nsecond line"}]
+    text = sw.format_summary(info)
+    assert "  sample 1 (composite) did not run: FileNotFoundError: no such file" in text.splitlines()
+    assert "second line" not in text
+    # a sweep without such a task has no such entry (its summary.json unchanged)
+    assert "errors" not in sw.summary("stiffness", sw.Outcome(rows[:1], 1.0), 1.0, 1e-3)

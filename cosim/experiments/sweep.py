@@ -199,13 +199,22 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
 
 
 def summary(kind: str, result: Outcome, stop_time: float, step: float) -> Dict[str, object]:
-    """Counts and timing of a sweep's runs, JSON-ready (the kind adds its figures of merit)."""
+    """Counts and timing of a sweep's runs, JSON-ready (the kind adds its figures of merit).
+
+    A sample whose task could not run (status ``error``: it raised on a worker
+    on every try) is listed under ``errors`` with its cause.
+    """
     counts: Dict[str, int] = {}
     for r in result.rows:
         counts[r["status"]] = counts.get(r["status"], 0) + 1
-    return {"kind": kind, "samples": len(result.rows), "status": counts, "stop_time": stop_time, "step": step,
+    info = {"kind": kind, "samples": len(result.rows), "status": counts, "stop_time": stop_time, "step": step,
             "workers": result.workers, "wall_time_s": round(result.wall_time, 3),
             "busy_time_s": round(result.busy_time, 3), "startup_time_s": round(result.startup_time, 3)}
+    errors = [{"sample": r["sample"], "controller": r["controller"], "cause": r["cause"]}
+              for r in result.rows if r["status"] == "error"]
+    if errors:
+        info["errors"] = errors
+    return info
 
 
 def format_summary(info: Mapping[str, object]) -> str:
@@ -221,6 +230,8 @@ def format_summary(info: Mapping[str, object]) -> str:
         # getting faster or slower between two sweeps
         lines.append(f"parallel efficiency {info['busy_time_s'] / (info['workers'] * info['wall_time_s']):.0%} "
                      f"(sum of task times / (workers x wall time))")
+    for e in info.get("errors", []):
+        lines.append(f"  sample {e['sample']} ({e['controller']}) did not run: {str(e['cause']).splitlines()[0]}")
     kind = SWEEP_KINDS.get(info["kind"])
     if kind is not None:
         lines += kind.lines(info)
