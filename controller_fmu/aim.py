@@ -380,7 +380,7 @@ class AdaptiveManifoldController(SampledController):
 
     The law is the same for every arm; what the arm is enters through its
     :class:`Regressor` (the paper's two-link arm by default,
-    :class:`controller_fmu.aim_n.RigidBodyRegressor` for any URDF arm).
+    :class:`controller_fmu.aim_chain.RigidBodyRegressor` for any URDF arm).
 
     Parameters
     ----------

@@ -87,11 +87,11 @@ def function(ref: str) -> Callable:
 #: Every law, in build order (after the plant's FMU).
 LAWS: Dict[str, Law] = {law.model: law for law in (
     # the composite adaptive NN controller (docs/model.md, section 5)
-    Law("CompositeNNController", paper="controller_fmu.fmu", robot="controller_fmu.nfmu:composite_adapter",
+    Law("CompositeNNController", paper="controller_fmu.fmu", robot="controller_fmu.chain_fmu:composite_adapter",
         norms=("W0_norm", "W1_norm")),
     # the adaptive integral manifold baseline, started on a robot from the URDF's nominal parameters
-    Law("AdaptiveManifoldController", paper="controller_fmu.aim_fmu", robot="controller_fmu.aim_nfmu:aim_adapter",
-        build="controller_fmu.aim_nfmu:nominal_estimates", norms=("theta_norm",)),
+    Law("AdaptiveManifoldController", paper="controller_fmu.aim_fmu", robot="controller_fmu.aim_chain_fmu:aim_adapter",
+        build="controller_fmu.aim_chain_fmu:nominal_estimates", norms=("theta_norm",)),
 )}
 
 #: Every law's norm outputs, each once, in registry order: what the per-period metrics record.

@@ -2,7 +2,7 @@
 
 Written once for the two-link arm (:class:`plant_fmu.model.FlexibleJointArm`,
 analytic dynamics) and the n-joint arm
-(:class:`plant_fmu.nlink.FlexibleJointChain`, Pinocchio or the compiled
+(:class:`plant_fmu.chain.FlexibleJointChain`, Pinocchio or the compiled
 rigid-body kernels): :class:`SwitchedArm` steps and switches, an arm
 supplies its dynamics through the hooks that class declares. The state of
 an arm of n joints is ``x = [q, q', qf, qf']`` (4n values) of eqs. (1)-(2)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 
 from controller_fmu import presets
-from controller_fmu.nfmu import PRESET_PARAMETERS
+from controller_fmu.chain_fmu import PRESET_PARAMETERS
 from cosim.experiments import scenarios as sc
 from cosim.experiments import lookup
 from cosim.experiments.arms import PLANT_MODEL, PaperArm, RobotArm, arm

@@ -48,7 +48,7 @@ def test_each_built_fmu_declares_its_laws_norms(fmu_dir):
 
 def test_a_robots_specs_are_the_plant_and_each_law_with_a_factory():
     pytest.importorskip("pinocchio")
-    from controller_fmu.aim_nfmu import nominal_estimates
+    from controller_fmu.aim_chain_fmu import nominal_estimates
     from cosim.robots import robot_spec, urdf_path
 
     spec, text = robot_spec("paper")
@@ -57,8 +57,8 @@ def test_a_robots_specs_are_the_plant_and_each_law_with_a_factory():
     assert [s.model_identifier for s in specs] == ["FlexibleJointRobot"] + [law.model for law in LAWS.values()
                                                                             if law.robot]
     assert [(s.module, s.factory) for s in specs] == [
-        ("plant_fmu.nfmu", "plant_adapter"), ("controller_fmu.nfmu", "composite_adapter"),
-        ("controller_fmu.aim_nfmu", "aim_adapter")]
+        ("plant_fmu.chain_fmu", "plant_adapter"), ("controller_fmu.chain_fmu", "composite_adapter"),
+        ("controller_fmu.aim_chain_fmu", "aim_adapter")]
     assert all(s.packages == (s.module.partition(".")[0],) for s in specs)
     composite, aim = specs[1:]
     assert composite.factory_kwargs == "{}"
@@ -92,7 +92,7 @@ def test_a_law_names_an_fmu_and_its_functions_as_module_function():
     with pytest.raises(ValueError, match="no FMU for any arm"):
         Law("X")
     with pytest.raises(ValueError, match="is not 'module:function'"):
-        Law("X", robot="controller_fmu.nfmu.composite_adapter")
+        Law("X", robot="controller_fmu.chain_fmu.composite_adapter")
     with pytest.raises(ValueError, match="build keywords without a robot factory"):
         Law("X", paper="m", build="m:f")
     assert laws.function(LAWS[COMPOSITE].robot).__name__ == "composite_adapter"

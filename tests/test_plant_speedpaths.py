@@ -20,7 +20,7 @@ from plant_fmu.dynamics import ArmParameters
 from plant_fmu.integrator import (ERROR_CONSTANT, GROWTH_CONSTANT, GROWTH_RATE, STEP_ERROR, amplification,
                                   compiled_kernels, max_omega_h, substep_bound, substep_count)
 from plant_fmu.model import FlexibleJointArm
-from plant_fmu.nlink import FlexibleJointChain, JointParameters
+from plant_fmu.chain import FlexibleJointChain, JointParameters
 from plant_fmu.rigid_body import RigidBodyArm
 
 H = 1e-3

@@ -245,7 +245,7 @@ def test_the_n_joint_controller_takes_the_robust_laws_too(tmp_path):
     bound set on it holds in its law."""
     pytest.importorskip("pinocchio")
     from cosim.robots import robot_spec
-    from controller_fmu.nfmu import composite_adapter
+    from controller_fmu.chain_fmu import composite_adapter
 
     spec, text = robot_spec("ur5")
     (tmp_path / spec.urdf).write_text(text, encoding="utf-8")

@@ -125,7 +125,7 @@ def robot_fmus(robot, urdf_text: str, urdf_file: str) -> List[FmuSpec]:
         raise ValueError(f"the URDF file {urdf_file} is not named {robot.urdf!r} as the spec says")
     common = dict(robot=robot.to_json(), resources=((robot.urdf, urdf_text),),
                   resources_dir=str(Path(urdf_file).resolve().parent))
-    out = [FmuSpec("FlexibleJointRobot", "plant_fmu.nfmu", ("plant_fmu",), factory="plant_adapter", **common)]
+    out = [FmuSpec("FlexibleJointRobot", "plant_fmu.chain_fmu", ("plant_fmu",), factory="plant_adapter", **common)]
     for law in LAWS.values():
         if not law.robot:
             continue

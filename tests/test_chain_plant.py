@@ -15,7 +15,7 @@ pin = pytest.importorskip("pinocchio")
 from cosim.robots import PAPER_URDF, robot_spec, urdf_path  # noqa: E402
 from plant_fmu.dynamics import ArmParameters, gravity, mass_matrix  # noqa: E402
 from plant_fmu.model import FlexibleJointArm  # noqa: E402
-from plant_fmu.nlink import FlexibleJointChain, JointParameters  # noqa: E402
+from plant_fmu.chain import FlexibleJointChain, JointParameters  # noqa: E402
 from plant_fmu.rigid_body import RigidBodyArm  # noqa: E402
 
 H = 1e-3

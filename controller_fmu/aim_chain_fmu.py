@@ -1,12 +1,12 @@
 """FMI adapter of the n-joint AIM controller: :func:`aim_adapter`, the ``AdaptiveManifoldController`` FMU of a robot.
 
-The law is :class:`controller_fmu.aim_n.ArmManifoldController`; this module
+The law is :class:`controller_fmu.aim_chain.ArmManifoldController`; this module
 gives it the ports of the two-link ``AdaptiveManifoldController`` FMU
 (:mod:`controller_fmu.aim_fmu`) for the n joints of a
 :class:`~cosim.fmi.robot.RobotSpec`: outputs ``theta[1..14 n]``, parameters
 ``theta0[1..14 n]`` and the reference centres ``offset[i]``, with the
 composite controller's default gains for that robot
-(:func:`controller_fmu.nfmu.robot_gains`).
+(:func:`controller_fmu.chain_fmu.robot_gains`).
 """
 from __future__ import annotations
 
@@ -19,11 +19,11 @@ from cosim.fmi.adapter import Variable
 from cosim.fmi.robot import RobotSpec
 
 from . import aim_fmu
-from .aim_n import (BODY_PARAMETERS, DRIVE_PARAMETERS, ArmManifoldController, ArmManifoldParams,
+from .aim_chain import (BODY_PARAMETERS, DRIVE_PARAMETERS, ArmManifoldController, ArmManifoldParams,
                     RigidBodyRegressor, arm_model, nominal_theta, parameter_descriptions, parameter_names,
                     parameter_units)
 from .fmu import ControllerAdapter, joint_names, input_variables, gain_variables, reference_knowns, reference_variables
-from .nfmu import check_reference, robot_gains
+from .chain_fmu import check_reference, robot_gains
 
 #: The scalar settings of the law, declared as for the two-link FMU.
 _SCALARS = ("gamma", "Gamma_theta", "theta_bound", "h0_filter")
@@ -43,7 +43,7 @@ def _scalar_variables(defaults: ArmManifoldParams) -> list:
 def aim_defaults(spec: RobotSpec, theta0: Sequence[float]) -> ArmManifoldParams:
     """Default gains of the n-joint AIM controller.
 
-    The composite controller's defaults for the robot (:func:`controller_fmu.nfmu.robot_gains`:
+    The composite controller's defaults for the robot (:func:`controller_fmu.chain_fmu.robot_gains`:
     Lambda, Kv, Kf, K_nom, gamma and the reference), so that the two laws
     differ only in what replaces the NN, as on the paper's arm;
     ``Gamma_theta = 0.1`` and ``h0_filter = 0.01`` s as there; ``theta0``
@@ -90,7 +90,7 @@ def nominal_estimates(spec: RobotSpec, urdf: str) -> Dict[str, List[float]]:
     """The keywords of :func:`aim_adapter` computed when its FMU is built: ``{"theta0": [...]}``.
 
     ``theta0`` (14 n floats) are the URDF's nominal parameters
-    (:func:`~controller_fmu.aim_n.nominal_theta`), read with Pinocchio from
+    (:func:`~controller_fmu.aim_chain.nominal_theta`), read with Pinocchio from
     the file ``urdf``; the FMU gets the values, so it needs no URDF parsing
     to declare its start values.
     """

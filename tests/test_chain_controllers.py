@@ -22,7 +22,7 @@ from pythonfmu.enums import Fmi2Status
 from controller_fmu import aim
 from controller_fmu.composite import CompositeNNController, CompositeParams
 from controller_fmu.fmu import CompositeNNController as TwoLinkComposite
-from controller_fmu.nfmu import PRESET_PARAMETERS, composite_adapter, reference_problems, robot_gains
+from controller_fmu.chain_fmu import PRESET_PARAMETERS, composite_adapter, reference_problems, robot_gains
 from controller_fmu.reference import SineReference
 from cosim.fmi.robot import RobotSpec
 
@@ -390,15 +390,15 @@ def pinocchio():
 
 
 @pytest.fixture(scope="module")
-def aim_n(pinocchio):
-    from controller_fmu import aim_n
-    return aim_n
+def aim_chain(pinocchio):
+    from controller_fmu import aim_chain
+    return aim_chain
 
 
 @pytest.fixture(scope="module")
-def aim_nfmu(pinocchio):
-    from controller_fmu import aim_nfmu
-    return aim_nfmu
+def aim_chain_fmu(pinocchio):
+    from controller_fmu import aim_chain_fmu
+    return aim_chain_fmu
 
 
 @pytest.fixture(scope="module")
@@ -409,8 +409,8 @@ def ur5_resources(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ur5_aim(aim_nfmu, ur5_resources):
-    return aim_nfmu.aim_adapter(ur5_spec(), urdf=str(ur5_resources / "ur5_robot.urdf"))
+def ur5_aim(aim_chain_fmu, ur5_resources):
+    return aim_chain_fmu.aim_adapter(ur5_spec(), urdf=str(ur5_resources / "ur5_robot.urdf"))
 
 
 def random_motion(rng, n, scale=2.0):
@@ -418,13 +418,13 @@ def random_motion(rng, n, scale=2.0):
 
 
 @pytest.mark.parametrize("urdf,locked", [(UR5_URDF, ()), (PANDA_URDF, ("panda_finger_joint1", "panda_finger_joint2"))])
-def test_pinocchio_regressor_times_the_urdf_parameters_is_the_rnea_torque(pinocchio, aim_n, urdf, locked):
+def test_pinocchio_regressor_times_the_urdf_parameters_is_the_rnea_torque(pinocchio, aim_chain, urdf, locked):
     pin = pinocchio
     model = pin.buildModelFromUrdf(str(urdf))
     if locked:
         model = pin.buildReducedModel(model, [model.getJointId(j) for j in locked], pin.neutral(model))
     data = model.createData()
-    rigid = aim_n.RigidBodyRegressor(model)
+    rigid = aim_chain.RigidBodyRegressor(model)
     rng = random.Random(2)
     worst = 0.0
     for _ in range(50):
@@ -443,13 +443,13 @@ def test_pinocchio_regressor_times_the_urdf_parameters_is_the_rnea_torque(pinocc
     assert worst <= 1e-12, worst
 
 
-def paper_theta_n(aim_n, rigid, J, B, fc, fv):
+def paper_theta_n(aim_chain, rigid, J, B, fc, fv):
     return tuple(rigid.nominal.tolist()) + tuple(J) + tuple(B) + tuple(fc) + tuple(fv)
 
 
-def test_n_joint_regressor_on_the_papers_urdf_gives_the_two_link_torque(aim_n):
+def test_n_joint_regressor_on_the_papers_urdf_gives_the_two_link_torque(aim_chain):
     spec = paper_spec()
-    rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
+    rigid = aim_chain.RigidBodyRegressor(aim_chain.arm_model(spec, str(PAPER_URDF)))
     rng = random.Random(4)
     worst = 0.0
     for _ in range(500):
@@ -459,17 +459,17 @@ def test_n_joint_regressor_on_the_papers_urdf_gives_the_two_link_torque(aim_n):
             dq[rng.randrange(2)] = 0.0
         theta2 = aim.arm_theta((1.0, 1.0), (0.8, 2.3), 9.8, J, B, fc, fv)
         want = aim.times(aim.regressor(q, dq, v, a), theta2)
-        Y = aim_n.full_regressor(rigid, q, dq, v, a)
-        got = Y @ np.array(paper_theta_n(aim_n, rigid, J, B, fc, fv))
+        Y = aim_chain.full_regressor(rigid, q, dq, v, a)
+        got = Y @ np.array(paper_theta_n(aim_chain, rigid, J, B, fc, fv))
         worst = max(worst, max(abs(g - w) / max(1.0, abs(w)) for g, w in zip(got, want)))
     assert worst <= 1e-12, worst
 
 
-def test_nominal_estimates_are_the_urdf_and_the_spec(aim_n):
+def test_nominal_estimates_are_the_urdf_and_the_spec(aim_chain):
     spec = paper_spec()
-    rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
-    theta = aim_n.nominal_theta(rigid, spec)
-    names = aim_n.parameter_names(2)
+    rigid = aim_chain.RigidBodyRegressor(aim_chain.arm_model(spec, str(PAPER_URDF)))
+    theta = aim_chain.nominal_theta(rigid, spec)
+    names = aim_chain.parameter_names(2)
     assert len(theta) == len(names) == 28
     value = dict(zip(names, theta))
     assert value["m_1"] == 0.8 and value["m_2"] == 2.3 and value["mcy_2"] == 2.3
@@ -477,23 +477,23 @@ def test_nominal_estimates_are_the_urdf_and_the_spec(aim_n):
     assert value["fc_1"] == 35.0 + 0.9 and value["fv_2"] == 0.0
 
 
-def paper_aim_parameters(aim_n, rigid, spec, gamma_theta):
+def paper_aim_parameters(aim_chain, rigid, spec, gamma_theta):
     """The two-link AIM's defaults, on the n-joint FMU, estimates from the nominal plant."""
-    theta = aim_n.nominal_theta(rigid, spec)
+    theta = aim_chain.nominal_theta(rigid, spec)
     out = {f"theta0[{k}]": v for k, v in enumerate(theta, start=1)}
     out.update({"Gamma_theta": gamma_theta, "theta_bound": 100.0})
     return out
 
 
 @pytest.mark.parametrize("gamma_theta", [0.0, 0.1])
-def test_aim_at_two_joints_follows_the_two_link_fmu(aim_n, aim_nfmu, tmp_path, gamma_theta):
+def test_aim_at_two_joints_follows_the_two_link_fmu(aim_chain, aim_chain_fmu, tmp_path, gamma_theta):
     from controller_fmu.aim_fmu import AdaptiveManifoldController as TwoLinkAim
 
     spec = paper_spec()
     shutil.copy(PAPER_URDF, tmp_path / spec.urdf)
-    rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
-    cls = aim_nfmu.aim_adapter(spec, urdf=str(PAPER_URDF))
-    n_link = start(cls, tmp_path, paper_aim_parameters(aim_n, rigid, spec, gamma_theta))
+    rigid = aim_chain.RigidBodyRegressor(aim_chain.arm_model(spec, str(PAPER_URDF)))
+    cls = aim_chain_fmu.aim_adapter(spec, urdf=str(PAPER_URDF))
+    n_link = start(cls, tmp_path, paper_aim_parameters(aim_chain, rigid, spec, gamma_theta))
     two_link = start(TwoLinkAim, parameters={
         **{f"theta0[{k}]": v for k, v in enumerate(aim.NOMINAL_THETA, start=1)}, "Gamma_theta": gamma_theta})
     names = ["tau[1]", "tau[2]", "tau0[1]", "tau0[2]", "tau1[1]", "tau1[2]", "e[1]", "r[2]"]
@@ -507,7 +507,7 @@ def test_aim_at_two_joints_follows_the_two_link_fmu(aim_n, aim_nfmu, tmp_path, g
     # only the first sample (and the torque for equal estimates, above) is common
 
 
-def test_aim_adapter_ports_and_defaults(ur5_aim, aim_n):
+def test_aim_adapter_ports_and_defaults(ur5_aim, aim_chain):
     names = {v.name: v for v in ur5_aim.VARIABLES}
     p = 14 * 6
     assert ur5_aim.__name__ == "AdaptiveManifoldController"
@@ -529,13 +529,13 @@ def test_aim_declared_initial_dependencies_are_true(ur5_aim, ur5_resources):
     check_initial_dependencies_are_true(ur5_aim, 6, ur5_resources, UR5_HOME)
 
 
-def test_aim_adapter_outputs_equal_the_plain_law(ur5_aim, ur5_resources, aim_n, aim_nfmu):
+def test_aim_adapter_outputs_equal_the_plain_law(ur5_aim, ur5_resources, aim_chain, aim_chain_fmu):
     slave = start(ur5_aim, ur5_resources)
     names = output_names(slave)
     got, _ = run(slave, 6, 0.0, 100, UR5_HOME, names)
     spec = ur5_spec()
-    rigid = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(UR5_URDF)))
-    law = aim_n.ArmManifoldController(rigid, aim_nfmu.aim_defaults(spec, aim_n.nominal_theta(rigid, spec)))
+    rigid = aim_chain.RigidBodyRegressor(aim_chain.arm_model(spec, str(UR5_URDF)))
+    law = aim_chain.ArmManifoldController(rigid, aim_chain_fmu.aim_defaults(spec, aim_chain.nominal_theta(rigid, spec)))
     assert got == law_rows(law, 6, 100, UR5_HOME, names)
     thetas = [names.index(f"theta[{k}]") for k in range(1, 14 * 6 + 1)]
     assert [got[-1][k] for k in thetas] != [got[0][k] for k in thetas]   # it adapts
@@ -569,7 +569,7 @@ def test_aim_reference_outside_the_limits_is_refused(ur5_aim, ur5_resources):
     assert "joint 3 (elbow_joint)" in message and "3.0 +- 0.4" in message
 
 
-def test_locked_joints_are_removed_from_the_arm(aim_n, pinocchio):
+def test_locked_joints_are_removed_from_the_arm(aim_chain, pinocchio):
     pin = pinocchio
     spec = RobotSpec(**{**ur5_spec().__dict__})  # joints of a 6-axis arm, checked against Panda's below
     names = tuple(f"panda_joint{k}" for k in range(1, 8))
@@ -584,36 +584,36 @@ def test_locked_joints_are_removed_from_the_arm(aim_n, pinocchio):
         alpha2=seven(0.1), beta2=seven(60.0), q0=centre, qf0=centre, lower=lower, upper=upper,
         velocity=tuple(full.velocityLimit[:7]), effort=tuple(full.effortLimit[:7]), A=seven(0.0),
         offset=centre, g0=9.81, omega=0.5, payload=0.0, source="tests").validate()
-    model = aim_n.arm_model(panda, str(PANDA_URDF))
+    model = aim_chain.arm_model(panda, str(PANDA_URDF))
     assert model.nv == 7 and list(model.names)[1:] == list(names)
     # the fingers' mass rides on the hand: the arm is as heavy as the full URDF
     full_mass = sum(full.inertias[k].mass for k in range(1, full.njoints))
     assert sum(model.inertias[k].mass for k in range(1, model.njoints)) == pytest.approx(full_mass)
     with pytest.raises(ValueError, match="neither in the arm nor locked"):
-        aim_n.arm_model(panda.replace(locked={"panda_finger_joint1": 0.02}), str(PANDA_URDF))
+        aim_chain.arm_model(panda.replace(locked={"panda_finger_joint1": 0.02}), str(PANDA_URDF))
     with pytest.raises(ValueError, match="ur5"):
-        aim_n.arm_model(spec.replace(name="ur5"), str(PANDA_URDF))
+        aim_chain.arm_model(spec.replace(name="ur5"), str(PANDA_URDF))
 
 
-def test_n_joint_aim_state_does_not_restore_into_another_arm(aim_n, aim_nfmu, ur5_resources):
+def test_n_joint_aim_state_does_not_restore_into_another_arm(aim_chain, aim_chain_fmu, ur5_resources):
     spec = paper_spec()
-    rigid2 = aim_n.RigidBodyRegressor(aim_n.arm_model(spec, str(PAPER_URDF)))
-    two = aim_n.ArmManifoldController(rigid2, aim_nfmu.aim_defaults(spec, aim_n.nominal_theta(rigid2, spec)))
+    rigid2 = aim_chain.RigidBodyRegressor(aim_chain.arm_model(spec, str(PAPER_URDF)))
+    two = aim_chain.ArmManifoldController(rigid2, aim_chain_fmu.aim_defaults(spec, aim_chain.nominal_theta(rigid2, spec)))
     six_spec = ur5_spec()
-    rigid6 = aim_n.RigidBodyRegressor(aim_n.arm_model(six_spec, str(UR5_URDF)))
-    six = aim_n.ArmManifoldController(rigid6, aim_nfmu.aim_defaults(six_spec, aim_n.nominal_theta(rigid6, six_spec)))
+    rigid6 = aim_chain.RigidBodyRegressor(aim_chain.arm_model(six_spec, str(UR5_URDF)))
+    six = aim_chain.ArmManifoldController(rigid6, aim_chain_fmu.aim_defaults(six_spec, aim_chain.nominal_theta(rigid6, six_spec)))
     with pytest.raises(aim.StateError, match="2-joint arm"):
         six.set_state(json.loads(two.to_bytes()))
 
 
 
 @pytest.mark.parametrize("robot", ["paper", "ur5", "panda"])
-def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_n, aim_nfmu, tmp_path, robot):
+def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_chain, aim_chain_fmu, tmp_path, robot):
     from cosim.robots import robot_spec, urdf_path
 
     spec, text = robot_spec(robot)
     (tmp_path / spec.urdf).write_text(text, encoding="utf-8")
-    for cls in (composite_adapter(spec), aim_nfmu.aim_adapter(spec, urdf=str(urdf_path(robot)))):
+    for cls in (composite_adapter(spec), aim_chain_fmu.aim_adapter(spec, urdf=str(urdf_path(robot)))):
         slave = start(cls, tmp_path)
         rows, _ = run(slave, spec.n, 0.0, 5, spec.offset, [f"tau[{i}]" for i in range(1, spec.n + 1)])
         assert all(math.isfinite(x) for row in rows for x in row)

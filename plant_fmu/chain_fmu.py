@@ -25,7 +25,7 @@ from .model import DEFAULT_INTERNAL_STEP
 # importable while the FMU loads (the entry script then files them under a
 # private name), so an import at run time would find an installed copy or none.
 try:
-    from .nlink import FlexibleJointChain, JointParameters
+    from .chain import FlexibleJointChain, JointParameters
     from .rigid_body import RigidBodyArm, require_pinocchio
     _MISSING = None
 except ImportError as _exc:
