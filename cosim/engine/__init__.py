@@ -14,7 +14,8 @@ The master, one idea per module, each importing only those listed before it:
   order of the exchanges;
 * ``plan``: the FMI calls of one run, prepared once (value bus, copiers,
   recorded columns);
-* ``result``: the structured result array and :func:`write_csv`;
+* ``result``: the structured result array, :func:`write_csv`, :func:`write_result` and
+  :func:`read_input_csv`;
 * ``master``: :class:`Master` (initialize, step, record, clean up after a
   failure) and :func:`simulate`.
 
@@ -37,7 +38,7 @@ from .errors import (
 )
 from .loops import LoopConvergenceError
 from .master import Master, simulate
-from .result import write_csv
+from .result import read_input_csv, write_csv, write_result
 from .system import Connection, System
 
 __all__ = [
@@ -54,4 +55,6 @@ __all__ = [
     "UnsupportedFMUError",
     "simulate",
     "write_csv",
+    "write_result",
+    "read_input_csv",
 ]

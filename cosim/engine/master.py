@@ -96,11 +96,11 @@ from .graph import GAUSS_SEIDEL
 from .factory import open_instance
 from .instance import Instance
 from .loops import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AUTO, LoopConvergenceError, _LoopFailed
-from .plan import LoopOptions, _build_plan, _call_ops, _Plan, with_input_table
+from .plan import LoopOptions, _build_plan, _call_ops, _Plan, _record_columns, with_input_table
 from .result import _to_result
 from .system import _GROUP_OF_TYPE, System, _validate_connections, split_name
 
-__all__ = ["Master", "simulate", "step_count"]
+__all__ = ["Master", "interval_steps", "simulate", "step_count"]
 
 logger = logging.getLogger(__name__)
 
@@ -243,7 +243,8 @@ class Master:
             bounds: Mapping[str, float] | None = None,
             loop_tolerance: float = DEFAULT_TOLERANCE,
             loop_iterations: int = DEFAULT_MAX_ITERATIONS,
-            loop_method: str = AUTO, input: np.ndarray | None = None) -> np.ndarray:
+            loop_method: str = AUTO, input: np.ndarray | Sequence[np.ndarray] | None = None,
+            output_interval: float | None = None) -> np.ndarray:
         """Co-simulate from ``start_time`` to ``stop_time`` with a fixed step.
 
         Parameters
@@ -281,10 +282,14 @@ class Master:
         loop_method : {"auto", "fixed-point", "newton", "none"}
             How loops are solved (module documentation); ``"none"`` refuses
             a system with a loop.
-        input : numpy structured array, optional
+        input : numpy structured array or a sequence of them, optional
             Signals for unconnected Real inputs, as fmpy's ``simulate_fmu``
             takes them: ``time`` first, then ``instance.variable`` columns,
-            linear between rows (:func:`cosim.engine.plan.with_input_table`).
+            linear between rows; each table must cover the run
+            (:func:`cosim.engine.plan.with_input_table`).
+        output_interval : float, optional
+            Seconds between recorded rows, a whole multiple of ``step_size``
+            (:func:`interval_steps`); instead of ``record_every``.
 
         Returns
         -------
@@ -307,6 +312,10 @@ class Master:
         """
         self._check_open()
         n_steps = step_count(start_time, stop_time, step_size)
+        if output_interval is not None:
+            if record_every != 1:
+                raise ValueError("give output_interval or record_every, not both")
+            record_every = interval_steps(output_interval, step_size)
         record_every = int(record_every)
         if record_every < 1:
             raise ValueError("record_every must be >= 1")
@@ -317,7 +326,7 @@ class Master:
             self.reset()
         plan = _build_plan(self.instances, self.connections, algorithm, outputs,
                            LoopOptions(loop_method, loop_tolerance, loop_iterations))
-        if input is not None:
+        if input is not None and len(input):
             plan = with_input_table(plan, self.instances, self.connections, input, start_time, step_size,
                                     n_steps)
         #: the solver of each algebraic loop of the last run (name, torn
@@ -363,6 +372,10 @@ class Master:
             self._abandon(exc)
             raise CosimulationError(message, partial, cursor.time, inst) from exc
         return _to_result(buffer, plan.columns)
+
+    def default_outputs(self) -> list[str]:
+        """What :meth:`run` records without ``outputs``: every numeric output of every instance."""
+        return _record_columns(self.instances, None)
 
     def _report_loops(self, plan: _Plan, algorithm: str) -> None:
         """Say once per master which algebraic loops there are and how they are solved."""
@@ -583,6 +596,23 @@ def step_count(t0: float, stop: float, h: float) -> int:
     return int(n)
 
 
+def interval_steps(output_interval: float, step_size: float) -> int:
+    """Communication steps per recorded row: ``output_interval / step_size``, a whole number >= 1.
+
+    Raises
+    ------
+    ValueError
+        An interval that is not a positive whole multiple of the step (relative mismatch above 1e-9).
+    """
+    interval = float(output_interval)
+    ratio = interval / step_size if math.isfinite(interval) and interval > 0 else math.nan
+    k = round(ratio) if math.isfinite(ratio) else 0
+    if k < 1 or abs(ratio - k) > 1e-9 * ratio:
+        raise ValueError(f"output interval {output_interval!r} s is not a whole multiple of the step "
+                         f"{step_size!r} s")
+    return int(k)
+
+
 def _convert(name: str, kind: str, value: Any):
     """Convert a parameter value to the Python type fmpy expects for ``kind``."""
     try:
@@ -613,7 +643,8 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
              bounds: Mapping[str, float] | None = None,
              loop_tolerance: float = DEFAULT_TOLERANCE,
              loop_iterations: int = DEFAULT_MAX_ITERATIONS,
-             loop_method: str = AUTO, input: np.ndarray | None = None) -> np.ndarray:
+             loop_method: str = AUTO, input: np.ndarray | Sequence[np.ndarray] | None = None,
+             output: Sequence[str] | None = None, output_interval: float | None = None) -> np.ndarray:
     """One-shot co-simulation: build a :class:`Master`, run once, clean up.
 
     Parameters
@@ -623,6 +654,7 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
     algorithm : {"gauss-seidel", "jacobi"}
     record_every : int
     outputs : list of str, optional
+        Variables to record (default: every output), see :meth:`Master.run`.
     progress : bool, optional
     parameters : dict, optional
         Overrides of ``system.parameters``.
@@ -632,17 +664,26 @@ def simulate(system: System, stop_time: float, step_size: float, start_time: flo
         Divergence bounds, see :meth:`Master.run`.
     loop_tolerance, loop_iterations, loop_method
         How algebraic loops are solved, see :meth:`Master.run`.
-    input : numpy structured array, optional
+    input : numpy structured array or a sequence of them, optional
         Signals for unconnected inputs, see :meth:`Master.run`.
+    output : list of str, optional
+        fmpy's name of ``outputs`` (give one of the two).
+    output_interval : float, optional
+        fmpy's keyword: seconds between recorded rows, a whole multiple of
+        ``step_size`` (instead of ``record_every``).
 
     Returns
     -------
     numpy.ndarray
         Structured result array, see :meth:`Master.run`.
     """
+    if output is not None:
+        if outputs is not None:
+            raise ValueError("give output or outputs, not both")
+        outputs = output
     with Master(system, validate=validate) as master:
         return master.run(stop_time, step_size, start_time, algorithm=algorithm,
                           parameters=parameters, record_every=record_every,
                           outputs=outputs, progress=progress, bounds=bounds,
                           loop_tolerance=loop_tolerance, loop_iterations=loop_iterations,
-                          loop_method=loop_method, input=input)
+                          loop_method=loop_method, input=input, output_interval=output_interval)

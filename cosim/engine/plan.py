@@ -340,13 +340,61 @@ def _record_copies(columns, instances, position, bus: _Bus, group_of) -> tuple:
     return tuple(copies)
 
 
+def input_columns(instances: Mapping[str, "Instance"], connections: Sequence[Connection],
+                  tables: Sequence[np.ndarray]) -> dict:
+    """The unconnected Real inputs that ``tables`` drive, checked, by instance.
+
+    Parameters
+    ----------
+    tables : sequence of numpy structured arrays
+        Each as fmpy's ``simulate_fmu(input=...)`` takes one: ``time`` first (finite, strictly
+        increasing), then one column per ``instance.variable`` input.
+
+    Returns
+    -------
+    dict
+        ``{instance: [(variable, times, values), ...]}``, ``times`` and ``values`` of shape (rows,).
+
+    Raises
+    ------
+    UnknownVariableError
+        A column that names no variable (with close matches).
+    ValueError
+        No ``time`` first, times not strictly increasing, a column that is no Real input, is
+        driven by a connection or comes in two tables.
+    """
+    driven = {(c.dst_inst, c.dst_var) for c in connections}
+    by_inst: dict = collections.defaultdict(list)
+    seen = set()
+    for table in tables:
+        names = table.dtype.names or ()
+        if not names or names[0] != "time":
+            raise ValueError(f"the input table needs 'time' as its first column, has {list(names)}")
+        times = np.asarray(table["time"], dtype=float)
+        if times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0.0):
+            raise ValueError("the input table's times must be finite and strictly increasing")
+        for column in names[1:]:
+            inst, var = split_name(column, instances)
+            v = instances[inst].variable(var)
+            if v.causality != "input" or v.type != "Real":
+                raise ValueError(f"input table column {column!r}: {v.causality} {v.type}, not a Real input")
+            if (inst, var) in driven:
+                raise ValueError(f"input table column {column!r}: that input is already driven by a connection")
+            if column in seen:
+                raise ValueError(f"input table column {column!r} is given twice")
+            seen.add(column)
+            by_inst[inst].append((var, times, np.asarray(table[column], dtype=float)))
+    return by_inst
+
+
 def with_input_table(plan: _Plan, instances: Mapping[str, "Instance"], connections: Sequence[Connection],
-                     table: np.ndarray, t0: float, h: float, n_steps: int) -> _Plan:
+                     table: np.ndarray | Sequence[np.ndarray], t0: float, h: float, n_steps: int) -> _Plan:
     """``plan`` with the inputs of ``table`` set at every communication point (and at initialization).
 
-    ``table`` is a structured array as fmpy's ``simulate_fmu(input=...)`` takes: ``time`` first
-    (strictly increasing, covering ``[t0, t0 + n_steps h]``), then one Real column per
-    ``instance.variable`` input that no connection drives. Values are linear in time between
+    ``table`` is a structured array as fmpy's ``simulate_fmu(input=...)`` takes (or a sequence of
+    them, each with its own times, e.g. a reference and a disturbance): ``time`` first (strictly
+    increasing, covering ``[t0, t0 + n_steps h]``), then one Real column per ``instance.variable``
+    input that no connection drives (:func:`input_columns`). Values are linear in time between
     rows, as fmpy's; a table sampled at the communication points is used exactly. Each
     instance's inputs are set in one ``set_real`` before anything is read at that point.
 
@@ -355,27 +403,15 @@ def with_input_table(plan: _Plan, instances: Mapping[str, "Instance"], connectio
     ValueError
         A column that is no unconnected Real input, or times that do not cover the run.
     """
-    names = table.dtype.names or ()
-    if not names or names[0] != "time":
-        raise ValueError(f"the input table needs 'time' as its first column, has {list(names)}")
-    times = np.asarray(table["time"], dtype=float)
-    if times.size < 1 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0.0):
-        raise ValueError("the input table's times must be finite and strictly increasing")
+    tables = [table] if isinstance(table, np.ndarray) else list(table)
+    by_inst = input_columns(instances, connections, tables)
     stop = t0 + n_steps * h
     slack = 1e-9 * max(1.0, abs(stop))
-    if times[0] > t0 + slack or times[-1] < stop - slack:
-        raise ValueError(f"the input table covers [{times[0]:g}, {times[-1]:g}] s, the run needs "
-                         f"[{t0:g}, {stop:g}] s")
-    driven = {(c.dst_inst, c.dst_var) for c in connections}
-    by_inst: dict = collections.defaultdict(list)
-    for column in names[1:]:
-        inst, var = split_name(column, instances)
-        v = instances[inst].variable(var)
-        if v.causality != "input" or v.type != "Real":
-            raise ValueError(f"input table column {column!r}: {v.causality} {v.type}, not a Real input")
-        if (inst, var) in driven:
-            raise ValueError(f"input table column {column!r}: that input is already driven by a connection")
-        by_inst[inst].append((var, column))
+    for pairs in by_inst.values():
+        for _, times, _ in pairs:
+            if times[0] > t0 + slack or times[-1] < stop - slack:
+                raise ValueError(f"the input table covers [{times[0]:g}, {times[-1]:g}] s, the run needs "
+                                 f"[{t0:g}, {stop:g}] s")
     grid = t0 + h * np.arange(n_steps + 1)
     grid[-1] = stop
     rank = {name: k for k, name in enumerate(instances)}
@@ -383,7 +419,7 @@ def with_input_table(plan: _Plan, instances: Mapping[str, "Instance"], connectio
     init, pre = [], []
     for inst, pairs in by_inst.items():
         values = np.ascontiguousarray(np.stack(
-            [np.interp(grid, times, np.asarray(table[column], dtype=float)) for _, column in pairs], axis=1))
+            [np.interp(grid, times, column) for _, times, column in pairs], axis=1))
         if not np.all(np.isfinite(values)):
             raise ValueError(f"input table: a value for {inst} is not finite")
         keep.append(values)
@@ -400,7 +436,7 @@ def with_input_table(plan: _Plan, instances: Mapping[str, "Instance"], connectio
 
         first = (ctypes.c_double * m)(*values[0])
         keep.append(first)
-        var_names = [v for v, _ in pairs]
+        var_names = [v for v, _, _ in pairs]
         init.append(_make_op(instances[inst], rank[inst], "set", "Real", var_names, first, keep=keep))
         pre.append(_make_op(instances[inst], rank[inst], "set", "Real", var_names, stage, copy, keep))
     return dataclasses.replace(plan, init_ops=tuple(init) + plan.init_ops, pre_ops=tuple(pre) + plan.pre_ops,

@@ -2,7 +2,10 @@
 
 ``run_scenario`` is one closed loop (``flexcosim run``); ``report`` runs every
 scenario x controller (``flexcosim report``) and writes a Markdown table and
-comparison figures. A run that diverges is reported with its time and cause,
+comparison figures. A run always co-simulates every output at every
+communication point (its metrics come from those); what it writes is the
+user's choice of variables and interval (:meth:`Run.recorded`), with the
+reference it tracked as the columns ``qd[i]``. A run that diverges is reported with its time and cause,
 never raised. Every function takes the arm (:class:`~cosim.experiments.arms.Arm`,
 default the paper's two-link arm) and works for any number of joints.
 """
@@ -22,6 +25,19 @@ from .jsonio import write_json
 from .metrics import DIVERGENCE_BOUND, joint_count, sine, tracking_metrics
 
 PLANT, CTRL = "plant", "ctrl"
+
+
+class RunSpecError(ValueError):
+    """An output, input or result file that does not fit the loop; raised before anything runs."""
+
+
+def reference_names(n: int) -> List[str]:
+    """The columns of the reference ``q_d`` in a run's results: ``qd[1] .. qd[n]``.
+
+    The name of the controller's reference inputs and of a reference CSV's columns; they carry no
+    instance name because the run, not an FMU, supplies them.
+    """
+    return [f"qd[{i}]" for i in range(1, n + 1)]
 
 
 def loop_connections(n: int = 2) -> List[tuple]:
@@ -125,6 +141,14 @@ class Run:
         The arm it ran on (None: the paper's).
     reference : Reference or None
         A user's reference it tracked, or None for the controllers' internal sine.
+    qd : ndarray of shape (rows, n) or None
+        The reference ``q_d`` at the rows of ``result``.
+    output : list of str or None
+        The columns :meth:`recorded` keeps (None: every one).
+    record_every : int
+        Communication steps between the rows :meth:`recorded` keeps.
+    n_steps : int
+        Communication steps of the whole horizon.
     """
 
     scenario: str
@@ -135,13 +159,39 @@ class Run:
     error: Optional[str] = None
     arm: Optional[Arm] = None
     reference: object = None
+    qd: Optional[np.ndarray] = None
+    output: Optional[Sequence[str]] = None
+    record_every: int = 1
+    n_steps: int = 0
+
+    def recorded(self) -> np.ndarray:
+        """What the run's results file holds: the chosen columns at the chosen interval.
+
+        Returns
+        -------
+        numpy structured array
+            ``time``, then ``output`` in its order (default: every column of ``result`` and
+            ``qd[1] .. qd[n]``), at every ``record_every``-th communication point and the last.
+        """
+        from ..engine.result import every_kth
+
+        qd_names = reference_names(self.qd.shape[1]) if self.qd is not None else []
+        names = list(self.output) if self.output is not None else list(self.result.dtype.names[1:]) + qd_names
+        table = np.empty(len(self.result), dtype=[("time", np.float64)] + [
+            (name, np.float64 if name in qd_names else self.result.dtype[name]) for name in names])
+        table["time"] = self.result["time"]
+        for name in names:
+            table[name] = self.qd[:, qd_names.index(name)] if name in qd_names else self.result[name]
+        return every_kth(table, self.record_every, self.n_steps) if self.record_every > 1 else table
 
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
                  stop_time: float = sc.STOP_TIME, step: float = sc.STEP, master: str = "gauss-seidel",
                  out: Optional[Path] = None, progress: Optional[bool] = None,
                  overrides: Optional[Mapping[str, object]] = None, arm: Optional[Arm] = None,
-                 reference=None) -> Run:
+                 reference=None, output: Optional[Sequence[str]] = None,
+                 output_interval: Optional[float] = None, input=None,
+                 results: str = "results.csv") -> Run:
     """Co-simulate one scenario x controller with our master.
 
     ``overrides`` and ``arm`` as in :func:`loop_system`; ``metrics["overrides"]`` records them.
@@ -149,36 +199,69 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     internal sine: the master feeds it to the external inputs ``qd, dqd, ddqd`` at every
     communication point, and the arm starts at rest at ``q_d(0)`` (:func:`reference_parameters`).
 
+    What the results file of ``out`` holds (:meth:`Run.recorded`): ``output``, names as the master
+    knows them (``plant.q[1]``, ``ctrl.theta_norm``, any variable of the FMUs) and
+    ``qd[i]`` (:func:`reference_names`), default every output and ``qd[i]``; ``output_interval``
+    seconds apart, a whole multiple of ``step`` (default: every step). ``results`` is the file's
+    name in ``out``; its suffix chooses the format (:func:`cosim.engine.result.write_result`).
+    The metrics come from every step whatever is recorded.
+
+    ``input``: a table of signals (or a sequence of tables) for unconnected inputs, such as
+    ``plant.tau_load[1]``, in fmpy's ``input=`` convention (:func:`cosim.engine.read_input_csv`):
+    linear between rows, and each table must cover ``[0, stop_time]``.
+
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
+
+    Raises
+    ------
+    RunSpecError
+        An unknown output (with the close names), an interval that is no multiple of ``step``, an
+        input table that does not fit the loop, a result file name of an unknown format; before
+        anything runs.
     """
-    from ..engine import CosimulationError, simulate
+    from ..engine import CosimulationError, Master, UnknownVariableError
+    from ..engine.master import interval_steps, step_count
+    from ..engine.result import check_result_name
 
     arm = arm or _arm()
     overrides = dict(overrides or {})
-    table = None
+    tables = [] if input is None else [input] if isinstance(input, np.ndarray) else list(input)
     if reference is not None:
         overrides.update(reference_parameters(reference, arm.n))
-        table = reference_table(reference, stop_time, step)
+        tables.insert(0, reference_table(reference, stop_time, step))
+    try:
+        check_result_name(results)
+        every = 1 if output_interval is None else interval_steps(output_interval, step)
+    except ValueError as exc:
+        raise RunSpecError(str(exc)) from None
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     started = time.perf_counter()
     error = None
-    try:
-        result = simulate(system, stop_time=stop_time, step_size=step, algorithm=master, progress=progress,
-                          bounds={f"{PLANT}.q[{i}]": DIVERGENCE_BOUND for i in range(1, arm.n + 1)},
-                          input=table)
-    except CosimulationError as exc:
-        result, error = exc.result, str(exc)
+    with Master(system) as engine:
+        extra = _extra_outputs(engine, output, arm.n)
+        try:
+            result = engine.run(stop_time, step, algorithm=master, progress=progress,
+                                outputs=engine.default_outputs() + extra if extra else None,
+                                bounds={f"{PLANT}.q[{i}]": DIVERGENCE_BOUND for i in range(1, arm.n + 1)},
+                                input=tables or None)
+        except CosimulationError as exc:
+            result, error = exc.result, str(exc)
+        except (ValueError, UnknownVariableError) as exc:
+            # the master checks its arguments before any FMU is initialized
+            raise RunSpecError(str(exc)) from None
     wall = time.perf_counter() - started
     if result is None or len(result) == 0:
         raise RuntimeError(f"{scenario}/{controller}: no result: {error}")
     if reference is not None:
-        metrics = tracking_metrics(result, PLANT, CTRL, qd=reference.sample(np.asarray(result["time"]))[0])
+        qd = reference.sample(np.asarray(result["time"]))[0]
+        metrics = tracking_metrics(result, PLANT, CTRL, qd=qd)
         metrics["reference"] = reference.describe()
     else:
         # the sine the controller FMU runs, with the values this loop gave it
         ctrl = {k[len(CTRL) + 1:]: v for k, v in system.parameters.items() if k.startswith(f"{CTRL}.")}
         metrics = tracking_metrics(result, PLANT, CTRL, **arm.sine(ctrl))
+        qd = sine(np.asarray(result["time"], dtype=float), **arm.sine(ctrl))
     metrics.update(arm.labels())
     if error is not None:
         metrics["status"] = "diverged"
@@ -188,18 +271,48 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
                    wall_time_s=round(wall, 3))
     if overrides:
         metrics["overrides"] = dict(overrides)
-    run = Run(scenario, controller, result, metrics, wall, error, arm, reference)
+    run = Run(scenario, controller, result, metrics, wall, error, arm, reference, qd,
+              None if output is None else list(output), every, step_count(0.0, stop_time, step))
     if out is not None:
-        write_run(run, Path(out))
+        write_run(run, Path(out), results)
     return run
 
 
-def write_run(run: Run, out: Path) -> None:
-    """``results.csv`` (fmpy-readable), ``metrics.json`` and the figures of one run."""
-    from ..engine import write_csv
+def _extra_outputs(engine, output: Optional[Sequence[str]], n: int) -> List[str]:
+    """The names of ``output`` the master does not record by default, each checked to exist.
+
+    Raises
+    ------
+    RunSpecError
+        A name that is no numeric variable of the loop's FMUs nor ``qd[i]``, with the close names.
+    """
+    import difflib
+
+    from ..engine.system import _GROUP_OF_TYPE
+
+    if output is None:
+        return []
+    default = engine.default_outputs()
+    known = {f"{name}.{var}" for name, inst in engine.instances.items()
+             for var, v in inst.variables.items() if v.type in _GROUP_OF_TYPE}
+    for name in output:
+        if name not in known and name not in reference_names(n):
+            candidates = list(dict.fromkeys(default + reference_names(n) + sorted(known)))
+            close = difflib.get_close_matches(name, candidates, n=3)
+            raise RunSpecError(f"output {name!r}: no such variable in the loop"
+                               + (f" (close: {', '.join(close)})" if close else ""))
+    if len(set(output)) != len(output):
+        raise RunSpecError(f"an output is named twice in {', '.join(output)}")
+    return [name for name in output if name not in default and name not in reference_names(n)]
+
+
+def write_run(run: Run, out: Path, results: str = "results.csv") -> None:
+    """The results file (``results``: its name, whose suffix chooses the format), ``metrics.json``
+    and the figures of one run."""
+    from ..engine.result import write_result
 
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(run.result, out / "results.csv")
+    write_result(run.recorded(), out / results)
     write_json(out / "metrics.json", run.metrics)
     plot_runs([run], out / "tracking_error.png", f"{run.scenario}: tracking error q - q_d")
     plot_torques([run], out / "torque.png", f"{run.scenario}: motor torque")
@@ -248,7 +361,9 @@ def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
     """Tracking error ``q_i - q_di`` per joint (the paper's Figs. 2, 4-6), one line per run."""
     def error(run, i):
         arm = run.arm or _arm()
-        if run.reference is not None:
+        if run.qd is not None:
+            qd = run.qd
+        elif run.reference is not None:
             qd = run.reference.sample(np.asarray(run.result["time"], dtype=float))[0]
         else:
             qd = sine(run.result["time"], **arm.sine({}))
@@ -289,13 +404,18 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
            controllers: Optional[Sequence[str]] = None, stop_time: float = sc.STOP_TIME,
            step: float = sc.STEP, master: str = "gauss-seidel",
            overrides: Optional[Mapping[str, object]] = None, progress: bool = True,
-           arm: Optional[Arm] = None) -> List[Run]:
+           arm: Optional[Arm] = None, output: Optional[Sequence[str]] = None,
+           output_interval: Optional[float] = None, results: Optional[str] = None) -> List[Run]:
     """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
 
     ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
     states them under its header. ``arm``: the arm (default the paper's).
+    ``results``: also write each run's results file of that name into ``out/SCENARIO-CONTROLLER/``,
+    with ``output`` and ``output_interval`` as in :func:`run_scenario` (default: no results files).
     """
     from tqdm import tqdm
+
+    from ..engine.result import write_result
 
     arm = arm or _arm()
     out = Path(out)
@@ -305,8 +425,13 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     runs: List[Run] = []
     pairs = [(s, c) for s in scenarios for c in controllers]
     for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
-        runs.append(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
-                                 arm=arm))
+        run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
+                           arm=arm, output=output, output_interval=output_interval,
+                           results=results or "results.csv")
+        if results is not None:
+            (out / f"{s}-{c}").mkdir(exist_ok=True)
+            write_result(run.recorded(), out / f"{s}-{c}" / results)
+        runs.append(run)
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         where = f" ({arm.figure(s)})" if arm.figure(s) else ""

@@ -15,8 +15,8 @@ from typing import List
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
 from .cli_inputs import (DEFAULT_FMU_DIR, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
                          reference_of, tagged_folder)
-from .cli_options import (arm_names, closed_loop_options, loop_options, master_option, reference_option,
-                          robot_option, set_option)
+from .cli_options import (arm_names, closed_loop_options, input_option, loop_options, master_option,
+                          output_options, reference_option, robot_option, set_option)
 from .readme import replace_between_markers
 
 _BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
@@ -51,6 +51,44 @@ def _run_lines(m: dict) -> List[str]:
     return lines
 
 
+def _recording(args, step: float) -> dict:
+    """The keywords of a run from ``--output``, ``--output-interval`` and ``--results``, checked.
+
+    Raises
+    ------
+    UsageError
+        An interval that is no whole multiple of ``step``, a results name with a folder in it or of
+        an unknown format.
+    """
+    from ..engine.master import interval_steps
+    from ..engine.result import check_result_name
+
+    results = args.results or "results.csv"
+    if Path(results).name != results:
+        raise UsageError(f"--results {results}: the name of a file in --out, without a folder")
+    try:
+        check_result_name(results)
+    except ValueError as exc:
+        raise UsageError(f"--results {one_line(exc)}") from None
+    if args.output_interval is not None:
+        try:
+            interval_steps(args.output_interval, step)
+        except ValueError as exc:
+            raise UsageError(f"--output-interval: {one_line(exc)}") from None
+    return dict(output=unique(args.output) if args.output else None, output_interval=args.output_interval,
+                results=results)
+
+
+def _inputs(args) -> list:
+    """The tables of ``--input``, read (:func:`cosim.engine.read_input_csv`)."""
+    from ..engine import read_input_csv
+
+    try:
+        return [read_input_csv(path) for path in args.input or ()]
+    except ValueError as exc:
+        raise UsageError(f"--input {one_line(exc)}") from None
+
+
 def _fmi_versions(text: str) -> tuple:
     """``--fmi`` of `build`: "2", "3" or "2,3"."""
     parts = [p.strip() for p in str(text).split(",")]
@@ -80,7 +118,7 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from ..experiments.runs import run_scenario
+    from ..experiments.runs import RunSpecError, run_scenario
 
     check_horizon(args.stop_time, args.step)
     prefix = f"{args.arm.tag}-" if args.arm.tag else ""
@@ -94,9 +132,12 @@ def _cmd_run(args) -> int:
         args.fmu_dir = str(Path(args.fmu_dir) / "fmi3")
     ensure_fmus(args, loop_fmus(args, [args.controller]))
     overrides = overrides_of(args, [args.controller])
-    run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
-                       args.master, out=out, progress=progress(args), overrides=overrides, arm=args.arm,
-                       reference=reference)
+    try:
+        run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
+                           args.master, out=out, progress=progress(args), overrides=overrides, arm=args.arm,
+                           reference=reference, input=_inputs(args), **_recording(args, args.step))
+    except RunSpecError as exc:
+        raise UsageError(one_line(exc)) from None
     for line in _run_lines(run.metrics):
         print(line)
     print(f"results in {out}/")
@@ -104,7 +145,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from ..experiments.runs import report
+    from ..experiments.runs import RunSpecError, report
 
     check_readme(args.readme, _BEGIN, _END)
     check_horizon(args.stop_time, args.step)
@@ -114,8 +155,14 @@ def _cmd_report(args) -> int:
     check_output(out, "--out")
     ensure_fmus(args, loop_fmus(args, controllers or list(args.arm.controllers())))
     overrides = overrides_of(args, controllers or list(args.arm.controllers()))
-    report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
-           args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm)
+    recording = _recording(args, args.step)
+    if not (args.results or args.output or args.output_interval is not None):
+        recording["results"] = None
+    try:
+        report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
+               args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm, **recording)
+    except RunSpecError as exc:
+        raise UsageError(one_line(exc)) from None
     table = (out / "report.md").read_text()
     print(table)
     if args.readme:
@@ -158,7 +205,7 @@ def _cmd_container(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from ..engine import CosimulationError, simulate, write_csv
+    from ..engine import CosimulationError, UnknownVariableError, simulate, write_result
     from ..engine.master import step_count
     from ..engine.ssp import SSPError, read_ssp
 
@@ -182,22 +229,25 @@ def _cmd_simulate(args) -> int:
         step_count(start, stop, step)
     except ValueError as exc:
         raise UsageError(f"{args.file} with --stop-time {stop!r} and --step {step!r}: {exc}") from None
-    out = Path(args.out)
+    recording = _recording(args, step)
+    out, path = Path(args.out), Path(args.out) / recording.pop("results")
     try:
         result = simulate(system, stop_time=stop, step_size=step, start_time=start, algorithm=args.master,
                           loop_tolerance=args.loop_tolerance, loop_iterations=args.loop_iterations,
-                          loop_method=args.loop_method)
+                          loop_method=args.loop_method, input=_inputs(args), **recording)
+    except (UnknownVariableError, ValueError) as exc:
+        # the master checks outputs and inputs before any FMU is initialized
+        raise UsageError(one_line(exc)) from None
     except CosimulationError as exc:
         # keep what was computed before the failure
         if exc.result is not None and len(exc.result):
             out.mkdir(parents=True, exist_ok=True)
-            write_csv(exc.result, out / "results.csv")
-            raise type(exc)(f"{exc} ({len(exc.result)} rows up to the failure in "
-                            f"{out / 'results.csv'})") from None
+            write_result(exc.result, path)
+            raise type(exc)(f"{exc} ({len(exc.result)} rows up to the failure in {path})") from None
         raise
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(result, out / "results.csv")
-    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {out / 'results.csv'}")
+    write_result(result, path)
+    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {path}")
     return 0
 
 
@@ -232,6 +282,8 @@ def add_loop_commands(sub) -> None:
                                                                "stderr is a terminal)")
     p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
     reference_option(p)
+    output_options(p)
+    input_option(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="every scenario x controller: Markdown table and figures")
@@ -246,6 +298,8 @@ def add_loop_commands(sub) -> None:
                    help="also write the table between the report markers of this Markdown file (docs/results.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
                                                             "stderr is a terminal)")
+    output_options(p, "also write each run's results file of this name into --out/SCENARIO-CONTROLLER/ (written "
+                      "when one of --output, --output-interval, --results is given); its suffix chooses the format")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
@@ -285,4 +339,6 @@ def add_loop_commands(sub) -> None:
                    help="algebraic loops: fixed-point iteration with Newton when it stalls (auto), one "
                         "of the two only, or refuse a system with a loop (none) (default: %(default)s)")
     p.add_argument("--out", default="results/simulate", help="output folder (default: %(default)s)")
+    output_options(p)
+    input_option(p)
     p.set_defaults(func=_cmd_simulate)

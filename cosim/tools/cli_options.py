@@ -2,8 +2,9 @@
 
 The arm (``--robot``), its FMU folder (``--fmu-dir``, ``--build``), the
 scenario and controller of a loop with the names of both kinds of arm in
-their help, ``--master``, ``--set``, ``--reference`` and a study's dask
-cluster (``--workers``, ``--scheduler``).
+their help, ``--master``, ``--set``, ``--reference``, what a run records
+(``--output``, ``--output-interval``, ``--results``) and feeds
+(``--input``), and a study's dask cluster (``--workers``, ``--scheduler``).
 """
 from __future__ import annotations
 
@@ -115,3 +116,24 @@ def dask_options(p) -> None:
     where.add_argument("--workers", type=int, default=None,
                        help="worker processes of a local cluster (default: one per CPU; 0: serial)")
     where.add_argument("--scheduler", default=None, help="address of an existing dask scheduler")
+
+
+def output_options(p, results_help: str = "the results file in --out; its suffix chooses the format") -> None:
+    """``--output``, ``--output-interval`` and ``--results``: what a run's results file holds, and its format."""
+    p.add_argument("--output", action="append", default=None, metavar="VAR",
+                   help="record only this variable, named as the master knows it, e.g. plant.q[1], ctrl.tau[2], "
+                        "or the reference qd[1] (repeatable; default: every output and qd[i])")
+    p.add_argument("--output-interval", type=float, default=None, metavar="SECONDS",
+                   help="seconds between recorded rows, a whole multiple of the step (default: every step); "
+                        "the metrics come from every step whatever is recorded")
+    p.add_argument("--results", default=None, metavar="NAME",
+                   help=f"{results_help}: results.csv (default), results.parquet (needs pyarrow) or "
+                        "results.npy (the structured array fmpy's simulate_fmu returns, numpy.save)")
+
+
+def input_option(p) -> None:
+    """``--input FILE.csv``: time-varying signals for inputs that no connection drives."""
+    p.add_argument("--input", action="append", default=None, metavar="FILE.csv",
+                   help="signals for unconnected inputs, e.g. a load disturbance: a CSV with a header "
+                        "time,plant.tau_load[1],... (fmpy's input= convention), linear between rows, covering "
+                        "the whole run (repeatable)")
