@@ -405,13 +405,15 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
            step: float = sc.STEP, master: str = "gauss-seidel",
            overrides: Optional[Mapping[str, object]] = None, progress: bool = True,
            arm: Optional[Arm] = None, output: Optional[Sequence[str]] = None,
-           output_interval: Optional[float] = None, results: Optional[str] = None) -> List[Run]:
+           output_interval: Optional[float] = None, results: Optional[str] = None, input=None) -> List[Run]:
     """Every scenario x controller: ``report.md``, ``metrics.json`` and comparison figures per scenario.
 
     ``overrides`` (as in :func:`loop_system`) apply to every run; ``report.md``
     states them under its header. ``arm``: the arm (default the paper's).
     ``results``: also write each run's results file of that name into ``out/SCENARIO-CONTROLLER/``,
     with ``output`` and ``output_interval`` as in :func:`run_scenario` (default: no results files).
+    ``input``: tables of signals fed to every run, as in :func:`run_scenario`; ``report.md`` names
+    the inputs they drive.
     """
     from tqdm import tqdm
 
@@ -427,7 +429,7 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
         run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
                            arm=arm, output=output, output_interval=output_interval,
-                           results=results or "results.csv")
+                           results=results or "results.csv", input=input)
         if results is not None:
             (out / f"{s}-{c}").mkdir(exist_ok=True)
             write_result(run.recorded(), out / f"{s}-{c}" / results)
@@ -444,6 +446,10 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     if overrides:
         header += ("Set on top of the scenarios' and controllers' values: "
                    + ", ".join(f"`{name} = {value}`" for name, value in overrides.items()) + ".\n\n")
+    if input is not None:
+        tables = [input] if isinstance(input, np.ndarray) else list(input)
+        header += ("Inputs fed from tables: " + ", ".join(f"`{name}`" for table in tables
+                                                           for name in table.dtype.names[1:]) + ".\n\n")
     (out / "report.md").write_text(header + table)
     write_json(out / "metrics.json", [r.metrics for r in runs])
     return runs

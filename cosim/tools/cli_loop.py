@@ -160,7 +160,8 @@ def _cmd_report(args) -> int:
         recording["results"] = None
     try:
         report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
-               args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm, **recording)
+               args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm,
+               input=_inputs(args) or None, **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     table = (out / "report.md").read_text()
@@ -300,6 +301,7 @@ def add_loop_commands(sub) -> None:
                                                             "stderr is a terminal)")
     output_options(p, "also write each run's results file of this name into --out/SCENARIO-CONTROLLER/ (written "
                       "when one of --output, --output-interval, --results is given); its suffix chooses the format")
+    input_option(p)
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
