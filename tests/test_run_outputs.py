@@ -203,3 +203,11 @@ def test_report_writes_chosen_results_per_run(fmu_dir, tmp_path):
                  str(fmu_dir), "--no-progress", "--out", str(out2)]) == 0
     assert not (out2 / "nominal-pd").exists()
     assert (out2 / "report.md").read_text() == (out / "report.md").read_text()
+
+
+def test_an_input_in_two_tables_is_refused(fmu_dir, tmp_path, capsys):
+    path = _write(tmp_path / "in.csv", "time,plant.tau_load[1]\n0,0\n1,0\n")
+    assert _run(fmu_dir, tmp_path / "x", "--input", path, "--input", path) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'plant.tau_load[1]' is given twice" in err
+    assert not (tmp_path / "x").exists()
