@@ -5,8 +5,8 @@ scenario x controller (``flexcosim report``) and writes a Markdown table and
 comparison figures. A run always co-simulates every output at every
 communication point (its metrics come from those); what it writes is the
 user's choice of variables and interval (:meth:`Run.recorded`), with the
-reference it tracked as the columns ``qd[i]``. A run that diverges is reported with its time and cause,
-never raised. Every function takes the arm (:class:`~cosim.experiments.arms.Arm`,
+reference it tracked as the columns ``qd[i]``. A run that diverges is
+reported with its time and cause, never raised. Every function takes the arm (:class:`~cosim.experiments.arms.Arm`,
 default the paper's two-link arm) and works for any number of joints.
 """
 from __future__ import annotations
