@@ -15,8 +15,8 @@ from typing import List
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
 from .cli_inputs import (DEFAULT_FMU_DIR, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
                          reference_of, tagged_folder)
-from .cli_options import (arm_names, closed_loop_options, loop_options, master_option, reference_option,
-                          robot_option, set_option)
+from .cli_options import (arm_names, closed_loop_options, input_option, loop_options, master_option,
+                          output_options, reference_option, robot_option, set_option)
 from .readme import replace_between_markers
 
 _BEGIN, _END = "<!-- report:begin (written by flexcosim report --readme) -->", "<!-- report:end -->"
@@ -51,6 +51,44 @@ def _run_lines(m: dict) -> List[str]:
     return lines
 
 
+def _recording(args, step: float) -> dict:
+    """The keywords of a run from ``--output``, ``--output-interval`` and ``--results``, checked.
+
+    Raises
+    ------
+    UsageError
+        An interval that is no whole multiple of ``step``, a results name with a folder in it or of
+        an unknown format.
+    """
+    from ..engine.master import interval_steps
+    from ..engine.result import check_result_name
+
+    results = args.results or "results.csv"
+    if Path(results).name != results:
+        raise UsageError(f"--results {results}: the name of a file in --out, without a folder")
+    try:
+        check_result_name(results)
+    except ValueError as exc:
+        raise UsageError(f"--results {one_line(exc)}") from None
+    if args.output_interval is not None:
+        try:
+            interval_steps(args.output_interval, step)
+        except ValueError as exc:
+            raise UsageError(f"--output-interval: {one_line(exc)}") from None
+    return dict(output=unique(args.output) if args.output else None, output_interval=args.output_interval,
+                results=results)
+
+
+def _inputs(args) -> list:
+    """The tables of ``--input``, read (:func:`cosim.engine.read_input_csv`)."""
+    from ..engine import read_input_csv
+
+    try:
+        return [read_input_csv(path) for path in args.input or ()]
+    except ValueError as exc:
+        raise UsageError(f"--input {one_line(exc)}") from None
+
+
 def _fmi_versions(text: str) -> tuple:
     """``--fmi`` of `build`: "2", "3" or "2,3"."""
     parts = [p.strip() for p in str(text).split(",")]
@@ -83,7 +121,7 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from ..experiments.runs import run_scenario
+    from ..experiments.runs import RunSpecError, run_scenario
 
     check_horizon(args.stop_time, args.step)
     prefix = f"{args.arm.tag}-" if args.arm.tag else ""
@@ -97,9 +135,12 @@ def _cmd_run(args) -> int:
         args.fmu_dir = str(Path(args.fmu_dir) / "fmi3")
     ensure_fmus(args, loop_fmus(args, [args.controller]))
     overrides = overrides_of(args, [args.controller])
-    run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
-                       args.master, out=out, progress=progress(args), overrides=overrides, arm=args.arm,
-                       reference=reference)
+    try:
+        run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
+                           args.master, out=out, progress=progress(args), overrides=overrides, arm=args.arm,
+                           reference=reference, input=_inputs(args), **_recording(args, args.step))
+    except RunSpecError as exc:
+        raise UsageError(one_line(exc)) from None
     for line in _run_lines(run.metrics):
         print(line)
     print(f"results in {out}/")
@@ -107,7 +148,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from ..experiments.runs import report
+    from ..experiments.runs import RunSpecError, report
 
     check_readme(args.readme, _BEGIN, _END)
     check_horizon(args.stop_time, args.step)
@@ -117,8 +158,15 @@ def _cmd_report(args) -> int:
     check_output(out, "--out")
     ensure_fmus(args, loop_fmus(args, controllers or list(args.arm.controllers())))
     overrides = overrides_of(args, controllers or list(args.arm.controllers()))
-    report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
-           args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm)
+    recording = _recording(args, args.step)
+    if not (args.results or args.output or args.output_interval is not None):
+        recording["results"] = None
+    try:
+        report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
+               args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm,
+               input=_inputs(args) or None, **recording)
+    except RunSpecError as exc:
+        raise UsageError(one_line(exc)) from None
     table = (out / "report.md").read_text()
     print(table)
     if args.readme:
@@ -179,8 +227,22 @@ def _bounded_outputs(system) -> List[str]:
     return names
 
 
+def _chosen_rows(result, output, output_interval, step: float, n_steps: int):
+    """The columns ``output`` (None: all) of ``result`` at every ``output_interval`` (None: every step)."""
+    from numpy.lib.recfunctions import repack_fields
+
+    from ..engine.master import interval_steps
+    from ..engine.result import every_kth
+
+    if output is not None:
+        result = repack_fields(result[["time", *[name for name in output if name != "time"]]])
+    if output_interval is not None:
+        result = every_kth(result, interval_steps(output_interval, step), n_steps)
+    return result
+
+
 def _cmd_simulate(args) -> int:
-    from ..engine import CosimulationError, DivergenceError, simulate, write_csv
+    from ..engine import CosimulationError, DivergenceError, UnknownVariableError, simulate, write_result
     from ..engine.errors import CosimulationInterrupted
     from ..engine.master import step_count
     from ..engine.ssp import SSPError, read_ssp, unconnected_inputs
@@ -215,33 +277,41 @@ def _cmd_simulate(args) -> int:
         print(f"note: {len(free)} input(s) without a connection keep their start value: {', '.join(free)}",
               file=sys.stderr)
     bounded = _bounded_outputs(system)
-    out = Path(args.out)
+    recording = _recording(args, step)
+    out, path = Path(args.out), Path(args.out) / recording["results"]
+    # As `run`: every step is recorded and checked against the bound, and the file keeps what was
+    # asked for (the master checks bounds on the rows it records).
+    chosen = recording["output"]
+    recorded = None if chosen is None else unique(list(chosen) + bounded)
     status = "ok"
     try:
         result = simulate(system, stop_time=stop, step_size=step, start_time=start, algorithm=args.master,
                           loop_tolerance=args.loop_tolerance, loop_iterations=args.loop_iterations,
-                          loop_method=args.loop_method, bounds={name: args.bound for name in bounded})
+                          loop_method=args.loop_method, bounds={name: args.bound for name in bounded},
+                          input=_inputs(args), output=recorded)
+    except (UnknownVariableError, ValueError) as exc:
+        # the master checks outputs and inputs before any FMU is initialized
+        raise UsageError(one_line(exc)) from None
     except DivergenceError as exc:
         # a diverged run is a result, as for `run`: its rows up to the bound are kept
         result, status = exc.result, f"diverged at t = {exc.time:.3f} s ({one_line(exc)})"
     except CosimulationInterrupted as exc:
         if exc.result is not None and len(exc.result):
             out.mkdir(parents=True, exist_ok=True)
-            write_csv(exc.result, out / "results.csv")
-            print(f"status: interrupted at t = {exc.time:.3f} s ({len(exc.result)} rows in "
-                  f"{out / 'results.csv'})")
+            write_result(exc.result, path)
+            print(f"status: interrupted at t = {exc.time:.3f} s ({len(exc.result)} rows in {path})")
         raise
     except CosimulationError as exc:
         # keep what was computed before the failure
         if exc.result is not None and len(exc.result):
             out.mkdir(parents=True, exist_ok=True)
-            write_csv(exc.result, out / "results.csv")
-            raise type(exc)(f"{exc} ({len(exc.result)} rows up to the failure in "
-                            f"{out / 'results.csv'})") from None
+            write_result(exc.result, path)
+            raise type(exc)(f"{exc} ({len(exc.result)} rows up to the failure in {path})") from None
         raise
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(result, out / "results.csv")
-    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {out / 'results.csv'}")
+    result = _chosen_rows(result, chosen, recording["output_interval"], step, step_count(start, stop, step))
+    write_result(result, path)
+    print(f"{len(result)} rows, t = {result['time'][0]:g} .. {result['time'][-1]:g} s -> {path}")
     print(f"bound: |q[i]| <= {args.bound:g} on " + (", ".join(bounded) if bounded else "nothing (no output q[i])"))
     print(f"status: {status}")
     return 0
@@ -282,6 +352,8 @@ def add_loop_commands(sub) -> None:
                                                                "stderr is a terminal)")
     p.add_argument("--out", default=None, help="output folder (default: results/SCENARIO-CONTROLLER)")
     reference_option(p)
+    output_options(p)
+    input_option(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("report", help="every scenario x controller: Markdown table and figures")
@@ -296,6 +368,9 @@ def add_loop_commands(sub) -> None:
                    help="also write the table between the report markers of this Markdown file (docs/results.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (there is none unless "
                                                             "stderr is a terminal)")
+    output_options(p, "also write each run's results file of this name into --out/SCENARIO-CONTROLLER/ (written "
+                      "when one of --output, --output-interval, --results is given); its suffix chooses the format")
+    input_option(p)
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
@@ -341,4 +416,6 @@ def add_loop_commands(sub) -> None:
                         "angles of our plants) leaves [-BOUND, BOUND] or is NaN, as in `run` "
                         "(default: %(default)g)")
     p.add_argument("--out", default="results/simulate", help="output folder (default: %(default)s)")
+    output_options(p)
+    input_option(p)
     p.set_defaults(func=_cmd_simulate)
