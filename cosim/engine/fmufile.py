@@ -8,6 +8,13 @@ the project reads an FMU goes through :func:`read_description` or
 :func:`extract_fmu`, which raise :class:`~cosim.engine.errors.UnsupportedFMUError`
 with one line naming the file (and the component it was meant for) and remove
 what they made.
+
+An FMU whose modelDescription is fine can still be unusable here: no binary
+for this platform (fmpy then fails with "Cannot find shared library" deep in a
+traceback) or, for a Python FMU (pythonfmu's ``resources/slavemodule.txt``),
+its Python code missing (the FMU's instantiation fails with no reason given).
+:func:`why_not_runnable` finds both by looking into the archive or folder,
+before anything is loaded; :func:`check_runnable` raises for them.
 """
 from __future__ import annotations
 
@@ -16,7 +23,7 @@ import shutil
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Optional, Union
+from typing import List, Optional, Union
 
 from .errors import UnsupportedFMUError
 
@@ -26,6 +33,11 @@ PathLike = Union[str, os.PathLike]
 def label(path: PathLike, component: Optional[str] = None) -> str:
     """``"dir/Plant.fmu (component plant)"``: how errors name an FMU file."""
     return f"{path}" + (f" (component {component})" if component else "")
+
+
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` on one line (fmpy's and lxml's errors span several)."""
+    return "; ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or type(exc).__name__
 
 
 def why_not_an_fmu(path: PathLike) -> Optional[str]:
@@ -91,9 +103,8 @@ def read_description(path: PathLike, component: Optional[str] = None, validate: 
     try:
         return read_model_description(str(path), validate=validate)
     except Exception as exc:  # fmpy raises bare Exception (and lxml's errors) on a bad modelDescription
-        text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip()) or type(exc).__name__
         raise UnsupportedFMUError(f"{label(path, component)}: cannot read its modelDescription.xml: "
-                                  f"{text}") from None
+                                  f"{one_line(exc)}") from None
 
 
 def extract_fmu(path: PathLike, component: Optional[str] = None, prefix: str = "fmu_",
@@ -127,6 +138,81 @@ def extract_fmu(path: PathLike, component: Optional[str] = None, prefix: str = "
         if isinstance(exc, Exception) and not isinstance(exc, OSError):
             raise UnsupportedFMUError(f"{label(path, component)} cannot be unpacked: {exc}") from None
         raise
+
+
+def _members(path: Path) -> List[str]:
+    """The files of an FMU archive or extracted folder, as ``/``-separated paths relative to its root."""
+    if path.is_dir():
+        return [p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()]
+    with zipfile.ZipFile(path) as archive:
+        return [name for name in archive.namelist() if not name.endswith("/")]
+
+
+def _read_member(path: Path, name: str) -> bytes:
+    if path.is_dir():
+        return (path / name).read_bytes()
+    with zipfile.ZipFile(path) as archive:
+        return archive.read(name)
+
+
+def why_not_runnable(path: PathLike) -> Optional[str]:
+    """What keeps the FMU at ``path`` from running on this platform, or None.
+
+    Looked for without loading anything: ``"no binary for this platform
+    (binaries/linux64/Plant.so is missing)"`` and, for a Python FMU
+    (``resources/slavemodule.txt`` names its entry script), ``"no Python
+    code (resources/plant.py is missing)"`` or the folder of packages the
+    entry script loads from (``resources/NAME/``, the builder's layout)
+    missing. Also :func:`why_not_an_fmu`'s reasons, and a modelDescription
+    without Co-Simulation. An FMU whose modelDescription cannot be parsed is
+    left to :func:`read_description`, which says why.
+    """
+    from xml.etree import ElementTree as ET
+
+    import fmpy
+
+    path = Path(path)
+    why = why_not_an_fmu(path)
+    if why is not None:
+        return why
+    try:
+        members = set(_members(path))
+        root = ET.fromstring(_read_member(path, "modelDescription.xml"))
+    except (OSError, zipfile.BadZipFile, ET.ParseError):
+        return None
+    cosim = root.find("CoSimulation")
+    if cosim is None or not cosim.get("modelIdentifier"):
+        return "no Co-Simulation interface in its modelDescription.xml"
+    platform = fmpy.platform_tuple if root.get("fmiVersion", "").startswith("3.") else fmpy.platform
+    binary = f"binaries/{platform}/{cosim.get('modelIdentifier')}{fmpy.sharedLibraryExtension}"
+    if binary not in members:
+        return f"no binary for this platform ({binary} is missing)"
+    if "resources/slavemodule.txt" not in members:
+        return None
+    module = _read_member(path, "resources/slavemodule.txt").decode("utf-8", "replace").strip()
+    script = f"resources/{module}.py"
+    if script not in members:
+        return f"no Python code ({script}, named by resources/slavemodule.txt, is missing)"
+    # the builder's entry script loads the model's packages from the folder of its own name beside it
+    if f'"{module}"' in _read_member(path, script).decode("utf-8", "replace") \
+            and not any(m.startswith(f"resources/{module}/") for m in members):
+        return f"no Python code (the package folder resources/{module}/ that {script} loads is missing)"
+    return None
+
+
+def check_runnable(path: PathLike, component: Optional[str] = None) -> None:
+    """Raise if the FMU at ``path`` cannot run here (see :func:`why_not_runnable`).
+
+    Raises
+    ------
+    UnsupportedFMUError
+        ``"dir/Plant.fmu (component plant): no binary for this platform
+        (binaries/linux64/Plant.so is missing)"``.
+    """
+    check_fmu_file(path, component)
+    why = why_not_runnable(path)
+    if why is not None:
+        raise UnsupportedFMUError(f"{label(path, component)}: {why}")
 
 
 def fmi_version(path: PathLike) -> str:

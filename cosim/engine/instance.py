@@ -33,7 +33,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from .errors import UnknownVariableError, UnsupportedFMUError
-from .fmufile import extract_fmu
+from .fmufile import extract_fmu, label, one_line, why_not_runnable
 
 logger = logging.getLogger(__name__)
 #: the logger of the FMUs' own messages (the master's, where users look for them)
@@ -121,10 +121,29 @@ class Instance:
             self.owned_dir = self.unzip_dir
         try:
             self._read(validate)
-            self.load()
+            self._load_first()
         except BaseException:
             self.remove_files()
             raise
+
+    def _load_first(self) -> None:
+        """:meth:`load`, with an FMU that cannot run here said in one line naming the instance.
+
+        What is missing (a binary, the Python code) is looked for before
+        loading; fmpy's own load errors (a library that does not load, an
+        instantiation that fails) become :class:`UnsupportedFMUError` too.
+        """
+        why = why_not_runnable(self.unzip_dir)
+        if why is not None:
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)}: {why}")
+        try:
+            self.load()
+        except (OSError, FMICallException) as exc:
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {one_line(exc)}") from None
+        except Exception as exc:  # fmpy raises bare Exception for a missing library or a failed instantiation
+            if type(exc) is not Exception:
+                raise
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {one_line(exc)}") from None
 
     def _read(self, validate: bool) -> None:
         raise NotImplementedError

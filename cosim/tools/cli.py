@@ -61,12 +61,19 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     ``check`` returns 1 when it found problems (it prints how many).
     """
+    from ..engine.errors import (AlgebraicLoopError, ConnectionSpecError, UnknownVariableError,
+                                 UnsupportedFMUError)
+
     args = _parser().parse_args(argv)
     try:
         check_numbers(args)
         resolve_robot(args)
         return args.func(args)
-    except UsageError as exc:
+    except (UsageError, UnsupportedFMUError, UnknownVariableError, ConnectionSpecError,
+            AlgebraicLoopError) as exc:
+        # bad input, whichever layer finds it: a bad option, an FMU that cannot run here (or
+        # inside an SSP), a connection naming a variable its FMU lacks, an algebraic loop
+        # refused by --loop-method none; all are found before the first step
         print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -127,14 +127,15 @@ def ensure_fmus(args, models, read: bool = True) -> Path:
 
     ``models`` is a sequence of model identifiers or ``{model: component}``
     (the component is named in errors). With ``read``, each one's
-    modelDescription is read, and a file that is not an FMU is a usage error
-    naming it. Missing FMUs are built when
+    modelDescription is read and its binary for this platform and (a Python
+    FMU) its Python code looked for: a file that is not an FMU, or one that
+    cannot run here, is a usage error naming it and what is missing. Missing FMUs are built when
     ``--fmu-dir`` was not given (the default folder, said on stderr) or
     ``--build`` was; otherwise they are a usage error with the command that
     builds them.
     """
     from ..engine.errors import UnsupportedFMUError
-    from ..engine.fmufile import read_description
+    from ..engine.fmufile import check_runnable, read_description
 
     components = dict(models) if isinstance(models, dict) else {m: None for m in models}
     fmu_dir = Path(args.fmu_dir)
@@ -150,6 +151,7 @@ def ensure_fmus(args, models, read: bool = True) -> Path:
     for model, component in components.items() if read else ():
         try:
             read_description(fmu_dir / f"{model}.fmu", component)
+            check_runnable(fmu_dir / f"{model}.fmu", component)
         except UnsupportedFMUError as exc:
             hint = "" if getattr(args, "fmu_dir_given", False) else f"; rebuild it with `{build_command(args)}`"
             raise UsageError(f"{exc}{hint}") from None
