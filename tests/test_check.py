@@ -153,7 +153,7 @@ def test_not_an_fmu(tmp_path):
     # one problem: every other check needs the modelDescription it could not read
     assert all(outcomes[name].status == NOT_RUN for name in CHECKS if name != "validate")
     assert [(p.fmu, p.check) for p in problems] == [("Broken.fmu", "validate")]
-    assert "File is not a zip file" in problems[0].message
+    assert problems[0].message == "not an FMU: not a ZIP archive"
 
 
 def test_read_info_of_the_plant(plant_fmu):

@@ -51,7 +51,7 @@ def _check_paths(names: Sequence[str]) -> List[Path]:
 
 
 def _cmd_check(args) -> int:
-    from .check import check_fmus
+    from .check import check_report
     from ..fmi.specs import FMUS
 
     if args.fmu:
@@ -62,9 +62,10 @@ def _cmd_check(args) -> int:
         models = [spec.model_identifier for spec in FMUS]
         ensure_fmus(args, models, read=False)  # a corrupt one is a problem check reports
         paths = [Path(args.fmu_dir) / f"{m}.fmu" for m in models]
-    problems = check_fmus(paths, c_host=not args.no_c_host, timeout=args.timeout)
-    # 1, not the count (which check_fmus prints): 2 is bad input in every command
-    return 1 if problems else 0
+    summary = check_report(paths, c_host=not args.no_c_host, timeout=args.timeout)
+    # 1, not the count (which check_report prints): 2 is bad input in every command; a check that
+    # could not run is not a pass
+    return 1 if summary.problems or summary.not_checked else 0
 
 
 def add_bench_command(sub) -> None:
@@ -101,7 +102,7 @@ def add_bench_command(sub) -> None:
 def add_check_command(sub) -> None:
     """The parser of ``check``."""
     p = sub.add_parser("check", help="FMI compliance checks of FMUs (ours or any); exit status 1 if it "
-                                     "found problems")
+                                     "found problems or a check could not run")
     p.add_argument("fmu", nargs="*", metavar="FMU",
                    help="FMU files, or folders whose *.fmu are checked (default: every FMU of the project "
                         "in --fmu-dir)")

@@ -27,16 +27,20 @@ engine's instances (:mod:`cosim.tools.check.driver`).
 Modules: ``outcome`` (check names, outcomes, problems), ``info`` (the model
 description), ``driver`` (an instance by variable name), ``dynamic`` (the
 child's checks), ``front`` (:func:`check_fmu`), ``report``
-(:func:`check_fmus` and its table).
+(:func:`check_report`, :func:`check_fmus` and the table).
+
+A check that could not run (a timeout, the crash of the run it compares
+with) is not a pass: :func:`check_report` counts it ("N not checked") and
+``flexcosim check`` exits 1, as for a problem.
 """
 from .driver import CheckedInstance, FmiCallError, point, run_rows, signal
 from .dynamic import HOST_STEPS, PROBE_AMPLITUDES, REPLAY_STEPS, WARMUP_STEPS
 from .front import check_fmu
 from .info import Info, Var, read_info
-from .outcome import CHECKS, DYNAMIC, FAILED, NOT_RUN, OK, OTHER_HOSTS, SKIPPED, Outcome, Problem
-from .report import check_fmus, format_table
+from .outcome import CHECKS, DYNAMIC, FAILED, NOT_RUN, OK, OTHER_HOSTS, SKIPPED, UNUSABLE, Outcome, Problem
+from .report import Summary, check_fmus, check_report, format_table
 
 __all__ = ["CHECKS", "DYNAMIC", "OTHER_HOSTS", "OK", "SKIPPED", "FAILED", "NOT_RUN", "Problem", "Outcome",
            "Info", "Var", "read_info", "CheckedInstance", "FmiCallError", "point", "signal", "run_rows",
            "WARMUP_STEPS", "REPLAY_STEPS", "HOST_STEPS", "PROBE_AMPLITUDES", "check_fmu", "check_fmus",
-           "format_table"]
+           "check_report", "Summary", "UNUSABLE", "format_table"]

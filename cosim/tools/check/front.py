@@ -10,17 +10,21 @@ import tempfile
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
+from ...engine.fmufile import why_not_an_fmu, why_not_runnable
 from ...fmi.naming import platform_folder
 from ..hosts import HOSTS, Skip
 from ..hosts.common import has_binary
 from .dynamic import CHILD_TAG
 from .info import Info, read_info
-from .outcome import CHECKS, DYNAMIC, FAILED, NOT_RUN, OK, OTHER_HOSTS, SKIPPED, Outcome, Problem
+from .outcome import CHECKS, DYNAMIC, FAILED, NOT_RUN, OK, OTHER_HOSTS, SKIPPED, UNUSABLE, Outcome, Problem
 
 
 def _check_validate(path) -> Outcome:
     from fmpy.validation import validate_fmu
 
+    why = why_not_an_fmu(path)
+    if why is not None:
+        return Outcome(FAILED, [f"not an FMU: {why}"])
     try:
         messages = validate_fmu(str(path))
     except Exception as exc:  # fmpy raises on FMUs it cannot open at all
@@ -113,7 +117,11 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
     Returns
     -------
     list of Problem
-        Empty when the FMU passes; skipped checks are not problems.
+        Empty when the FMU passes; skipped checks, and checks that could
+        not run (``NOT_RUN`` in ``outcomes``), are not problems. An FMU
+        that cannot be read, or lacks its binary or Python code, has one
+        problem that says so and its other checks ``NOT_RUN`` with the note
+        :data:`~cosim.tools.check.outcome.UNUSABLE`.
     """
     path = Path(path)
     outcomes = {} if outcomes is None else outcomes
@@ -127,13 +135,19 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
         if outcomes["validate"].status != FAILED:
             outcomes["validate"] = Outcome(FAILED, [str(exc)])
         for name in ("units",) + DYNAMIC + OTHER_HOSTS:
-            outcomes[name] = Outcome(NOT_RUN, note="the modelDescription cannot be read")
+            outcomes[name] = Outcome(NOT_RUN, note=UNUSABLE)
         return _problems(path, outcomes)
     outcomes["units"] = _check_units(info)
     if info.model_identifier is None:
         for name in DYNAMIC + OTHER_HOSTS:
             outcomes[name] = Outcome(SKIPPED, note="no Co-Simulation interface")
         return _problems(path, outcomes)
+    why = why_not_runnable(path)
+    if why is not None:
+        # one problem instead of a crash note from every run that would load it
+        for name in DYNAMIC + OTHER_HOSTS:
+            outcomes[name] = Outcome(NOT_RUN, note=UNUSABLE)
+        return _problems(path, outcomes) + [Problem(path.name, "", why)]
 
     results, crash = _run_child(path, timeout)
     reference = None
@@ -151,7 +165,7 @@ def check_fmu(path, *, c_host: bool = True, timeout: float = 600.0,
             outcomes[name] = Outcome(FAILED if problems else OK, problems)
     for host in OTHER_HOSTS:
         if crash:
-            outcomes[host] = Outcome(NOT_RUN, note=f"the fmpy run it is compared with crashed: {crash}")
+            outcomes[host] = Outcome(NOT_RUN, note=f"the fmpy run it is compared with failed: {crash}")
         elif not c_host:
             outcomes[host] = Outcome(SKIPPED, note="switched off")
         elif reference is None:

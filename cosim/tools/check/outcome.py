@@ -14,6 +14,9 @@ OTHER_HOSTS = tuple(n for n in CHECK_HOSTS if not HOSTS[n].reference)
 CHECKS = ("validate", "units") + DYNAMIC + OTHER_HOSTS
 
 OK, SKIPPED, FAILED, NOT_RUN = "ok", "skipped", "FAIL", "not run"
+#: The note of the checks of an FMU that cannot be opened or run here (one problem says why; the
+#: report gives it no column of "not run"s)
+UNUSABLE = "the FMU cannot be opened or run here"
 
 
 @dataclass(frozen=True)
@@ -25,7 +28,8 @@ class Problem:
     fmu : str
         File name of the FMU.
     check : str
-        One of :data:`CHECKS`.
+        One of :data:`CHECKS`; empty for what keeps the FMU from being
+        checked at all (not an FMU, no binary for this platform, ...).
     message : str
     """
 
@@ -34,7 +38,7 @@ class Problem:
     message: str
 
     def __str__(self) -> str:
-        return f"{self.fmu}: {self.check}: {self.message}"
+        return f"{self.fmu}: {self.check + ': ' if self.check else ''}{self.message}"
 
 
 @dataclass
