@@ -35,7 +35,25 @@ SIGNALS = ("qd", "dqd", "ddqd")
 
 
 class ReferenceError(ValueError):
-    """A reference specification or file is unusable (the message names the value)."""
+    """A reference specification or file is unusable (the message names the value).
+
+    Attributes
+    ----------
+    reason : str
+        What is wrong, without the file.
+    source : str or None
+        The file (or table) it is about, named once in ``str(error)``:
+        ``"q.csv: row 3, column 'qd[1]': 'x' is not a number"``; the command
+        line names it as its ``--reference`` instead.
+    """
+
+    def __init__(self, reason: str, source=None):
+        super().__init__(reason, source)  # both in args: the error survives pickling (dask workers)
+        self.reason = reason
+        self.source = None if source is None else str(source)
+
+    def __str__(self) -> str:
+        return self.reason if self.source is None else f"{self.source}: {self.reason}"
 
 
 class Reference:
@@ -230,10 +248,14 @@ class TableReference(Reference):
         where = self.source
         t = self.time
         if t.ndim != 1 or t.size < 5:
-            raise ReferenceError(f"{where}: needs at least 5 rows, has {t.size}")
+            raise ReferenceError(f"needs at least 5 rows, has {t.size}", where)
         if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0.0):
             bad = int(np.argmin(np.diff(t) > 0.0)) + 2
-            raise ReferenceError(f"{where}: time must be finite and strictly increasing (row {bad})")
+            raise ReferenceError(f"time must be finite and strictly increasing (row {bad})", where)
+        if t[0] != 0.0:
+            # every run starts at t = 0: a table that starts later would fail at the first step
+            raise ReferenceError(f"the table starts at t = {t[0]:g} s; it must start at 0 (a run starts "
+                                 "at t = 0)", where)
         splines = []
         for i in range(self.qd.shape[1]):
             given = [self.qd[:, i]] + [d[:, i] for d in (self.dqd, self.ddqd) if d is not None]
@@ -259,8 +281,8 @@ class TableReference(Reference):
     def sample(self, t: np.ndarray) -> np.ndarray:
         lo, hi = self.time[0], self.time[-1]
         if t.size and (t.min() < lo - 1e-12 or t.max() > hi + 1e-9 * max(1.0, abs(hi))):
-            raise ReferenceError(f"{self.source}: defined on [{lo:g}, {hi:g}] s, asked for "
-                                 f"[{t.min():g}, {t.max():g}] s")
+            raise ReferenceError(f"defined on [{lo:g}, {hi:g}] s, asked for [{t.min():g}, {t.max():g}] s",
+                                 self.source)
         return np.stack([np.stack([f(t) for f in (s[k] for s in self._splines)], axis=-1) for k in range(3)])
 
     @classmethod
@@ -277,29 +299,29 @@ class TableReference(Reference):
             with open(path, newline="") as f:
                 rows = list(csv.reader(f))
         except OSError as exc:
-            raise ReferenceError(f"{path}: cannot read it ({exc.strerror})") from None
+            raise ReferenceError(f"cannot read it ({exc.strerror})", path) from None
         rows = [r for r in rows if r and not r[0].lstrip().startswith("#")]
         if not rows:
-            raise ReferenceError(f"{path}: empty")
+            raise ReferenceError("empty", path)
         header = [h.strip() for h in rows[0]]
         if "time" not in header:
-            raise ReferenceError(f"{path}: no column 'time' in the header {header}")
+            raise ReferenceError(f"no column 'time' in the header {header}", path)
         joints = sorted(int(h[3:-1]) for h in header if h.startswith("qd[") and h.endswith("]") and h[3:-1].isdigit())
         if not joints or joints != list(range(1, len(joints) + 1)):
-            raise ReferenceError(f"{path}: needs the columns qd[1] .. qd[n], found {header}")
+            raise ReferenceError(f"needs the columns qd[1] .. qd[n], found {header}", path)
         if n is not None and len(joints) != n:
-            raise ReferenceError(f"{path}: has {len(joints)} joints (qd[1] .. qd[{len(joints)}]), the arm has {n}")
+            raise ReferenceError(f"has {len(joints)} joints (qd[1] .. qd[{len(joints)}]), the arm has {n}", path)
         data = np.empty((len(rows) - 1, len(header)))
         for r, row in enumerate(rows[1:], start=2):
             if len(row) != len(header):
-                raise ReferenceError(f"{path}: row {r} has {len(row)} cells, the header {len(header)}")
+                raise ReferenceError(f"row {r} has {len(row)} cells, the header {len(header)}", path)
             for c, cell in enumerate(row):
                 try:
                     data[r - 2, c] = float(cell)
                 except ValueError:
-                    raise ReferenceError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not a number") from None
+                    raise ReferenceError(f"row {r}, column {header[c]!r}: {cell!r} is not a number", path) from None
                 if not math.isfinite(data[r - 2, c]):
-                    raise ReferenceError(f"{path}: row {r}, column {header[c]!r}: {cell!r} is not finite")
+                    raise ReferenceError(f"row {r}, column {header[c]!r}: {cell!r} is not finite", path)
         col = {h: data[:, k] for k, h in enumerate(header)}
 
         def block(signal):
@@ -309,12 +331,12 @@ class TableReference(Reference):
                 return None
             if not all(present):
                 missing = [name for name, p in zip(names, present) if not p]
-                raise ReferenceError(f"{path}: has some {signal} columns but not {', '.join(missing)}")
+                raise ReferenceError(f"has some {signal} columns but not {', '.join(missing)}", path)
             return np.stack([col[name] for name in names], axis=1)
 
         dqd, ddqd = block("dqd"), block("ddqd")
         if ddqd is not None and dqd is None:
-            raise ReferenceError(f"{path}: gives ddqd without dqd")
+            raise ReferenceError("gives ddqd without dqd", path)
         return cls(col["time"], block("qd"), dqd, ddqd, source=str(path))
 
     def describe(self) -> str:

@@ -197,5 +197,6 @@ def reference_of(args, n: int = 2):
     try:
         return parse_reference(args.reference, n)
     except ReferenceError as exc:
-        text = one_line(exc)
+        # the file is the option's value: named once, as the option
+        text = exc.reason
         raise UsageError(text if text.startswith("--reference") else f"--reference {args.reference}: {text}") from None
