@@ -66,7 +66,7 @@ def test_ssp_then_simulate(built, tmp_path):
 def test_bad_scenario_name_is_reported(built, tmp_path, args):
     _, fmus = built
     proc = flexcosim(*args, "--fmu-dir", fmus, cwd=tmp_path)
-    assert proc.returncode != 0
+    assert proc.returncode == 2  # bad input, before anything runs (the rule of the parser's epilog)
     assert "no-such-scenario" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x.ssp").exists()

@@ -41,6 +41,7 @@ import argparse
 import math
 import os
 import re
+import tempfile
 from pathlib import Path
 from typing import Iterable, Optional
 
@@ -193,7 +194,7 @@ def check_output(path, opt: str, kind: str = "folder") -> None:
     UsageError
         ``--out results/x: is a file, not a folder``, ``... is a folder, not
         a file``, ``... is inside results/x, which is a file``, or ``cannot
-        write into FOLDER``.
+        write into FOLDER`` (with the system's reason when making a folder there failed).
     """
     if path is None:
         return
@@ -213,3 +214,10 @@ def check_output(path, opt: str, kind: str = "folder") -> None:
     target = path if kind == "file" and path.exists() else parent
     if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
         raise UsageError(f"{shown}: cannot write {'into ' if target.is_dir() else ''}{target}")
+    if target.is_dir():
+        # permissions do not tell everything (a read-only file system, /proc, root's
+        # unlimited access): make a folder there and remove it
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".flexcosim-probe-", dir=target))
+        except OSError as exc:
+            raise UsageError(f"{shown}: cannot write into {target} ({exc.strerror or exc})") from None

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import List, Optional, Sequence
 
 from .arguments import UsageError, check_output, one_line
 
@@ -55,7 +55,8 @@ def resolve_robot(args) -> None:
     """Fill ``args.arm`` and the FMU folder a robot's commands default to (build/fmus/ROBOT).
 
     ``args.fmu_dir_given`` records whether ``--fmu-dir`` was given: a folder of
-    the user's is never written into without ``--build``.
+    the user's is never written into without ``--build``; ``args.out_given``
+    whether ``--out`` was (`build --fmi 3` defaults to the subfolder fmi3).
     """
     args.fmu_dir_given = getattr(args, "fmu_dir", None) is not None
     if not hasattr(args, "robot"):
@@ -63,6 +64,7 @@ def resolve_robot(args) -> None:
             args.fmu_dir = str(DEFAULT_FMU_DIR)
         return
     args.arm = arm_of(args)
+    args.out_given = getattr(args, "out", None) is not None
     for dest in ("fmu_dir", "out") if args.command == "build" else ("fmu_dir",):
         if getattr(args, dest, "") is None:
             setattr(args, dest, str(args.arm.fmu_dir(DEFAULT_FMU_DIR)))
@@ -102,24 +104,25 @@ def loop_fmus(args, controllers: Sequence[str]) -> dict:
     return out
 
 
-def _build_missing(arm, fmu_dir: Path, missing: Sequence[str], fmi: int = 2) -> None:
-    """Build the FMUs ``missing`` (model identifiers) of ``arm`` (None: the paper's) into ``fmu_dir``;
-    leave the others.
+def build_into(arm, fmu_dir: Path, fmi: int = 2, models: Optional[Sequence[str]] = None) -> List[Path]:
+    """Build the FMI ``fmi`` (2 or 3) FMUs of ``arm`` (None: the paper's) into ``fmu_dir`` itself.
 
-    ``fmi`` 3 builds FMI 3.0 FMUs, into ``fmu_dir`` itself.
+    ``models``: only these model identifiers (default: every FMU of the arm).
+    FMI 2.0 FMUs get their cross-check files beside them
+    (:func:`cosim.fmi.export.build_all`); the FMI 3.0 ones share one front
+    binary, compiled once. Returns the paths of the FMUs, plant first.
     """
+    import tempfile
+
     from ..experiments.arms import arm as paper_arm
-    from ..fmi.export import build_all
+    from ..fmi.export import build_all, build_fmu, compile_proxy
 
-    specs = (arm or paper_arm()).fmu_specs()
-    wanted = [s for s in specs if s.model_identifier in missing]
-    if fmi == 3:
-        from ..fmi.export import build_fmu
-
-        for spec in wanted:
-            build_fmu(spec, fmu_dir, fmi=3)
-        return
-    build_all(fmu_dir, wanted)
+    specs = [s for s in (arm or paper_arm()).fmu_specs() if models is None or s.model_identifier in models]
+    if fmi == 2:
+        return build_all(fmu_dir, specs)
+    with tempfile.TemporaryDirectory(prefix="flexcosim_proxy_") as tmp:
+        proxy = compile_proxy(Path(tmp), fmi)
+        return [build_fmu(spec, fmu_dir, proxy, fmi) for spec in specs]
 
 
 def ensure_fmus(args, models, read: bool = True) -> Path:
@@ -147,7 +150,7 @@ def ensure_fmus(args, models, read: bool = True) -> Path:
                              f"(or add --build to build {'them' if len(missing) > 1 else 'it'} there)")
         print(f"flexcosim {args.command}: {names} not in {fmu_dir}: building "
               f"{'them' if len(missing) > 1 else 'it'} there", file=sys.stderr, flush=True)
-        _build_missing(getattr(args, "arm", None), fmu_dir, missing, getattr(args, "fmi", 2))
+        build_into(getattr(args, "arm", None), fmu_dir, getattr(args, "fmi", 2), missing)
     for model, component in components.items() if read else ():
         try:
             read_description(fmu_dir / f"{model}.fmu", component)

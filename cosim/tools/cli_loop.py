@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import List
 
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
-from .cli_inputs import (DEFAULT_FMU_DIR, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
+from .cli_inputs import (DEFAULT_FMU_DIR, build_into, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
                          reference_of, tagged_folder)
 from .cli_options import (arm_names, closed_loop_options, loop_options, master_option, reference_option,
                           robot_option, set_option)
@@ -60,10 +60,19 @@ def _fmi_versions(text: str) -> tuple:
 
 
 def _cmd_build(args) -> int:
-    check_output(args.out, "--out")
-    paths = args.arm.build(Path(args.out), _fmi_versions(args.fmi))
+    versions, out = _fmi_versions(args.fmi), Path(args.out)
+    if versions == (3,):
+        # --out is the folder the FMUs go in; the default one is where `run --fmi 3` looks
+        out = out if args.out_given else out / "fmi3"
+        check_output(out, "--out")
+        paths = build_into(args.arm, out, fmi=3)
+    else:
+        check_output(out, "--out")
+        paths = args.arm.build(out, versions)
     for path in paths:
         print(path)
+    if versions == (2, 3):
+        print(f"FMI 2.0 FMUs in {out}, FMI 3.0 FMUs in its subfolder {out / 'fmi3'}")
     return 0
 
 
@@ -209,7 +218,9 @@ def add_loop_commands(sub) -> None:
     p.add_argument("--out", default=None,
                    help=f"output folder (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
     p.add_argument("--fmi", default="2", metavar="VERSIONS",
-                   help="FMI versions: 2 (default), 3, or 2,3; FMI 3.0 FMUs go into the subfolder fmi3 of --out")
+                   help="FMI versions: 2 (default), 3, or 2,3; --out is the folder the FMUs go in, but with 2,3 "
+                        "the FMI 3.0 ones go into its subfolder fmi3 (--fmi 3 without --out: into "
+                        f"{DEFAULT_FMU_DIR}/fmi3, where `run --fmi 3` looks)")
     robot_option(p)
     p.set_defaults(func=_cmd_build)
 
