@@ -4,11 +4,14 @@ Exit statuses
 -------------
 ==== ==================================================================
 0    done (``check``: every FMU passed)
-1    a failure while running, or ``check`` found problems (it prints how many)
+1    a failure while running, or ``check`` found problems or could not run
+     a check (it prints how many)
 2    bad input, found before anything runs: argparse's own errors
      (:class:`Parser`) and :class:`UsageError`, raised by the checks here and
      by the sub-commands (a bad value names its option; a missing or corrupt
-     FMU names the file and the component it is for)
+     FMU, or one without a binary for this platform or its Python code,
+     names the file and the component it is for), and the engine's errors
+     for an unusable FMU or an unknown variable inside an SSP
 130  interrupted (Ctrl-C)
 ==== ==================================================================
 

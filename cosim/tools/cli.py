@@ -3,7 +3,7 @@
 Each sub-command is a thin wrapper over a library function, so everything it
 does is also available from Python. What the command line accepts and its
 exit statuses (2: bad input, found before anything runs; 1: a failure while
-running, or problems found by ``check``) are in :mod:`cosim.tools.arguments`.
+running, or problems found by ``check`` or checks it could not run) are in :mod:`cosim.tools.arguments`.
 
 The parsers and bodies of the commands are grouped by what they do:
 :mod:`~cosim.tools.cli_loop` (build, demo, run, report, ssp, container,
@@ -34,8 +34,11 @@ from .cli_studies import add_study_commands
 
 EPILOG = """\
 exit status: 0 done; 1 a failure while running, or problems found by `check`
-(it prints how many); 2 bad input (a bad option value, a missing or corrupt
-FMU), found before anything runs; 130 interrupted.
+or checks it could not run (it prints how many); 2 bad input, found before
+anything runs: a bad option value, an output that cannot be written, a
+missing or corrupt FMU or one that cannot run here (no binary for this
+platform, no Python code), an SSP connection to a variable its FMU lacks;
+130 interrupted. Every error is one line on stderr.
 
 FMUs: without --fmu-dir, a command builds the FMUs it needs into build/fmus
 (build/fmus/ROBOT for a robot) when one is missing; a folder given with
@@ -59,7 +62,11 @@ def _parser() -> Parser:
 def main(argv: Optional[List[str]] = None) -> int:
     """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input) or 130 (Ctrl-C).
 
-    ``check`` returns 1 when it found problems (it prints how many).
+    ``check`` returns 1 when it found problems or could not run a check (it
+    prints how many). Bad input is 2 whichever layer finds it: a
+    :class:`~cosim.tools.arguments.UsageError` of the command line, or the
+    engine's errors for an unusable FMU, an unknown variable, a malformed
+    connection or a refused algebraic loop, all raised before the first step.
     """
     from ..engine.errors import (AlgebraicLoopError, ConnectionSpecError, UnknownVariableError,
                                  UnsupportedFMUError)
@@ -80,8 +87,16 @@ def main(argv: Optional[List[str]] = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, KeyError, RuntimeError, OSError, MemoryError, zipfile.BadZipFile) as exc:
-        print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        print(f"flexcosim {args.command}: error: {_running_error(exc)}", file=sys.stderr)
         return 1
+
+
+def _running_error(exc: BaseException) -> str:
+    """One line for a failure while running; a file the system refused is named first, with its reason
+    (``"results/x/results.csv: No space left on device"``, not ``"[Errno 28] ..."``)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return one_line(exc)
 
 
 if __name__ == "__main__":
