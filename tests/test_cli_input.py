@@ -585,7 +585,9 @@ def test_check_exits_1_on_problems_and_takes_folders(tmp_path, capsys):
     assert "problem: a.fmu: validate: " in out
     code, out, _ = main(capsys, "check", folder)
     assert code == 1 and out.splitlines()[-1] == "2 problems in 2 FMUs"
-    assert out.splitlines()[0].split() == ["check", "a", "b"]
+    # the folder's two .fmu files, each one problem line (no column: neither is an FMU)
+    assert out.splitlines()[:-1] == ["problem: a.fmu: validate: not an FMU: not a ZIP archive",
+                                     "problem: b.fmu: validate: not an FMU: not a ZIP archive"]
     empty = tmp_path / "empty"
     empty.mkdir()
     assert usage_error(capsys, "check", empty) == f"flexcosim check: error: {empty}: a folder without .fmu files"
