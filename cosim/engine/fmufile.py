@@ -14,7 +14,7 @@ for this platform (fmpy then fails with "Cannot find shared library" deep in a
 traceback) or, for a Python FMU (pythonfmu's ``resources/slavemodule.txt``),
 its Python code missing (the FMU's instantiation fails with no reason given).
 :func:`why_not_runnable` finds both by looking into the archive or folder,
-before anything is loaded; :func:`check_runnable` raises for them.
+before anything is loaded; :func:`check_fmu_file` raises for them with ``runnable``.
 """
 from __future__ import annotations
 
@@ -64,19 +64,25 @@ def why_not_an_fmu(path: PathLike) -> Optional[str]:
     return None
 
 
-def check_fmu_file(path: PathLike, component: Optional[str] = None) -> None:
-    """Raise if ``path`` cannot be an FMU (see :func:`why_not_an_fmu`).
+def check_fmu_file(path: PathLike, component: Optional[str] = None, runnable: bool = False) -> None:
+    """Raise if ``path`` cannot be an FMU (see :func:`why_not_an_fmu`) or, with ``runnable``, cannot
+    run here (:func:`why_not_runnable`).
 
     Raises
     ------
     UnsupportedFMUError
-        ``"<path> (component <name>) is not an FMU: not a ZIP archive"``.
+        ``"<path> (component <name>) is not an FMU: not a ZIP archive"``,
+        ``"<path> (component <name>): no binary for this platform
+        (binaries/linux64/Plant.so is missing)"``.
     """
     why = why_not_an_fmu(path)
     if why == "no such file":
         raise UnsupportedFMUError(f"{label(path, component)}: no such file")
     if why is not None:
         raise UnsupportedFMUError(f"{label(path, component)} is not an FMU: {why}")
+    why = why_not_runnable(path) if runnable else None
+    if why is not None:
+        raise UnsupportedFMUError(f"{label(path, component)}: {why}")
 
 
 def read_description(path: PathLike, component: Optional[str] = None, validate: bool = False):
@@ -198,21 +204,6 @@ def why_not_runnable(path: PathLike) -> Optional[str]:
             and not any(m.startswith(f"resources/{module}/") for m in members):
         return f"no Python code (the package folder resources/{module}/ that {script} loads is missing)"
     return None
-
-
-def check_runnable(path: PathLike, component: Optional[str] = None) -> None:
-    """Raise if the FMU at ``path`` cannot run here (see :func:`why_not_runnable`).
-
-    Raises
-    ------
-    UnsupportedFMUError
-        ``"dir/Plant.fmu (component plant): no binary for this platform
-        (binaries/linux64/Plant.so is missing)"``.
-    """
-    check_fmu_file(path, component)
-    why = why_not_runnable(path)
-    if why is not None:
-        raise UnsupportedFMUError(f"{label(path, component)}: {why}")
 
 
 def fmi_version(path: PathLike) -> str:

@@ -49,6 +49,21 @@ def operation(action: str, group: str) -> str:
     return f"{action}_{group.lower()}"
 
 
+def life_cycle_names(prefix: str, setup: str, state: str, deserialize: str) -> dict:
+    """The C functions of the operations other than get and set, for messages: ``fmi2DoStep``, ...
+
+    ``prefix`` is ``"fmi2"`` or ``"fmi3"``; ``setup`` the function that sets
+    up the experiment; ``state`` and ``deserialize`` how the version spells
+    ``FMUstate`` and ``DeSerialize``.
+    """
+    names = {DO_STEP: f"{prefix}DoStep", "setup_experiment": setup, "reset_library": f"{prefix}Reset",
+             "enter_initialization_mode": f"{prefix}EnterInitializationMode",
+             "exit_initialization_mode": f"{prefix}ExitInitializationMode",
+             "serialize_state": f"{prefix}Serialize{state}", "deserialize_state": f"{prefix}{deserialize}{state}"}
+    names.update({f"{action}_state": f"{prefix}{action.capitalize()}{state}" for action in ("get", "set", "free")})
+    return names
+
+
 def unconverted(function):
     """The library function ``function`` (a ctypes function) without argument types, returning an int.
 

@@ -20,7 +20,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from .instance import DO_STEP, Instance, operation
+from .instance import Instance, life_cycle_names, operation
 
 _GROUPS = ("Real", "Integer", "Boolean", "String")
 
@@ -48,11 +48,7 @@ def _logger():
 
 def _c_names() -> dict:
     names = {operation(a, g): f"fmi2{a.capitalize()}{g}" for a in ("get", "set") for g in _GROUPS}
-    names.update({DO_STEP: "fmi2DoStep", "setup_experiment": "fmi2SetupExperiment",
-                  "enter_initialization_mode": "fmi2EnterInitializationMode",
-                  "exit_initialization_mode": "fmi2ExitInitializationMode", "reset_library": "fmi2Reset",
-                  "get_state": "fmi2GetFMUstate", "set_state": "fmi2SetFMUstate", "free_state": "fmi2FreeFMUstate",
-                  "serialize_state": "fmi2SerializeFMUstate", "deserialize_state": "fmi2DeSerializeFMUstate"})
+    names.update(life_cycle_names("fmi2", "fmi2SetupExperiment", "FMUstate", "DeSerialize"))
     return names
 
 

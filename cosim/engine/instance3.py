@@ -37,7 +37,7 @@ from fmpy.fmi1 import FMICallException
 
 from ..fmi.naming import FMI3_TYPE, TYPE_GROUP, element_index
 from .errors import UnsupportedFMUError
-from .instance import DO_STEP, Instance, operation, unconverted
+from .instance import Instance, life_cycle_names, operation, unconverted
 
 #: FMI 3.0 type -> the C type of its values.
 _C_TYPE3 = {"Float64": ctypes.c_double, "Float32": ctypes.c_float, "Int8": ctypes.c_int8,
@@ -60,11 +60,8 @@ def _c_function(action: str, fmi3_type: str) -> str:
 
 def _c_names() -> dict:
     names = {operation(a, g): _c_function(a, FMI3_TYPE[g]) for a in ("get", "set") for g in FMI3_TYPE}
-    names.update({DO_STEP: "fmi3DoStep", "setup_experiment": "fmi3EnterInitializationMode",
-                  "enter_initialization_mode": "fmi3EnterInitializationMode",
-                  "exit_initialization_mode": "fmi3ExitInitializationMode", "reset_library": "fmi3Reset",
-                  "get_state": "fmi3GetFMUState", "set_state": "fmi3SetFMUState", "free_state": "fmi3FreeFMUState",
-                  "serialize_state": "fmi3SerializeFMUState", "deserialize_state": "fmi3DeserializeFMUState"})
+    # FMI 3.0 has no fmi3SetupExperiment: the start time goes to fmi3EnterInitializationMode
+    names.update(life_cycle_names("fmi3", "fmi3EnterInitializationMode", "FMUState", "Deserialize"))
     return names
 
 

@@ -138,7 +138,7 @@ def ensure_fmus(args, models, read: bool = True) -> Path:
     builds them.
     """
     from ..engine.errors import UnsupportedFMUError
-    from ..engine.fmufile import check_runnable, read_description
+    from ..engine.fmufile import check_fmu_file, read_description
 
     components = dict(models) if isinstance(models, dict) else {m: None for m in models}
     fmu_dir = Path(args.fmu_dir)
@@ -154,7 +154,7 @@ def ensure_fmus(args, models, read: bool = True) -> Path:
     for model, component in components.items() if read else ():
         try:
             read_description(fmu_dir / f"{model}.fmu", component)
-            check_runnable(fmu_dir / f"{model}.fmu", component)
+            check_fmu_file(fmu_dir / f"{model}.fmu", component, runnable=True)
         except UnsupportedFMUError as exc:
             hint = "" if getattr(args, "fmu_dir_given", False) else f"; rebuild it with `{build_command(args)}`"
             raise UsageError(f"{exc}{hint}") from None
