@@ -81,6 +81,21 @@ def test_a_broken_fmu_is_one_line_naming_the_component_and_what_is_missing(broke
     assert not (tmp_path / "out").exists()
 
 
+def test_a_binary_that_does_not_load_is_one_line(fmu_dir, tmp_path, capsys):
+    """Found only by loading it: fmpy's error, translated to one line naming the component."""
+    folder = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, folder)
+    plant = stripped(fmu_dir / f"{PLANT}.fmu", folder / f"{PLANT}.fmu", lambda name: name.endswith(f"/{PLANT}.so"))
+    with zipfile.ZipFile(plant, "a") as z:
+        z.writestr(f"binaries/linux64/{PLANT}.so", b"junk")
+    code, _, err = run_main(capsys, "run", "nominal", "--stop-time", 0.1, "--fmu-dir", folder,
+                            "--out", tmp_path / "out", "--no-progress")
+    assert code == 2
+    line = one_error(err)
+    assert line.startswith(f"flexcosim run: error: {PLANT}.fmu (component plant) cannot be loaded: "), line
+    assert f"binaries/linux64/{PLANT}.so: file too short" in line and "/tmp" not in line.split("loaded: ")[1]
+
+
 @pytest.mark.parametrize("broken_dir", ["binary", "python"], indirect=True)
 def test_a_broken_fmu_inside_an_ssp_names_its_ssp_component(broken_dir, fmu_dir, tmp_path, capsys):
     assert cli.main(["ssp", "--fmu-dir", str(fmu_dir), "--out", str(tmp_path / "loop.ssp")]) == 0

@@ -153,12 +153,14 @@ class Instance:
             raise UnsupportedFMUError(f"{label(self.path.name, self.name)}: {why}")
         try:
             self.load()
-        except (OSError, FMICallException) as exc:
-            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {one_line(exc)}") from None
-        except Exception as exc:  # fmpy raises bare Exception for a missing library or a failed instantiation
-            if type(exc) is not Exception:
+        except Exception as exc:
+            # fmpy raises OSError for a library that does not load and a bare Exception for a
+            # failed instantiation; anything else is not about the FMU's files
+            if not isinstance(exc, (OSError, FMICallException)) and type(exc) is not Exception:
                 raise
-            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {one_line(exc)}") from None
+            # the temporary folder says nothing to a user: paths inside the FMU instead
+            text = one_line(exc).replace(f"{self.unzip_dir}{os.sep}", "")
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {text}") from None
 
     def _read(self, validate: bool) -> None:
         raise NotImplementedError
