@@ -90,7 +90,7 @@ def test_cli_exits_0_when_it_finds_no_problems(fmu_dir, capsys):
     n = sum(1 for line in out.splitlines() if line.startswith("problem: "))
     assert code == n == 0
     assert "0 problems in 2 FMUs" in out
-    assert "note: FlexibleJointRobot: c-host skipped: switched off" in out
+    assert "note: FlexibleJointRobot: ecos, libcosim, c-host skipped: switched off" in out.splitlines()
 
 
 def test_third_party_gain_with_a_false_model_structure(tiny):
