@@ -94,6 +94,8 @@ def test_a_binary_that_does_not_load_is_one_line(fmu_dir, tmp_path, capsys):
     line = one_error(err)
     assert line.startswith(f"flexcosim run: error: {PLANT}.fmu (component plant) cannot be loaded: "), line
     assert f"binaries/linux64/{PLANT}.so: file too short" in line and "/tmp" not in line.split("loaded: ")[1]
+    # fmpy leaves the process in the removed extraction folder when the library does not load
+    assert Path.cwd().is_dir()
 
 
 @pytest.mark.parametrize("broken_dir", ["binary", "python"], indirect=True)

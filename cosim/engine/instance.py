@@ -151,9 +151,13 @@ class Instance:
         why = why_not_runnable(self.unzip_dir)
         if why is not None:
             raise UnsupportedFMUError(f"{label(self.path.name, self.name)}: {why}")
+        cwd = os.getcwd()
         try:
             self.load()
         except Exception as exc:
+            # fmpy changes into the binary's folder to load it and stays there when loading fails:
+            # back, before that folder is removed with the extraction
+            os.chdir(cwd)
             # fmpy raises OSError for a library that does not load and a bare Exception for a
             # failed instantiation; anything else is not about the FMU's files
             if not isinstance(exc, (OSError, FMICallException)) and type(exc) is not Exception:
