@@ -90,7 +90,7 @@ def test_cli_exits_0_when_it_finds_no_problems(fmu_dir, capsys):
     n = sum(1 for line in out.splitlines() if line.startswith("problem: "))
     assert code == n == 0
     assert "0 problems in 2 FMUs" in out
-    assert "note: FlexibleJointRobot: c-host skipped: switched off" in out
+    assert "note: FlexibleJointRobot: ecos, libcosim, c-host skipped: switched off" in out.splitlines()
 
 
 def test_third_party_gain_with_a_false_model_structure(tiny):
@@ -153,7 +153,7 @@ def test_not_an_fmu(tmp_path):
     # one problem: every other check needs the modelDescription it could not read
     assert all(outcomes[name].status == NOT_RUN for name in CHECKS if name != "validate")
     assert [(p.fmu, p.check) for p in problems] == [("Broken.fmu", "validate")]
-    assert "File is not a zip file" in problems[0].message
+    assert problems[0].message == "not an FMU: not a ZIP archive"
 
 
 def test_read_info_of_the_plant(plant_fmu):

@@ -33,7 +33,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from .errors import UnknownVariableError, UnsupportedFMUError
-from .fmufile import extract_fmu
+from .fmufile import extract_fmu, label, one_line, why_not_runnable
 
 logger = logging.getLogger(__name__)
 #: the logger of the FMUs' own messages (the master's, where users look for them)
@@ -47,6 +47,21 @@ DO_STEP = "do_step"
 def operation(action: str, group: str) -> str:
     """The plan's name of reading (``action="get"``) or writing a batch of ``group``: ``get_real``."""
     return f"{action}_{group.lower()}"
+
+
+def life_cycle_names(prefix: str, setup: str, state: str, deserialize: str) -> dict:
+    """The C functions of the operations other than get and set, for messages: ``fmi2DoStep``, ...
+
+    ``prefix`` is ``"fmi2"`` or ``"fmi3"``; ``setup`` the function that sets
+    up the experiment; ``state`` and ``deserialize`` how the version spells
+    ``FMUstate`` and ``DeSerialize``.
+    """
+    names = {DO_STEP: f"{prefix}DoStep", "setup_experiment": setup, "reset_library": f"{prefix}Reset",
+             "enter_initialization_mode": f"{prefix}EnterInitializationMode",
+             "exit_initialization_mode": f"{prefix}ExitInitializationMode",
+             "serialize_state": f"{prefix}Serialize{state}", "deserialize_state": f"{prefix}{deserialize}{state}"}
+    names.update({f"{action}_state": f"{prefix}{action.capitalize()}{state}" for action in ("get", "set", "free")})
+    return names
 
 
 def unconverted(function):
@@ -121,10 +136,35 @@ class Instance:
             self.owned_dir = self.unzip_dir
         try:
             self._read(validate)
-            self.load()
+            self._load_first()
         except BaseException:
             self.remove_files()
             raise
+
+    def _load_first(self) -> None:
+        """:meth:`load`, with an FMU that cannot run here said in one line naming the instance.
+
+        What is missing (a binary, the Python code) is looked for before
+        loading; fmpy's own load errors (a library that does not load, an
+        instantiation that fails) become :class:`UnsupportedFMUError` too.
+        """
+        why = why_not_runnable(self.unzip_dir)
+        if why is not None:
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)}: {why}")
+        cwd = os.getcwd()
+        try:
+            self.load()
+        except Exception as exc:
+            # fmpy changes into the binary's folder to load it and stays there when loading fails:
+            # back, before that folder is removed with the extraction
+            os.chdir(cwd)
+            # fmpy raises OSError for a library that does not load and a bare Exception for a
+            # failed instantiation; anything else is not about the FMU's files
+            if not isinstance(exc, (OSError, FMICallException)) and type(exc) is not Exception:
+                raise
+            # the temporary folder says nothing to a user: paths inside the FMU instead
+            text = one_line(exc).replace(f"{self.unzip_dir}{os.sep}", "")
+            raise UnsupportedFMUError(f"{label(self.path.name, self.name)} cannot be loaded: {text}") from None
 
     def _read(self, validate: bool) -> None:
         raise NotImplementedError

@@ -4,11 +4,14 @@ Exit statuses
 -------------
 ==== ==================================================================
 0    done (``check``: every FMU passed)
-1    a failure while running, or ``check`` found problems (it prints how many)
+1    a failure while running, or ``check`` found problems or could not run
+     a check (it prints how many)
 2    bad input, found before anything runs: argparse's own errors
      (:class:`Parser`) and :class:`UsageError`, raised by the checks here and
      by the sub-commands (a bad value names its option; a missing or corrupt
-     FMU names the file and the component it is for)
+     FMU, or one without a binary for this platform or its Python code,
+     names the file and the component it is for), and the engine's errors
+     for an unusable FMU or an unknown variable inside an SSP
 130  interrupted (Ctrl-C)
 ==== ==================================================================
 
@@ -41,6 +44,7 @@ import argparse
 import math
 import os
 import re
+import tempfile
 from pathlib import Path
 from typing import Iterable, Optional
 
@@ -193,7 +197,7 @@ def check_output(path, opt: str, kind: str = "folder") -> None:
     UsageError
         ``--out results/x: is a file, not a folder``, ``... is a folder, not
         a file``, ``... is inside results/x, which is a file``, or ``cannot
-        write into FOLDER``.
+        write into FOLDER`` (with the system's reason when making a folder there failed).
     """
     if path is None:
         return
@@ -213,3 +217,10 @@ def check_output(path, opt: str, kind: str = "folder") -> None:
     target = path if kind == "file" and path.exists() else parent
     if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
         raise UsageError(f"{shown}: cannot write {'into ' if target.is_dir() else ''}{target}")
+    if target.is_dir():
+        # permissions do not tell everything (a read-only file system, /proc, root's
+        # unlimited access): make a folder there and remove it
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".flexcosim-probe-", dir=target))
+        except OSError as exc:
+            raise UsageError(f"{shown}: cannot write into {target} ({exc.strerror or exc})") from None

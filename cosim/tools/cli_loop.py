@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import List
 
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
-from .cli_inputs import (DEFAULT_FMU_DIR, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
+from .cli_inputs import (DEFAULT_FMU_DIR, build_into, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
                          reference_of, tagged_folder)
 from .cli_options import (arm_names, closed_loop_options, input_option, loop_options, master_option,
                           output_options, reference_option, robot_option, set_option)
@@ -98,13 +98,21 @@ def _fmi_versions(text: str) -> tuple:
 
 
 def _cmd_build(args) -> int:
-    check_output(args.out, "--out")
-    versions = _fmi_versions(args.fmi)
+    versions, out = _fmi_versions(args.fmi), Path(args.out)
     if args.scalar_ports and 3 not in versions:
         raise UsageError("--scalar-ports is an FMI 3.0 option: give --fmi 3 or --fmi 2,3")
-    paths = args.arm.build(Path(args.out), versions, scalar_ports=args.scalar_ports)
+    if versions == (3,):
+        # --out is the folder the FMUs go in; the default one is where `run --fmi 3` looks
+        out = out if args.out_given else out / "fmi3"
+        check_output(out, "--out")
+        paths = build_into(args.arm, out, fmi=3, scalar_ports=args.scalar_ports)
+    else:
+        check_output(out, "--out")
+        paths = args.arm.build(out, versions, scalar_ports=args.scalar_ports)
     for path in paths:
         print(path)
+    if versions == (2, 3):
+        print(f"FMI 2.0 FMUs in {out}, FMI 3.0 FMUs in its subfolder {out / 'fmi3'}")
     return 0
 
 
@@ -179,11 +187,13 @@ def _cmd_ssp(args) -> int:
     from ..engine.ssp import SSPError
     from ..experiments.runs import write_loop_ssp
 
-    check_output(args.out, "--out", "file")
+    # an SSP archive is a .ssp file, as SSP tools write and look for them
+    out = Path(args.out) if Path(args.out).suffix.lower() == ".ssp" else Path(f"{args.out}.ssp")
+    check_output(out, "--out", "file")
     ensure_fmus(args, loop_fmus(args, [args.controller]))
     overrides = overrides_of(args, [args.controller])
     try:
-        path = write_loop_ssp(Path(args.out), args.scenario, args.controller, Path(args.fmu_dir),
+        path = write_loop_ssp(out, args.scenario, args.controller, Path(args.fmu_dir),
                               overrides=overrides, arm=args.arm)
     except SSPError as exc:  # FMUs an SSP 1.0 file cannot name (FMI 3.0 arrays): bad input
         raise UsageError(str(exc)) from None
@@ -326,7 +336,9 @@ def add_loop_commands(sub) -> None:
     p.add_argument("--out", default=None,
                    help=f"output folder (default: {DEFAULT_FMU_DIR}, for a robot {DEFAULT_FMU_DIR}/ROBOT)")
     p.add_argument("--fmi", default="2", metavar="VERSIONS",
-                   help="FMI versions: 2 (default), 3, or 2,3; FMI 3.0 FMUs go into the subfolder fmi3 of --out")
+                   help="FMI versions: 2 (default), 3, or 2,3; --out is the folder the FMUs go in, but with 2,3 "
+                        "the FMI 3.0 ones go into its subfolder fmi3 (--fmi 3 without --out: into "
+                        f"{DEFAULT_FMU_DIR}/fmi3, where `run --fmi 3` looks)")
     p.add_argument("--scalar-ports", action="store_true",
                    help="FMI 3.0: one scalar variable per element (tau[1], tau[2]) instead of arrays (tau), for "
                         "hosts and SSP 1.0 files without FMI 3.0 arrays (`flexcosim ssp` needs them)")
@@ -375,7 +387,8 @@ def add_loop_commands(sub) -> None:
 
     p = sub.add_parser("ssp", help="write the closed loop of a scenario as an SSP 1.0 archive")
     closed_loop_options(p)
-    p.add_argument("--out", required=True, help="the .ssp file to write (its folder is created)")
+    p.add_argument("--out", required=True,
+                   help="the .ssp file to write (its folder is created; .ssp is added to a name without it)")
     set_option(p)
     p.set_defaults(func=_cmd_ssp)
 
