@@ -212,3 +212,36 @@ def test_an_input_in_two_tables_is_refused(fmu_dir, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'plant.tau_load[1]' is given twice" in err
     assert not (tmp_path / "x").exists()
+
+
+def _learn(fmu_dir, out, *extra):
+    return main(["learn", "nominal", "--periods", "1", "--controller", "pd", "--workers", "0", "--fmu-dir",
+                 str(fmu_dir), "--no-progress", "--out", str(out), *extra])
+
+
+def _learning(folder: Path) -> dict:
+    table = json.loads((folder / "learning.json").read_text())
+    table.pop("wall_time_s")
+    return table
+
+
+def test_learn_writes_chosen_series_and_the_same_tables(fmu_dir, tmp_path):
+    plain, chosen = tmp_path / "plain", tmp_path / "chosen"
+    assert _learn(fmu_dir, plain) == 0
+    assert not (plain / "nominal-pd").exists()
+    assert _learn(fmu_dir, chosen, "--output", "plant.q[1]", "--output", "qd[1]", "--output-interval", "0.01",
+                  "--results", "r.npy") == 0
+    table = np.load(chosen / "nominal-pd" / "r.npy")
+    assert table.dtype.names == ("time", "plant.q[1]", "qd[1]")
+    assert len(table) == 2001 and table["time"][-1] == pytest.approx(20.0)
+    np.testing.assert_array_equal(table["qd[1]"], sine(table["time"])[:, 0])
+    # the tables come from every step, whatever the file keeps
+    assert _learning(chosen) == _learning(plain)
+    assert (chosen / "learning.csv").read_bytes() == (plain / "learning.csv").read_bytes()
+
+
+def test_learn_unknown_output_exits_2_before_running(fmu_dir, tmp_path, capsys):
+    assert _learn(fmu_dir, tmp_path / "x", "--output", "plant.qq[1]") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "output 'plant.qq[1]'" in err and "plant.q[1]" in err
+    assert not (tmp_path / "x").exists()

@@ -11,6 +11,7 @@ and one figure per scenario.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence
@@ -23,7 +24,7 @@ from .periods import PERIOD, horizon
 from .scenarios import STEP
 from .sweepkind import legend_if_any, pyplot, save_figure
 from .tables import write_table
-from .tasks import LEARNING_CURVES, Sample, run_sweep
+from .tasks import LEARNING_CURVES, RECORDED, Recording, Sample, check_outputs, run_sweep
 
 #: Periods of ``flexcosim learn`` when none is given (200 s).
 DEFAULT_PERIODS = 10
@@ -190,7 +191,8 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                     controllers: Sequence[str] = DEFAULT_CONTROLLERS, periods: int = DEFAULT_PERIODS,
                     step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
                     progress: bool = True, overrides: Optional[Mapping[str, object]] = None,
-                    reference: Optional[str] = None) -> Dict[str, object]:
+                    reference: Optional[str] = None, output: Optional[Sequence[str]] = None,
+                    output_interval: Optional[float] = None, results: Optional[str] = None) -> Dict[str, object]:
     """Run scenarios x controllers for ``periods`` periods; write tables and figures to ``out``.
 
     Parameters
@@ -215,14 +217,31 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     reference : str, optional
         A user's reference (:func:`~cosim.experiments.references.parse_reference` text) instead
         of the paper's sine; a period is its period (20 s if it has none).
+    output, output_interval, results
+        With ``results`` (a file name whose suffix chooses the format,
+        :func:`cosim.engine.result.write_result`), each run's time series is also written to
+        ``out/SCENARIO-CONTROLLER/results``: the variables ``output`` (default: every output and
+        the reference ``qd[i]``), ``output_interval`` seconds apart (default: every step), as
+        :func:`cosim.experiments.runs.run_scenario` writes them. The tables come from every step
+        whatever is recorded. The series travel back from the workers with the rows; each file is
+        written as its run arrives.
 
     Returns
     -------
     dict
         ``rows`` (one per run, with ``period_rows``), ``wall_time_s``, ``files``.
+
+    Raises
+    ------
+    cosim.experiments.runs.RunSpecError
+        An ``output`` that is no variable of a loop, an interval that is no multiple of ``step``,
+        a ``results`` name of an unknown format; before any run.
     """
+    from ..engine.master import interval_steps
+    from ..engine.result import check_result_name, write_result
+    from .runs import RunSpecError
+
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     period, where = PERIOD, ""
     if reference is not None:
         from .references import parse_reference
@@ -233,9 +252,28 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     samples = learn_samples(list(scenarios), list(controllers), reference)
     if overrides:
         samples = [s.with_overrides(overrides) for s in samples]
+    write = None
+    if results is not None:
+        try:
+            check_result_name(results)
+            every = 1 if output_interval is None else interval_steps(output_interval, step)
+        except ValueError as exc:
+            raise RunSpecError(str(exc)) from None
+        recording = Recording(None if output is None else tuple(output), every)
+        samples = [dataclasses.replace(s, recording=recording) for s in samples]
+        check_outputs(samples, fmu_dir)
+
+        def write(row):
+            # as each run arrives, so the client never holds every series at once
+            series = row.pop(RECORDED, None)
+            if series is not None:
+                folder = out / f"{row['scenario']}-{row['controller']}"
+                folder.mkdir(parents=True, exist_ok=True)
+                write_result(series, folder / results)
+    out.mkdir(parents=True, exist_ok=True)
     stop = horizon(periods) * period / PERIOD
     result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
-                       progress=progress)
+                       progress=progress, callback=write)
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
     count = f"{periods} period{'s' if periods != 1 else ''}"

@@ -175,16 +175,39 @@ class Run:
             ``time``, then ``output`` in its order (default: every column of ``result`` and
             ``qd[1] .. qd[n]``), at every ``record_every``-th communication point and the last.
         """
-        from ..engine.result import every_kth
+        return recorded_table(self.result, self.qd, self.output, self.record_every, self.n_steps)
 
-        qd_names = reference_names(self.qd.shape[1]) if self.qd is not None else []
-        names = list(self.output) if self.output is not None else list(self.result.dtype.names[1:]) + qd_names
-        table = np.empty(len(self.result), dtype=[("time", np.float64)] + [
-            (name, np.float64 if name in qd_names else self.result.dtype[name]) for name in names])
-        table["time"] = self.result["time"]
-        for name in names:
-            table[name] = self.qd[:, qd_names.index(name)] if name in qd_names else self.result[name]
-        return every_kth(table, self.record_every, self.n_steps) if self.record_every > 1 else table
+
+def recorded_table(result: np.ndarray, qd: Optional[np.ndarray], output: Optional[Sequence[str]] = None,
+                   every: int = 1, n_steps: int = 0) -> np.ndarray:
+    """The chosen columns of a run at the chosen interval, the reference as ``qd[i]``.
+
+    Parameters
+    ----------
+    result : numpy structured array
+        ``time`` and the recorded variables, one row per communication point ``0 .. n_steps``.
+    qd : ndarray of shape (rows, n), or None
+        The reference at ``result["time"]`` (None: no ``qd[i]`` columns).
+    output : list of str or None
+        The columns to keep, in order (None: every column of ``result``, then ``qd[1] .. qd[n]``).
+    every, n_steps : int
+        Keep every ``every``-th communication point and the last (:func:`~cosim.engine.result.every_kth`).
+
+    Returns
+    -------
+    numpy structured array
+        ``time``, then the columns.
+    """
+    from ..engine.result import every_kth
+
+    qd_names = reference_names(qd.shape[1]) if qd is not None else []
+    names = list(output) if output is not None else list(result.dtype.names[1:]) + qd_names
+    table = np.empty(len(result), dtype=[("time", np.float64)] + [
+        (name, np.float64 if name in qd_names else result.dtype[name]) for name in names])
+    table["time"] = result["time"]
+    for name in names:
+        table[name] = qd[:, qd_names.index(name)] if name in qd_names else result[name]
+    return every_kth(table, every, n_steps) if every > 1 else table
 
 
 def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = Path("build/fmus"),
@@ -241,7 +264,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     started = time.perf_counter()
     error = None
     with Master(system) as engine:
-        extra = _extra_outputs(engine, output, arm.n)
+        extra = extra_outputs(engine, output, arm.n)
         try:
             result = engine.run(stop_time, step, algorithm=master, progress=progress,
                                 outputs=engine.default_outputs() + extra if extra else None,
@@ -280,7 +303,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     return run
 
 
-def _extra_outputs(engine, output: Optional[Sequence[str]], n: int) -> List[str]:
+def extra_outputs(engine, output: Optional[Sequence[str]], n: int) -> List[str]:
     """The names of ``output`` the master does not record by default, each checked to exist.
 
     Raises

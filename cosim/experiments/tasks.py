@@ -25,9 +25,10 @@ import numpy as np
 
 from . import lookup
 from .execution import Outcome, run_tasks
-from .metrics import DIVERGENCE_BOUND, tracking_metrics
+from .metrics import DIVERGENCE_BOUND, sine, tracking_metrics
 from .periods import PERIOD, learning_summary, period_metrics
-from .runs import CTRL, PLANT, loop_connections, reference_parameters, reference_table
+from .runs import (CTRL, PLANT, RunSpecError, extra_outputs, loop_connections, recorded_table, reference_parameters,
+                   reference_table)
 from .scenarios import STEP, STOP_TIME
 
 #: Nominal plant values of the paper's arm that the sweeps vary (docs/model.md, section 1.4).
@@ -37,8 +38,23 @@ NOMINAL: Dict[str, float] = {"l[1]": 1.0, "l[2]": 1.0, "m[1]": 0.8, "m[2]": 2.3,
 METRICS = ("rms_e", "max_e", "rms_e_settled", "max_e_settled", "rms_tau", "peak_tau")
 #: Values of :attr:`Sample.learning`: the per-period summary columns, and those with the periods' rows.
 LEARNING_SUMMARY, LEARNING_CURVES = "summary", "curves"
+#: The key of a row that carries the run's time series (:attr:`Sample.recording`); the caller takes it out.
+RECORDED = "recorded"
 
 _PLANT_FMU = "FlexibleJointRobot.fmu"
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What a task sends back of its run's time series (:func:`cosim.experiments.runs.recorded_table`).
+
+    ``output``: the columns, named as the master knows them (``plant.q[1]``, ``ctrl.theta_norm``) or
+    ``qd[i]`` for the reference; None for every output and ``qd[i]``. ``every``: communication
+    steps between the rows (and the last row always).
+    """
+
+    output: Optional[tuple] = None
+    every: int = 1
 
 
 @dataclass(frozen=True)
@@ -67,7 +83,8 @@ class Sample:
     with. ``learning`` adds the per-period columns of
     :func:`cosim.experiments.periods.learning_summary` to the row
     (:data:`LEARNING_SUMMARY`), and with :data:`LEARNING_CURVES` the periods'
-    own rows as ``period_rows`` too.
+    own rows as ``period_rows`` too. ``recording`` adds the run's time series
+    as the row's :data:`RECORDED` (a structured array), which is no column of any table.
     """
 
     id: int
@@ -82,6 +99,7 @@ class Sample:
     reference: Optional[str] = None
     learning: Optional[str] = None
     arm_kind: str = lookup.PAPER
+    recording: Optional[Recording] = None
 
     def __post_init__(self):
         if self.sine is not None and len(self.sine[0]) != self.joints:
@@ -252,9 +270,10 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         None), ``cause``, ``stop_time`` (last time reached) and the metrics of
         docs/model.md, section 6, per joint as ``<metric>_<joint>``
         (over the run up to a divergence); the learning columns as
-        :attr:`Sample.learning` says.
+        :attr:`Sample.learning` says; the time series as :attr:`Sample.recording` says.
     """
     from ..engine import CosimulationError, DivergenceError
+    from ..engine.master import step_count
 
     key, master = _master(Path(fmu_dir), sample.controller, sample.joints, sample.arm_kind)
     # every swept plant parameter is set on every run, so a sample never
@@ -272,8 +291,11 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         parsed = parse_reference(sample.reference, sample.joints)
         overrides.update(reference_parameters(parsed, sample.joints))
         table = reference_table(parsed, stop_time, step)
+    recording = sample.recording
+    extra = [] if recording is None else extra_outputs(master, recording.output, sample.joints)
     try:
-        result = master.run(stop_time, step, parameters=overrides, bounds=bounds, progress=False, input=table)
+        result = master.run(stop_time, step, parameters=overrides, bounds=bounds, progress=False, input=table,
+                            outputs=master.default_outputs() + extra if extra else None)
     except DivergenceError as exc:
         result, status, at = exc.result, "diverged", float(exc.time)
         cause = str(exc).splitlines()[0][:300]
@@ -309,7 +331,40 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         row.update(learning_summary(periods))
         if sample.learning == LEARNING_CURVES:
             row["period_rows"] = periods
+    if recording is not None:
+        # the reference the metrics compared with, at the rows' times
+        if qd is None:
+            t = np.asarray(result["time"], dtype=float)
+            if sample.sine is None:
+                qd = sine(t)
+            else:
+                amplitude, offset, omega = sample.sine
+                qd = sine(t, amplitude, omega, offset)
+        row[RECORDED] = recorded_table(result, qd, recording.output, recording.every,
+                                       step_count(0.0, stop_time, step))
     return row
+
+
+def check_outputs(samples: Sequence[Sample], fmu_dir) -> None:
+    """Each sample's :attr:`Sample.recording` names variables of its loop, checked on this process's
+    masters before any sample runs.
+
+    Raises
+    ------
+    cosim.experiments.runs.RunSpecError
+        The first unknown or repeated name, with the close names.
+    """
+    seen = set()
+    for s in samples:
+        key = (s.controller, s.joints, s.arm_kind, None if s.recording is None else s.recording.output)
+        if s.recording is None or s.recording.output is None or key in seen:
+            continue
+        seen.add(key)
+        _, master = _master(Path(fmu_dir), s.controller, s.joints, s.arm_kind)
+        try:
+            extra_outputs(master, s.recording.output, s.joints)
+        except RunSpecError as exc:
+            raise RunSpecError(f"{s.controller}: {exc}") from None
 
 
 def lost_row(sample: Sample, error: BaseException) -> Dict[str, object]:

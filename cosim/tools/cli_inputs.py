@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Optional, Sequence
 
-from .arguments import UsageError, check_output, one_line
+from .arguments import UsageError, check_output, one_line, unique
 
 DEFAULT_FMU_DIR = Path("build/fmus")
 #: How the robots' dependencies are installed, from the package index and from a clone.
@@ -197,3 +197,35 @@ def reference_of(args, n: int = 2):
     except ReferenceError as exc:
         text = one_line(exc)
         raise UsageError(text if text.startswith("--reference") else f"--reference {args.reference}: {text}") from None
+
+
+def recording_of(args, step: float, optional: bool = False) -> dict:
+    """The keywords of a run from ``--output``, ``--output-interval`` and ``--results``, checked.
+
+    ``optional``: the command writes results files only when one of the three is given (report,
+    learn); without any, ``results`` is None.
+
+    Raises
+    ------
+    UsageError
+        An interval that is no whole multiple of ``step``, a results name with a folder in it or of
+        an unknown format.
+    """
+    from ..engine.master import interval_steps
+    from ..engine.result import check_result_name
+
+    results = args.results or "results.csv"
+    if Path(results).name != results:
+        raise UsageError(f"--results {results}: the name of a file in --out, without a folder")
+    try:
+        check_result_name(results)
+    except ValueError as exc:
+        raise UsageError(f"--results {one_line(exc)}") from None
+    if args.output_interval is not None:
+        try:
+            interval_steps(args.output_interval, step)
+        except ValueError as exc:
+            raise UsageError(f"--output-interval: {one_line(exc)}") from None
+    given = args.results or args.output or args.output_interval is not None
+    return dict(output=unique(args.output) if args.output else None, output_interval=args.output_interval,
+                results=results if given or not optional else None)

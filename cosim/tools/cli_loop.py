@@ -14,7 +14,7 @@ from typing import List
 
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
 from .cli_inputs import (DEFAULT_FMU_DIR, check_readme, ensure_fmus, loop_fmus, overrides_of, progress,
-                         reference_of, tagged_folder)
+                         recording_of, reference_of, tagged_folder)
 from .cli_options import (arm_names, closed_loop_options, input_option, loop_options, master_option,
                           output_options, reference_option, robot_option, set_option)
 from .readme import replace_between_markers
@@ -49,34 +49,6 @@ def _run_lines(m: dict) -> List[str]:
     lines.append(f"status: {m['status']}" + (f" at t = {m['diverged_at']:.3f} s ({m.get('cause', '')})"
                                              if m["diverged_at"] is not None else ""))
     return lines
-
-
-def _recording(args, step: float) -> dict:
-    """The keywords of a run from ``--output``, ``--output-interval`` and ``--results``, checked.
-
-    Raises
-    ------
-    UsageError
-        An interval that is no whole multiple of ``step``, a results name with a folder in it or of
-        an unknown format.
-    """
-    from ..engine.master import interval_steps
-    from ..engine.result import check_result_name
-
-    results = args.results or "results.csv"
-    if Path(results).name != results:
-        raise UsageError(f"--results {results}: the name of a file in --out, without a folder")
-    try:
-        check_result_name(results)
-    except ValueError as exc:
-        raise UsageError(f"--results {one_line(exc)}") from None
-    if args.output_interval is not None:
-        try:
-            interval_steps(args.output_interval, step)
-        except ValueError as exc:
-            raise UsageError(f"--output-interval: {one_line(exc)}") from None
-    return dict(output=unique(args.output) if args.output else None, output_interval=args.output_interval,
-                results=results)
 
 
 def _inputs(args) -> list:
@@ -138,7 +110,7 @@ def _cmd_run(args) -> int:
     try:
         run = run_scenario(args.scenario, args.controller, Path(args.fmu_dir), args.stop_time, args.step,
                            args.master, out=out, progress=progress(args), overrides=overrides, arm=args.arm,
-                           reference=reference, input=_inputs(args), **_recording(args, args.step))
+                           reference=reference, input=_inputs(args), **recording_of(args, args.step))
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     for line in _run_lines(run.metrics):
@@ -158,9 +130,7 @@ def _cmd_report(args) -> int:
     check_output(out, "--out")
     ensure_fmus(args, loop_fmus(args, controllers or list(args.arm.controllers())))
     overrides = overrides_of(args, controllers or list(args.arm.controllers()))
-    recording = _recording(args, args.step)
-    if not (args.results or args.output or args.output_interval is not None):
-        recording["results"] = None
+    recording = recording_of(args, args.step, optional=True)
     try:
         report(out, Path(args.fmu_dir), scenarios, controllers, args.stop_time,
                args.step, args.master, overrides=overrides, progress=progress(args), arm=args.arm,
@@ -277,7 +247,7 @@ def _cmd_simulate(args) -> int:
         print(f"note: {len(free)} input(s) without a connection keep their start value: {', '.join(free)}",
               file=sys.stderr)
     bounded = _bounded_outputs(system)
-    recording = _recording(args, step)
+    recording = recording_of(args, step)
     out, path = Path(args.out), Path(args.out) / recording["results"]
     # As `run`: every step is recorded and checked against the bound, and the file keeps what was
     # asked for (the master checks bounds on the rows it records).

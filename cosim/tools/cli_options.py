@@ -122,8 +122,8 @@ def output_options(p, results_help: str = "the results file in --out; its suffix
     """``--output``, ``--output-interval`` and ``--results``: what a run's results file holds, and its format."""
     p.add_argument("--output", action="append", default=None, metavar="VAR",
                    help="write only this variable, named as the master knows it, e.g. plant.q[1], ctrl.tau[2], "
-                        "plant.K[1], or (run, report) the reference qd[1] (repeatable; default: every output, and "
-                        "for run and report qd[i])")
+                        "plant.K[1], or (run, report, learn) the reference qd[1] (repeatable; default: every output, "
+                        "and for run, report and learn qd[i])")
     p.add_argument("--output-interval", type=float, default=None, metavar="SECONDS",
                    help="seconds between recorded rows, a whole multiple of the step (default: every step); "
                         "the metrics come from every step whatever is recorded")

@@ -5,8 +5,10 @@ import math
 from pathlib import Path
 
 from .arguments import UsageError, check_horizon, check_output, one_line, unique
-from .cli_inputs import check_readme, ensure_fmus, loop_fmus, overrides_of, progress, reference_of, tagged_folder
-from .cli_options import build_option, dask_options, fmu_dir_option, reference_option, robot_option, set_option
+from .cli_inputs import (check_readme, ensure_fmus, loop_fmus, overrides_of, progress, recording_of, reference_of,
+                         tagged_folder)
+from .cli_options import (build_option, dask_options, fmu_dir_option, output_options, reference_option, robot_option,
+                          set_option)
 from .readme import replace_between_markers
 
 _LEARNING_MARKERS = ("<!-- learning:begin (written by flexcosim learn --readme) -->", "<!-- learning:end -->")
@@ -115,6 +117,7 @@ def _cmd_sweep(args) -> int:
 
 def _cmd_learn(args) -> int:
     from ..experiments.learning import DEFAULT_CONTROLLERS, PERIOD, horizon, learning_curves
+    from ..experiments.runs import RunSpecError
     from ..experiments.scenarios import SCENARIOS
 
     check_readme(args.readme, *_LEARNING_MARKERS)
@@ -131,9 +134,14 @@ def _cmd_learn(args) -> int:
     check_output(out, "--out")
     ensure_fmus(args, loop_fmus(args, controllers))
     overrides = overrides_of(args, controllers)
-    done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
-                           args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
-                           progress=progress(args), overrides=overrides, reference=args.reference)
+    recording = recording_of(args, args.step, optional=True)
+    try:
+        done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
+                               args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
+                               progress=progress(args), overrides=overrides, reference=args.reference,
+                               **recording)
+    except RunSpecError as exc:
+        raise UsageError(one_line(exc)) from None
     table = (out / "ablation.md").read_text()
     print(table)
     if args.readme:
@@ -205,6 +213,9 @@ def add_study_commands(sub) -> None:
                    help="also write the first-against-last-period table between the learning markers of this "
                         "Markdown file (docs/studies/learning.md)")
     _outputs(p, "output folder (default: results/learn-SCENARIO)")
+    output_options(p, "also write each run's time series to a file of this name in --out/SCENARIO-CONTROLLER/ "
+                      "(written when one of --output, --output-interval, --results is given); its suffix chooses "
+                      "the format")
     p.set_defaults(func=_cmd_learn)
 
     p = sub.add_parser("sweep", help="parameter sweep (Monte Carlo, stiffness map, gains study, or a robot's "
