@@ -125,12 +125,12 @@ def run(slave, n, t0, steps, centre=None, names=None):
 
 
 def law_rows(law, n, steps, centre, names):
-    """The same drive through a plain law object: its outputs by the adapter's names."""
+    """The same drive through a plain law object: its outputs by the adapter's names (q_d: its internal reference)."""
     rows = []
     t = 0.0
     for _ in range(steps):
         tau = law.output(t, *measured(n, t, centre))
-        signals = dict(law.diagnostics, tau=tau)
+        signals = dict(law.diagnostics, tau=tau, q_d=law.reference_angles(t))
         row = []
         for name in names:
             key, _, rest = name.partition("[")
