@@ -535,7 +535,8 @@ def test_set_suggests_only_what_it_can_set(fmu_dir, capsys, tmp_path, assignment
 def test_out_is_checked_before_running(fmu_dir, tmp_path, capsys, monkeypatch, command, kind):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "loop.ssp").write_text("")  # exists, and is checked only after --out
-    taken = tmp_path / "taken"
+    # `ssp` adds .ssp to a name without it: the taken name has it already
+    taken = tmp_path / ("taken.ssp" if kind == "file" else "taken")
     if kind == "folder":
         taken.write_text("")
     else:
@@ -543,8 +544,9 @@ def test_out_is_checked_before_running(fmu_dir, tmp_path, capsys, monkeypatch, c
     err = usage_error(capsys, *command, "--out", taken)
     assert err == f"flexcosim {command[0]}: error: --out {taken}: is " + (
         "a file, not a folder" if kind == "folder" else "a folder, not a file")
-    err = usage_error(capsys, *command, "--out", tmp_path / "loop.ssp" / "x")
-    assert err.endswith(f"--out {tmp_path / 'loop.ssp' / 'x'}: is inside {tmp_path / 'loop.ssp'}, which is a file")
+    inside = tmp_path / "loop.ssp" / ("x.ssp" if kind == "file" else "x")
+    err = usage_error(capsys, *command, "--out", inside)
+    assert err.endswith(f"--out {inside}: is inside {tmp_path / 'loop.ssp'}, which is a file")
     assert not (tmp_path / "build").exists() and not (tmp_path / "results").exists()
 
 

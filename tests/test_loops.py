@@ -276,8 +276,9 @@ def test_simulate_command_runs_an_ssp_whose_plant_declares_no_dependencies(fmu_d
     assert main(["simulate", str(ssp), "--stop-time", "0.2", "--loop-tolerance", "1e-12",
                  "--out", str(out)]) == 0
     assert (out / "results.csv").read_text().count("\n") == 202  # header + 201 rows
+    # a loop the chosen method cannot solve is found before the run: bad input, exit 2
     assert main(["simulate", str(ssp), "--stop-time", "0.2", "--loop-method", "none",
-                 "--out", str(out)]) == 1
+                 "--out", str(out)]) == 2
     assert "algebraic loop: plant.q[1] -> ctrl.q[1] -> ctrl.tau[1] -> plant.tau[1]" in capsys.readouterr().err
     assert main(["simulate", str(ssp), "--loop-tolerance", "-1", "--out", str(out)]) == 2
     assert "--loop-tolerance -1.0 must be > 0" in capsys.readouterr().err
