@@ -22,8 +22,7 @@ from . import aim_fmu
 from .aim_chain import (BODY_PARAMETERS, DRIVE_PARAMETERS, ArmManifoldController, ArmManifoldParams,
                     RigidBodyRegressor, arm_model, nominal_theta, parameter_descriptions, parameter_names,
                     parameter_units)
-from .fmu import (ControllerAdapter, joint_names, input_variables, gain_variables, reference_knowns,
-                  reference_outputs, reference_variables)
+from .fmu import ControllerAdapter, joint_names, input_variables, gain_variables, reference_knowns, reference_variables
 from .chain_fmu import check_reference, robot_gains
 
 #: The scalar settings of the law, declared as for the two-link FMU.
@@ -151,7 +150,6 @@ def aim_adapter(spec: RobotSpec, urdf: Optional[str] = None,
         + [Variable(f"theta0[{k}]", "parameter", theta0[k - 1], units[k - 1],
                     f"Initial estimate of {descriptions[k - 1]}") for k in range(1, len(names) + 1)]
         + reference_variables(defaults, joints, offset=True)
-        + reference_outputs(joints, offset=True)
     )
 
     class AdaptiveManifoldController(ControllerAdapter):

@@ -17,7 +17,7 @@ from cosim.fmi.adapter import Variable
 # only through its module.
 from . import aim
 from .fmu import (TWO_JOINTS, ControllerAdapter, joint_names, input_variables, error_outputs, gain_variables,
-                  reference_knowns, reference_outputs, reference_variables)
+                  reference_knowns, reference_variables)
 
 _D = aim.AdaptiveManifoldParams()
 _THETA = range(1, aim.N_PARAMETERS + 1)
@@ -120,7 +120,6 @@ VARIABLES = tuple(
     + [Variable(f"theta0[{k}]", "parameter", float(_D.theta0[k - 1]), aim.PARAMETER_UNITS[k - 1],
                 f"Initial estimate of {aim.PARAMETER_NAMES[k - 1]}") for k in _THETA]
     + reference_variables(_D)
-    + reference_outputs()
 )
 
 class AdaptiveManifoldController(ControllerAdapter):

@@ -25,8 +25,6 @@ MAX_HIDDEN = 1000
 TWO_JOINTS = (1, 2)
 _MEASURED = ("q", "dq", "qf", "dqf")
 _REFERENCE = ("qd", "dqd", "ddqd")
-#: The outputs ``q_d[i]`` (:func:`reference_outputs`).
-REFERENCE_OUTPUT = "q_d"
 
 
 def input_variables(joints=TWO_JOINTS):
@@ -72,20 +70,6 @@ def error_outputs(joints=TWO_JOINTS, offset=False):
                            depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"),
                            init_depends=(f"q[{i}]", f"dq[{i}]", f"Lambda[{i}]")
                            + reference_knowns(i, "qd", "dqd", offset=offset)) for i in joints]
-
-
-def reference_outputs(joints=TWO_JOINTS, offset=False):
-    """The outputs ``q_d[i]``: the reference each joint tracks at the communication point.
-
-    The external input ``qd[i]`` or the internal ``[offset +] A sin(omega t)``;
-    declared as the reference part of ``e[i]`` (:func:`error_outputs`). They
-    come last in every controller's table, so that adding them moved no value
-    reference of the earlier variables.
-    """
-    return [Variable(f"q_d[{i}]", "output", 0.0, "rad",
-                     f"Reference link angle q_d the controller tracks, joint {i}",
-                     depends=(f"qd[{i}]",), init_depends=reference_knowns(i, "qd", offset=offset))
-            for i in joints]
 
 
 def reference_variables(defaults, joints=TWO_JOINTS, offset=False):
@@ -198,7 +182,6 @@ def composite_variables(defaults, joints=TWO_JOINTS, offset=False):
            Variable("v_scale", "parameter", defaults.v_scale, "1",
                     "V0, V1 entries uniform on [-v_scale, v_scale]", min=0.0, strict_min=True)]
         + reference_variables(defaults, joints, offset)
-        + reference_outputs(joints, offset)
     )
 
 
@@ -212,9 +195,7 @@ class ControllerAdapter(FmuAdapter):
     and, optionally, a cheap ``checkpoint()``/``rollback()`` pair. A subclass
     names the law, its parameter class and which FMU parameters fill which
     field; outputs are filled from ``tau`` and the diagnostics by name
-    (``key`` for a scalar, ``key[i]`` for entry i of a sequence), but for the
-    reference ``q_d[i]`` (:func:`reference_outputs`), which come from the
-    inputs or the law's internal reference.
+    (``key`` for a scalar, ``key[i]`` for entry i of a sequence).
 
     Attributes
     ----------
@@ -261,16 +242,10 @@ class ControllerAdapter(FmuAdapter):
             if last - first != joints - 1:
                 raise RuntimeError(f"the inputs {n}[i] are not consecutive")
             self._in_slices.append((first, last + 1))
-        # the reference outputs, appended to the table, and the rest, grouped
-        # by signal in value-reference order: (signal, scalar?)
-        first = index[REFERENCE_OUTPUT + "[1]"]
-        self._ref_range = (first, first + joints)
-        if index[f"{REFERENCE_OUTPUT}[{joints}]"] != first + joints - 1:
-            raise RuntimeError(f"the outputs {REFERENCE_OUTPUT}[i] are not consecutive")
-        outputs = [vr for vr in self._outputs if not first <= vr < first + joints]
+        # outputs, grouped by signal in value-reference order: (signal, scalar?)
         self._out_groups = []
-        expected = outputs[0]
-        for vr in outputs:
+        expected = self._outputs[0]
+        for vr in self._outputs:
             if vr != expected:
                 raise RuntimeError("the outputs are not consecutive")
             expected += 1
@@ -279,7 +254,7 @@ class ControllerAdapter(FmuAdapter):
                 self._out_groups.append((key, True))
             elif rest == "1]":
                 self._out_groups.append((key, False))
-        self._out_range = (outputs[0], outputs[-1] + 1)
+        self._out_range = (self._outputs[0], self._outputs[-1] + 1)
         # a law whose sample comes as one array: the outputs are one gather from it
         layout = getattr(self.ctrl, "PACKED_LAYOUT", None)
         self._gather = None
@@ -296,13 +271,10 @@ class ControllerAdapter(FmuAdapter):
     def compute_outputs(self) -> None:
         vals = self._values
         q, dq, qf, dqf, qd, dqd, ddqd = (vals[a:b] for a, b in self._in_slices)
-        a, b = self._ref_range
         if self.ctrl.params.reference == "external":
             tau = self.ctrl.output(self._time, q, dq, qf, dqf, qd, dqd, ddqd)
-            vals[a:b] = qd
         else:
             tau = self.ctrl.output(self._time, q, dq, qf, dqf)
-            vals[a:b] = self.ctrl.reference_angles(self._time)
         a, b = self._out_range
         if self._gather is not None:
             packed = self.ctrl.packed_sample

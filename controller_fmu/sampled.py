@@ -32,8 +32,7 @@ class SampledController:
     """Base of the controller laws (see the module docstring).
 
     A subclass sets ``STATE_FORMAT`` and ``STATE_VERSION``, keeps ``params`` (with ``reference`` and ``to_dict()``), ``_inputs`` (the
-    held inputs or None), ``_reference`` (the internal reference, a
-    :class:`~controller_fmu.reference.SineReference`), ``_sample`` (a dict with at least ``"tau"``),
+    held inputs or None), ``_sample`` (a dict with at least ``"tau"``),
     ``_time`` and ``_fresh`` (whether the sample belongs to ``_time``), and
     implements ``_compute(t) -> tau`` from the held inputs, ``advance``,
     ``get_state`` and ``set_state``.
@@ -95,10 +94,6 @@ class SampledController:
     def time(self) -> float:
         """Time of the current state: the last sample's ``t``, or ``t + h`` after advance()."""
         return self._time
-
-    def reference_angles(self, t: float) -> Vec:
-        """The internal reference ``q_d`` at ``t``, (n,) [rad]: what :meth:`output` tracks without an external one."""
-        return self._reference.evaluate(float(t))[0]
 
     @property
     def tau(self) -> Vec:

@@ -108,21 +108,6 @@ def test_plant_ports_are_arrays_with_units_starts_and_dependencies(fmu_dir, fmu3
     assert initial[vr["q"]] == vr["q0"] and initial[vr["qf"]] == vr["qf0"] and initial[vr["dq"]] == ""
 
 
-@pytest.mark.parametrize("model", ["CompositeNNController", "AdaptiveManifoldController"])
-def test_controller_reference_output_is_the_last_array_and_declared_as_e_s_reference_part(fmu3_dir, model):
-    """``q_d`` (2) rad comes after every other variable and, like the reference part of ``e``,
-    depends on the input ``qd`` (on ``qd``, ``A``, ``omega``, ``external_reference`` at the start)."""
-    md = read_model_description(str(fmu3_dir / f"{model}.fmu"))
-    q_d = md.modelVariables[-1]
-    assert q_d.name == "q_d" and q_d.causality == "output" and q_d.unit == "rad"
-    assert [int(d.start) for d in q_d.dimensions] == [2]
-    assert q_d.valueReference == max(v.valueReference for v in md.modelVariables)
-    outputs = {u.variable.name: {v.name for v in u.dependencies} for u in md.outputs}
-    assert outputs["q_d"] == {"qd"} and outputs["q_d"] < outputs["e"]
-    initial = {u.variable.name: {v.name for v in u.dependencies} for u in md.initialUnknowns}
-    assert initial["q_d"] == {"qd", "A", "omega", "external_reference"} == initial["e"] - {"q"}
-
-
 def test_controller_tau_depends_on_its_inputs(fmu3_dir):
     md = read_model_description(str(fmu3_dir / "CompositeNNController.fmu"))
     tau = next(u for u in md.outputs if u.variable.name == "tau")
