@@ -38,14 +38,9 @@ SSP_HOSTS = tuple(name for name, h in HOSTS.items() if h.time_ssp is not None)
 
 @dataclass(frozen=True)
 class Found:
-    """One host as found on this machine.
+    """One host as found on this machine: its ``name``, whether it was ``found``, and a ``detail``.
 
-    Attributes
-    ----------
-    name : str
-    found : bool
-    detail : str
-        Its version or program when found; what installs it when not.
+    The detail is the host's version or program when it was found, and what installs it when not.
     """
 
     name: str
