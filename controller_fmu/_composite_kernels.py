@@ -14,7 +14,7 @@ Layouts
 written by :func:`sample` itself for the internal reference).
 ``ref`` (2, n): rows A, offset of the internal reference.
 ``gains`` (5, n): rows Lambda, Kv, Ku, Kf, K_nom.
-``out`` (9 n + 3,): tau, e, r, phi, tau0, tau1, tauf, phi', v1 (n each),
+``out`` (10 n + 3,): tau, e, r, phi, tau0, tau1, tauf, phi', v1, q_d (n each),
 then |xi|, |W0|, |W1| -- the sample of one communication point.
 """
 import math
@@ -65,6 +65,7 @@ def sample(t, internal, ref, omega, offset, inp, gains, half_vt0, half_vt1, w0t,
         x[3 * n + i] = q
         x[4 * n + i] = 1.0 if dq > 0.0 else (-1.0 if dq < 0.0 else 0.0)
         e = qd - q
+        out[9 * n + i] = qd
         out[n + i] = e
         out[2 * n + i] = (dqd - dq) + gains[0, i] * e
     x[5 * n] = 1.0
@@ -99,9 +100,9 @@ def sample(t, internal, ref, omega, offset, inp, gains, half_vt0, half_vt1, w0t,
         out[8 * n + i] = phi + out[2 * n + i]
         if gamma != 0.0:
             xi += phi * phi
-    out[9 * n] = math.sqrt(xi)
-    out[9 * n + 1] = math.sqrt(_norm2(w0t))
-    out[9 * n + 2] = math.sqrt(_norm2(w1t))
+    out[10 * n] = math.sqrt(xi)
+    out[10 * n + 1] = math.sqrt(_norm2(w0t))
+    out[10 * n + 2] = math.sqrt(_norm2(w1t))
 
 
 def _layer_update(wt, sigma, v, rate, gamma_gain, h, bound, before):
@@ -169,7 +170,7 @@ def layout(n, s0, s1):
     """Offsets of the buffer's parts: gains, ref, inp, x, y, sigma0, sigma1, out, w0t,
     before0, before1, half_vt0, half_vt1, and the total size (14 entries)."""
     m0, m1 = 5 * n + 1, 3 * n + s1 * n + 1
-    sizes = (5 * n, 2 * n, 8 * n, m0, m1, s0, s1, 9 * n + 3, n * s0, n * s0, n * s1, s0 * m0, s1 * m1)
+    sizes = (5 * n, 2 * n, 8 * n, m0, m1, s0, s1, 10 * n + 3, n * s0, n * s0, n * s1, s0 * m0, s1 * m1)
     offsets = np.empty(14, np.int64)
     at = 10
     for i in range(13):
@@ -188,15 +189,15 @@ def sample_buffer(t, internal, buf, n, s0, s1):
            buf[o[2]:o[2] + 8 * n].reshape(8, n), buf[o[0]:o[0] + 5 * n].reshape(5, n),
            buf[o[11]:o[11] + s0 * m0].reshape(s0, m0), buf[o[12]:o[12] + s1 * m1].reshape(s1, m1),
            buf[o[8]:o[8] + n * s0].reshape(n, s0), y, y[3 * n:3 * n + s1 * n].reshape(n, s1), buf[1],
-           buf[o[3]:o[3] + m0], buf[o[5]:o[5] + s0], buf[o[6]:o[6] + s1], buf[o[7]:o[7] + 9 * n + 3])
+           buf[o[3]:o[3] + m0], buf[o[5]:o[5] + s0], buf[o[6]:o[6] + s1], buf[o[7]:o[7] + 10 * n + 3])
 
 
 def advance_buffer(buf, n, s0, s1, h):
     """:func:`advance` on the parts of ``buf``, with the leaks and the dead-zone factor of
     :meth:`controller_fmu.composite.CompositeNNController.advance` worked out here."""
     o = layout(n, s0, s1)
-    out = buf[o[7]:o[7] + 9 * n + 3]
-    xi = out[9 * n]
+    out = buf[o[7]:o[7] + 10 * n + 3]
+    xi = out[10 * n]
     gamma0, gamma1, k, sigma_mod, r_dead = buf[2], buf[3], buf[4], buf[5], buf[8]
     leak0 = k * gamma0 * xi
     leak1 = k * gamma1 * xi

@@ -362,6 +362,8 @@ class AdaptiveManifoldParams(ReferenceSettings):
 
 # ------------------------------------------------------------------- the controller
 _SAMPLE_VECTORS = ("e", "r", "tau0", "tau1", "tauf", "tau", "h0", "dh0", "grad", "theta")
+#: Sampled since the reference became an output: a state written before may lack it.
+_SAMPLE_REFERENCE = "q_d"
 
 
 class AdaptiveManifoldController(SampledController):
@@ -424,7 +426,7 @@ class AdaptiveManifoldController(SampledController):
         self._time = 0.0
         self._fresh = False
         self._inputs = None
-        self._sample = {key: zero for key in _SAMPLE_VECTORS}
+        self._sample = {key: zero for key in _SAMPLE_VECTORS + (_SAMPLE_REFERENCE,)}
         self._sample["grad"] = (0.0,) * self.params.n_parameters
         self._sample["theta"] = self._theta
         self._sample["theta_norm"] = self._regressor.norm(self._theta)
@@ -437,10 +439,10 @@ class AdaptiveManifoldController(SampledController):
 
     @property
     def diagnostics(self) -> Dict[str, object]:
-        """Quantities of the last sample: ``e, r, tau0, tau1, tauf`` ((2,) tuples),
-        ``theta_norm`` (Euclidean norm of the estimates used) and ``theta`` (12,)."""
+        """Quantities of the last sample: ``e, r, q_d, tau0, tau1, tauf`` ((n,) tuples),
+        ``theta_norm`` (Euclidean norm of the estimates used) and ``theta`` (p,)."""
         s = self._sample
-        return {"e": s["e"], "r": s["r"], "tau0": s["tau0"], "tau1": s["tau1"], "tauf": s["tauf"],
+        return {"e": s["e"], "r": s["r"], "q_d": s["q_d"], "tau0": s["tau0"], "tau1": s["tau1"], "tauf": s["tauf"],
                 "theta_norm": s["theta_norm"], "theta": s["theta"]}
 
     # ----------------------------------------------------------------- the control law
@@ -474,7 +476,7 @@ class AdaptiveManifoldController(SampledController):
             tau1 = tuple([c / gamma for c in correction])
             tau = tuple([a + c + f for a, c, f in zip(tau0, correction, tauf)])
         self._sample = {
-            "e": e, "r": r, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
+            "e": e, "r": r, "q_d": tuple(qd), "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
             "h0": h0, "dh0": dh0, "grad": grad, "theta": theta,
             "theta_norm": self._regressor.norm(theta),
         }
@@ -562,6 +564,7 @@ class AdaptiveManifoldController(SampledController):
             for key in _SAMPLE_VECTORS:
                 sample[key] = vec(sample_in[key], p if key in ("grad", "theta") else n, f"sample {key!r}")
             sample["theta_norm"] = float(sample_in["theta_norm"])
+            sample[_SAMPLE_REFERENCE] = self._read_reference(sample_in, state, n)
             return params, theta, h0_last, dh0_last, dt, sample, self._read_held(state, n)
 
         params, theta, h0_last, dh0_last, dt, sample, held = self._read_state(state, read)

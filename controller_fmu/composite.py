@@ -309,9 +309,9 @@ class CompositeNNController(SampledController):
     STATE_FORMAT = "composite-nn-controller"
     STATE_VERSION = 1
     #: Where each signal of the sample sits in :attr:`packed_sample`: ``key -> (first, stop)``
-    #: as multiples ``(a, b)`` of n for vectors, ``(offset, None)`` past ``9 n`` for scalars.
+    #: as multiples ``(a, b)`` of n for vectors, ``(offset, None)`` past the vectors (``10 n``) for scalars.
     PACKED_LAYOUT = {"tau": (0, 1), "e": (1, 2), "r": (2, 3), "phi": (3, 4), "tau0": (4, 5), "tau1": (5, 6),
-                     "tauf": (6, 7), "phi_rate": (7, 8), "v1": (8, 9),
+                     "tauf": (6, 7), "phi_rate": (7, 8), "v1": (8, 9), "q_d": (9, 10),
                      "xi": (0, None), "W0_norm": (1, None), "W1_norm": (2, None)}
 
     def __init__(self, params: Optional[CompositeParams] = None) -> None:
@@ -406,7 +406,7 @@ class CompositeNNController(SampledController):
         self._fresh = False      # whether the held sample belongs to the current time
         self._inputs = None      # (q, dq, qf, dqf, external reference or None) of the last output()
         self._sample = {"e": zero, "r": zero, "phi": zero, "tau0": zero, "tau1": zero,
-                        "tauf": zero, "tau": zero, "phi_rate": zero, "v1": zero, "xi": 0.0,
+                        "tauf": zero, "tau": zero, "phi_rate": zero, "v1": zero, "q_d": zero, "xi": 0.0,
                         "W0_norm": 0.0, "W1_norm": 0.0}
 
     # ------------------------------------------------------------------- read-outs
@@ -454,7 +454,8 @@ class CompositeNNController(SampledController):
                 "e": tuple(v[n:2 * n]), "r": tuple(v[2 * n:3 * n]), "phi": tuple(v[3 * n:4 * n]),
                 "tau0": tuple(v[4 * n:5 * n]), "tau1": tuple(v[5 * n:6 * n]), "tauf": tuple(v[6 * n:7 * n]),
                 "tau": tuple(v[0:n]), "phi_rate": tuple(v[7 * n:8 * n]), "v1": tuple(v[8 * n:9 * n]),
-                "xi": v[9 * n], "W0_norm": v[9 * n + 1], "W1_norm": v[9 * n + 2], "packed": self._packed,
+                "q_d": tuple(v[9 * n:10 * n]),
+                "xi": v[10 * n], "W0_norm": v[10 * n + 1], "W1_norm": v[10 * n + 2], "packed": self._packed,
             }
         return self._sample_dict
 
@@ -465,10 +466,10 @@ class CompositeNNController(SampledController):
 
     @property
     def diagnostics(self) -> Dict[str, object]:
-        """Quantities of the last sample: ``e, r, phi, tau0, tau1, tauf`` ((n,) tuples)
+        """Quantities of the last sample: ``e, r, q_d, phi, tau0, tau1, tauf`` ((n,) tuples)
         and the Frobenius norms ``W0_norm, W1_norm`` of the weights used for it."""
         s = self._sample
-        return {"e": s["e"], "r": s["r"], "phi": s["phi"], "tau0": s["tau0"],
+        return {"e": s["e"], "r": s["r"], "q_d": s["q_d"], "phi": s["phi"], "tau0": s["tau0"],
                 "tau1": s["tau1"], "tauf": s["tauf"],
                 "W0_norm": s["W0_norm"], "W1_norm": s["W1_norm"]}
 
@@ -501,6 +502,7 @@ class CompositeNNController(SampledController):
             "e": e, "r": r, "phi": phi, "tau0": tau0, "tau1": tau1, "tauf": tauf, "tau": tau,
             "phi_rate": phi_rate(tau0, self._K_nom, z),
             "v1": tuple([a + b for a, b in zip(phi, r)]),
+            "q_d": tuple(qd),
             "xi": xi_norm(r, phi, gamma),
             "W0_norm": math.sqrt(np.dot(self._W0flat, self._W0flat)),
             "W1_norm": math.sqrt(np.dot(self._W1flat, self._W1flat)),
@@ -531,7 +533,7 @@ class CompositeNNController(SampledController):
             s = self._sample_dict
             if s.get("packed") is None:  # a sample restored by set_state() or rollback(): packed again
                 self._packed[:] = [*s["tau"], *s["e"], *s["r"], *s["phi"], *s["tau0"], *s["tau1"], *s["tauf"],
-                                   *s["phi_rate"], *s["v1"], s["xi"], s["W0_norm"], s["W1_norm"]]
+                                   *s["phi_rate"], *s["v1"], *s["q_d"], s["xi"], s["W0_norm"], s["W1_norm"]]
                 s["packed"] = self._packed
         n, s0, s1 = self._sizes
         self._kernels.advance_buffer(self._buf, n, s0, s1, h)
@@ -632,6 +634,7 @@ class CompositeNNController(SampledController):
                       for key in ("e", "r", "phi", "tau0", "tau1", "tauf", "tau", "phi_rate", "v1")}
             for key in ("xi", "W0_norm", "W1_norm"):
                 sample[key] = float(sample_in[key])
+            sample["q_d"] = self._read_reference(sample_in, state, n)
             return params, V0, V1, W0, W1, phi, sigma0, sigma1, sample, self._read_held(state, n)
 
         params, V0, V1, W0, W1, phi, sigma0, sigma1, sample, held = self._read_state(state, read)

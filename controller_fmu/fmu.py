@@ -59,17 +59,24 @@ def reference_knowns(i, *signals, offset=False):
 
 
 def error_outputs(joints=TWO_JOINTS, offset=False):
-    """The outputs ``e[i]`` (11) and ``r[i]`` (12), which every controller FMU has.
+    """The outputs ``e[i]`` (11), ``r[i]`` (12) and ``q_d[i]``, which every controller FMU has.
+
+    ``q_d[i]`` is the reference the controller tracks at the communication
+    point: the input ``qd[i]`` or the internal reference, as the law sampled it.
 
     ``offset``: whether the internal reference has the centres ``offset[i]``.
     """
     out = [Variable(f"e[{i}]", "output", 0.0, "rad", f"Tracking error q_d - q (11), joint {i}",
                     depends=(f"q[{i}]", f"qd[{i}]"),
                     init_depends=(f"q[{i}]",) + reference_knowns(i, "qd", offset=offset)) for i in joints]
-    return out + [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
-                           depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"),
-                           init_depends=(f"q[{i}]", f"dq[{i}]", f"Lambda[{i}]")
-                           + reference_knowns(i, "qd", "dqd", offset=offset)) for i in joints]
+    out += [Variable(f"r[{i}]", "output", 0.0, "rad/s", f"Filtered error (12), joint {i}",
+                     depends=(f"q[{i}]", f"dq[{i}]", f"qd[{i}]", f"dqd[{i}]"),
+                     init_depends=(f"q[{i}]", f"dq[{i}]", f"Lambda[{i}]")
+                     + reference_knowns(i, "qd", "dqd", offset=offset)) for i in joints]
+    return out + [Variable(f"q_d[{i}]", "output", 0.0, "rad",
+                           f"Reference link angle q_d the controller tracks, joint {i}",
+                           depends=(f"qd[{i}]",), init_depends=reference_knowns(i, "qd", offset=offset))
+                  for i in joints]
 
 
 def reference_variables(defaults, joints=TWO_JOINTS, offset=False):
@@ -261,10 +268,12 @@ class ControllerAdapter(FmuAdapter):
         if layout is not None:
             import numpy as np
 
+            # the scalars follow the vectors (see the law's PACKED_LAYOUT)
+            vectors = max(b for a, b in layout.values() if b is not None)
             order = []
             for key, scalar in self._out_groups:
                 a, b = layout[key]
-                order += [9 * joints + a] if b is None else list(range(a * joints, b * joints))
+                order += [vectors * joints + a] if b is None else list(range(a * joints, b * joints))
             if len(order) == self._out_range[1] - self._out_range[0]:
                 self._gather = np.array(order, dtype=np.intp)
 

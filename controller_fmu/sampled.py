@@ -134,6 +134,25 @@ class SampledController:
         """``(inputs, time, fresh)`` of a state (:meth:`_read_inputs`), for :meth:`_restore_held`."""
         return self._read_inputs(state, n), float(state["time"]), bool(state["fresh"])
 
+    @staticmethod
+    def _read_reference(sample_in: Dict[str, object], state: Dict[str, object], n: int) -> Vec:
+        """The sample's reference ``q_d``, (n,), of a state's ``sample``.
+
+        States written before ``q_d`` was sampled lack it: it is then the held
+        external reference, or ``e + q`` of the held inputs (within an ulp of
+        what was sampled), or zeros when nothing was sampled yet.
+        """
+        if "q_d" in sample_in:
+            return float_vector(sample_in["q_d"], n, "sample 'q_d'")
+        inputs = state["inputs"]
+        if inputs is None:
+            return (0.0,) * n
+        if inputs["ref"] is not None:
+            return float_vector(inputs["ref"][0], n, "ref")
+        q = float_vector(inputs["q"], n, "q")
+        e = float_vector(sample_in["e"], n, "sample 'e'")
+        return tuple([a + b for a, b in zip(e, q)])
+
     def _restore_held(self, sample: Dict[str, object], inputs, time: float, fresh: bool) -> None:
         """Take a parsed state's sample, held inputs, time and freshness."""
         self._sample, self._inputs, self._time, self._fresh = sample, inputs, time, fresh

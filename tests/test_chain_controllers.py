@@ -627,3 +627,26 @@ def test_catalogue_robots_make_controllers_that_run_from_their_defaults(aim_chai
     for i in range(spec.n):
         r = (dqd[i] - dq[i]) + gains.Lambda[i] * (qd[i] - q[i])
         assert first[i] == pytest.approx(gains.Kv[i] * r - gains.Kf[i] * (dqf[i] - dq[i]), rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("make", ["composite", "aim"])
+def test_q_d_is_the_external_reference_input_when_it_is_on(make, ur5_composite, ur5_aim, ur5_resources):
+    """With ``external_reference`` the outputs ``q_d[i]`` are the inputs ``qd[i]`` of the point, bit for bit,
+    and ``e[i] = q_d[i] - q[i]``; without it they follow the internal reference, whatever ``qd`` says."""
+    cls, resources = (ur5_composite, None) if make == "composite" else (ur5_aim, ur5_resources)
+    on, off = start(cls, resources, {"external_reference": True}), start(cls, resources)
+    q_d, e, qd = ([on._index[f"{s}[{i}]"] for i in range(1, 7)] for s in ("q_d", "e", "qd"))
+    t = 0.0
+    for _ in range(5):
+        reference = [0.1 * i + math.sin(3.0 * t + i) / 7.0 for i in range(1, 7)]
+        for slave in (on, off):
+            q, _, _, _ = set_measured(slave, 6, t, UR5_HOME)
+            slave.set_real(qd, reference)
+        assert on.get_real(q_d) == reference
+        assert on.get_real(e) == [r - a for r, a in zip(reference, q)]
+        assert off.get_real(q_d) == list(off.ctrl._reference.evaluate(t)[0]) != reference
+        for slave in (on, off):
+            assert slave.do_step(t, H) is True
+        t += H
+    assert_no_error(on)
+    assert_no_error(off)

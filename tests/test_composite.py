@@ -197,8 +197,9 @@ def test_output_matches_hand_computation():
     expected = [tau0[i] + p.gamma * tau1[i] + tauf[i] for i in range(2)]
     assert tau == pytest.approx(expected, rel=1e-12)
     d = ctrl.diagnostics
-    assert set(d) == {"e", "r", "phi", "tau0", "tau1", "tauf", "W0_norm", "W1_norm"}
+    assert set(d) == {"e", "r", "q_d", "phi", "tau0", "tau1", "tauf", "W0_norm", "W1_norm"}
     assert d["e"] == pytest.approx(e, rel=1e-14) and d["r"] == pytest.approx(r, rel=1e-13)
+    assert d["q_d"] == pytest.approx(qd, rel=1e-15)
     assert d["phi"] == tuple(phi)
     assert d["tau0"] == pytest.approx(tau0, rel=1e-12)
     assert d["tau1"] == pytest.approx(tau1, rel=1e-12)

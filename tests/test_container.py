@@ -105,6 +105,23 @@ def test_container_parameters_tune_the_loop_as_our_masters_set_values(stiff_cont
     assert np.max(np.abs(rows["e[1]"] - simulate_container(stiff_container)["e[1]"])) > 1e-3
 
 
+def test_container_outputs_the_reference_the_controller_tracks(stiff_container, fmu_dir):
+    """``q_d[i]`` is the controller's ``q_d[i]`` in our master's run, the internal ``A sin(omega t)``, and
+    ``q_d - q`` is the container's ``e`` bit for bit, q being the link angle the controller was given
+    (it computes e as that difference)."""
+    rows = simulate_container(stiff_container)
+    jacobi = simulate(loop_system("stiff", "composite", fmu_dir), T, H, algorithm="jacobi", progress=False)
+    units = {v.name: v.unit for v in read_model_description(str(stiff_container)).modelVariables}
+    for i, amplitude in ((1, 2.0), (2, 3.0)):
+        assert units[f"q_d[{i}]"] == "rad"
+        assert np.array_equal(rows[f"q_d[{i}]"], jacobi[f"ctrl.q_d[{i}]"])
+        # in parallel scheduling the controller's q at a point is the plant's of the point before
+        measured = np.concatenate([rows[f"q[{i}]"][:1], rows[f"q[{i}]"][:-1]])
+        assert np.array_equal(rows[f"q_d[{i}]"] - measured, rows[f"e[{i}]"])
+        assert np.allclose(rows[f"q_d[{i}]"], amplitude * np.sin(0.1 * np.pi * rows["time"]), rtol=0, atol=1e-12)
+    assert np.max(np.abs(rows["q_d[2]"])) > 0.02
+
+
 def test_container_names_our_licence_and_version(stiff_container):
     md = read_model_description(str(stiff_container))
     assert md.license == "MIT" and md.author == "flexjoint-cosim"
@@ -147,7 +164,7 @@ def test_container_passes_our_checks_with_units_and_the_scenario_stop_time(stiff
     md = read_model_description(str(stiff_container))
     units = {v.name: v.unit for v in md.modelVariables}
     assert units["q[1]"] == "rad" and units["dqf[2]"] == "rad/s" and units["tau[1]"] == "N.m"
-    assert units["e[2]"] == "rad" and units["ctrl.Kv[1]"] == "N.m.s/rad"
+    assert units["e[2]"] == "rad" and units["q_d[2]"] == "rad" and units["ctrl.Kv[1]"] == "N.m.s/rad"
     assert validate_fmu(str(stiff_container)) == []
     assert float(md.defaultExperiment.stopTime) == T
     with zipfile.ZipFile(stiff_container) as z:

@@ -108,6 +108,25 @@ def test_plant_ports_are_arrays_with_units_starts_and_dependencies(fmu_dir, fmu3
     assert initial[vr["q"]] == vr["q0"] and initial[vr["qf"]] == vr["qf0"] and initial[vr["dq"]] == ""
 
 
+@pytest.mark.parametrize("model", ["CompositeNNController", "AdaptiveManifoldController"])
+def test_controller_reference_output_follows_r_and_is_declared_as_e_s_reference_part(fmu3_dir, model):
+    """``q_d`` (2) rad comes right after ``r``, inside the one block of outputs (which the front
+    binary reads in one call), and, like the reference part of ``e``, depends on the input ``qd``
+    (on ``qd``, ``A``, ``omega``, ``external_reference`` at the start)."""
+    md = read_model_description(str(fmu3_dir / f"{model}.fmu"))
+    names = [v.name for v in md.modelVariables]
+    q_d = md.modelVariables[names.index("q_d")]
+    assert names.index("q_d") == names.index("r") + 1
+    assert q_d.causality == "output" and q_d.unit == "rad"
+    assert [int(d.start) for d in q_d.dimensions] == [2]
+    refs = sorted(v.valueReference for v in md.modelVariables if v.causality == "output")
+    assert refs == list(range(refs[0], refs[0] + len(refs)))
+    outputs = {u.variable.name: {v.name for v in u.dependencies} for u in md.outputs}
+    assert outputs["q_d"] == {"qd"} and outputs["q_d"] < outputs["e"]
+    initial = {u.variable.name: {v.name for v in u.dependencies} for u in md.initialUnknowns}
+    assert initial["q_d"] == {"qd", "A", "omega", "external_reference"} == initial["e"] - {"q"}
+
+
 def test_controller_tau_depends_on_its_inputs(fmu3_dir):
     md = read_model_description(str(fmu3_dir / "CompositeNNController.fmu"))
     tau = next(u for u in md.outputs if u.variable.name == "tau")

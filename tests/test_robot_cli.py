@@ -153,7 +153,8 @@ def test_robot_fmus_run_where_the_project_is_not_importable(ur5_fmus, model):
 
 
 def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
-    """Six joints: the plant's 24 states, 6 torques and 6 errors as outputs, equal to our Jacobi master."""
+    """Six joints: the plant's 24 states, 6 torques, 6 errors and 6 references as outputs, equal to our
+    Jacobi master."""
     from fmpy import read_model_description, simulate_fmu
 
     from cosim.experiments.arms import arm
@@ -168,7 +169,8 @@ def test_container_of_the_ur5_loop_is_our_jacobi_master(ur5_fmus, tmp_path):
     parameters = {v.name for v in read_model_description(str(out)).modelVariables if v.causality == "parameter"}
     assert {"plant.K[6]", "ctrl.Kv[6]", "ctrl.offset[6]", "ctrl.omega"} <= parameters
     outputs = container_outputs(6)
-    assert len(outputs) == 6 * 6 and set(rows.dtype.names) == {"time", *outputs}
+    assert len(outputs) == 7 * 6 and set(rows.dtype.names) == {"time", *outputs}
+    assert {"q_d[1]", "q_d[6]"} <= set(outputs)
     ours = simulate(loop_system("nominal", "composite", ur5_fmus, arm=arm("ur5")), 0.1, 1e-3, algorithm="jacobi",
                     progress=False)
     for name, (component, variable) in outputs.items():

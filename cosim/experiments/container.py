@@ -10,14 +10,14 @@ container, named as ``--set`` names it (``plant.K[1]``, ``ctrl.Kv[2]``,
 ``ctrl.Gamma0``, ``ctrl.A[1]``, ``ctrl.omega``) with the scenario's, the
 controller's and the user's values as its start, and as the container's
 outputs the plant's states ``q[i]``, ``dq[i]``, ``qf[i]``, ``dqf[i]``, the
-torques ``tau[i]`` and the controller's tracking error ``e[i] = q_d - q``.
+torques ``tau[i]``, the controller's tracking error ``e[i] = q_d - q`` and the
+reference ``q_d[i]`` it tracks.
 
 What the container does not expose
     ``ctrl.external_reference``: the container has no reference inputs, so the
     controllers follow their internal reference ``q_d = A sin(omega t)``
     (``offset + A sin(omega t)`` on the n-joint arms), tuned by its
-    parameters. ``q_d`` itself is no output: no controller FMU outputs it (a
-    host recovers it as ``q + e``).
+    parameters (and give it as ``q_d[i]``).
 
 Scheduling (measured, tests/test_container.py)
     ``parallel`` (the toolbox's default, and ours): every embedded FMU steps
@@ -78,7 +78,7 @@ SCHEDULING = ("parallel", "sequential")
 #: The plant's outputs the container exposes, per joint.
 STATE_OUTPUTS = ("q", "dq", "qf", "dqf")
 #: The controller's outputs the container exposes, per joint.
-CONTROLLER_OUTPUTS = ("tau", "e")
+CONTROLLER_OUTPUTS = ("tau", "e", "q_d")
 #: Parameters the container keeps at their start value (module docstring).
 HIDDEN_PARAMETERS = (f"{CTRL}.external_reference",)
 #: What the toolbox's runtime logs in every correct run: (status, category, message); module docstring.
