@@ -4,7 +4,8 @@
 field per recorded variable typed by its FMI type group; :func:`write_csv`
 writes it in the format ``fmpy.util.read_csv`` reads, :func:`write_result`
 in the format its file name says (CSV, Parquet, or the array itself with
-``numpy.save``). :func:`read_input_csv` reads a table of input signals in
+``numpy.save``); both write aside and rename (:func:`cosim.fmi.atomic.replaced`),
+so a result that could not be written whole is not there at all. :func:`read_input_csv` reads a table of input signals in
 fmpy's ``input=`` convention.
 """
 from __future__ import annotations
@@ -16,6 +17,8 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+
+from ..fmi.atomic import replaced
 
 _RESULT_DTYPE = {"Real": np.float64, "Integer": np.int32, "Boolean": np.bool_}
 
@@ -41,6 +44,11 @@ def write_csv(result: np.ndarray, path: str | os.PathLike) -> None:
     result : numpy.ndarray
         Structured array of shape (rows,), as returned by :func:`simulate`.
     path : str or os.PathLike
+
+    Raises
+    ------
+    OSError
+        Naming ``path``, when it cannot be written (a full disk, a read-only folder).
     """
     names = result.dtype.names
     formats = []
@@ -50,7 +58,7 @@ def write_csv(result: np.ndarray, path: str | os.PathLike) -> None:
     table = np.column_stack([result[name].astype(np.float64 if kind == "f" else np.int64)
                              for name, kind in ((n, result.dtype[n].kind) for n in names)]) \
         if len(result) else np.empty((0, len(names)))
-    with open(path, "w", newline="\n") as stream:
+    with replaced(path, "w", newline="\n") as stream:
         stream.write(",".join(f'"{n}"' for n in names) + "\n")
         np.savetxt(stream, table, fmt=formats, delimiter=",")
 
@@ -97,18 +105,25 @@ def write_result(result: np.ndarray, path: str | os.PathLike) -> Path:
     -------
     pathlib.Path
         The file written.
+
+    Raises
+    ------
+    OSError
+        Naming ``path``, when it cannot be written (a full disk, a read-only folder).
     """
     path = Path(path)
     suffix = check_result_name(path)
     if suffix == ".csv":
         write_csv(result, path)
-    elif suffix == ".npy":
-        np.save(path, result, allow_pickle=False)
-    else:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
+        return path
+    with replaced(path, "wb") as stream:
+        if suffix == ".npy":
+            np.save(stream, result, allow_pickle=False)
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
 
-        pq.write_table(pa.table({name: result[name] for name in result.dtype.names}), path)
+            pq.write_table(pa.table({name: result[name] for name in result.dtype.names}), stream)
     return path
 
 

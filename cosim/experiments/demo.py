@@ -5,6 +5,7 @@ import time
 from pathlib import Path
 from typing import Optional
 
+from ..fmi.atomic import write_text
 from . import scenarios as sc
 
 
@@ -59,7 +60,7 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     table = markdown_table(runs)
     units = (f"of {horizon:g} s runs: RMS and max of |e| = |q - q_d| over t >= {SETTLED_FROM:g} s [rad], "
              "peak |tau| over the whole run [N.m], per joint")
-    (out / "table.md").write_text(f"Metrics {units}.\n\n{table}")
+    write_text(out / "table.md", f"Metrics {units}.\n\n{table}")
     print()
     print(f"Metrics {units}:")
     print(table)

@@ -34,6 +34,7 @@ import numpy as np
 from controller_fmu.presets import INTEGER_SETTINGS, SETTINGS
 from controller_fmu.presets import composite_parameters as fmu_parameters
 
+from ..fmi.atomic import write_text
 from . import lookup
 from .jsonio import write_json
 from .periods import PERIOD, horizon
@@ -389,7 +390,7 @@ def write_best(ranked: Sequence[Mapping[str, object]], out: Path, select: Sequen
                          f"| {_fmt(r['rms_e_last_1'])} | {_fmt(r['rms_e_first_2'])} | {_fmt(r['rms_e_last_2'])} "
                          f"| {_fmt(r['error_ratio'])} | {_fmt(r['effort_ratio'])} | {_fmt(falling)} "
                          f"| {r['status']} |")
-    (out / "best.md").write_text("\n".join(lines) + "\n")
+    write_text(out / "best.md", "\n".join(lines) + "\n")
     write_json(out / "best.json", [{k: v for k, v in c.items() if k != "plants"} for c in ranked])
     return [out / "best.md", out / "best.json"]
 

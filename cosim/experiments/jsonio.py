@@ -2,7 +2,9 @@
 
 Python's ``json`` writes ``NaN`` and ``Infinity`` by default, which strict
 readers (browsers, ``jq``, most languages' parsers) reject. Every JSON file
-the experiments write goes through :func:`write_json`.
+the experiments write goes through :func:`write_json`, which writes it aside
+and renames it (:func:`cosim.fmi.atomic.replaced`): a reader never finds half
+of one.
 """
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from ..fmi.atomic import write_text
 
 
 def strict(value: Any) -> Any:
@@ -31,7 +35,11 @@ def strict(value: Any) -> Any:
 
 
 def write_json(path, value: Any) -> Path:
-    """Write ``strict(value)`` to ``path`` (indented); return the path."""
-    path = Path(path)
-    path.write_text(json.dumps(strict(value), indent=2, allow_nan=False))
-    return path
+    """Write ``strict(value)`` to ``path`` (indented), whole or not at all; return the path.
+
+    Raises
+    ------
+    OSError
+        Naming ``path``, when it cannot be written (a full disk, a read-only folder).
+    """
+    return write_text(path, json.dumps(strict(value), indent=2, allow_nan=False))

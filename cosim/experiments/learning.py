@@ -18,6 +18,7 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from ..fmi.atomic import write_text
 from . import lookup
 from .jsonio import write_json
 from .periods import PERIOD, horizon
@@ -277,8 +278,8 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
     count = f"{periods} period{'s' if periods != 1 else ''}"
-    (out / "learning.md").write_text(
-        f"Per period of the reference ({period:g} s), {count} at a {step * 1e3:g} ms "
+    write_text(
+        out / "learning.md", f"Per period of the reference ({period:g} s), {count} at a {step * 1e3:g} ms "
         f"communication step; |e| in rad, |tau| in N.m; W0, W1, theta: norms at the period's end.{where}\n\n"
         + curves_table(rows))
     if periods == 1:
@@ -289,7 +290,7 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
         head = (f"First and last of {count} ({period:g} s each, {step * 1e3:g} ms communication "
                 f"step); RMS |e| in rad, RMS |tau| in N.m; |W0|, |W1| growth over the last tenth of the "
                 f"periods.")
-    (out / "ablation.md").write_text(f"{head}{where}\n\n" + ablation_table(rows, periods))
+    write_text(out / "ablation.md", f"{head}{where}\n\n" + ablation_table(rows, periods))
     files += [out / "learning.md", out / "ablation.md"]
     for s in scenarios:
         mine = [r for r in rows if r["scenario"] == s]

@@ -36,6 +36,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..fmi.atomic import write_text
 from .execution import run_tasks
 from .journal import Journal
 from .jsonio import write_json
@@ -500,15 +501,15 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
     head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "
             f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")
-    (out / "ranking.md").write_text(head + ranking_table(ranked, plan.configs))
-    (out / "members.md").write_text(head + member_table(ranking_rows))
+    write_text(out / "ranking.md", head + ranking_table(ranked, plan.configs))
+    write_text(out / "members.md", head + member_table(ranking_rows))
     shown = {**plan.configs, **{f"{n}-rigid": {**plan.configs[n], "gamma": 0.0} for n in finalists[:1]}}
-    (out / "heldout.md").write_text(
-        head + "Held-out references, plants and noise seed (never seen by the ranking); `-rigid`: the "
+    write_text(
+        out / "heldout.md", head + "Held-out references, plants and noise seed (never seen by the ranking); `-rigid`: the "
         "winner without the corrective torque (gamma = 0):\n\n"
         + ranking_table(held, shown) + "\n" + member_table(held_rows))
-    (out / "claims.md").write_text(
-        head + f"The winner, the winner at gamma = 0 (`-rigid`) and PD on the claims' other plants "
+    write_text(
+        out / "claims.md", head + f"The winner, the winner at gamma = 0 (`-rigid`) and PD on the claims' other plants "
         f"({', '.join(plan.claim_plants) or 'none'}), first reference:\n\n" + member_table(claim_rows))
     files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md", "claims.md")]
     files.append(plot_norms(ranking_rows, out / "norms.png", "weight norms, ranking family"))

@@ -19,10 +19,12 @@ from typing import Dict, Iterable, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from ..fmi.atomic import write_text
 from . import scenarios as sc
 from .arms import Arm, arm as _arm
 from .jsonio import write_json
 from .metrics import DIVERGENCE_BOUND, joint_count, sine, tracking_metrics
+from .sweepkind import save_figure
 
 PLANT, CTRL = "plant", "ctrl"
 
@@ -377,9 +379,7 @@ def _plot_per_joint(runs: Sequence[Run], path: Path, title: str, signal, ylabel:
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_runs(runs: Sequence[Run], path: Path, title: str) -> None:
@@ -475,6 +475,6 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
         tables = [input] if isinstance(input, np.ndarray) else list(input)
         header += ("Inputs fed from tables: " + ", ".join(f"`{name}`" for table in tables
                                                            for name in table.dtype.names[1:]) + ".\n\n")
-    (out / "report.md").write_text(header + table)
+    write_text(out / "report.md", header + table)
     write_json(out / "metrics.json", [r.metrics for r in runs])
     return runs

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
+from ..fmi.atomic import replaced
 from .metrics import SETTLED_FROM
 from .scenarios import STOP_TIME
 
@@ -145,12 +146,19 @@ def pyplot():
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Lay ``fig`` out, write it to ``path`` (110 dpi) and close it."""
+    """Lay ``fig`` out, write it to ``path`` (110 dpi, whole or not at all) and close it.
+
+    The format is the suffix's (``.png``); the file is written aside and
+    renamed (:func:`cosim.fmi.atomic.replaced`), and an ``OSError`` names it.
+    """
     import matplotlib.pyplot as plt
 
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        fig.tight_layout()
+        with replaced(path, "wb") as stream:
+            fig.savefig(stream, dpi=110, format=Path(path).suffix[1:])
+    finally:
+        plt.close(fig)
     return Path(path)
 
 

@@ -1,10 +1,16 @@
-"""Row tables of the studies: ``<name>.csv`` (and ``.parquet``), and an exact comparison of two."""
+"""Row tables of the studies: ``<name>.csv`` (and ``.parquet``), and an exact comparison of two.
+
+Each table is written aside and renamed (:func:`cosim.fmi.atomic.replaced`): a
+table that could not be written whole (a full disk) is not there at all.
+"""
 from __future__ import annotations
 
 import csv
 import math
 from pathlib import Path
 from typing import List, Mapping, Sequence
+
+from ..fmi.atomic import replaced
 
 
 def columns(rows: Sequence[Mapping[str, object]]) -> List[str]:
@@ -30,12 +36,17 @@ def write_table(rows: Sequence[Mapping[str, object]], out: Path, name: str = "sw
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    OSError
+        Naming the table that could not be written (a full disk, a read-only folder).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = columns(rows)
     path = out / f"{name}.csv"
-    with open(path, "w", newline="") as stream:
+    with replaced(path, "w", newline="") as stream:
         writer = csv.writer(stream)
         writer.writerow(names)
         for row in rows:
@@ -47,7 +58,8 @@ def write_table(rows: Sequence[Mapping[str, object]], out: Path, name: str = "sw
     except ImportError:
         return written
     table = pa.table({c: [row.get(c) for row in rows] for c in names})
-    pq.write_table(table, out / f"{name}.parquet")
+    with replaced(out / f"{name}.parquet", "wb") as stream:
+        pq.write_table(table, stream)
     written.append(out / f"{name}.parquet")
     return written
 

@@ -27,6 +27,7 @@ import math
 from pathlib import Path
 from typing import Callable, Dict, List, Sequence, Tuple
 
+from .atomic import write_text
 from .naming import split_element
 from .specs import FmuSpec, adapter_class
 
@@ -192,7 +193,7 @@ def _write_csv(path: Path, names: Sequence[str], rows) -> None:
     # repr() gives the shortest text that reads back as the same double.
     lines = [",".join(f'"{n}"' for n in names)]
     lines += [",".join(repr(float(x)) for x in row) for row in rows]
-    path.write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def write_crosscheck(spec: FmuSpec, fmu_path, stop_time: float = STOP_TIME) -> List[Path]:
@@ -221,6 +222,6 @@ def write_crosscheck(spec: FmuSpec, fmu_path, stop_time: float = STOP_TIME) -> L
     names, rows = reference(spec, stop_time)
     _write_csv(folder / f"{mid}_ref.csv", names, rows)
     opt = folder / f"{mid}_ref.opt"
-    opt.write_text(f"StartTime, 0.0\nStopTime, {stop_time!r}\nStepSize, {spec.step_size!r}\n"
+    write_text(opt, f"StartTime, 0.0\nStopTime, {stop_time!r}\nStepSize, {spec.step_size!r}\n"
                    f"RelTol, {REL_TOL!r}\n")
     return written + [folder / f"{mid}_ref.csv", opt]

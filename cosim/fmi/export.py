@@ -54,6 +54,7 @@ from xml.etree import ElementTree as ET
 import pythonfmu  # noqa: F401  (FMI 2.0)
 import pythonfmu3  # noqa: F401  (FMI 3.0)
 
+from .atomic import replaced
 from .crosscheck import write_crosscheck  # the FMI cross-check files beside each FMU
 from .description import BuildError, model_description2, model_description3
 from .naming import binary_path
@@ -258,7 +259,11 @@ def compile_proxy(out_dir: Path, fmi: int = 2) -> Path:
 
 def _rewrite(src_fmu: Path, dst_fmu: Path, model_identifier: str, proxy: bytes, fmi: int,
              fix: Optional[Callable[[bytes], bytes]] = None) -> None:
-    """Copy an FMU, putting ``proxy`` in front of its binary and ``fix``-ing its modelDescription."""
+    """Copy an FMU, putting ``proxy`` in front of its binary and ``fix``-ing its modelDescription.
+
+    ``dst_fmu`` is written aside and renamed (:func:`~cosim.fmi.atomic.replaced`; it may be
+    ``src_fmu``): an FMU that could not be written whole (a full disk) is not there at all.
+    """
     core = binary_path(fmi, model_identifier)
     moved = binary_path(fmi, model_identifier, CORE_SUFFIX[fmi])
     with zipfile.ZipFile(src_fmu) as src:
@@ -269,7 +274,7 @@ def _rewrite(src_fmu: Path, dst_fmu: Path, model_identifier: str, proxy: bytes, 
         if moved in names:
             raise BuildError(f"{src_fmu} already has a front binary")
         items = [(item.filename, src.read(item)) for item in src.infolist()]
-    with zipfile.ZipFile(dst_fmu, "w", zipfile.ZIP_DEFLATED) as dst:
+    with replaced(dst_fmu, "wb") as stream, zipfile.ZipFile(stream, "w", zipfile.ZIP_DEFLATED) as dst:
         for name, data in items:
             if name == "modelDescription.xml" and fix is not None:
                 data = fix(data)
@@ -293,9 +298,7 @@ def attach_front_binary(fmu_path, proxy: Optional[Path] = None) -> None:
     model_identifier = root.find("CoSimulation").get("modelIdentifier")
     with tempfile.TemporaryDirectory(prefix="flexcosim_front_") as tmp:
         proxy = compile_proxy(Path(tmp)) if proxy is None else proxy
-        out = Path(tmp) / fmu_path.name
-        _rewrite(fmu_path, out, model_identifier, Path(proxy).read_bytes(), 2)
-        shutil.move(str(out), str(fmu_path))
+        _rewrite(fmu_path, fmu_path, model_identifier, Path(proxy).read_bytes(), 2)
 
 
 # ----------------------------------------------------------------- building

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..fmi.atomic import write_text
+
 
 def replace_between_markers(path: Path, text: str, begin: str, end: str) -> None:
-    """Put ``text`` between the markers ``begin`` and ``end`` of ``path``."""
+    """Put ``text`` between the markers ``begin`` and ``end`` of ``path`` (the file is replaced whole)."""
     content = path.read_text()
     if begin not in content or end not in content:
         raise ValueError(f"{path} has no markers ({begin} ... {end})")
     head, rest = content.split(begin, 1)
     _, tail = rest.split(end, 1)
-    path.write_text(f"{head}{begin}\n{text}{end}{tail}")
+    write_text(path, f"{head}{begin}\n{text}{end}{tail}")

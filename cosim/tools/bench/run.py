@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from ...experiments.jsonio import strict
+from ...fmi.atomic import write_text
 from ..readme import replace_between_markers
 from .accuracy import plant_reference_error, tracking_check
 from .floor import build_floor_fmus, floor_system, memory_check
@@ -205,7 +206,7 @@ def _write_files(args, res: Dict[str, object], table: str) -> None:
     for path, text in ((args.json, json.dumps(strict(res), indent=2, allow_nan=False)), (args.markdown, table)):
         if path:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(text)
+            write_text(path, text)
 
 
 def main(args) -> int:
