@@ -165,16 +165,21 @@ class Journal:
             raise failure(exc, self.path) from None
 
     def _append(self, fd: int, row: Mapping[str, object]) -> None:
-        """Add ``row`` at the end, on the disk when this returns; a write that fails leaves no part of it."""
+        """Add ``row`` at the end, on the disk when this returns; a write that fails leaves no part of it.
+
+        An interrupt once the whole line is written keeps the row: it is finished.
+        """
         data = memoryview((line(row) + "\n").encode())
         start = os.lseek(fd, 0, os.SEEK_END)
+        written = 0
         try:
-            while data:
-                data = data[os.write(fd, data):]
+            while written < len(data):
+                written += os.write(fd, data[written:])
             os.fsync(fd)
         except BaseException as exc:  # a full disk, or an interrupt between two parts of the line
-            with contextlib.suppress(OSError):
-                os.ftruncate(fd, start)
+            if isinstance(exc, OSError) or written < len(data):
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, start)
             if isinstance(exc, OSError):
                 raise failure(exc, self.path) from None
             raise
