@@ -177,12 +177,15 @@ def test_a_sweep_stopped_by_a_signal_resumes_to_the_same_table(fmu_dir, whole_sw
                                                               status):
     args, whole = _SWEEP + ["--fmu-dir", str(fmu_dir)], whole_sweep
     cut = tmp_path / "cut"
+    cut.mkdir()
+    # a summary left by an earlier sweep must not stand beside the rows of a sweep that was stopped
+    (cut / "summary.json").write_bytes((whole / "summary.json").read_bytes())
     cmd = [sys.executable, "-m", "cosim.tools.cli", *args, "--workers", workers, "--out", str(cut)]
     assert _stop_after(cmd, cut / "rows.jsonl", rows, sig, _env(tmp_path)) in status
     # what it kept is the uninterrupted run's rows, whole
     kept = (cut / "rows.jsonl").read_bytes().splitlines(keepends=True)
     reference = (whole / "rows.jsonl").read_bytes().splitlines(keepends=True)
-    assert len(kept) >= rows and not (cut / "sweep.csv").exists()
+    assert len(kept) >= rows and not (cut / "sweep.csv").exists() and not (cut / "summary.json").exists()
     assert kept[0] == reference[0] and set(kept) <= set(reference)
     assert main(args + ["--workers", "0", "--out", str(cut), "--resume"]) == 0
     assert json.loads((cut / "summary.json").read_text())["resumed"] == len(kept) - 1

@@ -480,11 +480,17 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
 
     Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
-    ``summary.json`` (the ranking, the finalists, the cost per simulated second).
+    ``summary.json`` (the ranking, the finalists, the cost per simulated second; written last,
+    so it is there only when the files beside it are of one finished study). Each file is
+    written aside and renamed (:func:`cosim.fmi.atomic.replaced`); the journal survives a stop
+    at any byte (:mod:`cosim.experiments.journal`), and a study stopped and run again gives the
+    uninterrupted study's tables.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_file = out / "rows.jsonl"
+    # written last: a summary.json in out says that the files beside it are of one finished study
+    (out / "summary.json").unlink(missing_ok=True)
     # member by member; a configuration that diverged is out and is not run on the members after
     # (it cannot become admissible), which keeps the study's cost on the ones that may be
     alive = list(plan.configs)

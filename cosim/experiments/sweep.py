@@ -109,7 +109,9 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         is kept only if it is of the same sample (id, kind, controller and
         values); rows of samples not in this sweep are dropped, so a resumed
         sweep with fewer ``samples`` is the first configurations of the
-        larger one.
+        larger one. The journal survives a stop at any byte
+        (:mod:`cosim.experiments.journal`), and a resumed sweep's table is
+        the uninterrupted one's, byte for byte.
     reference : str, optional
         A user's reference for every run (:attr:`Sample.reference
         <cosim.experiments.tasks.Sample>`); the gains study's periods are then
@@ -135,7 +137,14 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
     Returns
     -------
     dict
-        The summary (also written to ``summary.json``).
+        The summary (also written to ``summary.json``, last: it is there only when the files
+        beside it are of one finished sweep).
+
+    Raises
+    ------
+    OSError
+        Naming the file that could not be written (a full disk, a read-only folder); each file is
+        whole or absent (:func:`cosim.fmi.atomic.replaced`), and the journal holds whole rows.
     """
     study = sweep_kind(kind, **options)
     if overrides:
@@ -168,6 +177,8 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         header["reference"] = reference
     journal = Journal(out / "rows.jsonl", sample_key)
     done = journal.rows(todo, header) if resume else {}
+    # written last: a summary.json in out says that the files beside it are of one finished sweep
+    (out / "summary.json").unlink(missing_ok=True)
     # each row as it arrives: a sweep stopped half-way keeps what it had
     with journal.writer(header, list(done.values())) as keep:
         missing = [s for s in todo if s.id not in done]
