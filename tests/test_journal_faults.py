@@ -237,3 +237,25 @@ def test_a_long_run_study_stopped_by_a_signal_resumes_to_the_same_tables(whole_s
     for name in _TABLES:
         assert (cut / name).read_bytes() == (whole / name).read_bytes(), name
     assert _longrun_rows(cut) == _longrun_rows(whole)
+
+
+@pytest.mark.slow
+def test_the_longrun_command_stopped_at_a_random_row_resumes_to_the_same_tables(tmp_path):
+    """``flexcosim longrun`` at 20 s per run (one window), SIGTERM after a random number of rows."""
+    import random
+
+    seed = random.randrange(1 << 30)
+    rows = random.Random(seed).randint(1, 40)
+    print(f"seed {seed}: SIGTERM after {rows} rows")
+    args = [sys.executable, "-m", "cosim.tools.cli", "longrun", "--horizon", "20", "--workers", "0",
+            "--finalists", "1", "--no-progress"]
+    env = _env(tmp_path)
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert subprocess.run(args + ["--out", str(whole)], env=env, stdout=subprocess.DEVNULL).returncode == 0
+    assert _stop_after(args + ["--out", str(cut)], cut / "rows.jsonl", rows, signal.SIGTERM, env) in (
+        -signal.SIGTERM, 143)
+    assert not (cut / "summary.json").exists()
+    assert subprocess.run(args + ["--out", str(cut)], env=env, stdout=subprocess.DEVNULL).returncode == 0
+    for name in _TABLES:
+        assert (cut / name).read_bytes() == (whole / name).read_bytes(), name
+    assert _longrun_rows(cut) == _longrun_rows(whole)
