@@ -42,6 +42,7 @@ from xml.etree import ElementTree as ET
 
 from fmpy.ssp import ssd as fmpy_ssd
 
+from ..fmi.atomic import replaced
 from .fmufile import read_description, why_not_an_fmu
 from .errors import UnknownVariableError
 from .system import Connection, System, connection_problems, split_name
@@ -275,7 +276,8 @@ def write_ssp(path: str | os.PathLike, components: Mapping[str, str | os.PathLik
         note = _sub(notes, "ssc", "Annotation", type=EXPERIMENT_ANNOTATION)
         ET.SubElement(note, "Experiment", {"stepSize": repr(float(step_size))})
 
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+    # written aside and renamed: an SSP that could not be written whole is not there at all
+    with replaced(path, "wb") as stream, zipfile.ZipFile(stream, "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr("SystemStructure.ssd", _xml_bytes(root))
         for fmu, (member, _) in resources.items():
             zf.write(fmu, member)

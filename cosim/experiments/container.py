@@ -69,6 +69,7 @@ from xml.etree import ElementTree as ET
 
 from .. import __version__
 from ..fmi.adapter import FmuAdapter
+from ..fmi.atomic import replaced
 from . import scenarios as sc
 from .arms import Arm, arm as _arm
 from .runs import CTRL, PLANT, loop_system
@@ -234,7 +235,9 @@ def write_loop_container(path: Path, scenario: str = "nominal", controller: str 
             raise ContainerError(f"FMU Manipulation Toolbox wrote no {built.name}{_tail(log)}")
         _complete_description(built, system, {**outputs, **parameters}, stop_time)
         path.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(built), str(path))
+        # copied aside and renamed: a container that could not be written whole is not there at all
+        with open(built, "rb") as source, replaced(path, "wb") as stream:
+            shutil.copyfileobj(source, stream)
     return path
 
 
