@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -135,12 +136,14 @@ def test_a_process_killed_while_writing_large_rows_leaves_whole_rows(tmp_path):
 
 
 # ----------------------------------------------------------------- real commands, stopped and resumed
-def _stop_after(cmd, journal: Path, rows: int, sig, env) -> int:
-    """Start ``cmd`` in a session of its own, send ``sig`` once ``journal`` holds ``rows`` lines; its status."""
+def _stop_after(cmd, journal: Path, rows: int, sig, env, delay: float = 0.0) -> int:
+    """Start ``cmd`` in a session of its own, send ``sig`` ``delay`` seconds after ``journal`` holds
+    ``rows`` lines (in the middle of a task); its exit status."""
     child = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True)
     while child.poll() is None:
         if journal.exists() and journal.read_bytes().count(b"\n") >= rows:
+            time.sleep(delay)
             os.kill(child.pid, sig)
             break
         time.sleep(0.005)
@@ -181,7 +184,10 @@ def test_a_sweep_stopped_by_a_signal_resumes_to_the_same_table(fmu_dir, whole_sw
     # a summary left by an earlier sweep must not stand beside the rows of a sweep that was stopped
     (cut / "summary.json").write_bytes((whole / "summary.json").read_bytes())
     cmd = [sys.executable, "-m", "cosim.tools.cli", *args, "--workers", workers, "--out", str(cut)]
-    assert _stop_after(cmd, cut / "rows.jsonl", rows, sig, _env(tmp_path)) in status
+    seed = random.randrange(1 << 30)
+    delay = random.Random(seed).uniform(0.0, 0.3)  # a task takes about 0.4 s: at a moment within one
+    print(f"seed {seed}: {sig.name} {delay:.3f} s after row {rows - 1}")
+    assert _stop_after(cmd, cut / "rows.jsonl", rows, sig, _env(tmp_path), delay) in status
     # what it kept is the uninterrupted run's rows, whole
     kept = (cut / "rows.jsonl").read_bytes().splitlines(keepends=True)
     reference = (whole / "rows.jsonl").read_bytes().splitlines(keepends=True)
@@ -242,8 +248,6 @@ def test_a_long_run_study_stopped_by_a_signal_resumes_to_the_same_tables(whole_s
 @pytest.mark.slow
 def test_the_longrun_command_stopped_at_a_random_row_resumes_to_the_same_tables(tmp_path):
     """``flexcosim longrun`` at 20 s per run (one window), SIGTERM after a random number of rows."""
-    import random
-
     seed = random.randrange(1 << 30)
     rows = random.Random(seed).randint(1, 40)
     print(f"seed {seed}: SIGTERM after {rows} rows")
