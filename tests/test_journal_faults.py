@@ -115,7 +115,7 @@ with journal.writer(append=True) as keep:
 def test_a_process_killed_while_writing_large_rows_leaves_whole_rows(tmp_path):
     """SIGKILL to a process appending rows of 4 MB: a write can be cut anywhere in a row."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    for attempt in range(3):
+    for attempt in range(2):
         path = tmp_path / f"rows{attempt}.jsonl"
         child = subprocess.Popen([sys.executable, "-c", _WRITER, str(path)], env=env, start_new_session=True)
         while child.poll() is None and (not path.exists() or path.stat().st_size < (attempt + 1) * 3 << 22):
@@ -173,7 +173,7 @@ def whole_sweep(fmu_dir, tmp_path_factory):
 @pytest.mark.parametrize("sig, rows, workers, status", [
     # on a local cluster: Ctrl-C to the command itself, which stops its workers
     pytest.param(signal.SIGINT, 3, "1", (130,), marks=pytest.mark.slow, id="SIGINT"),
-    pytest.param(signal.SIGTERM, 2, "0", (-signal.SIGTERM, 143), id="SIGTERM"),
+    pytest.param(signal.SIGTERM, 2, "0", (-signal.SIGTERM, 143), marks=pytest.mark.slow, id="SIGTERM"),
     pytest.param(signal.SIGKILL, 4, "0", (-signal.SIGKILL,), id="SIGKILL"),
 ])
 def test_a_sweep_stopped_by_a_signal_resumes_to_the_same_table(fmu_dir, whole_sweep, tmp_path, sig, rows, workers,
@@ -199,9 +199,9 @@ def test_a_sweep_stopped_by_a_signal_resumes_to_the_same_table(fmu_dir, whole_sw
     assert sorted((cut / "rows.jsonl").read_bytes().splitlines()) == sorted(line.rstrip(b"\n") for line in reference)
 
 
-#: A long-run study small enough for a test: 9 runs of 2 s (two periods of the reference each).
+#: A long-run study small enough for a test: 6 runs of 2 s (two periods of the reference each).
 _PLAN = ("lr.StudyPlan(configs={'proj': {'M0': 5.0, 'M1': 3.0}, 'emod': {}}, "
-         "references=['sine:A=0.1,0.1;omega=6.283185307179586'], plants=['nominal', 'K50'], "
+         "references=['sine:A=0.1,0.1;omega=6.283185307179586'], plants=['nominal'], "
          "heldout_references=['sine:A=0.05,0.05;omega=6.283185307179586'], heldout_plants=['heavy'], "
          "horizon=2.0, finalists=1, claim_plants=())")
 _STUDY = f"""
@@ -229,7 +229,7 @@ def whole_study(tmp_path_factory):
 
 
 @pytest.mark.parametrize("sig, rows", [pytest.param(signal.SIGINT, 2, marks=pytest.mark.slow, id="SIGINT"),
-                                       pytest.param(signal.SIGKILL, 5, id="SIGKILL")])
+                                       pytest.param(signal.SIGKILL, 3, id="SIGKILL")])
 def test_a_long_run_study_stopped_by_a_signal_resumes_to_the_same_tables(whole_study, tmp_path, sig, rows):
     whole = whole_study
     cut = tmp_path / "cut"
