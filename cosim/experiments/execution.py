@@ -23,6 +23,20 @@ warns that it killed a worker slow to stop. Neither says anything about the
 study, so distributed's loggers are silenced while our own client and
 cluster close (and only then: what goes wrong in a task comes back as that
 task's row, see ``lost``).
+
+What a task cannot make a row of, it gets a row of from ``lost`` with one of
+the statuses of :data:`LOST_STATUSES`: ``error`` (it raised on every try),
+``crashed`` (every worker that ran it died: a segfault in an FMU, say) and
+``timed out`` (it ran longer than ``task_timeout``; the worker running it is
+stopped, its nanny starts a fresh one). A task whose worker died under it and
+that then made its row on another worker is counted in
+:attr:`Outcome.reruns`. An interruption (SIGINT, or SIGTERM turned into an
+exception by the command) cancels every pending task and closes our client
+and cluster, with their workers, before it goes on up.
+
+The files of a study's tasks (its FMUs) reach the workers through dask
+(``plugins``, :class:`cosim.experiments.shipping.Shipment`), so the workers
+of a scheduler need not see the client's disk.
 """
 from __future__ import annotations
 
@@ -31,12 +45,40 @@ import logging
 import os
 import shutil
 import tempfile
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Hashable, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, Hashable, List, Mapping, Optional, Sequence, Tuple
 
 Row = Dict[str, object]
+
+
+#: Status of a task's row that ``lost`` made: the task raised on every try.
+ERROR = "error"
+#: ... every worker that ran it died (a crash in native code, a killed process).
+CRASHED = "crashed"
+#: ... it ran past ``task_timeout``.
+TIMED_OUT = "timed out"
+LOST_STATUSES = (ERROR, CRASHED, TIMED_OUT)
+#: The topic of the scheduler's event log on which a task's watchdog says it timed out.
+TIMEOUT_TOPIC = "flexcosim-task-timeout"
+#: Seconds a timed-out worker waits for its word to reach the scheduler before it exits.
+_TIMEOUT_GRACE = 1.0
+#: Exit status of a worker process stopped by a task's watchdog.
+TIMEOUT_EXIT = 75
+
+
+class TaskCrashed(RuntimeError):
+    """Every worker that ran the task died while running it."""
+
+    status = CRASHED
+
+
+class TaskTimedOut(RuntimeError):
+    """The task ran longer than its timeout; the worker running it was stopped."""
+
+    status = TIMED_OUT
 
 
 @dataclass
@@ -48,7 +90,9 @@ class Outcome:
     (cluster start-up excluded, it is ``startup_time``); ``task_times`` and
     ``pids`` map a task's key to the seconds of its (last) run and to the
     process that made its row (-1 if none did); ``workers`` counts the worker
-    processes (0: serial in this process).
+    processes (0: serial in this process); ``reruns`` maps the key of a task
+    that made its row after a worker died under it to the number of such
+    deaths (as the scheduler counted them).
     """
 
     rows: List[Row]
@@ -57,6 +101,7 @@ class Outcome:
     workers: int = 0
     startup_time: float = 0.0
     pids: Dict[Hashable, int] = field(default_factory=dict)
+    reruns: Dict[Hashable, int] = field(default_factory=dict)
 
     @property
     def busy_time(self) -> float:
@@ -69,7 +114,8 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
               progress: bool = True, desc: str = "sweep", retries: int = 2,
               callback: Optional[Callable[[Row], None]] = None,
               lost: Optional[Callable[[object, BaseException], Row]] = None,
-              teardown: Optional[Callable[[], object]] = None) -> Outcome:
+              teardown: Optional[Callable[[], object]] = None, plugins: Sequence = (),
+              task_timeout: Optional[float] = None) -> Outcome:
     """The row of ``function(task, *args)`` for every task, in the place ``workers``/``scheduler`` say.
 
     Parameters
@@ -96,11 +142,25 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
     callback : callable, optional
         Called with each row as it arrives (a journal keeps it).
     lost : callable, optional
-        ``lost(task, error)``: the row of a task that still raised on a
-        worker; without it the error is raised here.
+        ``lost(task, error)``: the row of a task that made none on the
+        workers; ``error`` is what it raised, a :class:`TaskCrashed` or a
+        :class:`TaskTimedOut` (their ``status`` says which of
+        :data:`LOST_STATUSES` the row is). Without it the error is raised here.
     teardown : callable, optional
-        Run after the tasks in this process (serial) or on every worker of a
-        local cluster before it closes: a process cache's release.
+        Run after the tasks in this process (serial), or on every worker of
+        our local cluster or of ``scheduler`` when the tasks are done: a
+        process cache's release.
+    plugins : sequence of distributed.WorkerPlugin
+        Registered on the cluster before the first task (an idempotent one
+        once per cluster), such as the :class:`~cosim.experiments.shipping.Shipment`
+        of the tasks' files; unregistered at the end on a ``scheduler``'s
+        workers (those of a ``client`` keep them, those of our own cluster
+        close).
+    task_timeout : float, optional
+        Seconds [s] a task may run on a worker before the worker is stopped
+        and the task's row is ``lost``'s with a :class:`TaskTimedOut`
+        (default: no limit). A task cannot be stopped in this process, so
+        with ``workers=0`` a timeout is a ValueError.
 
     Returns
     -------
@@ -110,15 +170,20 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
     keys = [t.key for t in tasks]
     if len(set(keys)) != len(keys):
         raise ValueError("task keys must be unique")
+    if task_timeout is not None and not task_timeout > 0:
+        raise ValueError(f"task timeout {task_timeout!r}: must be > 0 seconds")
     if workers == 0 and scheduler is None and client is None:
+        if task_timeout is not None:
+            raise ValueError("a task timeout needs workers: a run that hangs cannot be stopped in this process")
         return _run_serial(function, tasks, args, progress, desc, callback, teardown)
 
     from distributed import Client
 
-    # closed in reverse: the workers tidied and silenced, then the client, then the cluster
+    # closed in reverse: the workers silenced, then the client, then the cluster
     with contextlib.ExitStack() as stack:
         started = time.perf_counter()
-        if client is None:
+        ours = client is None
+        if ours:
             if scheduler is not None:
                 client = Client(scheduler)
                 stack.callback(_close_quietly, client)
@@ -129,11 +194,18 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
                 stack.callback(_close_quietly, client)
                 # our workers only: a user's scheduler's workers log where their owner chose
                 stack.callback(_run_on_workers, client, quiet_logs)
-                if teardown is not None:
-                    stack.callback(_run_on_workers, client, teardown)
+        for plugin in plugins:
+            client.register_plugin(plugin)
+            if ours and scheduler is not None:
+                stack.callback(_unregister, client, plugin.name)
         startup = time.perf_counter() - started
-        outcome = _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost)
+        outcome = _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost,
+                                   task_timeout)
         outcome.startup_time = startup
+        # only after every task ended: a task still running after an
+        # interruption must not have its master closed under it
+        if ours and teardown is not None:
+            _run_on_workers(client, teardown)
         return outcome
 
 
@@ -161,8 +233,10 @@ def local_cluster(n_workers: int):
     scratch = tempfile.mkdtemp(prefix="flexcosim_dask_")
     try:
         # read when the scheduler and the nannies start; a nanny hands its
-        # folder on to the workers it (re)starts
-        with dask.config.set({"temporary-directory": scratch}):
+        # folder on to the workers it (re)starts. One task at a time per
+        # worker (none queued there besides), so that the tasks the scheduler
+        # counts as lost with a dying worker are those it was running.
+        with dask.config.set({"temporary-directory": scratch, "distributed.scheduler.worker-saturation": 1.0}):
             # one thread per process: the FMUs run Python under the GIL, so
             # only processes give parallel co-simulations. No dashboard; the
             # scheduler's HTTP server (health checks) takes a free port rather
@@ -224,11 +298,50 @@ def _run_on_workers(client, function: Callable[[], object]) -> None:
         pass
 
 
-def _timed(function: Callable[..., Row], task, args: tuple) -> Tuple[Row, float, int]:
-    """``(row, seconds, pid)``: timing kept out of the row so tables compare exactly."""
+def _unregister(client, name: str) -> None:
+    """Unregister the worker plugin ``name`` (its teardown removes what it left on the workers)."""
+    try:
+        client.unregister_worker_plugin(name)
+    except Exception:  # noqa: BLE001 - a scheduler gone or a plugin already removed leaves nothing to do
+        pass
+
+
+def _timed(function: Callable[..., Row], task, args: tuple, timeout: Optional[float] = None
+           ) -> Tuple[Row, float, int]:
+    """``(row, seconds, pid)``: timing kept out of the row so tables compare exactly.
+
+    With ``timeout`` (on a dask worker), a watchdog thread stops the worker
+    process if the call has not returned after ``timeout`` seconds, once it
+    has told the scheduler (:data:`TIMEOUT_TOPIC`): a thread stuck in an FMU
+    cannot be stopped otherwise, and a worker whose only thread is stuck is
+    lost to the cluster anyway.
+    """
+    watchdog = None if timeout is None else _watchdog(timeout)
     started = time.perf_counter()
-    row = function(task, *args)
+    try:
+        row = function(task, *args)
+    finally:
+        if watchdog is not None:
+            watchdog.cancel()
     return row, time.perf_counter() - started, os.getpid()
+
+
+def _watchdog(timeout: float) -> threading.Timer:
+    """A started timer that, after ``timeout`` s, reports this worker's current task and ends the process."""
+    from distributed import get_worker
+
+    worker = get_worker()
+    key = worker.get_current_task()
+
+    def expire():
+        worker.log_event(TIMEOUT_TOPIC, {"key": key, "timeout": timeout, "pid": os.getpid()})
+        time.sleep(_TIMEOUT_GRACE)
+        os._exit(TIMEOUT_EXIT)  # no clean-up: the task's thread holds what it holds
+
+    timer = threading.Timer(timeout, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
 
 
 def _bar(total: int, progress: bool, desc: str):
@@ -254,39 +367,118 @@ def _run_serial(function, tasks, args, progress, desc, callback, teardown) -> Ou
     return Outcome([rows[t.key] for t in tasks], time.perf_counter() - started, times, 0, 0.0, pids)
 
 
-def _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost) -> Outcome:
-    from distributed import as_completed
+#: Seconds between two looks at the scheduler's word of timed-out tasks.
+_POLL = 0.5
+
+
+def _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost,
+                     timeout=None) -> Outcome:
+    from distributed import KilledWorker, wait
 
     by_key = {}
     token = uuid.uuid4().hex[:10]
     workers = len(client.scheduler_info().get("workers", {}))
     started = time.perf_counter()
     futures = []
-    for task in tasks:
-        # explicit, unique keys: a re-submitted run never picks up stale
-        # results, and a key names its task in the dashboard and logs
-        fut = client.submit(_timed, function, task, args, key=f"flexcosim-{desc.replace(' ', '-')}-{token}-{task.key}",
-                            retries=retries, pure=False)
-        by_key[fut.key] = task
-        futures.append(fut)
     rows, times, pids = {}, {}, {}
-    with _bar(len(tasks), progress, f"{desc} ({workers} workers)") as bar:
-        for fut in as_completed(futures):
-            task = by_key[fut.key]
-            try:
-                row, seconds, pid = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost task is recorded, never fatal
-                if lost is None:
-                    raise
-                row, seconds, pid = lost(task, exc), float("nan"), -1
+    pending = set()
+    try:
+        for task in tasks:
+            # explicit, unique keys: a re-submitted run never picks up stale
+            # results, and a key names its task in the dashboard and logs
+            fut = client.submit(_timed, function, task, args, timeout,
+                                key=f"flexcosim-{desc.replace(' ', '-')}-{token}-{task.key}",
+                                retries=retries, pure=False)
+            by_key[fut.key] = task
+            futures.append(fut)
+        pending = set(futures)
+
+        def keep(task, row, seconds, pid):
             if task.key in rows:
-                continue  # one row per task, whatever the scheduler did
+                return  # one row per task, whatever the scheduler did
             rows[task.key], times[task.key], pids[task.key] = row, seconds, pid
             bar.update()
             if callback is not None:
                 callback(row)
+
+        with _bar(len(tasks), progress, f"{desc} ({workers} workers)") as bar:
+            while pending:
+                try:
+                    done, pending = wait(pending, timeout=None if timeout is None else _POLL,
+                                         return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    done = set()
+                for fut in done:
+                    task = by_key[fut.key]
+                    try:
+                        row, seconds, pid = fut.result()
+                    except Exception as exc:  # noqa: BLE001 - a lost task is recorded, never fatal
+                        if isinstance(exc, KilledWorker):
+                            exc = TaskCrashed(f"each of the {exc.allowed_failures + 1} workers that ran it "
+                                              "died while running it (a crash in native code, such as an "
+                                              "FMU's, or a killed process)")
+                        if lost is None:
+                            raise exc
+                        row, seconds, pid = lost(task, exc), float("nan"), -1
+                    keep(task, row, seconds, pid)
+                if timeout is not None and pending:
+                    expired = [f for f in pending if f.key in _timed_out(client, by_key)]
+                    if expired:
+                        client.cancel(expired)
+                        pending.difference_update(expired)
+                    for fut in expired:
+                        error = TaskTimedOut(f"no row within the task timeout of {timeout:g} s; "
+                                             "the worker running it was stopped")
+                        if lost is None:
+                            raise error
+                        keep(by_key[fut.key], lost(by_key[fut.key], error), float("nan"), -1)
+        reruns = _reruns(client, {f.key: by_key[f.key].key for f in futures if f.status == "finished"})
+    except BaseException:
+        # interrupted (or a task's error raised): nothing more is to run
+        _cancel_quietly(client, list(pending))
+        raise
     wall = time.perf_counter() - started
     missing = [t.key for t in tasks if t.key not in rows]
     if missing:
         raise RuntimeError(f"tasks without a row: {missing}")
-    return Outcome([rows[t.key] for t in tasks], wall, times, workers, 0.0, pids)
+    return Outcome([rows[t.key] for t in tasks], wall, times, workers, 0.0, pids, reruns)
+
+
+def _timed_out(client, by_key: Mapping[str, object]) -> set:
+    """The keys among ``by_key`` whose watchdog told the scheduler they timed out."""
+    try:
+        events = client.get_events(TIMEOUT_TOPIC)
+    except Exception:  # noqa: BLE001 - no word this time; the next look asks again
+        return set()
+    return {msg.get("key") for _, msg in events if isinstance(msg, dict) and msg.get("key") in by_key}
+
+
+def _suspicious(keys, dask_scheduler=None) -> Dict[str, int]:
+    """On the scheduler: how many workers died while running each of ``keys`` (those with any)."""
+    tasks = dask_scheduler.tasks
+    return {k: tasks[k].suspicious for k in keys if k in tasks and tasks[k].suspicious}
+
+
+def _reruns(client, keys: Mapping[str, Hashable]) -> Dict[Hashable, int]:
+    """``{task key: deaths}`` of the finished futures ``keys`` (future key -> task key) that a dying
+    worker made run again; empty if the scheduler does not say."""
+    if not keys:
+        return {}
+    try:
+        counts = client.run_on_scheduler(_suspicious, list(keys))
+    except Exception:  # noqa: BLE001 - a scheduler that refuses run_on_scheduler: the rows are what counts
+        return {}
+    return {keys[k]: n for k, n in counts.items()}
+
+
+def _cancel_quietly(client, futures) -> None:
+    """Cancel ``futures``, distributed's loggers silenced, whatever state the client is in."""
+    if not futures:
+        return
+    levels = quiet_logs()
+    try:
+        client.cancel(futures)
+    except BaseException:  # noqa: BLE001 - a second interrupt or a closed client: closing follows anyway
+        pass
+    finally:
+        restore_logs(levels)

@@ -24,7 +24,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from . import lookup
-from .execution import Outcome, run_tasks
+from .execution import ERROR, Outcome, run_tasks
 from .metrics import DIVERGENCE_BOUND, sine, tracking_metrics
 from .periods import PERIOD, learning_summary, period_metrics
 from .runs import (CTRL, PLANT, RunSpecError, extra_outputs, loop_connections, recorded_table, reference_parameters,
@@ -256,7 +256,8 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
     ----------
     sample : Sample
     fmu_dir : path-like
-        Folder holding the built FMUs (seen by the process running the task).
+        Folder holding the built FMUs in the process running the task (a
+        :class:`~cosim.experiments.shipping.ShippedFolder` on a worker).
     stop_time, step : float
         Horizon and communication step [s].
     bound : float
@@ -372,9 +373,10 @@ def check_outputs(samples: Sequence[Sample], fmu_dir) -> None:
 
 
 def lost_row(sample: Sample, error: BaseException) -> Dict[str, object]:
-    """Row of a sample whose task could not run (e.g. it kept killing workers)."""
+    """Row of a sample whose task made none: status ``error``, ``crashed`` or ``timed out``
+    (``error``'s own ``status``, :data:`cosim.experiments.execution.LOST_STATUSES`), its cause, NaN metrics."""
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
-                              **sample.values, "status": "error", "diverged_at": None,
+                              **sample.values, "status": getattr(error, "status", ERROR), "diverged_at": None,
                               "cause": f"{type(error).__name__}: {error}"[:300]}
     return _empty_row(row, sample)
 
@@ -394,8 +396,8 @@ def _empty_row(row: Dict[str, object], sample: Sample) -> Dict[str, object]:
 def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
               step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
               client=None, bound: float = DIVERGENCE_BOUND, progress: bool = True,
-              retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None
-              ) -> Outcome:
+              retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None,
+              task_timeout: Optional[float] = None) -> Outcome:
     """Run every sample, serially or on dask.distributed.
 
     Parameters
@@ -403,14 +405,18 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
     samples : sequence of Sample
         Ids must be unique.
     fmu_dir : path-like
-        Folder of the built FMUs; workers must see it at the same path.
+        Folder of the built FMUs, in this process. On dask, the FMUs the
+        samples need are sent to every worker once (a
+        :class:`~cosim.experiments.shipping.Shipment`), so the workers need not
+        see the folder.
     stop_time, step : float
         Horizon and communication step [s].
-    workers, scheduler, client, progress, retries, callback
+    workers, scheduler, client, progress, retries, callback, task_timeout
         Where and how the samples run: see
         :func:`cosim.experiments.execution.run_tasks` (``workers=0``: serially
-        in this process). A sample that still raised on a worker gets a row
-        of status ``error``.
+        in this process). A sample that made no row on the workers gets one
+        of status ``error`` (it raised on every try), ``crashed`` (it killed
+        the workers that ran it) or ``timed out`` (past ``task_timeout`` s).
     bound : float
         Divergence bound on |q| [rad].
 
@@ -430,6 +436,13 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
     for name in needed:
         if not (Path(fmu_dir) / name).exists():
             raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")
-    return run_tasks(run_sample, samples, (fmu_dir, stop_time, step, bound), workers=workers,
+    plugins, where = (), fmu_dir
+    if not (workers == 0 and scheduler is None and client is None):
+        from .shipping import Shipment
+
+        shipment = Shipment(fmu_dir, needed)
+        plugins, where = (shipment,), shipment.folder
+    return run_tasks(run_sample, samples, (where, stop_time, step, bound), workers=workers,
                      scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
-                     callback=callback, lost=lost_row, teardown=release_cache)
+                     callback=callback, lost=lost_row, teardown=release_cache, plugins=plugins,
+                     task_timeout=task_timeout)
