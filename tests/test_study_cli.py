@@ -142,7 +142,7 @@ def test_a_task_that_could_not_run_is_one_line_of_the_summary():
             {"sample": 1, "controller": "composite", "status": "error",
              "cause": "FileNotFoundError: no such file\nsecond line"}]
     info = sw.summary("stiffness", sw.Outcome(rows, 1.0, workers=2), 1.0, 1e-3)
-    assert info["errors"] == [{"sample": 1, "controller": "composite",
+    assert info["errors"] == [{"sample": 1, "controller": "composite", "status": "error",
                                "cause": "FileNotFoundError: no such file\nsecond line"}]
     text = sw.format_summary(info)
     assert "  sample 1 (composite) did not run: FileNotFoundError: no such file" in text.splitlines()

@@ -105,8 +105,8 @@ class Outcome:
 
     @property
     def busy_time(self) -> float:
-        """Sum of the task times [s]."""
-        return float(sum(self.task_times.values()))
+        """Sum of the task times [s] (of the tasks that made their row: a lost one has none)."""
+        return float(sum(t for t in self.task_times.values() if t == t))
 
 
 def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *,

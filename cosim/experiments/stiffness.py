@@ -14,6 +14,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .execution import LOST_STATUSES
 from .lookup import varies
 from .sweepkind import SweepKind, error_metric, legend_if_any, pyplot, refuse, save_figure
 from .tasks import NOMINAL, Sample, check_controllers
@@ -72,11 +73,13 @@ def stability_boundary(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, o
         ``controller``, ``J``, ``stable_from`` (smallest K from which every
         larger K of the grid is ``ok``, or None), ``unstable_below`` (the
         largest K below it that is not ``ok``, or None) and ``stable`` (the
-        ``ok`` K values).
+        ``ok`` K values). A sample that made no row of its own (status
+        ``error``, ``crashed`` or ``timed out``) says nothing of stability
+        and is left out.
     """
     groups: Dict[tuple, list] = {}
     for row in rows:
-        if row.get("kind") == "stiffness":
+        if row.get("kind") == "stiffness" and row["status"] not in LOST_STATUSES:
             groups.setdefault((row["controller"], row["J"]), []).append(row)
     out = []
     for (controller, J), mine in groups.items():

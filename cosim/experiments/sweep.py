@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Dict, Mapping, Optional, Type
 
 from . import payload, robustness, stiffness
-from .execution import Outcome
+from .execution import LOST_STATUSES, Outcome
 from .gains import GainsSweep
 from .journal import Journal
 from .jsonio import write_json
@@ -79,7 +79,7 @@ def sweep_kind(kind: str, **options) -> SweepKind:
 def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: float = STEP,
           workers: Optional[int] = None, scheduler: Optional[str] = None, speedup: bool = False,
           progress: bool = True, overrides: Optional[Mapping[str, object]] = None, resume: bool = False,
-          reference: Optional[str] = None, **options) -> Dict[str, object]:
+          reference: Optional[str] = None, task_timeout: Optional[float] = None, **options) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
@@ -110,6 +110,8 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         values); rows of samples not in this sweep are dropped, so a resumed
         sweep with fewer ``samples`` is the first configurations of the
         larger one.
+    task_timeout : float, optional
+        Seconds a run may take on a worker (:func:`cosim.experiments.execution.run_tasks`).
     reference : str, optional
         A user's reference for every run (:attr:`Sample.reference
         <cosim.experiments.tasks.Sample>`); the gains study's periods are then
@@ -173,7 +175,7 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         missing = [s for s in todo if s.id not in done]
         if missing:
             result = run_sweep(missing, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
-                               progress=progress, callback=keep)
+                               progress=progress, callback=keep, task_timeout=task_timeout)
         else:
             result = Outcome([], 0.0)
     if done:
@@ -201,8 +203,11 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
 def summary(kind: str, result: Outcome, stop_time: float, step: float) -> Dict[str, object]:
     """Counts and timing of a sweep's runs, JSON-ready (the kind adds its figures of merit).
 
-    A sample whose task could not run (status ``error``: it raised on a worker
-    on every try) is listed under ``errors`` with its cause.
+    A sample whose task made no row (status ``error``: it raised on a worker
+    on every try; ``crashed``: it killed the workers that ran it; ``timed
+    out``) is listed under ``errors`` with its status and cause; one whose
+    worker died under it and that made its row on another is listed under
+    ``reruns`` (sample id: deaths).
     """
     counts: Dict[str, int] = {}
     for r in result.rows:
@@ -210,10 +215,12 @@ def summary(kind: str, result: Outcome, stop_time: float, step: float) -> Dict[s
     info = {"kind": kind, "samples": len(result.rows), "status": counts, "stop_time": stop_time, "step": step,
             "workers": result.workers, "wall_time_s": round(result.wall_time, 3),
             "busy_time_s": round(result.busy_time, 3), "startup_time_s": round(result.startup_time, 3)}
-    errors = [{"sample": r["sample"], "controller": r["controller"], "cause": r["cause"]}
-              for r in result.rows if r["status"] == "error"]
+    errors = [{"sample": r["sample"], "controller": r["controller"], "status": r["status"], "cause": r["cause"]}
+              for r in result.rows if r["status"] in LOST_STATUSES]
     if errors:
         info["errors"] = errors
+    if result.reruns:
+        info["reruns"] = {str(k): n for k, n in sorted(result.reruns.items())}
     return info
 
 
@@ -231,7 +238,10 @@ def format_summary(info: Mapping[str, object]) -> str:
         lines.append(f"parallel efficiency {info['busy_time_s'] / (info['workers'] * info['wall_time_s']):.0%} "
                      f"(sum of task times / (workers x wall time))")
     for e in info.get("errors", []):
-        lines.append(f"  sample {e['sample']} ({e['controller']}) did not run: {str(e['cause']).splitlines()[0]}")
+        how = "did not run" if e.get("status", "error") == "error" else e["status"]
+        lines.append(f"  sample {e['sample']} ({e['controller']}) {how}: {str(e['cause']).splitlines()[0]}")
+    for sample, deaths in info.get("reruns", {}).items():
+        lines.append(f"  sample {sample} ran again after {deaths} worker{'s' if deaths != 1 else ''} died under it")
     kind = SWEEP_KINDS.get(info["kind"])
     if kind is not None:
         lines += kind.lines(info)

@@ -81,6 +81,10 @@ def _cmd_sweep(args) -> int:
     if args.speedup and (args.scheduler is not None or (args.workers is not None and args.workers < 2)):
         raise UsageError("--speedup compares 1 worker with a local cluster: give --workers 2 or more "
                          "(and no --scheduler)")
+    if args.task_timeout is not None and not args.task_timeout > 0:
+        raise UsageError(f"--task-timeout {args.task_timeout:g}: must be > 0 seconds")
+    if args.task_timeout is not None and args.workers == 0:
+        raise UsageError("--task-timeout needs workers: a run that hangs cannot be stopped in this process")
     grid = _sweep_grid_and_plants(args, gs)
     if args.kind == "gains":
         periods = gs.DEFAULT_PERIODS if args.periods is None else args.periods
@@ -109,7 +113,7 @@ def _cmd_sweep(args) -> int:
     info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
                  workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
                  overrides=overrides, resume=args.resume, reference=None if reference is None else args.reference,
-                 **options)
+                 task_timeout=args.task_timeout, **options)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -262,6 +266,9 @@ def add_study_commands(sub) -> None:
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows an interrupted run of this sweep left in --out and run only the rest")
+    p.add_argument("--task-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a run still going after SECONDS on a worker: its row says 'timed out' and the "
+                        "worker is restarted (default: no limit; needs workers)")
     _outputs(p, "output folder (default: results/sweep-KIND)")
     p.set_defaults(func=_cmd_sweep)
 
