@@ -35,7 +35,7 @@ exception by the command) cancels every pending task and closes our client
 and cluster, with their workers, before it goes on up.
 
 The files of a study's tasks (its FMUs) reach the workers through dask
-(``plugins``, :class:`cosim.experiments.shipping.Shipment`), so the workers
+(``plugins``, :class:`cosim.experiments.workerplugins.Shipment`), so the workers
 of a scheduler need not see the client's disk.
 """
 from __future__ import annotations
@@ -44,6 +44,7 @@ import contextlib
 import logging
 import os
 import shutil
+import signal
 import tempfile
 import threading
 import time
@@ -152,7 +153,7 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
         process cache's release.
     plugins : sequence of distributed.WorkerPlugin
         Registered on the cluster before the first task (an idempotent one
-        once per cluster), such as the :class:`~cosim.experiments.shipping.Shipment`
+        once per cluster), such as the :class:`~cosim.experiments.workerplugins.Shipment`
         of the tasks' files; unregistered at the end on a ``scheduler``'s
         workers (those of a ``client`` keep them, those of our own cluster
         close).
@@ -179,8 +180,12 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
 
     from distributed import Client
 
-    # closed in reverse: the workers silenced, then the client, then the cluster
+    # closed in reverse: the client, then the cluster, then the loggers as they were
     with contextlib.ExitStack() as stack:
+        # on the way out after an interrupt, distributed's loggers here stay
+        # silent: workers dying of the group's signal are no news
+        silenced: Dict[str, int] = {}
+        stack.callback(restore_logs, silenced)  # last, after the cluster closed
         started = time.perf_counter()
         ours = client is None
         if ours:
@@ -188,24 +193,33 @@ def run_tasks(function: Callable[..., Row], tasks: Sequence, args: tuple = (), *
                 client = Client(scheduler)
                 stack.callback(_close_quietly, client)
             else:
+                from .workerplugins import IgnoreInterrupts
+
                 n = workers if workers is not None else (os.cpu_count() or 1)
                 cluster = stack.enter_context(local_cluster(n))
                 client = Client(cluster)
                 stack.callback(_close_quietly, client)
-                # our workers only: a user's scheduler's workers log where their owner chose
-                stack.callback(_run_on_workers, client, quiet_logs)
+                client.register_plugin(IgnoreInterrupts())
         for plugin in plugins:
             client.register_plugin(plugin)
             if ours and scheduler is not None:
                 stack.callback(_unregister, client, plugin.name)
         startup = time.perf_counter() - started
-        outcome = _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost,
-                                   task_timeout)
+        try:
+            outcome = _run_distributed(client, function, tasks, args, progress, desc, retries, callback, lost,
+                                       task_timeout)
+        except BaseException:
+            silenced.update(quiet_logs())
+            raise
         outcome.startup_time = startup
-        # only after every task ended: a task still running after an
-        # interruption must not have its master closed under it
-        if ours and teardown is not None:
-            _run_on_workers(client, teardown)
+        if ours:
+            # only after every task ended: a task still running after an
+            # interruption must not have its master closed under it
+            if teardown is not None:
+                _run_on_workers(client, teardown)
+            if scheduler is None:
+                # our workers only: a user's scheduler's workers log where their owner chose
+                _run_on_workers(client, quiet_logs)
         return outcome
 
 
@@ -222,6 +236,9 @@ def local_cluster(n_workers: int):
     Parameters
     ----------
     n_workers : int
+
+    When the body raises (an interrupt), the worker processes are killed
+    before the cluster closes, rather than left to finish their tasks.
 
     Yields
     ------
@@ -243,16 +260,34 @@ def local_cluster(n_workers: int):
             # than warn that 8787 is taken by another cluster.
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                    dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
+        interrupted = False
         try:
             yield cluster
+        except BaseException:
+            interrupted = True
+            raise
         finally:
             levels = quiet_logs()
             try:
+                if interrupted:
+                    # a worker asked to close first finishes its running task (a
+                    # whole co-simulation) or waits out the nanny's timeout; what
+                    # it would compute is not wanted any more
+                    _kill_workers(cluster)
                 cluster.close()
             finally:
                 restore_logs(levels)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _kill_workers(cluster) -> None:
+    """SIGKILL to the worker processes of our ``cluster`` (their nannies then close at once)."""
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
 
 
 #: The loggers of dask.distributed and of the tornado server under it.

@@ -257,7 +257,7 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
     sample : Sample
     fmu_dir : path-like
         Folder holding the built FMUs in the process running the task (a
-        :class:`~cosim.experiments.shipping.ShippedFolder` on a worker).
+        :class:`~cosim.experiments.workerplugins.ShippedFolder` on a worker).
     stop_time, step : float
         Horizon and communication step [s].
     bound : float
@@ -407,7 +407,7 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
     fmu_dir : path-like
         Folder of the built FMUs, in this process. On dask, the FMUs the
         samples need are sent to every worker once (a
-        :class:`~cosim.experiments.shipping.Shipment`), so the workers need not
+        :class:`~cosim.experiments.workerplugins.Shipment`), so the workers need not
         see the folder.
     stop_time, step : float
         Horizon and communication step [s].
@@ -438,7 +438,7 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
             raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")
     plugins, where = (), fmu_dir
     if not (workers == 0 and scheduler is None and client is None):
-        from .shipping import Shipment
+        from .workerplugins import Shipment
 
         shipment = Shipment(fmu_dir, needed)
         plugins, where = (shipment,), shipment.folder

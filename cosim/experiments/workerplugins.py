@@ -1,6 +1,7 @@
-"""Files that reach the workers of a dask cluster through dask, not through a shared folder.
+"""What the client hands the dask workers of a study: its files, and how to take a signal.
 
-The machines of a cluster seldom share the client's disk. A :class:`Shipment`
+:class:`Shipment` carries files to the workers through dask, not through a
+shared folder. The machines of a cluster seldom share the client's disk. A :class:`Shipment`
 is a dask worker plugin that carries the bytes of a few files (a study's
 FMUs): the scheduler hands it to every worker, those there now and those that
 join or are restarted later, and each worker writes the files once into a
@@ -12,12 +13,23 @@ shipped copy in a worker and the original folder in the client.
 The copies keep the originals' modification times, so that a process's
 cache keyed by path, time and size (:mod:`cosim.experiments.tasks`) finds
 the same copy again when the same files are shipped by the next study.
+
+:class:`IgnoreInterrupts` makes the workers of the command's own cluster
+ignore SIGINT and SIGTERM: Ctrl-C in a terminal, and a batch system's or a
+container's stop, reach every process of the command's group, and the
+command, not each worker, decides what an interrupt does: it cancels the
+tasks and kills and closes its cluster's workers (a worker whose parent is
+gone exits by itself). A worker left to SIGINT would print its own
+traceback, one dying of SIGTERM under the scheduler would have it log the
+lost worker.
 """
 from __future__ import annotations
 
 import hashlib
 import os
 import shutil
+import signal
+import threading
 from pathlib import Path
 from typing import Dict, Tuple
 
@@ -120,3 +132,19 @@ class Shipment(WorkerPlugin):
         if self.path:
             shutil.rmtree(self.path, ignore_errors=True)
 
+
+
+class IgnoreInterrupts(WorkerPlugin):
+    """A worker plugin: the worker process ignores SIGINT and SIGTERM from its setup on (see the module's notes).
+
+    Only for the workers of a cluster the command started and closes itself.
+    """
+
+    idempotent = True
+    name = "flexcosim-ignore-interrupts"
+
+    def setup(self, worker) -> None:
+        """Ignore the two signals in this process (the worker's event loop runs in its main thread)."""
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(signum, signal.SIG_IGN)
