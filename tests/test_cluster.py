@@ -20,7 +20,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None,
+NAMESPACES = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None,
                                 reason="mount namespaces need root and unshare(1)")
 
 DASK = str(Path(sys.executable).with_name("dask"))
@@ -89,6 +89,7 @@ def _sweep(where, fmus: Path, out: Path) -> subprocess.CompletedProcess:
     return subprocess.run(argv, capture_output=True, text=True, timeout=600)
 
 
+@NAMESPACES
 def test_sweep_on_workers_without_the_fmu_folder_equals_serial(scheduler, hidden_fmus, tmp_path):
     started = time.perf_counter()
     remote = _sweep(["--scheduler", scheduler], hidden_fmus, tmp_path / "remote")
@@ -107,3 +108,61 @@ def test_sweep_on_workers_without_the_fmu_folder_equals_serial(scheduler, hidden
         left = client.run(lambda dask_worker: sorted(p.name for p in Path(dask_worker.local_directory).iterdir()
                                                      if p.name.startswith("flexcosim-files-")))
         assert all(names == [] for names in left.values()), left
+
+
+# ------------------------------------------------------------------ signals
+def _session(sid: int):
+    """Process ids of the session ``sid`` (a command started with start_new_session=True)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:  # gone meanwhile
+                continue
+            fields = stat.rsplit(")", 1)[1].split()
+            if int(fields[3]) == sid and fields[0] != "Z":
+                found.append(int(entry))
+    return found
+
+
+def _interrupt_mid_sweep(fmu_dir, out: Path, signum: int):
+    """``flexcosim sweep`` on a local cluster of 2 workers, ``signum`` to its whole process group once a row
+    is in; returns (the finished process, the session's processes left after it)."""
+    argv = [sys.executable, "-m", "cosim.tools.cli", "sweep", "stiffness", "--controller", "pd", "--k-range", "100",
+            "1000", "--samples", "6", "--stop-time", "2", "--workers", "2", "--fmu-dir", str(fmu_dir),
+            "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        journal = out / "rows.jsonl"
+        while not (journal.exists() and len(journal.read_text().splitlines()) >= 2):
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.1)
+        os.killpg(proc.pid, signum)  # as a terminal's Ctrl-C or a batch system's stop would
+        stdout, stderr = proc.communicate(timeout=120)
+        # the workers are killed and joined before the command exits; allow the kernel to reap them
+        deadline = time.monotonic() + 10
+        while _session(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        return proc.returncode, stderr, _session(proc.pid)
+    finally:
+        for pid in _session(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _quiet(stderr: str) -> None:
+    for word in ("Traceback", "ERROR", "WARNING", "Error"):
+        assert word not in stderr, stderr
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130),
+                                          pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
+def test_a_signal_to_the_group_mid_sweep_leaves_no_process_and_no_traceback(fmu_dir, tmp_path, signum, code):
+    if signum == signal.SIGTERM:
+        pytest.importorskip("cosim.engine.interrupt", reason="the command line's SIGTERM handling")
+    status, stderr, left = _interrupt_mid_sweep(fmu_dir, tmp_path / "out", signum)
+    assert status == code, stderr
+    assert left == []
+    _quiet(stderr)
+    rows = (tmp_path / "out" / "rows.jsonl").read_text().splitlines()[1:]
+    assert rows and all(json.loads(r)["status"] == "ok" for r in rows)  # what finished is kept

@@ -133,6 +133,8 @@ def test_killed_worker_costs_no_sample(fmu_dir, client):
     assert sorted(r["sample"] for r in result.rows) == [s.id for s in samples]  # all, once each
     _assert_same(reference.rows, result.rows)
     assert all(r["status"] == "ok" for r in result.rows)
+    # the scheduler counted the task that the killed worker was running as re-run, once
+    assert set(result.reruns) <= {s.id for s in samples} and set(result.reruns.values()) <= {1}
     # the nanny replaced the killed process, and some of the samples were
     # run again on a process that did not exist when the sweep started
     client.wait_for_workers(2, timeout=60)
