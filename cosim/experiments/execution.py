@@ -457,7 +457,8 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
                         row, seconds, pid = lost(task, exc), float("nan"), -1
                     keep(task, row, seconds, pid)
                 if timeout is not None and pending:
-                    expired = [f for f in pending if f.key in _timed_out(client, by_key)]
+                    gone = _timed_out(client, by_key)
+                    expired = [f for f in pending if f.key in gone]
                     if expired:
                         client.cancel(expired)
                         pending.difference_update(expired)
