@@ -18,6 +18,10 @@ from pathlib import Path
 
 import pytest
 
+from cosim.experiments import robustness as rb
+from cosim.experiments import tasks as tk
+from cosim.experiments.tables import write_table
+
 distributed = pytest.importorskip("distributed")
 
 NAMESPACES = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("unshare") is None,
@@ -95,11 +99,13 @@ def test_sweep_on_workers_without_the_fmu_folder_equals_serial(scheduler, hidden
     remote = _sweep(["--scheduler", scheduler], hidden_fmus, tmp_path / "remote")
     wall = time.perf_counter() - started
     assert remote.returncode == 0, remote.stderr
-    serial = _sweep(["--workers", "0"], hidden_fmus, tmp_path / "serial")
-    assert serial.returncode == 0, serial.stderr
+    # the serial reference in this process: the same samples, the same table writer
+    serial = tk.run_sweep(rb.robustness_samples(3, seed=4, controllers=["composite"]), hidden_fmus,
+                          stop_time=1.0, workers=0, progress=False)
+    write_table(serial.rows, tmp_path / "serial")
     info = json.loads((tmp_path / "remote" / "summary.json").read_text())
     assert info["workers"] == 2 and info["status"] == {"ok": 3}, info
-    # the same table, metric for metric, as the serial run in this process
+    # the same table, metric for metric, as the serial run
     assert ((tmp_path / "remote" / "sweep.csv").read_bytes()
             == (tmp_path / "serial" / "sweep.csv").read_bytes())
     print(f"3 samples on 2 workers without the FMU folder: {wall:.1f} s (command, start-up included)")
@@ -130,7 +136,7 @@ def _interrupt_mid_sweep(fmu_dir, out: Path, signum: int):
     """``flexcosim sweep`` on a local cluster of 2 workers, ``signum`` to its whole process group once a row
     is in; returns (the finished process, the session's processes left after it)."""
     argv = [sys.executable, "-m", "cosim.tools.cli", "sweep", "stiffness", "--controller", "pd", "--k-range", "100",
-            "1000", "--samples", "6", "--stop-time", "2", "--workers", "2", "--fmu-dir", str(fmu_dir),
+            "1000", "--samples", "8", "--stop-time", "1", "--workers", "2", "--fmu-dir", str(fmu_dir),
             "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -155,8 +161,8 @@ def _quiet(stderr: str) -> None:
         assert word not in stderr, stderr
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130),
-                                          pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
+@pytest.mark.slow  # a command's start, its cluster's and a first row: half a minute on a loaded machine
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_group_mid_sweep_leaves_no_process_and_no_traceback(fmu_dir, tmp_path, signum, code):
     if signum == signal.SIGTERM:
         pytest.importorskip("cosim.engine.interrupt", reason="the command line's SIGTERM handling")
