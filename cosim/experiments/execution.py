@@ -415,7 +415,7 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
     workers = len(client.scheduler_info().get("workers", {}))
     started = time.perf_counter()
     futures = []
-    rows, times, pids = {}, {}, {}
+    rows, times, pids, reruns = {}, {}, {}, {}
     pending = set()
     try:
         for task in tasks:
@@ -456,6 +456,11 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
                             raise exc
                         row, seconds, pid = lost(task, exc), float("nan"), -1
                     keep(task, row, seconds, pid)
+                if done:
+                    reruns.update(_reruns(client, {f.key: by_key[f.key].key for f in done if f.status == "finished"}))
+                    # a result kept on a worker that then dies would be computed again
+                    for fut in done:
+                        fut.release()
                 if timeout is not None and pending:
                     gone = _timed_out(client, by_key)
                     expired = [f for f in pending if f.key in gone]
@@ -468,7 +473,6 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
                         if lost is None:
                             raise error
                         keep(by_key[fut.key], lost(by_key[fut.key], error), float("nan"), -1)
-        reruns = _reruns(client, {f.key: by_key[f.key].key for f in futures if f.status == "finished"})
     except BaseException:
         # interrupted (or a task's error raised): nothing more is to run
         _cancel_quietly(client, list(pending))
@@ -496,8 +500,8 @@ def _suspicious(keys, dask_scheduler=None) -> Dict[str, int]:
 
 
 def _reruns(client, keys: Mapping[str, Hashable]) -> Dict[Hashable, int]:
-    """``{task key: deaths}`` of the finished futures ``keys`` (future key -> task key) that a dying
-    worker made run again; empty if the scheduler does not say."""
+    """``{task key: deaths}`` of the finished futures ``keys`` (future key -> task key, still held) that
+    a dying worker made run again; empty if the scheduler does not say."""
     if not keys:
         return {}
     try:
