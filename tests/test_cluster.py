@@ -172,3 +172,24 @@ def test_a_signal_to_the_group_mid_sweep_leaves_no_process_and_no_traceback(fmu_
     _quiet(stderr)
     rows = (tmp_path / "out" / "rows.jsonl").read_text().splitlines()[1:]
     assert rows and all(json.loads(r)["status"] == "ok" for r in rows)  # what finished is kept
+
+
+# ------------------------------------------------------------------ the shipment itself
+def test_a_shipment_is_named_by_its_contents_and_is_the_origin_outside_a_worker(tmp_path):
+    from cosim.experiments.workerplugins import Shipment
+
+    (tmp_path / "a.fmu").write_bytes(b"first")
+    (tmp_path / "b.fmu").write_bytes(b"second")
+    one = Shipment(tmp_path, ["a.fmu", "b.fmu"])
+    assert Shipment(tmp_path, ["b.fmu", "a.fmu", "a.fmu"]).name == one.name and one.nbytes == 11
+    (tmp_path / "a.fmu").write_bytes(b"rebuilt")
+    assert Shipment(tmp_path, ["a.fmu", "b.fmu"]).name != one.name  # a rebuilt FMU is another shipment
+    # in the client, the tasks' folder is the client's own
+    assert os.fspath(one.folder) == str(tmp_path.resolve())
+    # on a worker, the copies keep the originals' times (the process cache's key), then go with the plugin
+    worker = type("Worker", (), {"local_directory": str(tmp_path / "worker")})()
+    one.setup(worker)
+    copy = Path(one.path) / "b.fmu"
+    assert copy.read_bytes() == b"second" and copy.stat().st_mtime_ns == (tmp_path / "b.fmu").stat().st_mtime_ns
+    one.teardown(worker)
+    assert not Path(one.path).exists()
