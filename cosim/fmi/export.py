@@ -226,21 +226,36 @@ def _headers(fmi: int) -> Path:
     return Path(pythonfmu3.__file__).parent / "pythonfmu-export" / "src" / "fmi"
 
 
-def compile_proxy(out_dir: Path, fmi: int = 2) -> Path:
+def _compiler() -> str:
+    """The C compiler: ``$CC``, else ``cc``, else ``gcc``."""
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise BuildError("no C compiler found (install gcc, e.g. `apt-get install gcc`, or set CC)")
+    return cc
+
+
+def compile_proxy(out_dir: Path, fmi: int = 2, portable: bool = False) -> Path:
     """Compile the front binary of FMI version ``fmi`` for this Python into ``out_dir``; return its path.
 
-    The compiler is ``$CC``, else ``cc``, else ``gcc``.
+    The compiler is ``$CC``, else ``cc``, else ``gcc``. ``portable``: the
+    front binary of a portable FMU, which starts the Python runtime in the
+    folder ``python`` beside it (:mod:`cosim.fmi.portable`), compiled with
+    this Python's headers; its file is named ``<source>_portable.so``.
     """
     source = PROXY_SOURCES[_version(fmi)]
     if not source.is_file():
         raise BuildError(f"the front binary's source {source} is not part of this installation")
     headers = _headers(fmi)
-    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise BuildError("no C compiler found (install gcc, e.g. `apt-get install gcc`, or set CC)")
+    cc = _compiler()
     soname, path = _libpython()
-    out = Path(out_dir) / f"{source.stem}.so"
-    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", f"-I{headers}", f"-I{NATIVE}",
+    out = Path(out_dir) / f"{source.stem}{'_portable' if portable else ''}.so"
+    extra: List[str] = []
+    if portable:
+        version = sysconfig.get_python_version()
+        extra = ["-DFLEXCOSIM_PORTABLE", f"-I{sysconfig.get_paths()['include']}",
+                 f'-DFLEXCOSIM_PYTHON_VERSION="{version}"',
+                 f'-DFLEXCOSIM_STDLIB_ZIP="python{version.replace(".", "")}.zip"']
+    cmd = [cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-Wall", *extra, f"-I{headers}", f"-I{NATIVE}",
            f'-DFLEXCOSIM_LIBPYTHON_SONAME="{soname}"', f'-DFLEXCOSIM_LIBPYTHON_PATH="{path}"',
            f'-DFLEXCOSIM_PYTHON_EXECUTABLE="{sys.executable}"',
            # nodelete: some hosts (Ecos) unload and reload an FMU's binary while its

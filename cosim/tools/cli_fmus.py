@@ -68,6 +68,25 @@ def _cmd_check(args) -> int:
     return 1 if summary.problems or summary.not_checked else 0
 
 
+def make_built_portable(paths: Sequence[Path]) -> None:
+    """``build --portable``: make the FMUs just built portable, per FMI version; say what stayed ordinary."""
+    from ..engine.fmufile import fmi_version
+    from ..fmi.portable import make_portable
+
+    for version in (2, 3):
+        mine = [Path(p) for p in paths if fmi_version(p).split(".")[0] == str(version)]
+        if not mine:
+            continue
+        manifest, left = make_portable(mine, version)
+        for fmu, packages in left.items():
+            print(f"{fmu.name}: left ordinary: it imports {', '.join(packages)}, which a portable FMU does not "
+                  f"carry (its binary libraries would have to be bundled too; see docs/guide/portable.md)")
+        if manifest is not None:
+            sizes = ", ".join(f"{p.name} {p.stat().st_size / 1e6:.1f} MB" for p in mine if p not in left)
+            print(f"FMI {version}.0, portable: Python {manifest['python']}, numpy {manifest['numpy']['numpy']}, "
+                  f"needs Linux x86_64 with glibc >= {manifest['glibc']}; {sizes}")
+
+
 def add_bench_command(sub) -> None:
     """The parser of ``bench``."""
     p = sub.add_parser("bench", help="time a macro step: FMI floor, in-process loop, our master, Ecos")

@@ -81,6 +81,10 @@ def _cmd_build(args) -> int:
     else:
         check_output(out, "--out")
         paths = args.arm.build(out, versions, scalar_ports=args.scalar_ports)
+    if args.portable:
+        from .cli_fmus import make_built_portable
+
+        make_built_portable(paths)
     for path in paths:
         print(path)
     if versions == (2, 3):
@@ -312,6 +316,10 @@ def add_loop_commands(sub) -> None:
     p.add_argument("--scalar-ports", action="store_true",
                    help="FMI 3.0: one scalar variable per element (tau[1], tau[2]) instead of arrays (tau), for "
                         "hosts and SSP 1.0 files without FMI 3.0 arrays (`flexcosim ssp` needs them)")
+    p.add_argument("--portable", action="store_true",
+                   help="FMUs that carry their own Python runtime (libpython, the standard-library modules they "
+                        "import, numpy; not numba), to run where no Python is installed: Linux x86_64, see "
+                        "docs/guide/portable.md")
     robot_option(p)
     p.set_defaults(func=_cmd_build)
 

@@ -274,6 +274,10 @@ static Proxy *instantiated(Proxy *p, const char *location)
         return NULL;
     }
     release_held(p, 1);
+#ifdef FLEXCOSIM_PORTABLE
+    if (p->logging_on) /* after the core's messages: it has made the instance by now */
+        to_host(p, p->instance_name, STATUS_OK, "logAll", which_interpreter());
+#endif
     return p;
 }
 

@@ -186,6 +186,10 @@ static void record_starter(void)
     }
 }
 
+#ifdef FLEXCOSIM_PORTABLE
+#include "fmu_portable.h"
+#endif
+
 /* Start the interpreter here, in a host that has Python's symbols but no
  * running interpreter (a C host, once libpython is loaded). pythonfmu's binary
  * would otherwise start it and own it: it finalises the interpreter when that
@@ -205,9 +209,17 @@ static int start_python(void)
     }
     if (is_initialized())
         return 1; /* the host's own Python: FLEXCOSIM_PYTHON cannot apply */
-    if (!name_the_program())
-        return 0;
-    initialize_ex(0); /* 0: leave the host's signal handlers alone */
+#ifdef FLEXCOSIM_PORTABLE
+    if (!python_chosen_on_purpose()) {
+        if (!start_bundled_python())
+            return 0;
+    } else
+#endif
+    {
+        if (!name_the_program())
+            return 0;
+        initialize_ex(0); /* 0: leave the host's signal handlers alone */
+    }
     record_starter();
     /* Release the GIL: pythonfmu takes it per call (PyGILState_Ensure), from
      * whichever thread the host calls on. */
@@ -222,8 +234,17 @@ static int start_python(void)
  * another installation of the same version). */
 static int make_python_global(void)
 {
+#ifdef FLEXCOSIM_PORTABLE
+    if (python_is_global())
+        return host_python_fits();
+    /* the bundled libpython serves FLEXCOSIM_PYTHON too (same version) */
+    const char *chosen_lib = getenv("FLEXCOSIM_LIBPYTHON");
+    if (chosen_lib == NULL || chosen_lib[0] == '\0')
+        return load_bundled_libpython();
+#else
     if (python_is_global())
         return 1;
+#endif
     const char *candidates[3] = {getenv("FLEXCOSIM_LIBPYTHON"), FLEXCOSIM_LIBPYTHON_PATH,
                                  FLEXCOSIM_LIBPYTHON_SONAME};
     for (int i = 0; i < 3; i++) {
@@ -378,6 +399,16 @@ static int explain_from(const PyRunApi *py, void *scope, void *context)
                        "which Python %s (executable %s, libpython %s) does not have. ",
                        m, v, e, libpython_file());
     size_t used = len < 0 ? 0 : (size_t)len < n ? (size_t)len : n - 1;
+#ifdef FLEXCOSIM_PORTABLE
+    if (own_thread_state != NULL && interpreter_note[0] != '\0') {
+        /* the FMU's own runtime: what it lacks, only a new build can add */
+        snprintf(out + used, n - used,
+                 "That Python is the one this portable FMU carries, and '%s' is missing from it: build the FMU "
+                 "again (flexcosim build --portable), or set FLEXCOSIM_PYTHON to a Python %s environment that "
+                 "has it.", m, short_version);
+        return 1;
+    }
+#endif
     if (own_thread_state == NULL && by[0] != '\0')
         /* not the host's: another FMU's front binary started it */
         snprintf(out + used, n - used,
@@ -473,5 +504,36 @@ static long py_call_status(void *function, int timed, double t, double h)
     py_call.release(gil);
     return status;
 }
+
+#ifdef FLEXCOSIM_PORTABLE
+/* Python run by which_interpreter: `note`, which interpreter serves the FMU
+ * when this library did not start it. */
+static const char NOTE_PY[] =
+    "import sys\n"
+    "by = str(getattr(sys, '" STARTER_ATTRIBUTE "', ''))\n"
+    "where = sys.executable or sys.prefix\n"
+    "note = ('Python %d.%d.%d (%s), started in this process by the FMU binary %s' % (sys.version_info[:3] + (where, by))\n"
+    "        if by else 'Python %d.%d.%d of the host (%s)' % (sys.version_info[:3] + (where,)))\n";
+
+static int read_note(const PyRunApi *py, void *scope, void *context)
+{
+    (void)context;
+    void *note = py->get_item(scope, "note");
+    const char *text = note != NULL ? py->as_utf8(note) : NULL;
+    if (text == NULL)
+        return 0;
+    snprintf(interpreter_note, sizeof interpreter_note, "%s", text);
+    return 1;
+}
+
+/* The log line saying which interpreter runs the FMU (found once). */
+static const char *which_interpreter(void)
+{
+    PyRunApi py;
+    if (interpreter_note[0] == '\0' && py_run_api(&py))
+        run_in_scope(&py, NOTE_PY, "", read_note, NULL);
+    return interpreter_note[0] != '\0' ? interpreter_note : "Python of unknown origin";
+}
+#endif
 
 #endif /* FLEXCOSIM_FMU_PYTHON_H */
