@@ -61,7 +61,13 @@ SYSTEM_LIBRARIES = ("linux-vdso.so", "ld-linux-x86-64.so", "libc.so", "libm.so",
                     "librt.so", "libutil.so", "libstdc++.so", "libgcc_s.so", "libz.so")
 #: Standard-library modules bundled besides those the run imported: what a
 #: Python error on its way to the log may import (a traceback with source lines).
-MARGIN = ("traceback", "linecache", "tokenize", "token", "encodings")
+MARGIN = ("traceback", "linecache", "tokenize", "token", "encodings",
+          # hashlib's own digests, which serve when OpenSSL's (_hashlib) is absent
+          "_md5", "_sha1", "_sha256", "_sha512", "_sha3", "_blake2")
+#: Extension modules never bundled: OpenSSL's reads its configuration from
+#: the machine (/usr/lib/ssl) and brings libcrypto; hashlib falls back to
+#: its own digests without it.
+EXCLUDED = ("_hashlib", "_ssl")
 #: Parts of numpy no FMU imports: test suites, the Fortran wrapper generator,
 #: typing stubs and the C headers of extension builds.
 NUMPY_PRUNED_DIRS = ("tests", "f2py", "_pyinstaller", "typing", "include")
@@ -225,7 +231,8 @@ def stdlib_files(names: Iterable[str]) -> Tuple[Dict[str, Path], List[Path]]:
             continue
         origin = origin.resolve()
         if origin.parent == dynload:
-            extensions.add(origin)
+            if name not in EXCLUDED:
+                extensions.add(origin)
         elif name in tops and stdlib in origin.parents and "site-packages" not in origin.parts:
             if origin.name == "__init__.py":  # a package: all of it (its lazy imports too)
                 for src in origin.parent.rglob("*.py"):
@@ -357,7 +364,8 @@ def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
         "pruned": {"stdlib": "every module the FMU does not import (beyond whole packages and the margin "
                              + ", ".join(MARGIN) + ")",
                    "numpy": "folders " + ", ".join(NUMPY_PRUNED_DIRS) + "; files "
-                            + ", ".join(NUMPY_PRUNED_SUFFIXES)},
+                            + ", ".join(NUMPY_PRUNED_SUFFIXES),
+                   "extension_modules": ", ".join(EXCLUDED) + " (OpenSSL: hashlib uses its own digests)"},
     }
     manifest.update(glibc_floor(dest))
     return manifest
