@@ -10,6 +10,7 @@ environment and the home folder are covered by empty file systems
 """
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import platform
@@ -96,6 +97,29 @@ def sandbox_unavailable() -> Optional[str]:
     return None
 
 
+@contextlib.contextmanager
+def numpy_path_for(fmu: Path):
+    """While checking ``fmu``: if it is portable, every host runs the models' numpy path (``FLEXCOSIM_NUMBA=0``).
+
+    The interpreter a portable FMU carries has no numba, so in a host without
+    Python it computes with numpy; fmpy, the reference of the checks, and the
+    other hosts take the same path then, and each host is compared with the
+    computation the FMU makes on its own (numba's differs in the last bits).
+    """
+    if portable_runtime(Path(fmu)) is None:
+        yield
+        return
+    saved = os.environ.get("FLEXCOSIM_NUMBA")
+    os.environ["FLEXCOSIM_NUMBA"] = "0"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("FLEXCOSIM_NUMBA", None)
+        else:
+            os.environ["FLEXCOSIM_NUMBA"] = saved
+
+
 def glibc_here() -> str:
     """This machine's glibc version ("2.36"), "" if not glibc."""
     name, version = platform.libc_ver()
@@ -106,13 +130,13 @@ def _key(version: str) -> Tuple[int, ...]:
     return tuple(int(x) for x in version.split(".") if x.isdigit())
 
 
-def portability(fmu: Path, fmi: int, timeout: float = 600.0) -> Tuple[List[str], List[str]]:
+def portability(fmu: Path, fmi: int, timeout: float = 600.0, run: bool = True) -> Tuple[List[str], List[str]]:
     """What :command:`flexcosim check` says about ``fmu``'s portability: ``(lines, problems)``.
 
     An ordinary FMU gets one line. A portable one gets the runtime it carries
-    and its glibc floor against this machine's, and a run in the C runner
-    inside the sandbox of :func:`sandboxed` (where the machine allows it)
-    whose rows must equal the runner's outside.
+    and its glibc floor against this machine's and, with ``run``, a run in
+    the C runner inside the sandbox of :func:`sandboxed` (where the machine
+    allows it) whose rows must equal the runner's outside.
     """
     name = Path(fmu).name
     manifest = portable_runtime(Path(fmu))
@@ -126,6 +150,8 @@ def portability(fmu: Path, fmi: int, timeout: float = 600.0) -> Tuple[List[str],
     here = glibc_here()
     if here and _key(here) < _key(manifest["glibc"]):
         problems.append(f"it needs glibc {manifest['glibc']}, this machine has {here}")
+        return lines, problems
+    if not run:
         return lines, problems
     reason = sandbox_unavailable()
     if reason is not None:
@@ -155,4 +181,4 @@ def portability(fmu: Path, fmi: int, timeout: float = 600.0) -> Tuple[List[str],
     return lines, problems
 
 
-__all__ = ["portability", "sandboxed", "hidden_paths", "sandbox_unavailable", "glibc_here"]
+__all__ = ["portability", "numpy_path_for", "sandboxed", "hidden_paths", "sandbox_unavailable", "glibc_here"]

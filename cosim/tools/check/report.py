@@ -10,6 +10,7 @@ from ...engine.fmufile import fmi_version
 from ..hosts import find_hosts, format_hosts
 from .front import check_fmu
 from .outcome import CHECKS, FAILED, NOT_RUN, SKIPPED, UNUSABLE, Outcome, Problem
+from .portable import numpy_path_for
 
 
 @dataclass
@@ -67,6 +68,19 @@ def _notes(name: str, outcomes: Dict[str, Outcome]) -> List[str]:
     return [f"note: {name}: {', '.join(checks)} {status}: {note}" for (status, note), checks in by_reason.items()]
 
 
+def _portability(path: Path, run: bool, timeout: float, out: TextIO) -> List[Problem]:
+    """Print whether the FMU at ``path`` is portable (and how its run with every Python hidden went)."""
+    from .portable import portability
+
+    version = fmi_version(path).split(".")[0]
+    if version not in ("2", "3"):
+        return []
+    lines, problems = portability(path, int(version), timeout=timeout, run=run)
+    for line in lines:
+        print(line, file=out)
+    return [Problem(path.name, "", message) for message in problems]
+
+
 def check_report(paths: Iterable, *, out: TextIO = None, c_host: bool = True,
                  timeout: float = 600.0) -> Summary:
     """Check several FMUs; print the table, one line per problem and per reason checks were skipped.
@@ -89,7 +103,8 @@ def check_report(paths: Iterable, *, out: TextIO = None, c_host: bool = True,
     all_outcomes, summary = [], Summary()
     for path in paths:
         outcomes: Dict[str, Outcome] = {}
-        summary.problems += check_fmu(path, c_host=c_host, timeout=timeout, outcomes=outcomes)
+        with numpy_path_for(path):  # a portable FMU computes without numba where it runs alone
+            summary.problems += check_fmu(path, c_host=c_host, timeout=timeout, outcomes=outcomes)
         all_outcomes.append(outcomes)
     shown = [(path, o) for path, o in zip(paths, all_outcomes) if _usable(o)]
     names = _columns([path for path, _ in shown])
@@ -101,6 +116,8 @@ def check_report(paths: Iterable, *, out: TextIO = None, c_host: bool = True,
         for line in _notes(name, outcomes):
             print(line, file=out)
         summary.not_checked += sum(o.status == NOT_RUN for o in outcomes.values())
+    for path in paths:
+        summary.problems += _portability(path, c_host, timeout, out)
     for problem in summary.problems:
         print(f"problem: {problem}", file=out)
     counts = f"{len(summary.problems)} problem{'s' if len(summary.problems) != 1 else ''}"
