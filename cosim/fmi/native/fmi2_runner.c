@@ -3,9 +3,9 @@
  * beyond libc and libdl. `flexcosim check` compiles it and runs an FMU in it
  * (cosim/tools/hosts.py), as an embedded or C++ host would.
  *
- *     fmi2_runner UNZIPPED_FMU MODEL_IDENTIFIER GUID START STEP_SIZE STEPS VR [VR ...]
+ *     fmi2_runner [--log] UNZIPPED_FMU MODEL_IDENTIFIER GUID START STEP_SIZE STEPS VR [VR ...]
  *
- * Instantiates the FMU (logging off), sets up the experiment from START,
+ * Instantiates the FMU (logging off; --log: on, every message to stderr), sets up the experiment from START,
  * initialises it with its inputs at their start values, takes STEPS steps of
  * STEP_SIZE (from START + k STEP_SIZE, never accumulated) and prints the Real values of the value references VR after
  * initialisation and after each step: one line per row, tab-separated, with
@@ -24,12 +24,14 @@
 
 #include "fmi_host.h"
 
+static int log_all = 0; /* --log */
+
 static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
 {
     (void)env;
     (void)instance;
-    if (status < fmi2Error)
+    if (status < fmi2Error && !log_all)
         return;
     va_list args;
     va_start(args, message);
@@ -41,8 +43,11 @@ static void logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status
 
 int main(int argc, char **argv)
 {
+    log_all = argc > 1 && strcmp(argv[1], "--log") == 0;
+    argv += log_all;
+    argc -= log_all;
     if (argc < 8) {
-        fprintf(stderr, "usage: %s UNZIPPED_FMU MODEL_IDENTIFIER GUID START STEP_SIZE STEPS VR [VR ...]\n",
+        fprintf(stderr, "usage: %s [--log] UNZIPPED_FMU MODEL_IDENTIFIER GUID START STEP_SIZE STEPS VR [VR ...]\n",
                 argv[0]);
         return 2;
     }
@@ -64,7 +69,7 @@ int main(int argc, char **argv)
     FMI2_HOST_CALLS(FMI2_SYMBOL)
     SYMBOL(fmi2GetRealTYPE, fmi2GetReal)
 
-    fmi2Component c = instantiate2(fmi2Instantiate, argv[3], fmu.resources, logger);
+    fmi2Component c = instantiate2_logging(fmi2Instantiate, argv[3], fmu.resources, logger, log_all);
     if (c == NULL) {
         fprintf(stderr, "fmi2Instantiate returned NULL\n");
         return 1;

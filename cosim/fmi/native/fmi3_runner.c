@@ -3,9 +3,10 @@
  * beyond libc and libdl (the FMI 3.0 sibling of fmi2_runner.c). `flexcosim
  * check` compiles it and runs an FMI 3.0 FMU in it (cosim/tools/hosts3.py).
  *
- *     fmi3_runner [--keep-alive] UNZIPPED_FMU MODEL_IDENTIFIER TOKEN START STEP_SIZE STEPS VR[:N] ...
+ *     fmi3_runner [--keep-alive] [--log] UNZIPPED_FMU MODEL_IDENTIFIER TOKEN START STEP_SIZE STEPS VR[:N] ...
  *
- * Instantiates the FMU (logging off), enters initialization mode at START,
+ * Instantiates the FMU (logging off; --log: on, every message to stderr),
+ * enters initialization mode at START,
  * leaves it with its inputs at their start values, takes STEPS steps of
  * STEP_SIZE (from START + k STEP_SIZE, never accumulated) and prints the
  * Float64 values of the value references VR (N values for an array of N
@@ -25,21 +26,23 @@
 
 #include "fmi_host.h"
 
+static int log_all = 0; /* --log */
+
 static void logger(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message)
 {
     (void)env;
-    if (status < fmi3Error)
+    if (status < fmi3Error && !log_all)
         return;
     fprintf(stderr, "[%s] %s\n", category != NULL ? category : "", message != NULL ? message : "");
 }
 
 int main(int argc, char **argv)
 {
-    int keep_alive = argc > 1 && strcmp(argv[1], "--keep-alive") == 0;
-    argv += keep_alive;
-    argc -= keep_alive;
+    int keep_alive = 0;
+    for (; argc > 1 && (strcmp(argv[1], "--keep-alive") == 0 || strcmp(argv[1], "--log") == 0); argv++, argc--)
+        *(strcmp(argv[1], "--log") == 0 ? &log_all : &keep_alive) = 1;
     if (argc < 8) {
-        fprintf(stderr, "usage: fmi3_runner [--keep-alive] UNZIPPED_FMU MODEL_IDENTIFIER TOKEN START STEP_SIZE "
+        fprintf(stderr, "usage: fmi3_runner [--keep-alive] [--log] UNZIPPED_FMU MODEL_IDENTIFIER TOKEN START STEP_SIZE "
                         "STEPS VR[:N] [VR[:N] ...]\n");
         return 2;
     }
@@ -76,7 +79,7 @@ int main(int argc, char **argv)
     SYMBOL(fmi3TerminateTYPE, fmi3Terminate)
     SYMBOL(fmi3FreeInstanceTYPE, fmi3FreeInstance)
 
-    fmi3Instance c = fmi3InstantiateCoSimulation("instance", argv[3], fmu.resources, fmi3False, fmi3False,
+    fmi3Instance c = fmi3InstantiateCoSimulation("instance", argv[3], fmu.resources, fmi3False, log_all ? fmi3True : fmi3False,
                                                  fmi3False, fmi3False, NULL, 0, NULL, logger, NULL);
     if (c == NULL) {
         fprintf(stderr, "fmi3InstantiateCoSimulation returned NULL\n");

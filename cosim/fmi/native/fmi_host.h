@@ -58,14 +58,22 @@ static inline int open_binary(Binary *b, const char *binary_format, const char *
 
 #ifdef fmi2Functions_h
 /* The instantiation of the FMI 2.0 hosts here: "instance", Co-Simulation,
- * not visible, logging off (only errors reach `logger`). */
-static inline fmi2Component instantiate2(fmi2InstantiateTYPE *instantiate, const char *guid, const char *resources,
-                                         fmi2CallbackLogger logger)
+ * not visible, logging on or off (off: only errors reach `logger`). */
+static inline fmi2Component instantiate2_logging(fmi2InstantiateTYPE *instantiate, const char *guid,
+                                                 const char *resources, fmi2CallbackLogger logger, int logging_on)
 {
     /* the callbacks must outlive the instance */
     static fmi2CallbackFunctions callbacks;
     callbacks = (fmi2CallbackFunctions){logger, calloc, free, NULL, NULL};
-    return instantiate("instance", fmi2CoSimulation, guid, resources, &callbacks, fmi2False, fmi2False);
+    return instantiate("instance", fmi2CoSimulation, guid, resources, &callbacks, fmi2False,
+                       logging_on ? fmi2True : fmi2False);
+}
+
+/* instantiate2_logging with logging off. */
+static inline fmi2Component instantiate2(fmi2InstantiateTYPE *instantiate, const char *guid, const char *resources,
+                                         fmi2CallbackLogger logger)
+{
+    return instantiate2_logging(instantiate, guid, resources, logger, 0);
 }
 #endif
 
