@@ -412,19 +412,10 @@ def portable_runtime(fmu: Path) -> Optional[dict]:
     return None
 
 
-def _attach(fmu: Path, fmi: int, proxy: bytes, runtime: Path) -> None:
-    """Rewrite ``fmu`` in place: the portable front binary and the runtime under its binaries folder."""
-    with zipfile.ZipFile(fmu) as z:
-        mid = ET.fromstring(z.read("modelDescription.xml")).find("CoSimulation").get("modelIdentifier")
-        items = [(item.filename, z.read(item)) for item in z.infolist()]
-    front = binary_path(fmi, mid)
+def _runtime_zip(runtime: Path, fmi: int, target: Path) -> None:
+    """Zip the runtime folder under its place in an FMU of version ``fmi``: compressed once for every FMU."""
     base = f"binaries/{platform_folder(fmi)}/{RUNTIME}"
-    if any(name.startswith(base + "/") for name, _ in items):
-        raise BuildError(f"{fmu} is portable already")
-    out = fmu.with_suffix(".fmu.part")
-    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in items:
-            z.writestr(name, proxy if name == front else data)
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as z:
         for src in sorted(runtime.rglob("*")):
             if src.is_file():
                 info = zipfile.ZipInfo(f"{base}/{src.relative_to(runtime).as_posix()}", date_time=(2020, 1, 1, 0, 0, 0))
@@ -432,6 +423,22 @@ def _attach(fmu: Path, fmi: int, proxy: bytes, runtime: Path) -> None:
                 # a zip inside the zip does not shrink again
                 info.compress_type = zipfile.ZIP_STORED if src.suffix == ".zip" else zipfile.ZIP_DEFLATED
                 z.writestr(info, src.read_bytes())
+
+
+def _attach(fmu: Path, fmi: int, proxy: bytes, runtime_zip: Path) -> None:
+    """Rewrite ``fmu`` in place: the portable front binary, and the runtime (:func:`_runtime_zip`) beside it."""
+    with zipfile.ZipFile(fmu) as z:
+        mid = ET.fromstring(z.read("modelDescription.xml")).find("CoSimulation").get("modelIdentifier")
+        items = [(item, z.read(item)) for item in z.infolist()]
+    front = binary_path(fmi, mid)
+    if any(item.filename.startswith(f"binaries/{platform_folder(fmi)}/{RUNTIME}/") for item, _ in items):
+        raise BuildError(f"{fmu} is portable already")
+    out = fmu.with_suffix(".fmu.part")
+    shutil.copyfile(runtime_zip, out)
+    # appended to the runtime's archive, whose members are not compressed again
+    with zipfile.ZipFile(out, "a", zipfile.ZIP_DEFLATED) as z:
+        for item, data in items:
+            z.writestr(item, proxy if item.filename == front else data)
     os.replace(out, fmu)
 
 
@@ -471,8 +478,9 @@ def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[
         manifest = assemble_runtime(names, runtime)
         (runtime / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True), encoding="utf-8")
         proxy = compile_proxy(Path(tmp), fmi, portable=True).read_bytes()
+        _runtime_zip(runtime, fmi, Path(tmp) / "runtime.zip")
         for fmu in fmus:
-            _attach(fmu, fmi, proxy, runtime)
+            _attach(fmu, fmi, proxy, Path(tmp) / "runtime.zip")
     return manifest, left
 
 

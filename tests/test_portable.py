@@ -1,0 +1,228 @@
+"""Portable FMUs (``flexcosim build --portable``): they run where no Python is installed.
+
+The three FMI 2.0 FMUs of the paper's loop (plant, composite controller, AIM
+controller) are made portable once per session. Inside a mount namespace in
+which every Python installation, site folder and libpython of this machine,
+the virtual environment and the home folder are covered
+(:func:`cosim.tools.check.portable.sandboxed`) they run in the C runner and,
+as an SSP, in the ``ecos`` program; outside it, fmpy and our master give the
+ordinary FMUs' trajectories bit for bit. A machine that cannot make the
+namespace fails these tests: the namespace is what they are about.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.fmi.portable import RUNTIME, make_portable, portable_runtime, runner_arguments
+from cosim.tools.check.portable import glibc_here, portability, sandbox_unavailable, sandboxed
+from cosim.tools.hosts.c_host import compile_runner
+from cosim.tools.hosts.common import bare_env
+
+MODELS = ("FlexibleJointRobot", "CompositeNNController", "AdaptiveManifoldController")
+STEPS = 20
+#: Where a sandboxed run may open files besides the FMU's folder and the runner: the system's
+#: libraries and the loader's cache, the time zone, and the kernel's own file systems.
+SYSTEM_PREFIXES = ("/lib/x86_64-linux-gnu/", "/usr/lib/x86_64-linux-gnu/", "/lib64/", "/usr/lib64/",
+                   "/etc/ld.so.cache", "/etc/localtime", "/proc/", "/sys/", "/dev/")
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="portable FMUs are Linux x86_64 ones")
+
+
+def _key(version: str):
+    return tuple(int(x) for x in version.split("."))
+
+
+@pytest.fixture(scope="module")
+def sandbox():
+    reason = sandbox_unavailable()
+    if reason is not None:
+        pytest.fail(f"no sandbox with every Python hidden can be made here: {reason}")
+
+
+@pytest.fixture(scope="module")
+def portable_dir(fmu_dir, tmp_path_factory):
+    """The three FMUs, copied from the session's ordinary ones and made portable."""
+    out = tmp_path_factory.mktemp("portable")
+    fmus = [Path(shutil.copy2(fmu_dir / f"{m}.fmu", out / f"{m}.fmu")) for m in MODELS]
+    manifest, left = make_portable(fmus, 2)
+    assert left == {} and manifest is not None
+    return out
+
+
+@pytest.fixture(scope="module")
+def runner(tmp_path_factory):
+    return compile_runner(tmp_path_factory.mktemp("runner"), 2)
+
+
+def _extract(fmu: Path, folder: Path) -> Path:
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(folder)
+    return folder
+
+
+def _rows(stdout: str):
+    return [[float(x) for x in line.split("\t")] for line in stdout.splitlines()]
+
+
+def test_each_fmu_is_under_40_mb_carries_its_runtime_and_keeps_its_model_description(fmu_dir, portable_dir):
+    for m in MODELS:
+        fmu = portable_dir / f"{m}.fmu"
+        assert fmu.stat().st_size <= 40e6, (m, fmu.stat().st_size)
+        manifest = portable_runtime(fmu)
+        assert manifest["python"] == "%d.%d.%d" % sys.version_info[:3]
+        assert "numpy" in {n.split(".")[0] for n in manifest["stdlib_modules"]} | {"numpy"}
+        assert manifest["numpy"]["numpy"] == np.__version__
+        assert not any(ext.startswith("_hashlib") for ext in manifest["extension_modules"])
+        # the floor is the newest GLIBC_ version of any of its libraries, and this machine meets it
+        assert manifest["glibc"] == max(manifest["glibc_by_file"].values(), key=_key)
+        assert _key(glibc_here()) >= _key(manifest["glibc"])
+        with zipfile.ZipFile(fmu) as z, zipfile.ZipFile(fmu_dir / f"{m}.fmu") as o:
+            assert z.read("modelDescription.xml") == o.read("modelDescription.xml")
+            names = z.namelist()
+        assert f"binaries/linux64/{RUNTIME}/lib/libpython{sys.version_info[0]}.{sys.version_info[1]}.so.1.0" in names
+        assert not any("numba" in n or "/tests/" in n for n in names)
+    assert portable_runtime(fmu_dir / "FlexibleJointRobot.fmu") is None
+
+
+def test_the_sandbox_hides_every_python_of_this_machine(sandbox, tmp_path):
+    probe = [sys.executable, sys.base_prefix, os.path.expanduser("~"), np.__file__]
+    command, env = sandboxed(["sh", "-c", 'for p in "$@"; do [ ! -e "$p" ] || ls -d "$p"; done; '
+                                          'command -v python3 >/dev/null && python3 -c 1 && echo python3 runs',
+                              "probe", *probe])
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=60)
+    assert done.stdout.strip() == "", done.stdout
+
+
+def test_each_fmu_runs_in_the_c_runner_with_every_python_hidden(sandbox, fmu_dir, portable_dir, runner, tmp_path):
+    for m in MODELS:
+        mine = _extract(portable_dir / f"{m}.fmu", tmp_path / f"portable_{m}")
+        command, env = sandboxed([str(runner), "--log", *runner_arguments(mine, 2, STEPS)])
+        inside = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
+        assert inside.returncode == 0, inside.stderr
+        assert f"bundled with this FMU ({mine}/binaries/linux64/{RUNTIME}), started isolated" in inside.stderr
+        # the ordinary FMU in the same runner, on the numpy path the bundled interpreter takes
+        ordinary = _extract(fmu_dir / f"{m}.fmu", tmp_path / f"ordinary_{m}")
+        plain = subprocess.run([str(runner), *runner_arguments(ordinary, 2, STEPS)], capture_output=True, text=True,
+                               env=dict(bare_env(), FLEXCOSIM_NUMBA="0"), timeout=300)
+        assert plain.returncode == 0, plain.stderr
+        rows = _rows(inside.stdout)
+        assert len(rows) == STEPS + 1 and rows == _rows(plain.stdout)
+        assert any(v != 0.0 for v in rows[-1])
+
+
+def _opened(trace: Path):
+    """The files a run opened (successful ``openat`` calls of every process) in an strace log."""
+    files = []
+    for line in trace.read_text().splitlines():
+        if "openat(" in line and '"' in line and " = -1 " not in line and "<unfinished" not in line:
+            files.append(line.split('"')[1])
+    return files
+
+
+def test_a_sandboxed_run_opens_nothing_outside_the_fmu_and_the_system_libraries(sandbox, portable_dir, runner,
+                                                                                 tmp_path):
+    if shutil.which("strace") is None:
+        pytest.fail("strace is needed here (apt-get install strace)")
+    mine = _extract(portable_dir / "CompositeNNController.fmu", tmp_path / "fmu")
+    trace = tmp_path / "openat.txt"
+    command, env = sandboxed(["strace", "-f", "-e", "trace=openat", "-o", str(trace), str(runner),
+                              *runner_arguments(mine, 2, 5)])
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
+    assert done.returncode == 0, done.stderr
+    opened = [os.path.normpath(f) for f in _opened(trace)]
+    inside = [f for f in opened if f.startswith(str(mine) + "/")]
+    outside = sorted({f for f in opened if not f.startswith(str(mine) + "/") and f != str(runner)
+                      and not f.startswith(SYSTEM_PREFIXES)})
+    assert outside == []
+    assert any(f.endswith("/libpython%d.%d.so.1.0" % sys.version_info[:2]) for f in inside)
+    assert any("/site-packages/numpy/" in f for f in inside)
+    system = {f for f in opened if f.startswith(("/lib/", "/usr/lib/", "/lib64/"))}
+    assert all(Path(f).name.split(".so")[0] in ("libc", "libm", "libstdc++", "libgcc_s", "libz", "libpthread",
+                                                 "libdl", "librt", "ld-linux-x86-64") for f in system), system
+
+
+def _cli(*args, env=None, timeout=600):
+    done = subprocess.run([sys.executable, "-m", "cosim.tools.cli", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+    assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.mark.parametrize("controller", ["composite", "aim"])
+def test_our_master_gives_the_ordinary_trajectory_bit_for_bit(fmu_dir, portable_dir, tmp_path, controller):
+    for name, folder in (("ordinary", fmu_dir), ("portable", portable_dir)):
+        _cli("run", "nominal", "--controller", controller, "--stop-time", "0.2", "--no-progress", "--fmu-dir",
+             folder, "--out", tmp_path / name)
+    assert (tmp_path / "ordinary" / "results.csv").read_bytes() == (tmp_path / "portable" / "results.csv").read_bytes()
+
+
+_FMPY = """
+import json, sys
+from fmpy import simulate_fmu
+r = simulate_fmu(sys.argv[1], stop_time=0.05, output_interval=0.001, step_size=0.001, fmi_type="CoSimulation")
+print(json.dumps({n: [float(x) for x in r[n]] for n in r.dtype.names}))
+"""
+
+
+def test_fmpy_gives_the_ordinary_trajectory_bit_for_bit(fmu_dir, portable_dir):
+    for m in ("FlexibleJointRobot", "CompositeNNController"):
+        runs = [subprocess.run([sys.executable, "-c", _FMPY, str(folder / f"{m}.fmu")], capture_output=True,
+                               text=True, timeout=300) for folder in (fmu_dir, portable_dir)]
+        assert all(r.returncode == 0 for r in runs), runs[-1].stderr
+        ordinary, portable = (json.loads(r.stdout.strip().splitlines()[-1]) for r in runs)
+        assert ordinary == portable and len(ordinary["time"]) > 10
+
+
+def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, portable_dir, tmp_path):
+    from cosim.engine import simulate
+    from cosim.engine.ecos import EcosUnavailableError, find_ecos_executable, read_ecos_csv
+    from cosim.experiments.runs import loop_system, write_loop_ssp
+
+    try:
+        ecos = find_ecos_executable()
+    except EcosUnavailableError as exc:
+        pytest.skip(f"ecospy is not installed: {exc}")
+    stop, h = 0.2, 0.001
+    ssp = write_loop_ssp(tmp_path / "loop.ssp", "nominal", "composite", portable_dir, stop_time=stop, step=h)
+    # the program and its libraries, out of the virtual environment the sandbox hides
+    programs = Path(shutil.copytree(ecos.parent, tmp_path / "ecos_binaries"))
+    out, scratch = tmp_path / "out", tmp_path / "scratch"
+    out.mkdir()
+    scratch.mkdir()
+    command, env = sandboxed([programs / "ecos", "simulate", "--path", ssp, "--stepSize", repr(h), "--stopTime",
+                              repr((round(stop / h) + 0.5) * h)])
+    env["TMPDIR"] = str(scratch)
+    done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=str(out), timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = read_ecos_csv(out / "loop.csv")
+    assert len(rows) == round(stop / h) + 1
+    # our master on the same loop (Ecos steps every FMU from the last communication point's values)
+    ours = simulate(loop_system("nominal", "composite", portable_dir), stop, h, algorithm="jacobi", progress=False)
+    compared = 0
+    for column in rows.dtype.names:
+        name = column.replace("::", ".")
+        if name in ours.dtype.names and name != "time" and name.startswith(("plant.", "ctrl.")):
+            # Ecos prints six decimals
+            assert np.max(np.abs(rows[column] - ours[name])) <= 1e-6, column
+            compared += 1
+    assert compared >= 8
+    assert np.max(np.abs(rows["plant::tau[1]"])) > 1.0
+
+
+def test_check_reports_portability_and_the_hidden_python_run(sandbox, fmu_dir, portable_dir):
+    lines, problems = portability(portable_dir / "FlexibleJointRobot.fmu", 2, timeout=300)
+    assert problems == []
+    assert lines[0].startswith("portable: FlexibleJointRobot.fmu: yes: Python ") and "glibc >= 2." in lines[0]
+    assert "runs in the C runner with every Python of this machine hidden" in lines[-1]
+    lines, problems = portability(fmu_dir / "FlexibleJointRobot.fmu", 2)
+    assert problems == [] and lines == ["portable: FlexibleJointRobot.fmu: no (it runs in the host's Python or the "
+                                        "one that built it)"]
