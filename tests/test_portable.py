@@ -94,10 +94,12 @@ def test_each_fmu_is_under_40_mb_carries_its_runtime_and_keeps_its_model_descrip
 
 
 def test_the_sandbox_hides_every_python_of_this_machine(sandbox, tmp_path):
-    probe = [sys.executable, sys.base_prefix, os.path.expanduser("~"), np.__file__]
+    probe = [sys.executable, os.path.join(sys.base_prefix, "lib"), np.__file__, shutil.which("python3") or "/"]
+    # a covered folder is there, but empty
     command, env = sandboxed(["sh", "-c", 'for p in "$@"; do [ ! -e "$p" ] || ls -d "$p"; done; '
-                                          'command -v python3 >/dev/null && python3 -c 1 && echo python3 runs',
-                              "probe", *probe])
+                                          f'ls -A {os.path.expanduser("~")}; '
+                                          'python3 -c 1 2>/dev/null && echo python3 runs; true',
+                              "probe", *probe[:3]])
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=60)
     assert done.stdout.strip() == "", done.stdout
 
@@ -205,16 +207,17 @@ def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, po
     assert done.returncode == 0, done.stderr[-2000:]
     rows = read_ecos_csv(out / "loop.csv")
     assert len(rows) == round(stop / h) + 1
-    # our master on the same loop (Ecos steps every FMU from the last communication point's values)
+    # our master's Jacobi run of the same loop; the columns that coincide row by row (the alignment
+    # tests/test_closed_loop.py documents): the plant's outputs, its torque input (our ctrl.tau read
+    # before the exchange) and the controller's outputs without feedthrough
     ours = simulate(loop_system("nominal", "composite", portable_dir), stop, h, algorithm="jacobi", progress=False)
-    compared = 0
-    for column in rows.dtype.names:
-        name = column.replace("::", ".")
-        if name in ours.dtype.names and name != "time" and name.startswith(("plant.", "ctrl.")):
-            # Ecos prints six decimals
-            assert np.max(np.abs(rows[column] - ours[name])) <= 1e-6, column
-            compared += 1
-    assert compared >= 8
+    pairs = {f"plant::{v}[{i}]": f"plant.{v}[{i}]" for v in ("q", "dq", "qf", "dqf") for i in (1, 2)}
+    pairs.update({f"plant::tau[{i}]": f"ctrl.tau[{i}]" for i in (1, 2)})
+    pairs.update({f"ctrl::phi[{i}]": f"ctrl.phi[{i}]" for i in (1, 2)})
+    pairs.update({"ctrl::W0_norm": "ctrl.W0_norm", "ctrl::W1_norm": "ctrl.W1_norm"})
+    for column, name in pairs.items():
+        # Ecos prints six decimals
+        assert np.max(np.abs(rows[column] - ours[name])) <= 1e-6, column
     assert np.max(np.abs(rows["plant::tau[1]"])) > 1.0
 
 

@@ -68,9 +68,9 @@ MARGIN = ("traceback", "linecache", "tokenize", "token", "encodings",
 #: the machine (/usr/lib/ssl) and brings libcrypto; hashlib falls back to
 #: its own digests without it.
 EXCLUDED = ("_hashlib", "_ssl")
-#: Parts of numpy no FMU imports: test suites, the Fortran wrapper generator,
+#: Parts of numpy no FMU imports: test suites, examples, the Fortran wrapper generator,
 #: typing stubs and the C headers of extension builds.
-NUMPY_PRUNED_DIRS = ("tests", "f2py", "_pyinstaller", "typing", "include")
+NUMPY_PRUNED_DIRS = ("tests", "f2py", "_pyinstaller", "typing", "include", "_examples")
 NUMPY_PRUNED_SUFFIXES = (".pyi", ".h", ".c", ".pxd", ".cython-30.pxd")
 _RUNNERS = {2: "fmi2_runner.c", 3: "fmi3_runner.c"}
 _NATIVE = Path(__file__).resolve().parent / "native"
