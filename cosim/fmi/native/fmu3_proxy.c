@@ -52,23 +52,7 @@
  * makes it fail with fmi3Error, as through the core. Everything else still
  * goes through the core.
  */
-#ifdef FLEXCOSIM_PORTABLE
-/* PyConfig's layout for the bundled runtime (fmu_portable.h); first, as Python.h asks */
-#include <Python.h>
-#endif
-#ifndef _GNU_SOURCE
-#define _GNU_SOURCE
-#endif
-#include <dlfcn.h>
-#include <limits.h>
-#include <math.h>
-#include <pthread.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
-#include <wchar.h>
+#include "fmu_system.h"
 
 #include "fmi3Functions.h"
 

@@ -7,8 +7,9 @@
  * binary (before fmu_front.h); every name is static, so the two binaries
  * share no state.
  *
- * Before the include, the includer defines nothing; it includes <dlfcn.h>
- * and the C headers this file uses (see fmu_proxy.c).
+ * Before the include, the includer defines nothing; it includes
+ * fmu_system.h (the C headers this file uses, and Python.h in a portable
+ * FMU's binary).
  */
 #ifndef FLEXCOSIM_FMU_PYTHON_H
 #define FLEXCOSIM_FMU_PYTHON_H
@@ -231,7 +232,9 @@ static int start_python(void)
  * process, or one that loaded libpython itself); otherwise try, in order, the
  * library named by FLEXCOSIM_LIBPYTHON, the file of the Python the FMU was
  * built with, and that library's soname on the loader's path (which may be
- * another installation of the same version). */
+ * another installation of the same version). A portable FMU's binary takes
+ * the host's Python only if it is the version the FMU was built for, and
+ * otherwise the libpython it carries unless FLEXCOSIM_LIBPYTHON names one. */
 static int make_python_global(void)
 {
 #ifdef FLEXCOSIM_PORTABLE
