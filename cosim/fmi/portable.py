@@ -316,6 +316,22 @@ def _libpython() -> Path:
     return Path(path)
 
 
+def _strip(libraries: Sequence[Path]) -> None:
+    """Drop the debugging sections of the copies ``libraries`` (``strip``, where binutils has it).
+
+    A Python built from source keeps them: libpython shrinks from 23 MB to
+    about 5; the code and its symbols stay as they are.
+    """
+    strip = shutil.which("strip")
+    if strip is None:
+        return
+    for library in libraries:
+        library.chmod(library.stat().st_mode | 0o200)  # installed read-only
+        done = subprocess.run([strip, "--strip-debug", str(library)], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise BuildError(f"strip --strip-debug {library.name} failed: {done.stderr.strip()}")
+
+
 def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
     """Write the runtime for FMUs that import ``names`` into the folder ``dest``; return its manifest.
 
@@ -339,6 +355,7 @@ def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
     _write_zip(pure, lib / _zip_name())
     for ext in extensions:
         shutil.copy2(ext, home / "lib-dynload" / ext.name)
+    _strip([lib / f"libpython{version}.so.1.0", *sorted((home / "lib-dynload").iterdir())])
     numpy_info = _copy_numpy(home / "site-packages")
     # the libraries the runtime's binaries need beyond the system's: beside libpython
     extra: Dict[str, str] = {}
