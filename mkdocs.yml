@@ -75,6 +75,7 @@ nav:
       - The FMUs in other hosts: guide/hosts.md
       - Checking FMUs: guide/checking.md
       - FMI 3.0 FMUs: guide/fmi3.md
+      - Give an FMU to someone else (--portable): guide/portable.md
   - The model:
       - Specification: model.md
       - The FMUs: model/fmus.md
