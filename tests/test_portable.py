@@ -229,3 +229,80 @@ def test_check_reports_portability_and_the_hidden_python_run(sandbox, fmu_dir, p
     lines, problems = portability(fmu_dir / "FlexibleJointRobot.fmu", 2)
     assert problems == [] and lines == ["portable: FlexibleJointRobot.fmu: no (it runs in the host's Python or the "
                                         "one that built it)"]
+
+
+_CTYPES_HOST = r"""
+import ctypes, sys
+lib = ctypes.CDLL(sys.argv[1], mode=ctypes.RTLD_LOCAL)
+libc = ctypes.CDLL(None)
+# fmi2CallbackLogger is variadic; the front binary passes its text as the one "%s" argument, which
+# x86-64 passes in the register a sixth fixed parameter reads
+LOGGER = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p,
+                          ctypes.c_char_p)
+messages = []
+logger = LOGGER(lambda env, name, status, category, fmt, text: messages.append(text.decode()))
+class Callbacks(ctypes.Structure):
+    _fields_ = [("logger", LOGGER), ("allocate", ctypes.c_void_p), ("free", ctypes.c_void_p),
+                ("step_finished", ctypes.c_void_p), ("environment", ctypes.c_void_p)]
+callbacks = Callbacks(logger, ctypes.cast(libc.calloc, ctypes.c_void_p), ctypes.cast(libc.free, ctypes.c_void_p),
+                      None, None)
+lib.fmi2Instantiate.restype = ctypes.c_void_p
+instance = lib.fmi2Instantiate(b"ctrl", 1, sys.argv[2].encode(), sys.argv[3].encode(), ctypes.byref(callbacks), 0, 1)
+print("instance" if instance else "NULL")
+for text in messages:
+    print(text)
+"""
+
+
+def test_a_python_host_without_numpy_is_told_in_one_line_what_is_missing(portable_dir, tmp_path):
+    """The FMU runs in the host's interpreter, never its own one beside it, and says what that lacks."""
+    others = [p for p in ("/usr/bin/python3", "/usr/local/bin/python3") if os.path.isfile(p)
+              and os.path.realpath(p) != os.path.realpath(sys.executable)
+              and subprocess.run([p, "-I", "-c", "import numpy"], capture_output=True).returncode != 0
+              and subprocess.run([p, "-c", "import sys; assert sys.version_info[:2] == %r" % (sys.version_info[:2],)],
+                                 capture_output=True).returncode == 0]
+    if not others:
+        pytest.skip(f"no Python {sys.version_info[0]}.{sys.version_info[1]} without numpy on this machine")
+    mine = _extract(portable_dir / "CompositeNNController.fmu", tmp_path / "fmu")
+    guid = runner_arguments(mine, 2)[2]
+    done = subprocess.run([others[0], "-I", "-c", _CTYPES_HOST, str(mine / "binaries/linux64/CompositeNNController.so"),
+                           guid, (mine / "resources").as_uri()], capture_output=True, text=True, timeout=120,
+                          env=bare_env())
+    lines = done.stdout.splitlines()
+    assert lines[0] == "NULL", done.stdout + done.stderr
+    told = [line for line in lines[1:] if "'numpy'" in line]
+    assert len(told) == 1 and "it is the host's own interpreter" in told[0], lines
+    assert not any("bundled with this FMU" in line for line in lines)
+
+
+@pytest.fixture(scope="module")
+def fmi3_pair(tmp_path_factory):
+    """(ordinary folder, portable folder) of the three FMI 3.0 FMUs."""
+    from cosim.fmi.export import build_all
+
+    out = tmp_path_factory.mktemp("fmi3")
+    ordinary = build_all(out / "ordinary", fmi=(3,))
+    portable = out / "portable"
+    portable.mkdir()
+    manifest, left = make_portable([Path(shutil.copy2(p, portable / p.name)) for p in ordinary], 3)
+    assert left == {} and manifest is not None
+    return ordinary[0].parent, portable
+
+
+@pytest.mark.slow
+def test_the_fmi3_fmus_run_in_the_c_runner_with_every_python_hidden(sandbox, fmi3_pair, tmp_path):
+    ordinary_dir, portable_dir3 = fmi3_pair
+    runner3 = compile_runner(tmp_path, 3)
+    for m in MODELS:
+        fmu = portable_dir3 / f"{m}.fmu"
+        assert fmu.stat().st_size <= 40e6
+        mine = _extract(fmu, tmp_path / f"portable_{m}")
+        command, env = sandboxed([str(runner3), "--log", *runner_arguments(mine, 3, STEPS)])
+        inside = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
+        assert inside.returncode == 0, inside.stderr
+        assert f"bundled with this FMU ({mine}/binaries/x86_64-linux/{RUNTIME})" in inside.stderr
+        ordinary = _extract(ordinary_dir / f"{m}.fmu", tmp_path / f"ordinary_{m}")
+        plain = subprocess.run([str(runner3), *runner_arguments(ordinary, 3, STEPS)], capture_output=True, text=True,
+                               env=dict(bare_env(), FLEXCOSIM_NUMBA="0"), timeout=300)
+        assert plain.returncode == 0, plain.stderr
+        assert _rows(inside.stdout) == _rows(plain.stdout) and len(_rows(plain.stdout)) == STEPS + 1
