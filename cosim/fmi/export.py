@@ -33,6 +33,10 @@ import a module the FMU needs (numpy, for the controllers) gets a NULL instance
 from its instantiate call and one error message naming the module, the Python
 executable, the libpython and ``FLEXCOSIM_PYTHON``. The host's logger never
 receives a NULL category or message.
+
+A portable FMU (:mod:`cosim.fmi.portable`, ``flexcosim build --portable``)
+carries its own Python runtime instead; its front binary is compiled here too
+(``compile_proxy(..., portable=True)``).
 """
 from __future__ import annotations
 

@@ -384,7 +384,6 @@ def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
                             + ", ".join(NUMPY_PRUNED_SUFFIXES),
                    "extension_modules": ", ".join(EXCLUDED) + " (OpenSSL: hashlib uses its own digests)"},
     }
-    manifest.update(glibc_floor(dest))
     return manifest
 
 
@@ -395,15 +394,17 @@ def _key(version: str) -> Tuple[int, ...]:
     return tuple(int(x) for x in version.split("."))
 
 
-def glibc_floor(folder: Path) -> dict:
-    """The newest glibc (and libstdc++) symbol versions any library in ``folder`` needs.
+def glibc_floor(folder: Path, binaries: Sequence[Path] = ()) -> dict:
+    """The newest glibc (and libstdc++) symbol versions any library in ``folder``, or of ``binaries``, needs.
 
     Read from the dynamic symbol tables (``objdump -T``): ``{"glibc": "2.x",
-    "glibcxx": "3.4.y" or None, "glibc_by_file": {file: "2.x"}}``.
+    "glibcxx": "3.4.y" or None, "glibc_by_file": {file: "2.x"}}``; the files
+    of ``folder`` are named from it, ``binaries`` by their names.
     """
     by_file: Dict[str, str] = {}
     newest = {"GLIBC": "0", "GLIBCXX": "0"}
-    for path in sorted(Path(folder).rglob("*.so*")):
+    files = [(path, path.relative_to(folder).as_posix()) for path in sorted(Path(folder).rglob("*.so*"))]
+    for path, name in files + [(Path(b), Path(b).name) for b in binaries]:
         if not path.is_file():
             continue
         done = subprocess.run(["objdump", "-T", str(path)], capture_output=True, text=True)
@@ -413,7 +414,7 @@ def glibc_floor(folder: Path) -> dict:
                 newest[kind] = version
             if kind == "GLIBC" and _key(version) > _key(mine):
                 mine = version
-        by_file[path.relative_to(folder).as_posix()] = mine
+        by_file[name] = mine
     return {"glibc": newest["GLIBC"], "glibcxx": None if newest["GLIBCXX"] == "0" else newest["GLIBCXX"],
             "glibc_by_file": by_file}
 
@@ -451,12 +452,16 @@ def _attach(fmu: Path, fmi: int, proxy: bytes, runtime_zip: Path) -> None:
     if any(item.filename.startswith(f"binaries/{platform_folder(fmi)}/{RUNTIME}/") for item, _ in items):
         raise BuildError(f"{fmu} is portable already")
     out = fmu.with_suffix(".fmu.part")
-    shutil.copyfile(runtime_zip, out)
-    # appended to the runtime's archive, whose members are not compressed again
-    with zipfile.ZipFile(out, "a", zipfile.ZIP_DEFLATED) as z:
-        for item, data in items:
-            z.writestr(item, proxy if item.filename == front else data)
-    os.replace(out, fmu)
+    try:
+        shutil.copyfile(runtime_zip, out)
+        # appended to the runtime's archive, whose members are not compressed again
+        with zipfile.ZipFile(out, "a", zipfile.ZIP_DEFLATED) as z:
+            for item, data in items:
+                z.writestr(item, proxy if item.filename == front else data)
+        os.replace(out, fmu)
+    except BaseException:  # an interrupted build leaves the ordinary FMU, not half a portable one
+        out.unlink(missing_ok=True)
+        raise
 
 
 def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[Path, List[str]]]:
@@ -478,7 +483,7 @@ def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[
     BuildError
         An FMU does not run, or the runtime cannot be assembled.
     """
-    from .export import compile_proxy
+    from .export import CORE_SUFFIX, compile_proxy
 
     fmus = [Path(f) for f in fmus]
     if not sys.platform.startswith("linux"):
@@ -493,8 +498,15 @@ def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[
     with tempfile.TemporaryDirectory(prefix="flexcosim_portable_") as tmp:
         runtime = Path(tmp) / RUNTIME
         manifest = assemble_runtime(names, runtime)
+        proxy_file = compile_proxy(Path(tmp), fmi, portable=True)
+        # the floor counts the front binary and the packager's binary behind it too
+        with zipfile.ZipFile(fmus[0]) as z:
+            mid = ET.fromstring(z.read("modelDescription.xml")).find("CoSimulation").get("modelIdentifier")
+            core = Path(tmp) / f"packager{CORE_SUFFIX[fmi]}.so"
+            core.write_bytes(z.read(binary_path(fmi, mid, CORE_SUFFIX[fmi])))
+        manifest.update(glibc_floor(runtime, [proxy_file, core]))
         (runtime / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True), encoding="utf-8")
-        proxy = compile_proxy(Path(tmp), fmi, portable=True).read_bytes()
+        proxy = proxy_file.read_bytes()
         _runtime_zip(runtime, fmi, Path(tmp) / "runtime.zip")
         for fmu in fmus:
             _attach(fmu, fmi, proxy, Path(tmp) / "runtime.zip")

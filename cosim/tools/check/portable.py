@@ -130,6 +130,18 @@ def _key(version: str) -> Tuple[int, ...]:
     return tuple(int(x) for x in version.split(".") if x.isdigit())
 
 
+def _python_fmu(fmu: Path, fmi: int) -> bool:
+    """Whether ``fmu`` is a Python FMU with the project's front binary (the packager's binary behind it)."""
+    from ...fmi.export import CORE_SUFFIX
+
+    suffix = f"{CORE_SUFFIX[fmi]}.so"
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            return any(n.startswith("binaries/") and n.endswith(suffix) for n in z.namelist())
+    except (OSError, zipfile.BadZipFile):
+        return False
+
+
 def portability(fmu: Path, fmi: int, timeout: float = 600.0, run: bool = True) -> Tuple[List[str], List[str]]:
     """What :command:`flexcosim check` says about ``fmu``'s portability: ``(lines, problems)``.
 
@@ -141,6 +153,8 @@ def portability(fmu: Path, fmi: int, timeout: float = 600.0, run: bool = True) -
     name = Path(fmu).name
     manifest = portable_runtime(Path(fmu))
     if manifest is None:
+        if not _python_fmu(Path(fmu), fmi):
+            return [], []  # its binary needs no Python: portability is not ours to say
         return [f"portable: {name}: no (it runs in the host's Python or the one that built it)"], []
     lines = [f"portable: {name}: yes: Python {manifest['python']}, numpy {manifest['numpy']['numpy']}, "
              f"{len(manifest['stdlib_modules'])} standard-library modules, "
