@@ -49,6 +49,12 @@ def sandbox():
 
 
 @pytest.fixture(scope="module")
+def strace():
+    if shutil.which("strace") is None:
+        pytest.fail("strace is needed here (apt-get install strace)")
+
+
+@pytest.fixture(scope="module")
 def portable_dir(fmu_dir, tmp_path_factory):
     """The three FMUs, copied from the session's ordinary ones and made portable."""
     out = tmp_path_factory.mktemp("portable")
@@ -104,36 +110,43 @@ def test_the_sandbox_hides_every_python_of_this_machine(sandbox, tmp_path):
     assert done.stdout.strip() == "", done.stdout
 
 
+def _hidden_and_ordinary(runner: Path, fmi: int, portable: Path, ordinary: Path, tmp_path: Path):
+    """The rows of ``portable`` in the C runner with every Python hidden, and those of ``ordinary`` outside.
+
+    The ordinary FMU runs on the numpy path the bundled interpreter takes;
+    the sandboxed run's log must say that the FMU's own Python runs it.
+    """
+    mine = _extract(portable, tmp_path / f"portable_{portable.stem}")
+    command, env = sandboxed([str(runner), "--log", *runner_arguments(mine, fmi, STEPS)])
+    inside = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
+    assert inside.returncode == 0, inside.stderr
+    folder = "linux64" if fmi == 2 else "x86_64-linux"
+    assert f"bundled with this FMU ({mine}/binaries/{folder}/{RUNTIME}), started isolated" in inside.stderr
+    plain = _extract(ordinary, tmp_path / f"ordinary_{ordinary.stem}")
+    outside = subprocess.run([str(runner), *runner_arguments(plain, fmi, STEPS)], capture_output=True, text=True,
+                             env=dict(bare_env(), FLEXCOSIM_NUMBA="0"), timeout=300)
+    assert outside.returncode == 0, outside.stderr
+    return _rows(inside.stdout), _rows(outside.stdout)
+
+
 def test_each_fmu_runs_in_the_c_runner_with_every_python_hidden(sandbox, fmu_dir, portable_dir, runner, tmp_path):
     for m in MODELS:
-        mine = _extract(portable_dir / f"{m}.fmu", tmp_path / f"portable_{m}")
-        command, env = sandboxed([str(runner), "--log", *runner_arguments(mine, 2, STEPS)])
-        inside = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
-        assert inside.returncode == 0, inside.stderr
-        assert f"bundled with this FMU ({mine}/binaries/linux64/{RUNTIME}), started isolated" in inside.stderr
-        # the ordinary FMU in the same runner, on the numpy path the bundled interpreter takes
-        ordinary = _extract(fmu_dir / f"{m}.fmu", tmp_path / f"ordinary_{m}")
-        plain = subprocess.run([str(runner), *runner_arguments(ordinary, 2, STEPS)], capture_output=True, text=True,
-                               env=dict(bare_env(), FLEXCOSIM_NUMBA="0"), timeout=300)
-        assert plain.returncode == 0, plain.stderr
-        rows = _rows(inside.stdout)
-        assert len(rows) == STEPS + 1 and rows == _rows(plain.stdout)
+        rows, ordinary = _hidden_and_ordinary(runner, 2, portable_dir / f"{m}.fmu", fmu_dir / f"{m}.fmu", tmp_path)
+        assert len(rows) == STEPS + 1 and rows == ordinary
         assert any(v != 0.0 for v in rows[-1])
 
 
-def _opened(trace: Path):
-    """The files a run opened (successful ``openat`` calls of every process) in an strace log."""
+def _opened(trace: Path, attempts: bool = False):
+    """The files a run opened (successful ``openat`` calls of every process; ``attempts``: tried to) in an strace log."""
     files = []
     for line in trace.read_text().splitlines():
-        if "openat(" in line and '"' in line and " = -1 " not in line and "<unfinished" not in line:
+        if "openat(" in line and '"' in line and (attempts or (" = -1 " not in line and "<unfinished" not in line)):
             files.append(line.split('"')[1])
     return files
 
 
-def test_a_sandboxed_run_opens_nothing_outside_the_fmu_and_the_system_libraries(sandbox, portable_dir, runner,
+def test_a_sandboxed_run_opens_nothing_outside_the_fmu_and_the_system_libraries(sandbox, strace, portable_dir, runner,
                                                                                  tmp_path):
-    if shutil.which("strace") is None:
-        pytest.fail("strace is needed here (apt-get install strace)")
     mine = _extract(portable_dir / "CompositeNNController.fmu", tmp_path / "fmu")
     trace = tmp_path / "openat.txt"
     command, env = sandboxed(["strace", "-f", "-e", "trace=openat", "-o", str(trace), str(runner),
@@ -142,7 +155,9 @@ def test_a_sandboxed_run_opens_nothing_outside_the_fmu_and_the_system_libraries(
     assert done.returncode == 0, done.stderr
     opened = [os.path.normpath(f) for f in _opened(trace)]
     inside = [f for f in opened if f.startswith(str(mine) + "/")]
-    outside = sorted({f for f in opened if not f.startswith(str(mine) + "/") and f != str(runner)
+    # not even a failed attempt: no library search path of the building machine is left in the runtime
+    tried = [os.path.normpath(f) for f in _opened(trace, attempts=True)]
+    outside = sorted({f for f in tried if not f.startswith(str(mine) + "/") and f != str(runner)
                       and not f.startswith(SYSTEM_PREFIXES)})
     assert outside == []
     assert any(f.endswith("/libpython%d.%d.so.1.0" % sys.version_info[:2]) for f in inside)
@@ -184,7 +199,7 @@ def test_fmpy_gives_the_ordinary_trajectory_bit_for_bit(fmu_dir, portable_dir):
         assert ordinary == portable and len(ordinary["time"]) > 10
 
 
-def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, portable_dir, tmp_path):
+def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, strace, portable_dir, tmp_path):
     from cosim.engine import simulate
     from cosim.engine.ecos import EcosUnavailableError, find_ecos_executable, read_ecos_csv
     from cosim.experiments.runs import loop_system, write_loop_ssp
@@ -200,11 +215,16 @@ def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, po
     out, scratch = tmp_path / "out", tmp_path / "scratch"
     out.mkdir()
     scratch.mkdir()
-    command, env = sandboxed([programs / "ecos", "simulate", "--path", ssp, "--stepSize", repr(h), "--stopTime",
-                              repr((round(stop / h) + 0.5) * h)])
+    trace = tmp_path / "openat.txt"
+    command, env = sandboxed(["strace", "-f", "-e", "trace=openat", "-o", trace, programs / "ecos", "simulate",
+                              "--path", ssp, "--stepSize", repr(h), "--stopTime", repr((round(stop / h) + 0.5) * h)])
     env["TMPDIR"] = str(scratch)
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=str(out), timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
+    # the first FMU to start loaded its own libpython (ecos unpacks the FMUs under TMPDIR); the
+    # second runs in that interpreter
+    pythons = [f for f in _opened(trace) if Path(f).name == "libpython%d.%d.so.1.0" % sys.version_info[:2]]
+    assert len(pythons) == 1 and pythons[0].startswith(str(scratch) + "/"), pythons
     rows = read_ecos_csv(out / "loop.csv")
     assert len(rows) == round(stop / h) + 1
     # our master's Jacobi run of the same loop; the columns that coincide row by row (the alignment
@@ -294,15 +314,7 @@ def test_the_fmi3_fmus_run_in_the_c_runner_with_every_python_hidden(sandbox, fmi
     ordinary_dir, portable_dir3 = fmi3_pair
     runner3 = compile_runner(tmp_path, 3)
     for m in MODELS:
-        fmu = portable_dir3 / f"{m}.fmu"
-        assert fmu.stat().st_size <= 40e6
-        mine = _extract(fmu, tmp_path / f"portable_{m}")
-        command, env = sandboxed([str(runner3), "--log", *runner_arguments(mine, 3, STEPS)])
-        inside = subprocess.run(command, env=env, capture_output=True, text=True, cwd="/", timeout=300)
-        assert inside.returncode == 0, inside.stderr
-        assert f"bundled with this FMU ({mine}/binaries/x86_64-linux/{RUNTIME})" in inside.stderr
-        ordinary = _extract(ordinary_dir / f"{m}.fmu", tmp_path / f"ordinary_{m}")
-        plain = subprocess.run([str(runner3), *runner_arguments(ordinary, 3, STEPS)], capture_output=True, text=True,
-                               env=dict(bare_env(), FLEXCOSIM_NUMBA="0"), timeout=300)
-        assert plain.returncode == 0, plain.stderr
-        assert _rows(inside.stdout) == _rows(plain.stdout) and len(_rows(plain.stdout)) == STEPS + 1
+        assert (portable_dir3 / f"{m}.fmu").stat().st_size <= 40e6
+        rows, ordinary = _hidden_and_ordinary(runner3, 3, portable_dir3 / f"{m}.fmu", ordinary_dir / f"{m}.fmu",
+                                              tmp_path)
+        assert len(rows) == STEPS + 1 and rows == ordinary

@@ -65,9 +65,10 @@ MARGIN = ("traceback", "linecache", "tokenize", "token", "encodings",
           # hashlib's own digests, which serve when OpenSSL's (_hashlib) is absent
           "_md5", "_sha1", "_sha256", "_sha512", "_sha3", "_blake2")
 #: Extension modules never bundled: OpenSSL's reads its configuration from
-#: the machine (/usr/lib/ssl) and brings libcrypto; hashlib falls back to
-#: its own digests without it.
-EXCLUDED = ("_hashlib", "_ssl")
+#: the machine (/usr/lib/ssl) and brings libcrypto, hashlib falls back to its
+#: own digests without it; libuuid's writes its clock file into /var/lib, uuid
+#: falls back to its own code.
+EXCLUDED = ("_hashlib", "_ssl", "_uuid")
 #: Parts of numpy no FMU imports: test suites, examples, the Fortran wrapper generator,
 #: typing stubs and the C headers of extension builds.
 NUMPY_PRUNED_DIRS = ("tests", "f2py", "_pyinstaller", "typing", "include", "_examples")
@@ -316,6 +317,57 @@ def _libpython() -> Path:
     return Path(path)
 
 
+_DT_NULL, _DT_STRTAB, _DT_RPATH, _DT_RUNPATH = 0, 5, 15, 29
+
+
+def set_search_path(library: Path, path: str) -> bool:
+    """Replace the search path (``DT_RUNPATH`` / ``DT_RPATH``) of the ELF file ``library`` by ``path``, in place.
+
+    A Python built from source names its own ``lib`` folder there, where the
+    loader would look first for the libraries it needs; ``$ORIGIN``-relative
+    paths keep it inside the FMU. The string is overwritten in the string
+    table, so ``path`` must be no longer than the old one. Returns False if
+    the file has no search path or ``path`` does not fit (nothing changed).
+    """
+    import struct
+
+    data = bytearray(library.read_bytes())
+    if data[:4] != b"\x7fELF" or data[4] != 2:  # 64-bit ELF only (x86_64)
+        return False
+    phoff, = struct.unpack_from("<Q", data, 32)
+    phentsize, phnum = struct.unpack_from("<HH", data, 54)
+    loads, dynamic = [], None
+    for k in range(phnum):
+        p_type, _, p_offset, p_vaddr, _, p_filesz, _, _ = struct.unpack_from("<IIQQQQQQ", data, phoff + k * phentsize)
+        if p_type == 1:  # PT_LOAD
+            loads.append((p_vaddr, p_offset, p_filesz))
+        elif p_type == 2:  # PT_DYNAMIC
+            dynamic = (p_offset, p_filesz)
+    if dynamic is None:
+        return False
+    tags: Dict[int, int] = {}
+    for at in range(dynamic[0], dynamic[0] + dynamic[1], 16):
+        tag, value = struct.unpack_from("<qQ", data, at)
+        if tag == _DT_NULL:
+            break
+        tags.setdefault(tag, value)
+    entry = tags.get(_DT_RUNPATH, tags.get(_DT_RPATH))
+    if entry is None or _DT_STRTAB not in tags:
+        return False
+    strtab = next((off + tags[_DT_STRTAB] - vaddr for vaddr, off, size in loads
+                   if vaddr <= tags[_DT_STRTAB] < vaddr + size), None)
+    if strtab is None:
+        return False
+    start = strtab + entry
+    old_length = data.index(b"\0", start) - start
+    new = path.encode()
+    if len(new) > old_length:
+        return False
+    data[start:start + old_length] = new + b"\0" * (old_length - len(new))
+    library.write_bytes(bytes(data))
+    return True
+
+
 def _strip(libraries: Sequence[Path]) -> None:
     """Drop the debugging sections of the copies ``libraries`` (``strip``, where binutils has it).
 
@@ -356,6 +408,10 @@ def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
     for ext in extensions:
         shutil.copy2(ext, home / "lib-dynload" / ext.name)
     _strip([lib / f"libpython{version}.so.1.0", *sorted((home / "lib-dynload").iterdir())])
+    # the building Python's lib folder out of their search paths: the runtime's lib folder instead
+    set_search_path(lib / f"libpython{version}.so.1.0", "$ORIGIN")
+    for ext in sorted((home / "lib-dynload").iterdir()):
+        set_search_path(ext, "$ORIGIN/../..")
     numpy_info = _copy_numpy(home / "site-packages")
     # the libraries the runtime's binaries need beyond the system's: beside libpython
     extra: Dict[str, str] = {}
@@ -382,7 +438,8 @@ def assemble_runtime(names: Iterable[str], dest: Path) -> dict:
                              + ", ".join(MARGIN) + ")",
                    "numpy": "folders " + ", ".join(NUMPY_PRUNED_DIRS) + "; files "
                             + ", ".join(NUMPY_PRUNED_SUFFIXES),
-                   "extension_modules": ", ".join(EXCLUDED) + " (OpenSSL: hashlib uses its own digests)"},
+                   "extension_modules": ", ".join(EXCLUDED) + " (they read or write files of the machine; hashlib "
+                                                               "and uuid use their own code)"},
     }
     return manifest
 
@@ -513,5 +570,5 @@ def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[
     return manifest, left
 
 
-__all__ = ["make_portable", "portable_runtime", "record_imports", "foreign_packages", "assemble_runtime", "glibc_floor",
+__all__ = ["make_portable", "portable_runtime", "record_imports", "foreign_packages", "set_search_path", "assemble_runtime", "glibc_floor",
            "runner_arguments", "stdlib_files", "RUNTIME", "MANIFEST", "SYSTEM_LIBRARIES"]

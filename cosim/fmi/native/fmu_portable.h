@@ -158,8 +158,12 @@ static int start_bundled_python(void)
     config.pathconfig_warnings = 0;
     config.module_search_paths_set = 1;
     PyStatus status = set_string(&config, &config.home, dir);
+    /* a path, not a name: a bare name would send the interpreter searching PATH for the
+     * machine's python3.X to call its sys.executable */
+    char program[PATH_MAX + 32];
+    snprintf(program, sizeof program, "%s/bin/python" FLEXCOSIM_PYTHON_VERSION, dir);
     if (!failed(status))
-        status = set_string(&config, &config.program_name, "python" FLEXCOSIM_PYTHON_VERSION);
+        status = set_string(&config, &config.program_name, program);
     int n = runtime_paths(dir, paths);
     for (int i = 0; i < n && !failed(status); i++) {
         wchar_t *wide = decode(paths[i], NULL);
