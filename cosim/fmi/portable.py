@@ -149,8 +149,11 @@ def record_imports(fmus: Sequence[Path], fmi: int, timeout: float = 300.0) -> Di
                 z.extractall(folder)
             env = {key: value for key, value in os.environ.items() if not key.startswith("PYTHON")}
             env.update(PYTHONPROFILEIMPORTTIME="1", FLEXCOSIM_NUMBA="0")
-            done = subprocess.run([str(runner), *runner_arguments(folder, fmi)], capture_output=True, text=True,
-                                  env=env, timeout=timeout)
+            try:
+                done = subprocess.run([str(runner), *runner_arguments(folder, fmi)], capture_output=True, text=True,
+                                      env=env, timeout=timeout)
+            except subprocess.TimeoutExpired:
+                raise BuildError(f"{fmu} did not finish two steps in the C runner within {timeout:g} s") from None
             if done.returncode != 0:
                 tail = " | ".join(done.stderr.strip().splitlines()[-3:])
                 raise BuildError(f"{fmu} did not run in the C runner (exit {done.returncode}): {tail}")

@@ -10,7 +10,7 @@ from ...engine.fmufile import fmi_version
 from ..hosts import find_hosts, format_hosts
 from .front import check_fmu
 from .outcome import CHECKS, FAILED, NOT_RUN, SKIPPED, UNUSABLE, Outcome, Problem
-from .portable import numpy_path_for
+from .portable import numpy_path_for, portability
 
 
 @dataclass
@@ -70,8 +70,6 @@ def _notes(name: str, outcomes: Dict[str, Outcome]) -> List[str]:
 
 def _portability(path: Path, run: bool, timeout: float, out: TextIO) -> List[Problem]:
     """Print whether the FMU at ``path`` is portable (and how its run with every Python hidden went)."""
-    from .portable import portability
-
     version = fmi_version(path).split(".")[0]
     if version not in ("2", "3"):
         return []
