@@ -221,10 +221,12 @@ def test_ecos_runs_the_portable_closed_loop_with_every_python_hidden(sandbox, st
     env["TMPDIR"] = str(scratch)
     done = subprocess.run(command, env=env, capture_output=True, text=True, cwd=str(out), timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    # the first FMU to start loaded its own libpython (ecos unpacks the FMUs under TMPDIR); the
-    # second runs in that interpreter
-    pythons = [f for f in _opened(trace) if Path(f).name == "libpython%d.%d.so.1.0" % sys.version_info[:2]]
-    assert len(pythons) == 1 and pythons[0].startswith(str(scratch) + "/"), pythons
+    # ecos unpacks both FMUs under TMPDIR (writing each one's libpython); the first FMU to start
+    # loaded its own libpython, and the second runs in that interpreter
+    libpython = "/libpython%d.%d.so.1.0" % sys.version_info[:2]
+    loaded = [line for line in trace.read_text().splitlines()
+              if libpython in line and "O_RDONLY" in line and " = -1 " not in line]
+    assert len(loaded) == 1 and f'"{scratch}/' in loaded[0], loaded
     rows = read_ecos_csv(out / "loop.csv")
     assert len(rows) == round(stop / h) + 1
     # our master's Jacobi run of the same loop; the columns that coincide row by row (the alignment
