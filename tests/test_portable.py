@@ -137,7 +137,10 @@ def test_each_fmu_runs_in_the_c_runner_with_every_python_hidden(sandbox, fmu_dir
 
 
 def _opened(trace: Path, attempts: bool = False):
-    """The files a run opened (successful ``openat`` calls of every process; ``attempts``: tried to) in an strace log."""
+    """The files a run opened (successful ``openat`` calls of every process) in an strace log.
+
+    ``attempts``: the files it tried to open, failed attempts included.
+    """
     files = []
     for line in trace.read_text().splitlines():
         if "openat(" in line and '"' in line and (attempts or (" = -1 " not in line and "<unfinished" not in line)):

@@ -573,5 +573,6 @@ def make_portable(fmus: Sequence[Path], fmi: int) -> Tuple[Optional[dict], Dict[
     return manifest, left
 
 
-__all__ = ["make_portable", "portable_runtime", "record_imports", "foreign_packages", "set_search_path", "assemble_runtime", "glibc_floor",
+__all__ = ["make_portable", "portable_runtime", "record_imports", "foreign_packages", "set_search_path",
+           "assemble_runtime", "glibc_floor",
            "runner_arguments", "stdlib_files", "RUNTIME", "MANIFEST", "SYSTEM_LIBRARIES"]

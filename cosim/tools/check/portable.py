@@ -159,7 +159,8 @@ def portability(fmu: Path, fmi: int, timeout: float = 600.0, run: bool = True) -
     lines = [f"portable: {name}: yes: Python {manifest['python']}, numpy {manifest['numpy']['numpy']}, "
              f"{len(manifest['stdlib_modules'])} standard-library modules, "
              f"{len(manifest['extension_modules'])} extension modules; needs Linux x86_64 with glibc "
-             f">= {manifest['glibc']}" + (f" and libstdc++ >= {manifest['glibcxx']}" if manifest.get("glibcxx") else "")]
+             f">= {manifest['glibc']}"
+             + (f" and libstdc++ >= {manifest['glibcxx']}" if manifest.get("glibcxx") else "")]
     problems: List[str] = []
     here = glibc_here()
     if here and _key(here) < _key(manifest["glibc"]):
