@@ -9,8 +9,9 @@ of the packager's binary and the folder ``python`` beside it, holding
 
 * ``lib/libpythonX.Y.so.1.0``: the building interpreter's shared library;
 * ``lib/pythonXY.zip``: the standard-library modules the FMU imports, whole
-  packages of them, compiled (hash-checked ``.pyc`` that are never checked,
-  so nothing is compiled or written at run time), with their sources;
+  packages of them, compiled (hash-based ``.pyc`` whose hash is never
+  checked, so nothing is compiled or written at run time), with their
+  sources;
 * ``lib/pythonX.Y/lib-dynload``: the standard library's extension modules
   it imports, as files (extension modules cannot be loaded from a zip);
 * ``lib/pythonX.Y/site-packages``: numpy (tests, f2py, typing stubs, C
@@ -19,6 +20,10 @@ of the packager's binary and the folder ``python`` beside it, holding
 * ``lib/lib*.so*``: any library those extension modules need beyond the C
   and C++ runtime of the operating system (:data:`SYSTEM_LIBRARIES`);
 * ``portable.json``: what was bundled, what was pruned, the glibc floor.
+
+The copies of libpython and of the extension modules lose their debugging
+sections (``strip``) and their library search path, which names the building
+Python's ``lib`` folder, is rewritten to the runtime's (:func:`set_search_path`).
 
 numba is not bundled (its LLVM alone is larger than the whole runtime): the
 bundled interpreter runs the models' numpy path, a Python host its own choice.
