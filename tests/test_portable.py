@@ -323,3 +323,22 @@ def test_the_fmi3_fmus_run_in_the_c_runner_with_every_python_hidden(sandbox, fmi
         rows, ordinary = _hidden_and_ordinary(runner3, 3, portable_dir3 / f"{m}.fmu", ordinary_dir / f"{m}.fmu",
                                               tmp_path)
         assert len(rows) == STEPS + 1 and rows == ordinary
+
+
+def test_the_bundled_python_ignores_the_environment_unless_flexcosim_python_asks(fmu_dir, portable_dir, runner,
+                                                                                  tmp_path):
+    """PYTHONPATH and PYTHONHOME reach no portable FMU; FLEXCOSIM_PYTHON chooses another Python on purpose."""
+    trap = tmp_path / "trap"
+    (trap / "numpy").mkdir(parents=True)
+    (trap / "numpy" / "__init__.py").write_text("raise ImportError('the numpy of PYTHONPATH was imported')\n")
+    mine = _extract(portable_dir / "CompositeNNController.fmu", tmp_path / "fmu")
+    argv = [str(runner), "--log", *runner_arguments(mine, 2, 3)]
+    hostile = dict(bare_env(), PYTHONPATH=str(trap), PYTHONHOME=str(trap), PYTHONSTARTUP=str(trap / "x.py"))
+    done = subprocess.run(argv, env=hostile, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "bundled with this FMU" in done.stderr
+    chosen = subprocess.run(argv, env=dict(bare_env(), FLEXCOSIM_PYTHON=sys.executable, FLEXCOSIM_NUMBA="0"),
+                            capture_output=True, text=True, timeout=300)
+    assert chosen.returncode == 0, chosen.stderr
+    assert "bundled with this FMU" not in chosen.stderr and f"({sys.executable})" in chosen.stderr
+    assert _rows(done.stdout) == _rows(chosen.stdout)
