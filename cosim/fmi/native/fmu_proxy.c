@@ -43,17 +43,7 @@
  * Python side handed over (flexcosim_window_direct), past pythonfmu's C++
  * path around a call; see the functions below.
  */
-#define _GNU_SOURCE
-#include <dlfcn.h>
-#include <limits.h>
-#include <math.h>
-#include <pthread.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/stat.h>
-#include <unistd.h>
-#include <wchar.h>
+#include "fmu_system.h"
 
 #include "fmi2Functions.h"
 
