@@ -2,6 +2,8 @@
 
 The master, one idea per module, each importing only those listed before it:
 
+* ``interrupt``: SIGINT and SIGTERM noted while a run steps, acted on
+  between communication points (:class:`~cosim.engine.interrupt.Interrupted`);
 * ``errors``: what a failed run, a bad system or an unusable FMU raises;
 * ``fmufile``: opening an FMU file, its ``fmiVersion``;
 * ``instance``: one FMU instance on fmpy (model description, library, life

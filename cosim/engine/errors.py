@@ -5,9 +5,12 @@ pass between the master's parts and never reach a caller.
 """
 from __future__ import annotations
 
+import signal
 from typing import Sequence
 
 import numpy as np
+
+from .interrupt import Interrupted
 
 
 class CosimulationError(RuntimeError):
@@ -56,16 +59,26 @@ class _Diverged(Exception):
         self.column, self.value, self.time = column, value, time
 
 
-class CosimulationInterrupted(KeyboardInterrupt):
-    """The run was interrupted (Ctrl-C); partial results are attached.
+class CosimulationInterrupted(Interrupted):
+    """The run was stopped by SIGINT or SIGTERM (or a KeyboardInterrupt); partial results are attached.
 
-    Subclasses ``KeyboardInterrupt`` so that an interrupt still stops the
-    caller. Attributes are those of :class:`CosimulationError`.
+    An :class:`~cosim.engine.interrupt.Interrupted`, so a ``KeyboardInterrupt``:
+    an interrupt still stops the caller.
+
+    Attributes
+    ----------
+    result : numpy.ndarray or None
+        The rows recorded up to the last completed communication point (same
+        columns as a full result).
+    time : float or None
+        The time of the last row [s] (the start time if there is none).
+    signum : int
+        The signal (``signal.SIGINT`` for a plain KeyboardInterrupt).
     """
 
     def __init__(self, message: str, result: np.ndarray | None = None,
-                 time: float | None = None):
-        super().__init__(message)
+                 time: float | None = None, signum: int = signal.SIGINT):
+        super().__init__(message, signum)
         self.result = result
         self.time = time
 

@@ -77,6 +77,7 @@ import logging
 import math
 import sys
 import time as _time
+from signal import SIGINT
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
@@ -94,6 +95,7 @@ from .errors import (
 )
 from .graph import GAUSS_SEIDEL
 from .factory import open_instance
+from .interrupt import Interrupted, acknowledge, deferred, signal_name
 from .instance import Instance
 from .loops import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AUTO, LoopConvergenceError, _LoopFailed
 from .plan import LoopOptions, _build_plan, _call_ops, _Plan, _record_columns, with_input_table
@@ -306,7 +308,13 @@ class Master:
         LoopConvergenceError
             An algebraic loop did not converge (a :class:`CosimulationError`).
         CosimulationInterrupted
-            KeyboardInterrupt during the run; ``.result`` as above.
+            SIGINT or SIGTERM (or a KeyboardInterrupt) during the run, an
+            :class:`~cosim.engine.interrupt.Interrupted`: the run stops between
+            two communication points, never inside an FMU (the signals are
+            only noted while it steps, :func:`cosim.engine.interrupt.deferred`);
+            every instance is freed and the master closed (its folders
+            deleted); ``.result`` holds the rows recorded so far, ``.time`` the
+            time of the last one, ``.signum`` the signal.
         AlgebraicLoopError, UnknownVariableError, ConnectionSpecError, ValueError
             Invalid system or arguments (raised before any FMU is initialized).
         """
@@ -344,9 +352,16 @@ class Master:
         self._used = True
         cursor = _Cursor(start_time)
         try:
-            self._initialize(plan, grouped, start_time, stop_time, step_size)
-            self._advance(plan, buffer, cursor, start_time, step_size, n_steps,
-                          record_every, stop_time, progress, checks)
+            # SIGINT/SIGTERM only noted until the loop looks: never an exception inside an FMU
+            with deferred() as noted:
+                self._initialize(plan, grouped, start_time, stop_time, step_size)
+                if noted[0]:
+                    raise Interrupted(signum=noted[0])
+                self._advance(plan, buffer, cursor, start_time, step_size, n_steps,
+                              record_every, stop_time, progress, checks, noted)
+                if noted[0]:
+                    # came after the last step: the run is whole, the command still stops
+                    raise Interrupted(signum=noted[0])
         except _Diverged as exc:
             partial = _to_result(buffer[:cursor.rows], plan.columns)
             name = plan.columns[exc.column - 1][0]
@@ -362,16 +377,27 @@ class Master:
                 f"{exc.residual:.3g} > tolerance {loop_tolerance:g} after {exc.iterations} passes "
                 f"({exc.method})", partial, cursor.time, exc.loop, exc.residual, exc.iterations) from None
         except KeyboardInterrupt as exc:
-            partial = _to_result(buffer[:cursor.rows], plan.columns)
-            self._abandon(None, force_close=True)
-            raise CosimulationInterrupted(
-                f"co-simulation interrupted at t={cursor.time:g}", partial, cursor.time) from exc
+            acknowledge()
+            raise self._interrupted(buffer, cursor, plan, start_time, getattr(exc, "signum", SIGINT)) from None
         except (_FMIStatus, _SetupFailure, FMICallException, Exception) as exc:
+            signum = acknowledge()
+            if signum:
+                # an FMU failed because it was interrupted (a second signal raised inside it): not its fault
+                raise self._interrupted(buffer, cursor, plan, start_time, signum) from None
             partial = _to_result(buffer[:cursor.rows], plan.columns)
             message, inst = self._describe_failure(exc, cursor.time)
             self._abandon(exc)
             raise CosimulationError(message, partial, cursor.time, inst) from exc
         return _to_result(buffer, plan.columns)
+
+    def _interrupted(self, buffer: np.ndarray, cursor: "_Cursor", plan: _Plan, t0: float,
+                     signum: int) -> CosimulationInterrupted:
+        """The exception of a run stopped by ``signum``, with its rows; every instance freed, the master closed."""
+        partial = _to_result(buffer[:cursor.rows], plan.columns)
+        reached = float(partial["time"][-1]) if len(partial) else t0
+        self._abandon(None, force_close=True)
+        return CosimulationInterrupted(f"co-simulation interrupted by {signal_name(signum)} at t={reached:g}",
+                                       partial, reached, signum)
 
     def default_outputs(self) -> list[str]:
         """What :meth:`run` records without ``outputs``: every numeric output of every instance."""
@@ -416,8 +442,14 @@ class Master:
     @staticmethod
     def _advance(plan: _Plan, buffer: np.ndarray, cursor: "_Cursor", t0: float, h: float,
                  n_steps: int, k: int, stop: float, progress: bool | None,
-                 checks: Sequence[tuple] = ()) -> None:
-        """The stepping loop; every name it touches per step is a local."""
+                 checks: Sequence[tuple] = (), noted: Sequence[int] = (0,)) -> None:
+        """The stepping loop; every name it touches per step is a local.
+
+        ``noted`` is :func:`cosim.engine.interrupt.deferred`'s note, looked at
+        after every step: a signal there stops the loop with
+        :class:`~cosim.engine.interrupt.Interrupted` between two
+        communication points.
+        """
         pre, post, rec_ops, steps = plan.pre_ops, plan.post_ops, plan.record_ops, plan.step_ops
         copies = plan.record_copies
         bar = _ProgressBar(n_steps, progress)
@@ -461,6 +493,8 @@ class Master:
                     if status > 1:
                         raise _FMIStatus(tag, status)
                 n += 1
+                if noted[0]:
+                    raise Interrupted(signum=noted[0])
                 if n == next_tick:
                     bar.tick(n)
                     next_tick += _TICK

@@ -238,14 +238,22 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     A failing or diverging run returns its partial result, with ``metrics["status"]``
     set to ``"diverged"`` and ``metrics["diverged_at"]``/``cause`` explaining it.
 
+    A run stopped by SIGINT or SIGTERM is no divergence: what it co-simulated is written to ``out``
+    as a whole run's would be, with ``metrics["status"] = "interrupted"``,
+    ``metrics["interrupted_at"]`` the time of the last row and ``metrics["signal"]`` its name, and
+    the :class:`~cosim.engine.CosimulationInterrupted` is raised again, its ``where`` set to ``out``.
+
     Raises
     ------
+    cosim.engine.CosimulationInterrupted
+        SIGINT or SIGTERM while the run stepped (after ``out`` was written, see above).
     RunSpecError
         An unknown output (with the close names), an interval that is no multiple of ``step``, an
         input table that does not fit the loop, a result file name of an unknown format; before
         anything runs.
     """
-    from ..engine import CosimulationError, Master, UnknownVariableError
+    from ..engine import CosimulationError, CosimulationInterrupted, Master, UnknownVariableError
+    from ..engine.interrupt import signal_name
     from ..engine.master import interval_steps, step_count
     from ..engine.result import check_result_name
 
@@ -262,7 +270,7 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
         raise RunSpecError(str(exc)) from None
     system = loop_system(scenario, controller, fmu_dir, overrides, arm)
     started = time.perf_counter()
-    error = None
+    error = interrupted = None
     with Master(system) as engine:
         extra = extra_outputs(engine, output, arm.n)
         try:
@@ -272,6 +280,12 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
                                 input=tables or None)
         except CosimulationError as exc:
             result, error = exc.result, str(exc)
+        except CosimulationInterrupted as exc:
+            result, interrupted = exc.result, exc
+            if out is not None:
+                exc.where = Path(out)
+            if result is None or len(result) == 0:
+                raise
         except (ValueError, UnknownVariableError) as exc:
             # the master checks its arguments before any FMU is initialized
             raise RunSpecError(str(exc)) from None
@@ -292,6 +306,11 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
         metrics["status"] = "diverged"
         metrics["diverged_at"] = float(result["time"][-1])
         metrics["cause"] = error.splitlines()[0][:300]
+    if interrupted is not None:
+        # the rows so far are as good as a whole run's, there are just fewer of them
+        metrics["status"] = "interrupted"
+        metrics["interrupted_at"] = float(result["time"][-1])
+        metrics["signal"] = signal_name(interrupted.signum)
     metrics.update(scenario=scenario, controller=controller, master=master, step=step,
                    wall_time_s=round(wall, 3))
     if overrides:
@@ -299,7 +318,11 @@ def run_scenario(scenario: str, controller: str = "composite", fmu_dir: Path = P
     run = Run(scenario, controller, result, metrics, wall, error, arm, reference, qd,
               None if output is None else list(output), every, step_count(0.0, stop_time, step))
     if out is not None:
-        write_run(run, Path(out), results)
+        # no figures when stopped: the command is to end within a second or two
+        write_run(run, Path(out), results, figures=interrupted is None)
+    if interrupted is not None:
+        interrupted.run = run
+        raise interrupted
     return run
 
 
@@ -331,14 +354,16 @@ def extra_outputs(engine, output: Optional[Sequence[str]], n: int) -> List[str]:
     return [name for name in output if name not in default and name not in reference_names(n)]
 
 
-def write_run(run: Run, out: Path, results: str = "results.csv") -> None:
+def write_run(run: Run, out: Path, results: str = "results.csv", figures: bool = True) -> None:
     """The results file (``results``: its name, whose suffix chooses the format), ``metrics.json``
-    and the figures of one run."""
+    and, with ``figures``, the figures of one run."""
     from ..engine.result import write_result
 
     out.mkdir(parents=True, exist_ok=True)
     write_result(run.recorded(), out / results)
     write_json(out / "metrics.json", run.metrics)
+    if not figures:
+        return
     plot_runs([run], out / "tracking_error.png", f"{run.scenario}: tracking error q - q_d")
     plot_torques([run], out / "torque.png", f"{run.scenario}: motor torque")
 
@@ -417,7 +442,8 @@ def markdown_table(runs: Iterable[Run]) -> str:
              "|---|---|" + "---|" * (3 * n) + "---|"]
     for run in runs:
         m = run.metrics
-        status = m["status"] if m["diverged_at"] is None else f"{m['status']} at t = {m['diverged_at']:.3f} s"
+        at = m["diverged_at"] if m["diverged_at"] is not None else m.get("interrupted_at")
+        status = m["status"] if at is None else f"{m['status']} at t = {at:.3f} s"
         cells = [f"{_cell(m[f'joint{i}']['rms_e_settled'])} | {_cell(m[f'joint{i}']['max_e_settled'])}"
                  for i in joints]
         cells += [_cell(m[f"joint{i}"]["peak_tau"], "{:.1f}") for i in joints]
@@ -439,9 +465,17 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     with ``output`` and ``output_interval`` as in :func:`run_scenario` (default: no results files).
     ``input``: tables of signals fed to every run, as in :func:`run_scenario`; ``report.md`` names
     the inputs they drive.
+
+    Raises
+    ------
+    cosim.engine.CosimulationInterrupted
+        SIGINT or SIGTERM during a run: no further run starts; ``report.md`` and ``metrics.json``
+        hold the runs so far, the stopped one last with the status ``interrupted``.
     """
     from tqdm import tqdm
 
+    from ..engine import CosimulationInterrupted
+    from ..engine.interrupt import signal_name
     from ..engine.result import write_result
 
     arm = arm or _arm()
@@ -451,14 +485,29 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
     controllers = list(controllers or arm.controllers())
     runs: List[Run] = []
     pairs = [(s, c) for s in scenarios for c in controllers]
-    for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
-        run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
-                           arm=arm, output=output, output_interval=output_interval,
-                           results=results or "results.csv", input=input)
+
+    def keep(run: Run) -> None:
         if results is not None:
-            (out / f"{s}-{c}").mkdir(exist_ok=True)
-            write_result(run.recorded(), out / f"{s}-{c}" / results)
+            (out / f"{run.scenario}-{run.controller}").mkdir(exist_ok=True)
+            write_result(run.recorded(), out / f"{run.scenario}-{run.controller}" / results)
         runs.append(run)
+    for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
+        try:
+            run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
+                               arm=arm, output=output, output_interval=output_interval,
+                               results=results or "results.csv", input=input)
+        except CosimulationInterrupted as exc:
+            # the runs so far, the stopped one last (its status says so), and no further run
+            finished = len(runs)
+            if getattr(exc, "run", None) is not None:
+                keep(exc.run)
+            if runs:
+                (out / "report.md").write_text(f"Interrupted by {signal_name(exc.signum)} after {finished} of "
+                                               f"{len(pairs)} runs.\n\n" + markdown_table(runs))
+            write_json(out / "metrics.json", [r.metrics for r in runs])
+            exc.where = out
+            raise
+        keep(run)
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         where = f" ({arm.figure(s)})" if arm.figure(s) else ""

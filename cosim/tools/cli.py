@@ -30,6 +30,7 @@ from .arguments import Parser, UsageError, check_numbers, one_line
 from .cli_fmus import add_bench_command, add_check_command
 from .cli_inputs import resolve_robot
 from .cli_loop import add_loop_commands
+from .cli_signals import interrupt_status, interrupted_line
 from .cli_studies import add_study_commands
 
 EPILOG = """\
@@ -38,7 +39,9 @@ or checks it could not run (it prints how many); 2 bad input, found before
 anything runs: a bad option value, an output that cannot be written, a
 missing or corrupt FMU or one that cannot run here (no binary for this
 platform, no Python code), an SSP connection to a variable its FMU lacks;
-130 interrupted. Every error is one line on stderr.
+130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM: what ran so far is kept,
+and one line on stderr says where (and how to continue, where a command can).
+Every error is one line on stderr.
 
 FMUs: without --fmu-dir, a command builds the FMUs it needs into build/fmus
 (build/fmus/ROBOT for a robot) when one is missing; a folder given with
@@ -60,18 +63,38 @@ def _parser() -> Parser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input) or 130 (Ctrl-C).
+    """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input), 130 (SIGINT) or 143 (SIGTERM).
 
     ``check`` returns 1 when it found problems or could not run a check (it
     prints how many). Bad input is 2 whichever layer finds it: a
     :class:`~cosim.tools.arguments.UsageError` of the command line, or the
     engine's errors for an unusable FMU, an unknown variable, a malformed
     connection or a refused algebraic loop, all raised before the first step.
+
+    While it runs, SIGINT and SIGTERM raise :class:`~cosim.engine.interrupt.Interrupted`
+    (:func:`cosim.engine.interrupt.raising`; a co-simulation only notes them and stops between two
+    communication points); the command keeps what ran so far and the status is 130 or 143, with
+    one line on stderr (:func:`~cosim.tools.cli_signals.interrupted_line`).
     """
+    from ..engine.interrupt import raising
+
+    # SIGTERM unwinds the command as Ctrl-C does (temporary folders removed, what ran kept)
+    with raising():
+        try:
+            return _main(argv)
+        except KeyboardInterrupt as exc:
+            # an interrupt while parsing, or let through by a command's own handling
+            print(interrupted_line("flexcosim", exc, argv), file=sys.stderr)
+            return interrupt_status(exc)
+
+
+def _main(argv: Optional[List[str]]) -> int:
     from ..engine.errors import (AlgebraicLoopError, ConnectionSpecError, UnknownVariableError,
                                  UnsupportedFMUError)
 
     args = _parser().parse_args(argv)
+    # what a command that can go on prints to continue with
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         check_numbers(args)
         resolve_robot(args)
@@ -83,9 +106,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         # refused by --loop-method none; all are found before the first step
         print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        print(interrupted_line(f"flexcosim {args.command}", exc, argv), file=sys.stderr)
+        return interrupt_status(exc)
     except (ValueError, KeyError, RuntimeError, OSError, MemoryError, zipfile.BadZipFile) as exc:
         print(f"flexcosim {args.command}: error: {_running_error(exc)}", file=sys.stderr)
         return 1
