@@ -32,6 +32,13 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     -------
     int
         0, the exit status of ``flexcosim demo``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        SIGINT or SIGTERM (:class:`cosim.engine.CosimulationInterrupted` while a run steps): the
+        runs so far are in ``out``, the stopped one's metrics marked ``interrupted``
+        (:func:`~cosim.experiments.runs.run_scenario`); ``where`` is set to ``out``.
     """
     from .arms import arm as paper_arm
     from .metrics import SETTLED_FROM
@@ -47,8 +54,13 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     controllers = arm.DEMO_CONTROLLERS
     where = f"{arm.tag} ({arm.n} joints), nominal" if arm.tag else "nominal"
     for controller in controllers:
-        run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller,
-                           progress=progress, arm=arm)
+        try:
+            run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller,
+                               progress=progress, arm=arm)
+        except KeyboardInterrupt as exc:
+            # the runs so far are in their folders (the stopped one marked interrupted); no table
+            exc.where = out
+            raise
         runs.append(run)
         print(f"{where} / {controller}: {horizon:g} s co-simulated in {run.wall_time:.1f} s "
               f"({run.wall_time / horizon * 1e3 / (1 / sc.STEP) * 1e3:.0f} us per 1 ms step)")

@@ -236,6 +236,10 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     cosim.experiments.runs.RunSpecError
         An ``output`` that is no variable of a loop, an interval that is no multiple of ``step``,
         a ``results`` name of an unknown format; before any run.
+    KeyboardInterrupt
+        SIGINT or SIGTERM (:class:`cosim.engine.CosimulationInterrupted` from a run in this
+        process): ``learning.json`` holds the runs that finished, with ``"status": "interrupted"``
+        (and their time series files, with ``results``); ``where`` is set to ``out``.
     """
     from ..engine.master import interval_steps
     from ..engine.result import check_result_name, write_result
@@ -253,6 +257,7 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     if overrides:
         samples = [s.with_overrides(overrides) for s in samples]
     write = None
+    finished: List[Dict[str, object]] = []
     if results is not None:
         try:
             check_result_name(results)
@@ -272,8 +277,21 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                 write_result(series, folder / results)
     out.mkdir(parents=True, exist_ok=True)
     stop = horizon(periods) * period / PERIOD
-    result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
-                       progress=progress, callback=write)
+
+    def arrived(row):
+        if write is not None:
+            write(row)
+        finished.append(row)
+    try:
+        result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
+                           progress=progress, callback=arrived)
+    except KeyboardInterrupt as exc:
+        # the runs that finished are kept; the tables need every run, so they wait for a new one
+        write_json(out / "learning.json", {"status": "interrupted", "periods": periods, "period": period,
+                                           "reference": reference, "step": step, "finished": len(finished),
+                                           "of": len(samples), "runs": finished})
+        exc.where = out
+        raise
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
     count = f"{periods} period{'s' if periods != 1 else ''}"

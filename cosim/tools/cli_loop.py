@@ -276,10 +276,15 @@ def _cmd_simulate(args) -> int:
         # a diverged run is a result, as for `run`: its rows up to the bound are kept
         result, status = exc.result, f"diverged at t = {exc.time:.3f} s ({one_line(exc)})"
     except CosimulationInterrupted as exc:
+        # the rows so far as a whole run's would be written (not a failure), then the usual 130/143
         if exc.result is not None and len(exc.result):
             out.mkdir(parents=True, exist_ok=True)
-            write_result(exc.result, path)
-            print(f"status: interrupted at t = {exc.time:.3f} s ({len(exc.result)} rows in {path})")
+            kept = _chosen_rows(exc.result, chosen, recording["output_interval"], step,
+                                step_count(start, stop, step))
+            write_result(kept, path)
+            print(f"{len(kept)} rows, t = {kept['time'][0]:g} .. {kept['time'][-1]:g} s -> {path}")
+            print(f"status: interrupted at t = {exc.time:.3f} s")
+            exc.where = out
         raise
     except CosimulationError as exc:
         # keep what was computed before the failure

@@ -9,6 +9,7 @@ from .cli_inputs import (check_readme, ensure_fmus, loop_fmus, overrides_of, pro
                          tagged_folder)
 from .cli_options import (build_option, dask_options, fmu_dir_option, output_options, reference_option, robot_option,
                           set_option)
+from .cli_signals import command_line, mark
 from .readme import replace_between_markers
 
 _LEARNING_MARKERS = ("<!-- learning:begin (written by flexcosim learn --readme) -->", "<!-- learning:end -->")
@@ -106,10 +107,14 @@ def _cmd_sweep(args) -> int:
     ensure_fmus(args, loop_fmus(args, controllers))
     # the gains study's PD baseline takes the plant's values only (gains.baseline_overrides)
     overrides = overrides_of(args, [args.base] if args.kind == "gains" else controllers)
-    info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
-                 workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
-                 overrides=overrides, resume=args.resume, reference=None if reference is None else args.reference,
-                 **options)
+    try:
+        info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
+                     workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
+                     overrides=overrides, resume=args.resume,
+                     reference=None if reference is None else args.reference, **options)
+    except KeyboardInterrupt as exc:
+        # the journal in --out keeps every finished row: --resume runs only the rest
+        raise mark(exc, out, command_line(args.argv, ["--resume"]))
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -142,6 +147,8 @@ def _cmd_learn(args) -> int:
                                **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
+    except KeyboardInterrupt as exc:
+        raise mark(exc, out)
     table = (out / "ablation.md").read_text()
     print(table)
     if args.readme:
@@ -164,7 +171,11 @@ def _cmd_longrun(args) -> int:
     plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
     out = Path(args.out)
     check_output(out, "--out")
-    info = study(out, plan, workers=args.workers, progress=progress(args))
+    try:
+        info = study(out, plan, workers=args.workers, progress=progress(args))
+    except KeyboardInterrupt as exc:
+        # the study's journal in --out keeps every finished run: the same command resumes it
+        raise mark(exc, out, command_line(args.argv))
     print((out / "ranking.md").read_text())
     print((out / "heldout.md").read_text().split("\n\n")[2])
     print(f"{info['runs']} runs, {info['task_seconds']:.0f} s of task time "
