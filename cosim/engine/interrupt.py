@@ -29,7 +29,7 @@ import signal
 import threading
 from typing import Iterator, List, Optional
 
-__all__ = ["Interrupted", "acknowledge", "deferred", "exit_code", "last_signal", "raising", "received", "signal_name"]
+__all__ = ["Interrupted", "acknowledge", "deferred", "exit_code", "last_signal", "raising", "received", "signal_name", "signal_of"]
 
 #: The signals handled here.
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -97,6 +97,12 @@ _LAST = [0]
 def received() -> int:
     """The signal noted by :func:`deferred` and not yet acted on, 0 if none."""
     return _NOTED[0]
+
+
+def signal_of(exc: BaseException) -> int:
+    """The signal that raised ``exc``: its own (an :class:`Interrupted`), else the last one a handler of
+    this module saw, else SIGINT (a plain ``KeyboardInterrupt``)."""
+    return int(getattr(exc, "signum", 0) or _LAST[0] or signal.SIGINT)
 
 
 def _in_main_thread() -> bool:

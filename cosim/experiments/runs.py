@@ -468,14 +468,14 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
 
     Raises
     ------
-    cosim.engine.CosimulationInterrupted
-        SIGINT or SIGTERM during a run: no further run starts; ``report.md`` and ``metrics.json``
-        hold the runs so far, the stopped one last with the status ``interrupted``.
+    KeyboardInterrupt
+        SIGINT or SIGTERM (:class:`cosim.engine.CosimulationInterrupted` while a run steps): no
+        further run starts; ``report.md`` and ``metrics.json`` hold the runs so far, a run stopped
+        while it stepped last with the status ``interrupted``; ``where`` is set to ``out``.
     """
     from tqdm import tqdm
 
-    from ..engine import CosimulationInterrupted
-    from ..engine.interrupt import signal_name
+    from ..engine.interrupt import signal_name, signal_of
     from ..engine.result import write_result
 
     arm = arm or _arm()
@@ -496,13 +496,13 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
             run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
                                arm=arm, output=output, output_interval=output_interval,
                                results=results or "results.csv", input=input)
-        except CosimulationInterrupted as exc:
+        except KeyboardInterrupt as exc:
             # the runs so far, the stopped one last (its status says so), and no further run
             finished = len(runs)
             if getattr(exc, "run", None) is not None:
                 keep(exc.run)
             if runs:
-                (out / "report.md").write_text(f"Interrupted by {signal_name(exc.signum)} after {finished} of "
+                (out / "report.md").write_text(f"Interrupted by {signal_name(signal_of(exc))} after {finished} of "
                                                f"{len(pairs)} runs.\n\n" + markdown_table(runs))
             write_json(out / "metrics.json", [r.metrics for r in runs])
             exc.where = out

@@ -9,22 +9,14 @@ that does); :func:`interrupted_line` makes the one line of stderr from them.
 from __future__ import annotations
 
 import shlex
-import signal
 import sys
 from pathlib import Path
 from typing import List, Optional, Sequence
 
 
-def signal_of(exc: BaseException) -> int:
-    """The signal that raised ``exc``: its own, else the last one our handlers saw, else SIGINT."""
-    from ..engine.interrupt import last_signal
-
-    return int(getattr(exc, "signum", 0) or last_signal() or signal.SIGINT)
-
-
 def interrupt_status(exc: BaseException) -> int:
     """The exit status of a command stopped by ``exc``: 130 for SIGINT, 143 for SIGTERM."""
-    from ..engine.interrupt import exit_code
+    from ..engine.interrupt import exit_code, signal_of
 
     return exit_code(signal_of(exc))
 
@@ -35,7 +27,7 @@ def interrupted_line(prefix: str, exc: BaseException, argv: Optional[Sequence[st
     The time is there when a co-simulation was stopped (``exc.time``), the folder when the command
     kept something (``exc.where``), then ``"; continue with: ..."`` when it can go on (``exc.resume``).
     """
-    from ..engine.interrupt import signal_name
+    from ..engine.interrupt import signal_name, signal_of
 
     text = f"{prefix}: interrupted by {signal_name(signal_of(exc))}"
     at = getattr(exc, "time", None)

@@ -1,0 +1,246 @@
+"""SIGINT and SIGTERM, sent as a terminal or a batch system sends them, to every kind of command.
+
+Each command runs in a session of its own (``start_new_session``) with its
+stderr on a pseudo-terminal, so that it shows the progress bars a user sees;
+a test waits until the command has really started (a bar that counts steps or
+runs, a log line, a child process), then sends the signal to the process or
+to its whole group. Every command must end with 130 (SIGINT) or 143 (SIGTERM),
+say in one line what it kept, never call the interruption a divergence or an
+FMU failure, keep its rows so far readable, and leave no temporary folder and
+no process behind.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import select
+import signal
+import struct
+import subprocess
+import sys
+import termios
+import time
+from pathlib import Path
+
+import pytest
+from fmpy.util import read_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+# the pattern of a tqdm bar that has counted something: "| 2048/400000 ["
+_COUNTED = re.compile(r"\|\s*([1-9]\d*)/(\d+) \[")
+_LINE = re.compile(r"flexcosim (\w+): interrupted by (SIGINT|SIGTERM)(?: at t = ([0-9.]+) s)?"
+                   r"(?:; results so far in ([^;\r\n]+?)/)?(?:; continue with: ([^\r\n]+))?\r?$", re.M)
+# seconds a command may take to start and to stop; only a bound against hanging, never asserted on
+_PATIENCE = 240.0
+
+
+class Command:
+    """A ``flexcosim`` command in a session of its own, its stderr a pseudo-terminal."""
+
+    def __init__(self, args, tmp_path: Path):
+        self.tmp = tmp_path / "tmp"
+        self.tmp.mkdir()
+        master, slave = os.openpty()
+        # a terminal of 24 x 120 (a new one has none, and a bar of no width shows nothing)
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))
+        env = dict(os.environ, TMPDIR=str(self.tmp), PYTHONPATH=str(ROOT))
+        self.proc = subprocess.Popen([sys.executable, "-m", "cosim.tools.cli", *map(str, args)], cwd=tmp_path,
+                                     env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave,
+                                     start_new_session=True)
+        os.close(slave)
+        self.pty, self.err = master, ""
+
+    def _read(self, seconds: float) -> bool:
+        """Read what the command wrote to its terminal for up to ``seconds``; False at its end."""
+        ready, _, _ = select.select([self.pty], [], [], seconds)
+        if not ready:
+            return True
+        try:
+            data = os.read(self.pty, 65536)
+        except OSError:  # EIO: the command closed its terminal
+            return False
+        self.err += data.decode("utf-8", "replace")
+        return bool(data)
+
+    def wait_for(self, started) -> None:
+        """Read until ``started(self)`` is true (the command has begun the work to interrupt)."""
+        deadline = time.monotonic() + _PATIENCE
+        while not started(self):
+            assert self.proc.poll() is None, f"ended with {self.proc.returncode} before it started:\n{self.err}"
+            assert time.monotonic() < deadline, f"did not start:\n{self.err}"
+            self._read(0.2)
+
+    def stop(self, signum: int, group: bool):
+        """Send ``signum`` (to the whole group with ``group``); the exit status and the one line it printed."""
+        (os.killpg if group else os.kill)(self.proc.pid, signum)
+        out, _ = self.proc.communicate(timeout=_PATIENCE)
+        while self._read(0.5):
+            pass
+        os.close(self.pty)
+        self.out = out.decode()
+        lines = _LINE.findall(self.err)
+        assert len(lines) == 1, f"not one interrupted line:\n{self.err}"
+        return self.proc.returncode, lines[0]
+
+    def assert_clean(self) -> None:
+        """No temporary file and no process of the command's group left."""
+        assert not list(self.tmp.iterdir()), f"left in the temporary folder: {sorted(os.listdir(self.tmp))}"
+        assert not _group(self.proc.pid), f"processes left: {_group(self.proc.pid)}"
+        for word in ("diverged", "fmi2Error", "fmi3Error", "Traceback", "failed"):
+            assert word not in self.err + self.out, f"{word!r} in the output:\n{self.out}\n{self.err}"
+
+
+def _group(pgid: int) -> list:
+    """The processes whose group is ``pgid`` (their pids), zombies not counted."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+def counted(cmd: Command) -> bool:
+    """A progress bar has counted steps (the master's) or runs (a study's)."""
+    return _COUNTED.search(cmd.err) is not None
+
+
+def _code(signum: int) -> int:
+    return {signal.SIGINT: 130, signal.SIGTERM: 143}[signum]
+
+
+def _kept_run(folder: Path, at: float, signame: str) -> None:
+    """``folder`` holds a run stopped at ``at``: metrics marked interrupted, every row up to then."""
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["status"] == "interrupted" and metrics["signal"] == signame
+    assert metrics["diverged_at"] is None
+    assert metrics["interrupted_at"] == pytest.approx(at, abs=5e-4) and at > 0
+    rows = read_csv(folder / "results.csv")
+    assert rows["time"][0] == 0.0 and rows["time"][-1] == metrics["interrupted_at"]
+    # every communication point up to the one reached: nothing cut short
+    assert len(rows) == round(metrics["interrupted_at"] / metrics["step"]) + 1
+
+
+@pytest.fixture(scope="module")
+def fmu3_dir(tmp_path_factory):
+    from cosim.fmi.export import build_all
+
+    out = tmp_path_factory.mktemp("fmus")
+    build_all(out, fmi=(3,))
+    return out / "fmi3"
+
+
+@pytest.mark.parametrize("fmi,signum,group", [(2, signal.SIGINT, True), (3, signal.SIGTERM, False)],
+                         ids=["fmi2-SIGINT-group", "fmi3-SIGTERM"])
+def test_run(fmi, signum, group, fmu_dir, fmu3_dir, tmp_path):
+    folder = fmu_dir if fmi == 2 else fmu3_dir
+    cmd = Command(["run", "nominal", "--stop-time", 400, "--fmi", fmi, "--fmu-dir", folder, "--out", "r"], tmp_path)
+    cmd.wait_for(counted)
+    code, (name, signame, at, where, resume) = cmd.stop(signum, group)
+    assert code == _code(signum) and name == "run" and signame == signal.Signals(signum).name
+    assert Path(where) == Path("r") and not resume
+    _kept_run(tmp_path / "r", float(at), signame)
+    cmd.assert_clean()
+
+
+def test_simulate(fmu_dir, tmp_path):
+    from cosim.experiments.runs import write_loop_ssp
+
+    ssp = write_loop_ssp(tmp_path / "loop.ssp", fmu_dir=fmu_dir)
+    cmd = Command(["simulate", ssp, "--stop-time", 400, "--out", "s"], tmp_path)
+    cmd.wait_for(counted)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGTERM, True)
+    assert code == 143 and name == "simulate" and Path(where) == Path("s")
+    rows = read_csv(tmp_path / "s" / "results.csv")
+    assert float(at) > 0 and rows["time"][-1] == pytest.approx(float(at), abs=5e-4)
+    assert len(rows) == round(rows["time"][-1] / 1e-3) + 1
+    assert f"status: interrupted at t = {at} s" in cmd.out
+    cmd.assert_clean()
+
+
+def test_demo(fmu_dir, tmp_path):
+    import shutil
+
+    # demo builds into --fmu-dir: a copy, so the session's FMUs stay as they are
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    cmd = Command(["demo", "--stop-time", 400, "--fmu-dir", fmus, "--out", "d"], tmp_path)
+    cmd.wait_for(counted)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGINT, False)
+    assert code == 130 and name == "demo" and Path(where) == Path("d")
+    _kept_run(tmp_path / "d" / "composite", float(at), "SIGINT")
+    # no line that says the horizon was co-simulated, and no table of a comparison that did not happen
+    assert "co-simulated" not in cmd.out and not (tmp_path / "d" / "table.md").exists()
+    cmd.assert_clean()
+
+
+def test_report(fmu_dir, tmp_path):
+    cmd = Command(["report", "--scenario", "nominal", "--controller", "pd", "--controller", "composite",
+                   "--stop-time", 60, "--fmu-dir", fmu_dir, "--out", "rep"], tmp_path)
+    # the first run is done: the second is on its way
+    cmd.wait_for(lambda c: re.search(r"\|\s*1/2 \[", c.err) is not None)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGINT, True)
+    assert code == 130 and name == "report" and Path(where) == Path("rep")
+    metrics = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert [m["controller"] for m in metrics][0] == "pd" and metrics[0]["status"] == "ok"
+    table = (tmp_path / "rep" / "report.md").read_text()
+    assert table.startswith("Interrupted by SIGINT after 1 of 2 runs.")
+    if len(metrics) == 2:  # the second run had begun to step
+        assert metrics[1]["status"] == "interrupted" and metrics[1]["interrupted_at"] == pytest.approx(float(at),
+                                                                                                       abs=5e-4)
+        assert f"| interrupted at t = {metrics[1]['interrupted_at']:.3f} s |" in table
+    cmd.assert_clean()
+
+
+def test_learn_serial(fmu_dir, tmp_path):
+    cmd = Command(["learn", "nominal", "--controller", "pd", "--controller", "composite", "--periods", 3,
+                   "--workers", 0, "--fmu-dir", fmu_dir, "--out", "l"], tmp_path)
+    cmd.wait_for(lambda c: re.search(r"\|\s*1/2 \[", c.err) is not None)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGTERM, True)
+    assert code == 143 and name == "learn" and Path(where) == Path("l")
+    kept = json.loads((tmp_path / "l" / "learning.json").read_text())
+    assert kept["status"] == "interrupted" and kept["finished"] == 1 and kept["of"] == 2
+    assert kept["runs"][0]["controller"] == "pd" and kept["runs"][0]["status"] == "ok"
+    cmd.assert_clean()
+
+
+def test_sweep_serial(fmu_dir, tmp_path):
+    cmd = Command(["sweep", "robustness", "--samples", 3, "--workers", 0, "--stop-time", 40, "--fmu-dir", fmu_dir,
+                   "--out", "sw"], tmp_path)
+    cmd.wait_for(lambda c: re.search(r"\|\s*1/3 \[", c.err) is not None)
+    code, (name, signame, at, where, resume) = cmd.stop(signal.SIGINT, False)
+    assert code == 130 and name == "sweep" and Path(where) == Path("sw")
+    assert resume.startswith("flexcosim sweep robustness ") and resume.endswith(" --resume")
+    lines = [json.loads(line) for line in (tmp_path / "sw" / "rows.jsonl").read_text().splitlines() if line]
+    rows = [line for line in lines if "sample" in line]  # the first line is the journal's header
+    assert len(rows) >= 1 and all(row["status"] == "ok" for row in rows)
+    cmd.assert_clean()
+
+
+def test_bench(fmu_dir, tmp_path):
+    cmd = Command(["bench", "--fmu-dir", fmu_dir, "--stop-time", 1, "--repeats", 1, "--memory-steps", 0,
+                   "--accuracy-stop-time", 2, "--no-ecos", "--no-peers", "--no-robots"], tmp_path)
+    cmd.wait_for(lambda c: "timing floor" in c.err)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGTERM, True)
+    assert code == 143 and name == "bench"
+    cmd.assert_clean()
+
+
+def test_check(fmu_dir, tmp_path):
+    cmd = Command(["check", fmu_dir / "FlexibleJointRobot.fmu"], tmp_path)
+
+    def checking(c):
+        # the dynamic checks' child process is running the FMU
+        return any(b"--child" in Path(f"/proc/{pid}/cmdline").read_bytes() for pid in _group(c.proc.pid)
+                   if Path(f"/proc/{pid}/cmdline").exists())
+    cmd.wait_for(checking)
+    code, (name, signame, at, where, _) = cmd.stop(signal.SIGINT, True)
+    assert code == 130 and name == "check"
+    cmd.assert_clean()
