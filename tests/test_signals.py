@@ -183,11 +183,11 @@ def test_demo(fmu_dir, tmp_path):
 
 def test_report(fmu_dir, tmp_path):
     cmd = Command(["report", "--scenario", "nominal", "--controller", "pd", "--controller", "composite",
-                   "--stop-time", 60, "--fmu-dir", fmu_dir, "--out", "rep"], tmp_path)
+                   "--stop-time", 20, "--fmu-dir", fmu_dir, "--out", "rep"], tmp_path)
     # the first run is done: the second is on its way
     cmd.wait_for(lambda c: re.search(r"\|\s*1/2 \[", c.err) is not None)
     code, (name, signame, at, where, _) = cmd.stop(signal.SIGINT, True)
-    assert code == 130 and name == "report" and Path(where) == Path("rep")
+    assert code == 130 and name == "report" and Path(where) == Path("rep"), cmd.err
     metrics = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert [m["controller"] for m in metrics][0] == "pd" and metrics[0]["status"] == "ok"
     table = (tmp_path / "rep" / "report.md").read_text()
@@ -200,7 +200,7 @@ def test_report(fmu_dir, tmp_path):
 
 
 def test_learn_serial(fmu_dir, tmp_path):
-    cmd = Command(["learn", "nominal", "--controller", "pd", "--controller", "composite", "--periods", 3,
+    cmd = Command(["learn", "nominal", "--controller", "pd", "--controller", "composite", "--periods", 1,
                    "--workers", 0, "--fmu-dir", fmu_dir, "--out", "l"], tmp_path)
     cmd.wait_for(lambda c: re.search(r"\|\s*1/2 \[", c.err) is not None)
     code, (name, signame, at, where, _) = cmd.stop(signal.SIGTERM, True)
@@ -212,7 +212,7 @@ def test_learn_serial(fmu_dir, tmp_path):
 
 
 def test_sweep_serial(fmu_dir, tmp_path):
-    cmd = Command(["sweep", "robustness", "--samples", 3, "--workers", 0, "--stop-time", 40, "--fmu-dir", fmu_dir,
+    cmd = Command(["sweep", "robustness", "--samples", 3, "--workers", 0, "--stop-time", 10, "--fmu-dir", fmu_dir,
                    "--out", "sw"], tmp_path)
     cmd.wait_for(lambda c: re.search(r"\|\s*1/3 \[", c.err) is not None)
     code, (name, signame, at, where, resume) = cmd.stop(signal.SIGINT, False)

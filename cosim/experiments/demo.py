@@ -53,17 +53,17 @@ def demo(out: Path, stop_time: Optional[float] = None, fmu_dir: Path = Path("bui
     runs = []
     controllers = arm.DEMO_CONTROLLERS
     where = f"{arm.tag} ({arm.n} joints), nominal" if arm.tag else "nominal"
-    for controller in controllers:
-        try:
+    try:
+        for controller in controllers:
             run = run_scenario("nominal", controller, fmu_dir, stop_time=horizon, out=out / controller,
                                progress=progress, arm=arm)
-        except KeyboardInterrupt as exc:
-            # the runs so far are in their folders (the stopped one marked interrupted); no table
-            exc.where = out
-            raise
-        runs.append(run)
-        print(f"{where} / {controller}: {horizon:g} s co-simulated in {run.wall_time:.1f} s "
-              f"({run.wall_time / horizon * 1e3 / (1 / sc.STEP) * 1e3:.0f} us per 1 ms step)")
+            runs.append(run)
+            print(f"{where} / {controller}: {horizon:g} s co-simulated in {run.wall_time:.1f} s "
+                  f"({run.wall_time / horizon * 1e3 / (1 / sc.STEP) * 1e3:.0f} us per 1 ms step)")
+    except KeyboardInterrupt as exc:
+        # the runs so far are in their folders (the stopped one marked interrupted); no table
+        exc.where = out
+        raise
     versus = " vs ".join(c if c != "pd" else "PD" for c in controllers)
     versus = versus.replace("aim", "AIM")
     plot_runs(runs, out / "nominal_tracking_error.png", f"{where}: tracking error q - q_d, {versus}")

@@ -245,9 +245,10 @@ def _run_serial(function, tasks, args, progress, desc, callback, teardown) -> Ou
             for task in tasks:
                 row, seconds, pid = _timed(function, task, args)
                 rows[task.key], times[task.key], pids[task.key] = row, seconds, pid
-                bar.update()
+                # kept before it is counted: a row the bar shows is never lost to an interrupt
                 if callback is not None:
                     callback(row)
+                bar.update()
     finally:
         if teardown is not None:
             teardown()
@@ -282,9 +283,9 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
             if task.key in rows:
                 continue  # one row per task, whatever the scheduler did
             rows[task.key], times[task.key], pids[task.key] = row, seconds, pid
-            bar.update()
             if callback is not None:
                 callback(row)
+            bar.update()
     wall = time.perf_counter() - started
     missing = [t.key for t in tasks if t.key not in rows]
     if missing:

@@ -491,23 +491,22 @@ def report(out: Path, fmu_dir: Path = Path("build/fmus"), scenarios: Optional[Se
             (out / f"{run.scenario}-{run.controller}").mkdir(exist_ok=True)
             write_result(run.recorded(), out / f"{run.scenario}-{run.controller}" / results)
         runs.append(run)
-    for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
-        try:
-            run = run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
-                               arm=arm, output=output, output_interval=output_interval,
-                               results=results or "results.csv", input=input)
-        except KeyboardInterrupt as exc:
-            # the runs so far, the stopped one last (its status says so), and no further run
-            finished = len(runs)
-            if getattr(exc, "run", None) is not None:
-                keep(exc.run)
-            if runs:
-                (out / "report.md").write_text(f"Interrupted by {signal_name(signal_of(exc))} after {finished} of "
-                                               f"{len(pairs)} runs.\n\n" + markdown_table(runs))
-            write_json(out / "metrics.json", [r.metrics for r in runs])
-            exc.where = out
-            raise
-        keep(run)
+    try:
+        for s, c in tqdm(pairs, desc="report", unit="run", disable=not progress):
+            keep(run_scenario(s, c, fmu_dir, stop_time, step, master, progress=False, overrides=overrides,
+                              arm=arm, output=output, output_interval=output_interval,
+                              results=results or "results.csv", input=input))
+    except KeyboardInterrupt as exc:
+        # the runs so far, the stopped one last (its status says so), and no further run
+        finished = len(runs)
+        if getattr(exc, "run", None) is not None:
+            keep(exc.run)
+        if runs:
+            (out / "report.md").write_text(f"Interrupted by {signal_name(signal_of(exc))} after {finished} of "
+                                           f"{len(pairs)} runs.\n\n" + markdown_table(runs))
+        write_json(out / "metrics.json", [r.metrics for r in runs])
+        exc.where = out
+        raise
     for s in scenarios:
         mine = [r for r in runs if r.scenario == s]
         where = f" ({arm.figure(s)})" if arm.figure(s) else ""
