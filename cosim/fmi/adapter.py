@@ -43,10 +43,14 @@ hosts whose Python has nothing else installed.
 """
 from __future__ import annotations
 
+import _thread
 import enum
 import json
 import math
+import os
 import struct
+import sys
+import threading
 from typing import Any, Dict, List, Optional, Sequence
 
 from .window import INPUTS_PENDING, ON, OUTPUTS_VALID, runs
@@ -168,13 +172,87 @@ class AdapterError(ValueError):
     """A call the FMU rejects; its message is what the host's log shows."""
 
 
+class _InterruptRelay:
+    """Hands a KeyboardInterrupt raised inside the FMU's Python code back to a host written in Python.
+
+    A Python host (fmpy's ``simulate_fmu``, a user's script) that keeps Python's
+    default SIGINT handler gets its ``KeyboardInterrupt`` wherever the main thread
+    runs Python, most often in the FMU's model code. There the FMU's binary would
+    turn it into an error status, and the host would report a failing FMU
+    instead of stopping. The entry points catch it instead and finish the call
+    (:func:`_guarded`); :meth:`owe` raises it again as soon as the first frame
+    of the host's own code runs: a profile function of the main thread waits
+    for it, requests the interrupt and removes itself, so the host's code is
+    where Python raises it. Raising it from inside the FMU would only land in
+    the FMU again.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._previous = None
+        self._owed = False
+        # the frames of the FMU: its bundle (this file is BUNDLE/cosim/fmi/adapter.py) and the FMI
+        # library's Python side
+        self._root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) + os.sep
+
+    def _inside(self, frame) -> bool:
+        name = frame.f_code.co_filename
+        return name.startswith(self._root) or "pythonfmu" in name
+
+    def owe(self, frame) -> bool:
+        """Owe the host an interrupt caught in ``frame`` (inside the FMU, main thread); False when there is no
+        host to owe it to (no Python frame below the FMU's, or another thread) or one is owed already."""
+        host = frame
+        while host is not None and self._inside(host):
+            host = host.f_back
+        with self._lock:
+            if host is None or self._owed or threading.current_thread() is not threading.main_thread():
+                return False
+            self._owed = True
+        self._previous = sys.getprofile()
+        sys.setprofile(self._watch)
+        return True
+
+    def _watch(self, frame, event, arg) -> None:
+        if self._previous is not None:
+            self._previous(frame, event, arg)
+        if self._inside(frame):
+            return
+        # the host's code runs again: the call into the FMU has returned
+        sys.setprofile(self._previous)
+        self._previous = None
+        with self._lock:
+            self._owed = False
+        _thread.interrupt_main()
+
+
+_RELAY = _InterruptRelay()
+
+
+def _interrupted(name: str, model) -> None:
+    """A KeyboardInterrupt was caught in the entry point ``name`` of ``model`` (inside an FMU): owe it to the
+    host, or refuse the call.
+
+    The call is then run again from its start (every entry point leaves the FMU
+    as it was when it stops half-way: a step is rolled back). Without a host
+    written in Python to hand it to, or for a second interrupt before the first
+    reached the host, the call fails instead, as an interrupted call always did,
+    so that an FMU that does not return can still be stopped.
+    """
+    if not _RELAY.owe(sys._getframe(1)):
+        raise AdapterError("interrupted")
+    model.log(f"{name}: interrupted; the call is completed and the interrupt handed to the host")
+
+
 def _guarded(default=None):
     """Run an entry point so that no exception escapes into the FMI layer's binary.
 
     pythonfmu's binary turns any Python exception into fmi2Fatal; instead the
     message is logged with error status (the front binary then returns
     an error status for the call) and the call returns ``default``, leaving
-    the FMU unchanged.
+    the FMU unchanged. A ``KeyboardInterrupt`` (the Ctrl-C of a host written in
+    Python) is no failure of the FMU: the call is run again to its end and the
+    interrupt handed to the host (:class:`_InterruptRelay`).
     """
     def wrap(method):
         name = method.__name__
@@ -182,16 +260,29 @@ def _guarded(default=None):
         def guarded(self, *args):
             window = self._window
             try:
-                if window is not None and window.control[INPUTS_PENDING]:
-                    self._take_window_inputs()
-                return method(self, *args)
+                while True:
+                    try:
+                        if window is not None and window.control[INPUTS_PENDING]:
+                            self._take_window_inputs()
+                        return method(self, *args)
+                    except KeyboardInterrupt:
+                        if self.resources is None:
+                            raise  # the model used directly, no FMI binary in between
+                        # the host's, not the FMU's failure: see _InterruptRelay
+                        _interrupted(name, self)
             except AdapterError as exc:
                 self.log(f"{name}: {exc}", Status.error)
             except Exception as exc:  # a bug must still not take the host down
                 self.log(f"{name}: internal error {type(exc).__name__}: {exc}", Status.error)
             finally:
-                if window is not None:
-                    self._publish_window()
+                while window is not None:
+                    try:
+                        self._publish_window()
+                        break
+                    except KeyboardInterrupt:
+                        if self.resources is None:
+                            raise
+                        _interrupted(name, self)
             return default(self, *args) if callable(default) else default
         guarded.__name__ = name
         guarded.__doc__ = method.__doc__
@@ -344,11 +435,12 @@ class FmuAdapter:
     def _take_window_inputs(self) -> None:
         """Take in the inputs the front binary set in the window."""
         window = self._window
-        window.control[INPUTS_PENDING] = 0
         vals, shared = self._values, window.values
         for offset, packer, a, b in window.input_runs:
             vals[a:b] = packer.unpack_from(shared, offset)
         self._dirty = self._dirty or self._feedthrough
+        # taken only once all are in: a call interrupted half-way takes them again
+        window.control[INPUTS_PENDING] = 0
 
     def _publish_window(self) -> None:
         """After a call: show the front binary the inputs and, if up to date, the outputs."""
@@ -463,8 +555,8 @@ class FmuAdapter:
             # point; computing them now from stale inputs would be wasted work.
             if not self._feedthrough:
                 self._fresh_outputs()
-        except Exception:
-            # a failed step leaves the FMU where it was
+        except BaseException:
+            # a failed (or interrupted) step leaves the FMU where it was
             if saved[0] is not None:
                 self._values = saved[0]
             self._time, self._dirty = saved[1], saved[2]

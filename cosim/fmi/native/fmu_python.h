@@ -434,6 +434,10 @@ typedef struct {
     void (*dec_ref)(void *);
     void *(*occurred)(void);
     void (*clear)(void);
+    int (*matches)(void *);
+    void **keyboard_interrupt;
+    void (*set_interrupt)(void);
+    void *(*frame)(void);
     int ready;
 } PyCallApi;
 
@@ -450,26 +454,52 @@ static int py_call_api(void)
         *(void **)&py_call.dec_ref = dlsym(RTLD_DEFAULT, "Py_DecRef");
         *(void **)&py_call.occurred = dlsym(RTLD_DEFAULT, "PyErr_Occurred");
         *(void **)&py_call.clear = dlsym(RTLD_DEFAULT, "PyErr_Clear");
+        *(void **)&py_call.matches = dlsym(RTLD_DEFAULT, "PyErr_ExceptionMatches");
+        py_call.keyboard_interrupt = (void **)dlsym(RTLD_DEFAULT, "PyExc_KeyboardInterrupt");
+        *(void **)&py_call.set_interrupt = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
+        *(void **)&py_call.frame = dlsym(RTLD_DEFAULT, "PyEval_GetFrame");
         py_call.ready = py_call.ensure && py_call.release && py_call.call && py_call.as_long
-                        && py_call.dec_ref && py_call.occurred && py_call.clear ? 1 : -1;
+                        && py_call.dec_ref && py_call.occurred && py_call.clear && py_call.matches
+                        && py_call.keyboard_interrupt && py_call.set_interrupt && py_call.frame ? 1 : -1;
     }
     return py_call.ready == 1;
 }
 
 /* Call `function` (a borrowed PyObject *) with the doubles (t, h) if `timed`,
  * else with no argument: the int it returns, or -1 if it raised or returned
- * something else (the Python error is cleared). */
+ * something else (the Python error is cleared).
+ *
+ * A KeyboardInterrupt is a host's Ctrl-C that Python noticed as the call
+ * began (inside it, the Python side finishes the call itself and hands the
+ * interrupt on): the call is made again, and when a Python host called us
+ * (a Python frame is below) the interrupt is requested again, so that the
+ * host's own code raises it once this call has returned. A second one, or one
+ * with no Python host, fails the call. */
 static long py_call_status(void *function, int timed, double t, double h)
 {
     int gil = py_call.ensure();
-    void *result = timed ? py_call.call(function, "dd", t, h) : py_call.call(function, NULL);
-    long status = result != NULL ? py_call.as_long(result) : -1;
-    if (result == NULL || py_call.occurred() != NULL) {
-        py_call.clear();
-        status = -1;
-    }
-    if (result != NULL)
+    int interrupted = 0;
+    long status;
+    for (;;) {
+        void *result = timed ? py_call.call(function, "dd", t, h) : py_call.call(function, NULL);
+        status = result != NULL ? py_call.as_long(result) : -1;
+        if (result == NULL || py_call.occurred() != NULL) {
+            int again = !interrupted && py_call.matches(*py_call.keyboard_interrupt) && py_call.frame() != NULL;
+            py_call.clear();
+            status = -1;
+            if (result != NULL)
+                py_call.dec_ref(result);
+            if (again) {
+                interrupted = 1;
+                continue;
+            }
+            break;
+        }
         py_call.dec_ref(result);
+        break;
+    }
+    if (interrupted)
+        py_call.set_interrupt();
     py_call.release(gil);
     return status;
 }
