@@ -137,7 +137,8 @@ def fmu3_dir(tmp_path_factory):
     return out / "fmi3"
 
 
-@pytest.mark.parametrize("fmi,signum,group", [(2, signal.SIGINT, True), (3, signal.SIGTERM, False)],
+@pytest.mark.parametrize("fmi,signum,group", [(2, signal.SIGINT, True),
+                                              pytest.param(3, signal.SIGTERM, False, marks=pytest.mark.slow)],
                          ids=["fmi2-SIGINT-group", "fmi3-SIGTERM"])
 def test_run(fmi, signum, group, fmu_dir, fmu3_dir, tmp_path):
     folder = fmu_dir if fmi == 2 else fmu3_dir
@@ -165,6 +166,7 @@ def test_simulate(fmu_dir, tmp_path):
     cmd.assert_clean()
 
 
+@pytest.mark.slow
 def test_demo(fmu_dir, tmp_path):
     import shutil
 
@@ -199,6 +201,7 @@ def test_report(fmu_dir, tmp_path):
     cmd.assert_clean()
 
 
+@pytest.mark.slow
 def test_learn_serial(fmu_dir, tmp_path):
     cmd = Command(["learn", "nominal", "--controller", "pd", "--controller", "composite", "--periods", 1,
                    "--workers", 0, "--fmu-dir", fmu_dir, "--out", "l"], tmp_path)
@@ -211,6 +214,7 @@ def test_learn_serial(fmu_dir, tmp_path):
     cmd.assert_clean()
 
 
+@pytest.mark.slow
 def test_sweep_serial(fmu_dir, tmp_path):
     cmd = Command(["sweep", "robustness", "--samples", 3, "--workers", 0, "--stop-time", 10, "--fmu-dir", fmu_dir,
                    "--out", "sw"], tmp_path)
@@ -224,6 +228,7 @@ def test_sweep_serial(fmu_dir, tmp_path):
     cmd.assert_clean()
 
 
+@pytest.mark.slow
 def test_bench(fmu_dir, tmp_path):
     cmd = Command(["bench", "--fmu-dir", fmu_dir, "--stop-time", 1, "--repeats", 1, "--memory-steps", 0,
                    "--accuracy-stop-time", 2, "--no-ecos", "--no-peers", "--no-robots"], tmp_path)
@@ -244,3 +249,52 @@ def test_check(fmu_dir, tmp_path):
     code, (name, signame, at, where, _) = cmd.stop(signal.SIGINT, True)
     assert code == 130 and name == "check"
     cmd.assert_clean()
+
+
+#: Interrupts sent to each Python host.
+TRIES = 2
+# a Python host of our FMU that keeps Python's default SIGINT handler: fmpy's simulate_fmu
+_HOST = """
+import sys, fmpy
+started = []
+def step_finished(time, recorder):
+    if not started:
+        started.append(time)
+        print("stepping", flush=True)
+    return True
+messages = []
+def logger(component, instance, status, category, message):
+    messages.append(message.decode())
+try:
+    fmpy.simulate_fmu(sys.argv[1], stop_time=400, output_interval=1e-3, step_finished=step_finished, logger=logger,
+                      debug_logging=True)
+    print("finished")
+except KeyboardInterrupt:
+    print("KeyboardInterrupt")
+except BaseException as exc:
+    print("raised", type(exc).__name__, exc)
+print("failed" if any("failed" in m or "rror" in m for m in messages) else "no error logged")
+"""
+
+
+@pytest.mark.parametrize("model,fmi", [("FlexibleJointRobot", 2),
+                                       pytest.param("CompositeNNController", 2, marks=pytest.mark.slow),
+                                       pytest.param("FlexibleJointRobot", 3, marks=pytest.mark.slow)])
+def test_python_host_gets_the_interrupt(model, fmi, fmu_dir, fmu3_dir, tmp_path):
+    """fmpy.simulate_fmu of our FMU, SIGINT while it steps: the host gets KeyboardInterrupt, no FMU error.
+
+    Most of a step's time is the FMU's (Python, or native code it calls), so the interrupt is
+    noticed inside the FMU, or as Python enters it from the FMU's binary; several tries cover both.
+    """
+    fmu = (fmu_dir if fmi == 2 else fmu3_dir) / f"{model}.fmu"
+    for _ in range(TRIES):
+        with_tmp = tmp_path / f"tmp{_}"
+        with_tmp.mkdir()
+        host = subprocess.Popen([sys.executable, "-c", _HOST, str(fmu)], stdout=subprocess.PIPE, text=True,
+                                env=dict(os.environ, TMPDIR=str(with_tmp)), start_new_session=True)
+        assert host.stdout.readline().strip() == "stepping"
+        os.kill(host.pid, signal.SIGINT)
+        out, _err = host.communicate(timeout=_PATIENCE)
+        assert out.splitlines() == ["KeyboardInterrupt", "no error logged"], out
+        # (fmpy leaves its extraction of the FMU in with_tmp on any exception: simulate_fmu has no finally)
+        assert host.returncode == 0
