@@ -174,6 +174,8 @@ def test_an_interrupted_run_keeps_its_rows_and_says_so(loop_ssp, tmp_path, capsy
 
     monkeypatch.setattr(engine, "simulate", interrupted)
     code, out, err = _simulate(capsys, loop_ssp, out=tmp_path / "sim")
-    assert code == 130 and err[-1] == "interrupted"
-    assert out.splitlines() == [f"status: interrupted at t = 0.002 s (3 rows in {tmp_path / 'sim' / 'results.csv'})"]
+    assert code == 130
+    assert err[-1] == f"flexcosim simulate: interrupted by SIGINT at t = 0.002 s; results so far in {tmp_path / 'sim'}/"
+    assert out.splitlines() == [f"3 rows, t = 0 .. 0.002 s -> {tmp_path / 'sim' / 'results.csv'}",
+                                "status: interrupted at t = 0.002 s"]
     assert len(read_csv(str(tmp_path / "sim" / "results.csv"))) == 3

@@ -71,7 +71,8 @@ class CosimulationInterrupted(Interrupted):
         The rows recorded up to the last completed communication point (same
         columns as a full result).
     time : float or None
-        The time of the last row [s] (the start time if there is none).
+        The communication point reached [s]: its values were exchanged, no FMU
+        stepped past it (the last row's time when every point is recorded).
     signum : int
         The signal (``signal.SIGINT`` for a plain KeyboardInterrupt).
     """

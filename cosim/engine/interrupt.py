@@ -66,8 +66,8 @@ class Interrupted(KeyboardInterrupt):
     exit_code : int
         ``128 + signum``: 130 for SIGINT, 143 for SIGTERM.
     time : float or None
-        Simulated time reached [s], when a co-simulation was stopped: the time
-        of the last row recorded.
+        The communication point a co-simulation reached [s], when one was
+        stopped (:class:`~cosim.engine.errors.CosimulationInterrupted`).
     where : pathlib.Path or None
         The folder holding what was kept, when a command kept something.
     resume : str or None

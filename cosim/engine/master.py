@@ -314,7 +314,9 @@ class Master:
             only noted while it steps, :func:`cosim.engine.interrupt.deferred`);
             every instance is freed and the master closed (its folders
             deleted); ``.result`` holds the rows recorded so far, ``.time`` the
-            time of the last one, ``.signum`` the signal.
+            communication point reached (every value exchanged there, no FMU
+            stepped past it; the last row's time when every point is
+            recorded), ``.signum`` the signal.
         AlgebraicLoopError, UnknownVariableError, ConnectionSpecError, ValueError
             Invalid system or arguments (raised before any FMU is initialized).
         """
@@ -378,26 +380,25 @@ class Master:
                 f"({exc.method})", partial, cursor.time, exc.loop, exc.residual, exc.iterations) from None
         except KeyboardInterrupt as exc:
             acknowledge()
-            raise self._interrupted(buffer, cursor, plan, start_time, getattr(exc, "signum", SIGINT)) from None
+            raise self._interrupted(buffer, cursor, plan, getattr(exc, "signum", SIGINT)) from None
         except (_FMIStatus, _SetupFailure, FMICallException, Exception) as exc:
             signum = acknowledge()
             if signum:
                 # an FMU failed because it was interrupted (a second signal raised inside it): not its fault
-                raise self._interrupted(buffer, cursor, plan, start_time, signum) from None
+                raise self._interrupted(buffer, cursor, plan, signum) from None
             partial = _to_result(buffer[:cursor.rows], plan.columns)
             message, inst = self._describe_failure(exc, cursor.time)
             self._abandon(exc)
             raise CosimulationError(message, partial, cursor.time, inst) from exc
         return _to_result(buffer, plan.columns)
 
-    def _interrupted(self, buffer: np.ndarray, cursor: "_Cursor", plan: _Plan, t0: float,
+    def _interrupted(self, buffer: np.ndarray, cursor: "_Cursor", plan: _Plan,
                      signum: int) -> CosimulationInterrupted:
         """The exception of a run stopped by ``signum``, with its rows; every instance freed, the master closed."""
         partial = _to_result(buffer[:cursor.rows], plan.columns)
-        reached = float(partial["time"][-1]) if len(partial) else t0
         self._abandon(None, force_close=True)
-        return CosimulationInterrupted(f"co-simulation interrupted by {signal_name(signum)} at t={reached:g}",
-                                       partial, reached, signum)
+        return CosimulationInterrupted(f"co-simulation interrupted by {signal_name(signum)} at t={cursor.time:g}",
+                                       partial, cursor.time, signum)
 
     def default_outputs(self) -> list[str]:
         """What :meth:`run` records without ``outputs``: every numeric output of every instance."""
@@ -446,7 +447,7 @@ class Master:
         """The stepping loop; every name it touches per step is a local.
 
         ``noted`` is :func:`cosim.engine.interrupt.deferred`'s note, looked at
-        after every step: a signal there stops the loop with
+        before every step: a signal there stops the loop with
         :class:`~cosim.engine.interrupt.Interrupted` between two
         communication points.
         """
@@ -487,14 +488,15 @@ class Master:
                         raise _FMIStatus(tag, status)
                 if n == n_steps:
                     break
+                if noted[0]:
+                    # every value of t_n exchanged (and recorded), no FMU stepped past it
+                    raise Interrupted(signum=noted[0])
                 t = t0 + n * h
                 for func, comp, tag in steps:
                     status = func(comp, t, h, 1)
                     if status > 1:
                         raise _FMIStatus(tag, status)
                 n += 1
-                if noted[0]:
-                    raise Interrupted(signum=noted[0])
                 if n == next_tick:
                     bar.tick(n)
                     next_tick += _TICK

@@ -13,7 +13,11 @@ Exit statuses
      names the file and the component it is for), and the engine's errors
      for an unusable FMU or an unknown variable inside an SSP
 130  interrupted (Ctrl-C)
+143  stopped by SIGTERM
 ==== ==================================================================
+
+On either signal the command keeps what ran so far and says where in one
+line (:mod:`cosim.tools.cli_signals`).
 
 Every error is one line on stderr. ``check`` used to exit with its number
 of problems, which made two problems look like a usage error; a count is
