@@ -16,7 +16,8 @@ batch systems, containers and ``timeout`` stop a job) unwinds the command
 like Ctrl-C instead of killing the process with nothing cleaned up.
 
 A second signal while one is already noted raises :class:`Interrupted` at
-once: the way out of an FMU that no longer returns.
+once: the way out of an FMU call that does not return (a project FMU's
+Python code finishes the call it is in once more, so there it takes a third).
 
 Handlers can only be installed in the main thread; elsewhere both context
 managers change nothing (a master stepping in another thread is stopped by
@@ -29,7 +30,7 @@ import signal
 import threading
 from typing import Iterator, List, Optional
 
-__all__ = ["Interrupted", "acknowledge", "deferred", "exit_code", "last_signal", "raising", "received", "signal_name", "signal_of"]
+__all__ = ["Interrupted", "acknowledge", "deferred", "exit_code", "last_signal", "raising", "signal_name", "signal_of"]
 
 #: The signals handled here.
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -89,14 +90,9 @@ class Interrupted(KeyboardInterrupt):
 # The signal noted while deferred (0: none), read by the master's stepping
 # loop as ``_NOTED[0]``: one list look-up per step.
 _NOTED: List[int] = [0]
-_LOCK = threading.Lock()
+# how deep the main thread is in deferred() blocks
 _DEPTH = [0]
 _LAST = [0]
-
-
-def received() -> int:
-    """The signal noted by :func:`deferred` and not yet acted on, 0 if none."""
-    return _NOTED[0]
 
 
 def signal_of(exc: BaseException) -> int:
@@ -153,12 +149,17 @@ def deferred() -> Iterator[List[int]]:
     """While inside, SIGINT and SIGTERM are only noted; yields the note, a list whose item 0 is the signal.
 
     The note is cleared on entry to the outermost block. On exit the previous
-    handlers are back; a signal noted and not acted on is then raised as
-    :class:`Interrupted`, so that none is lost.
+    handlers are back; a signal noted and not acted on
+    (:func:`acknowledge`) is then raised as :class:`Interrupted`, so that
+    none is lost. Outside the main thread, where no handler can be installed
+    and no signal is delivered, the note yielded is one of its own that
+    nothing sets.
     """
-    with _LOCK:
-        outermost = _DEPTH[0] == 0
-        _DEPTH[0] += 1
+    if not _in_main_thread():
+        yield [0]
+        return
+    outermost = _DEPTH[0] == 0
+    _DEPTH[0] += 1
     previous = None
     if outermost:
         _NOTED[0] = 0
@@ -166,8 +167,7 @@ def deferred() -> Iterator[List[int]]:
     try:
         yield _NOTED
     finally:
-        with _LOCK:
-            _DEPTH[0] -= 1
+        _DEPTH[0] -= 1
         if outermost:
             _restore(previous)
             signum, _NOTED[0] = _NOTED[0], 0

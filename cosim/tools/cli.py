@@ -63,7 +63,7 @@ def _parser() -> Parser:
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input), 130 (SIGINT) or 143 (SIGTERM).
+    """Run ``flexcosim``; the exit status: 0, 1 (a failure while running), 2 (bad input), 130/143 (SIGINT/SIGTERM).
 
     ``check`` returns 1 when it found problems or could not run a check (it
     prints how many). Bad input is 2 whichever layer finds it: a
@@ -84,7 +84,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _main(argv)
         except KeyboardInterrupt as exc:
             # an interrupt while parsing, or let through by a command's own handling
-            print(interrupted_line("flexcosim", exc, argv), file=sys.stderr)
+            print(interrupted_line("flexcosim", exc), file=sys.stderr)
             return interrupt_status(exc)
 
 
@@ -107,7 +107,7 @@ def _main(argv: Optional[List[str]]) -> int:
         print(f"flexcosim {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        print(interrupted_line(f"flexcosim {args.command}", exc, argv), file=sys.stderr)
+        print(interrupted_line(f"flexcosim {args.command}", exc), file=sys.stderr)
         return interrupt_status(exc)
     except (ValueError, KeyError, RuntimeError, OSError, MemoryError, zipfile.BadZipFile) as exc:
         print(f"flexcosim {args.command}: error: {_running_error(exc)}", file=sys.stderr)

@@ -21,7 +21,7 @@ def interrupt_status(exc: BaseException) -> int:
     return exit_code(signal_of(exc))
 
 
-def interrupted_line(prefix: str, exc: BaseException, argv: Optional[Sequence[str]] = None) -> str:
+def interrupted_line(prefix: str, exc: BaseException) -> str:
     """``"flexcosim run: interrupted by SIGINT at t = 12.345 s; results so far in results/x/"``.
 
     The time is there when a co-simulation was stopped (``exc.time``), the folder when the command
