@@ -298,3 +298,44 @@ def test_python_host_gets_the_interrupt(model, fmi, fmu_dir, fmu3_dir, tmp_path)
         assert out.splitlines() == ["KeyboardInterrupt", "no error logged"], out
         # (fmpy leaves its extraction of the FMU in with_tmp on any exception: simulate_fmu has no finally)
         assert host.returncode == 0
+
+
+def test_master_stops_between_communication_points(fmu_dir, empty_tempdir):
+    """A real SIGINT to this process while the master steps: CosimulationInterrupted with the rows so far.
+
+    The signal is sent from another thread once the main thread is in the stepping loop; the
+    master's handlers only note it, so the FMUs never see an exception, and they are back to
+    Python's own once the run has stopped.
+    """
+    import threading
+
+    from cosim.engine import CosimulationInterrupted, Master
+    from cosim.experiments.runs import loop_system
+
+    def send_when_stepping():
+        main = threading.main_thread().ident
+        deadline = time.monotonic() + _PATIENCE
+        while time.monotonic() < deadline:
+            frame = sys._current_frames().get(main)
+            while frame is not None and frame.f_code.co_name != "_advance":
+                frame = frame.f_back
+            if frame is not None:
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.01)
+
+    handler = signal.getsignal(signal.SIGINT)
+    master = Master(loop_system("nominal", "composite", fmu_dir))
+    sender = threading.Thread(target=send_when_stepping)
+    sender.start()
+    with pytest.raises(CosimulationInterrupted) as info:
+        master.run(400.0, 1e-3, progress=False)
+    sender.join()
+    stopped = info.value
+    assert stopped.signum == signal.SIGINT and stopped.exit_code == 130
+    assert len(stopped.result) > 1 and stopped.time == stopped.result["time"][-1] > 0
+    # no FMU logged an error: the interrupt never reached their code
+    assert not [text for inst in master.instances.values() for status, text in inst.messages if status >= 3]
+    assert signal.getsignal(signal.SIGINT) is handler
+    # every instance freed, the extracted FMUs deleted
+    assert master._closed and not list(empty_tempdir.iterdir())
