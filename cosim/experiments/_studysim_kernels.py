@@ -43,8 +43,11 @@ P_OMEGA, P_SUBSTEP, P_INTERNAL, P_SPEED, P_BREAK, P_ACCURACY, P_GROWTH, P_GROWTH
 P_X = 32
 P_SIGMA = 40
 F_CTRL = 42
-K_FRICTIONAL, K_SLIDING, K_MODES, K_LAW, K_SIZES, K_NOISE, K_INTERNAL, K_DIVERGED = 0, 2, 4, 6, 7, 10, 11, 12
-K_SIZE = 13
+K_FRICTIONAL, K_SLIDING, K_MODES, K_LAW, K_SIZES, K_NOISE, K_INTERNAL, K_DIVERGED, K_CAUSE = (
+    0, 2, 4, 6, 7, 10, 11, 12, 13)
+K_SIZE = 14
+#: ``k[K_CAUSE]`` of a stopped run: a value not finite, a read-out |q| above the bound, stopped by the caller.
+NOT_FINITE, Q_BOUND, STOPPED = 1, 2, 3
 LAW_COMPOSITE, LAW_AIM = 0, 1
 #: Columns of a record row: true q (2), tau (2), two norms (|W0|, |W1| or |theta|, 0).
 RECORD = 6
@@ -204,8 +207,11 @@ def _substep_bound(f, rate):
     return min(f[P_INTERNAL], max(omega_h / rate, f[P_MIN]))
 
 
-def plant_advance(f, k, a, b, h, tau1, tau2, stages, x0, x1):
-    """``SwitchedArm.advance`` of the two-link arm over ``h`` with ``tau`` held, no load, on ``f``'s state."""
+def plant_advance(f, k, a, b, h, tau1, tau2, u, stages, x0, x1):
+    """``SwitchedArm.advance`` of the two-link arm over ``h`` with ``tau`` held, no load, on ``f``'s state.
+
+    ``u`` (4,), ``stages`` (8, 8), ``x0`` and ``x1`` (8,) are scratch.
+    """
     x = f[P_X:P_X + 8]
     bound = f[P_SUBSTEP]
     rate = f[P_SPEED] * (abs(x[2]) + abs(x[3]))
@@ -213,7 +219,6 @@ def plant_advance(f, k, a, b, h, tau1, tau2, stages, x0, x1):
         bound = min(bound, _substep_bound(f, rate))
     count = max(1, math.ceil(h / bound - 1e-9))
     dt = h / count
-    u = np.empty(4)
     u[0], u[1], u[2], u[3] = tau1, tau2, 0.0, 0.0
     s1, s2 = k[K_MODES], k[K_MODES + 1]
     fr1, fr2 = k[K_FRICTIONAL] != 0, k[K_FRICTIONAL + 1] != 0
@@ -232,13 +237,18 @@ def plant_advance(f, k, a, b, h, tau1, tau2, stages, x0, x1):
 
 # ------------------------------------------------------------------ the loop
 def _diverged(m, tau1, tau2, q_bound):
-    """``cosim.engine.loop._check``: whether the read-outs ``m`` (8,) or the torque end the run."""
+    """``cosim.engine.loop._check``: why the read-outs ``m`` (8,) or the torque end the run (0: they do not).
+
+    In its order: the read-outs signal by signal, each one's values first finite then in bound, then the torque.
+    """
     for j in range(8):
         if not math.isfinite(m[j]):
-            return True
-    if abs(m[0]) > q_bound or abs(m[1]) > q_bound:
-        return True
-    return not (math.isfinite(tau1) and math.isfinite(tau2))
+            return NOT_FINITE
+        if j < 2 and abs(m[j]) > q_bound:
+            return Q_BOUND
+    if not (math.isfinite(tau1) and math.isfinite(tau2)):
+        return NOT_FINITE
+    return 0
 
 
 def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
@@ -250,7 +260,8 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
     k : (K_SIZE,) int array
         The configuration (module docstring), its state updated in place;
         ``k[K_DIVERGED]`` becomes the row at which the run stopped (the
-        offending row, the last written), -1 while it runs on.
+        offending row, the last written), -1 while it runs on, and
+        ``k[K_CAUSE]`` why (:data:`NOT_FINITE`, :data:`Q_BOUND`).
     a, b : (7, 7), (7,) arrays
         The plant's Runge-Kutta tableau.
     t0, h : float
@@ -270,10 +281,19 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
     x0 = np.empty(8)
     x1 = np.empty(8)
     m = np.empty(8)
+    u = np.empty(4)
     x = f[P_X:P_X + 8]
     ctrl = f[F_CTRL:]
     law = k[K_LAW]
     internal = k[K_INTERNAL] != 0
+    s0, s1 = k[K_SIZES + 1], k[K_SIZES + 2]
+    buf = ctrl[n:]
+    if law == LAW_COMPOSITE:
+        o = layout(n, s0, s1)
+    else:
+        o = np.zeros(14, np.int64)
+    inp = buf[o[2]:o[2] + 8 * n]
+    out = buf[o[7]:o[7] + 10 * n + 3]
     for step in range(count + 1):
         t = t0 + step * h
         if k[K_NOISE] != 0:
@@ -283,10 +303,6 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
         else:
             m[:] = x
         if law == LAW_COMPOSITE:
-            s0, s1 = k[K_SIZES + 1], k[K_SIZES + 2]
-            buf = ctrl[n:]
-            o = layout(n, s0, s1)
-            inp = buf[o[2]:o[2] + 8 * n]
             for j in range(4 * n):
                 inp[j] = m[j]
             for j in range(n):
@@ -296,7 +312,6 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
                     for j in range(n):
                         inp[(5 + r) * n + j] = ref[r, step, j]
             sample_buffer(t, internal, buf, n, s0, s1)
-            out = buf[o[7]:o[7] + 10 * n + 3]
             tau1, tau2 = out[0], out[1]
             norm1, norm2 = out[10 * n + 1], out[10 * n + 2]
         else:
@@ -304,12 +319,14 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
             norm2 = 0.0
         row = record[step]
         row[0], row[1], row[2], row[3], row[4], row[5] = x[0], x[1], tau1, tau2, norm1, norm2
-        if _diverged(m, tau1, tau2, q_bound):
+        cause = _diverged(m, tau1, tau2, q_bound)
+        if cause != 0:
             k[K_DIVERGED] = step
+            k[K_CAUSE] = cause
             return
         if step == count:
             return
-        plant_advance(f, k, a, b, h, tau1, tau2, stages, x0, x1)
+        plant_advance(f, k, a, b, h, tau1, tau2, u, stages, x0, x1)
         if law == LAW_COMPOSITE:
             advance_buffer(buf, n, s0, s1, h)
             for j in range(n):

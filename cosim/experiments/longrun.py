@@ -203,34 +203,55 @@ def run_case(case: Case, step: float = 1e-3, window: Optional[float] = None) -> 
         times = rec["time"]
         q = np.array(plant.true_q[:len(times)])
         qd = ctrl._table[0, :len(times)]
-        e = qd - q
         if rec.divergence is not None:
             diverged_at, cause = float(rec.divergence.time), rec.divergence.reason
-        big = np.nonzero((np.abs(e).max(1) > DIVERGED_ERROR) & (times > win))[0]
-        if big.size:
-            diverged_at = float(times[big[0]])
-            cause = f"|e| > {DIVERGED_ERROR} rad"
-        for k in range(count):
-            a, b = t + k * win, t + (k + 1) * win
-            sel = (times >= a - 1e-9) & (times < b - 1e-9)
-            if diverged_at is not None and b > diverged_at:
-                break
-            row = {"window": w + k + 1, "t_end": b}
-            for i in (1, 2):
-                ei, taui = e[sel, i - 1], rec[f"ctrl.tau[{i}]"][sel]
-                row[f"rms_e_{i}"] = float(np.sqrt(np.mean(ei * ei)))
-                row[f"max_e_{i}"] = float(np.max(np.abs(ei)))
-                row[f"rms_tau_{i}"] = float(np.sqrt(np.mean(taui * taui)))
-            last = int(np.searchsorted(times, b - 1e-9)) - 1
-            row["W0_norm"] = float(rec["ctrl.W0_norm"][last])
-            row["W1_norm"] = float(rec["ctrl.W1_norm"][last])
-            windows.append(row)
+        tau = np.stack([rec["ctrl.tau[1]"], rec["ctrl.tau[2]"]], axis=1)
+        rows, diverged_at, cause = chunk_windows(times, qd - q, tau, rec["ctrl.W0_norm"], rec["ctrl.W1_norm"],
+                                                 t, win, w, count, diverged_at, cause)
+        windows += rows
         w += count
         t = t1
+    return case_row(case, win, windows, n_windows, diverged_at, cause, time.perf_counter() - started)
+
+
+def chunk_windows(times, e, tau, W0, W1, t, win, first, count, diverged_at, cause):
+    """The rows of windows ``first + 1 .. first + count`` of a run, from one chunk of its record.
+
+    ``times`` (N,) the chunk's communication points from ``t``, ``e`` (N, 2) the error of the true
+    angles, ``tau`` (N, 2), ``W0`` and ``W1`` (N,) the norms; ``diverged_at`` the time the loop
+    stopped (None) and its ``cause``, which an error above :data:`DIVERGED_ERROR` after the first
+    window moves earlier. Returns ``(rows, diverged_at, cause)``; no row for a window past
+    ``diverged_at``.
+    """
+    big = np.nonzero((np.abs(e).max(1) > DIVERGED_ERROR) & (times > win))[0]
+    if big.size:
+        diverged_at = float(times[big[0]])
+        cause = f"|e| > {DIVERGED_ERROR} rad"
+    windows = []
+    for k in range(count):
+        a, b = t + k * win, t + (k + 1) * win
+        sel = (times >= a - 1e-9) & (times < b - 1e-9)
+        if diverged_at is not None and b > diverged_at:
+            break
+        row = {"window": first + k + 1, "t_end": b}
+        for i in (1, 2):
+            ei, taui = e[sel, i - 1], tau[sel, i - 1]
+            row[f"rms_e_{i}"] = float(np.sqrt(np.mean(ei * ei)))
+            row[f"max_e_{i}"] = float(np.max(np.abs(ei)))
+            row[f"rms_tau_{i}"] = float(np.sqrt(np.mean(taui * taui)))
+        last = int(np.searchsorted(times, b - 1e-9)) - 1
+        row["W0_norm"] = float(W0[last])
+        row["W1_norm"] = float(W1[last])
+        windows.append(row)
+    return windows, diverged_at, cause
+
+
+def case_row(case: Case, win: float, windows, expected: int, diverged_at, cause, wall_time: float):
+    """A case's journal row from its windows (:func:`run_case`)."""
     out = {**asdict(case), "key": case.key, "window": win, "windows": windows,
            "status": "ok" if diverged_at is None else "diverged", "diverged_at": diverged_at, "cause": cause,
-           "wall_time_s": round(time.perf_counter() - started, 2)}
-    out.update(tail_metrics(windows, n_windows))
+           "wall_time_s": round(wall_time, 2)}
+    out.update(tail_metrics(windows, expected))
     return out
 
 

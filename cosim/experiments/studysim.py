@@ -104,8 +104,12 @@ class Loop:
         :class:`~cosim.experiments.longrun.ReferencedController` does; None: the
         controller's internal one (its ``reference`` must then be ``"internal"``).
     q0 : (2,) tuple of float, optional
-        Initial link and motor angles [rad]; default the reference's ``q_d(0)``
-        (0 with the internal reference).
+        Initial link angles [rad]; default the reference's ``q_d(0)`` (0 with the
+        internal reference).
+    qf0 : (2,) tuple of float, optional
+        Initial motor angles [rad]; default ``q0`` (as :class:`plant_fmu.model.FlexibleJointArm`).
+    internal_step : float
+        The plant's largest sub-step [s].
     noise_seed : int
         Seed of the measurement noise (:class:`~cosim.experiments.longrun.NoisyMeasurement`); -1: none.
     sigma : dict
@@ -116,6 +120,8 @@ class Loop:
     controller: object
     reference: Optional[object] = None
     q0: Optional[tuple] = None
+    qf0: Optional[tuple] = None
+    internal_step: float = 1e-3
     noise_seed: int = -1
     sigma: Mapping[str, float] = field(default_factory=lambda: _noise())
 
@@ -200,7 +206,7 @@ class Batch:
         q0 = loop.q0
         if q0 is None:
             q0 = tuple(loop.reference.evaluate(0.0)[0]) if loop.reference is not None else (0.0, 0.0)
-        arm = FlexibleJointArm(loop.arm, q0=q0, compiled=True)
+        arm = FlexibleJointArm(loop.arm, internal_step=loop.internal_step, q0=q0, qf0=loop.qf0, compiled=True)
         f = np.zeros(K.F_CTRL)
         k = np.zeros(K.K_SIZE, np.int64)
         f[:21] = arm._const
@@ -227,8 +233,24 @@ class Batch:
         k[K.K_SIZES:K.K_SIZES + 3] = sizes
         return np.concatenate([f, block]), k
 
-    def run(self, count: int) -> np.ndarray:
-        """Advance every running loop ``count`` steps from :attr:`time`.
+    def stop(self, c: int) -> None:
+        """Run loop ``c`` no further (a study that has seen enough of it)."""
+        K = self.kernels
+        if self.k[c, K.K_DIVERGED] < 0:
+            self.k[c, K.K_DIVERGED] = 0
+            self.k[c, K.K_CAUSE] = K.STOPPED
+
+    def causes(self) -> List[Optional[str]]:
+        """Per loop, why it stopped, in the in-process loop's words (None while it runs)."""
+        K = self.kernels
+        words = {K.NOT_FINITE: "not finite", K.Q_BOUND: f"|q| > {self.q_bound!r} rad", K.STOPPED: "stopped"}
+        return [None if k[K.K_DIVERGED] < 0 else words[int(k[K.K_CAUSE])] for k in self.k]
+
+    def run(self, count: int, t0: Optional[float] = None) -> np.ndarray:
+        """Advance every running loop ``count`` steps from :attr:`time` (or from ``t0``, the same state).
+
+        ``t0`` is where the communication points of this call are counted from (``t0 + n h``), as
+        :func:`~cosim.engine.loop.run_inprocess` counts them from its ``t0``.
 
         Returns
         -------
@@ -241,7 +263,7 @@ class Batch:
         """
         K = self.kernels
         n_rows = count + 1
-        t0 = self.time
+        t0 = self.time if t0 is None else float(t0)
         times = t0 + self.step * np.arange(n_rows)
         refs = np.zeros((max(1, len(self._refs)), 3, n_rows, 2))
         for i, ref in enumerate(self._refs):
@@ -256,6 +278,104 @@ class Batch:
                    self._which_noise, records, self.q_bound)
         self.time = t0 + count * self.step
         return records
+
+
+def run_cases(cases, step: float = 1e-3, window: Optional[float] = None, threads: Optional[int] = None,
+              callback: Optional[Callable[[Dict[str, object]], None]] = None) -> List[Dict[str, object]]:
+    """The rows of long-run cases (:class:`cosim.experiments.longrun.Case`), as :func:`~cosim.experiments.longrun.run_case` makes them.
+
+    The cases of one reference and horizon run as one :class:`Batch`, in the chunks and windows
+    of ``run_case`` (the reference sampled per chunk as there, so the rows agree with its rows to
+    the agreement of the trajectories: docs/guide/studies.md). ``threads``: numba's threads
+    (None: all). ``callback`` gets each row as its batch ends. A row's ``wall_time_s`` is its
+    batch's wall time times the threads, shared evenly by the batch's cases.
+    """
+    from plant_fmu.dynamics import ArmParameters
+
+    from . import longrun
+    from .references import parse_reference
+
+    used = set_threads(threads)
+    groups: Dict[tuple, list] = {}
+    for case in cases:
+        groups.setdefault((case.reference, case.horizon), []).append(case)
+    rows: Dict[str, Dict[str, object]] = {}
+    for (reference, horizon), group in groups.items():
+        started = time.perf_counter()
+        ref = parse_reference(reference)
+        win = window or ref.period or 20.0
+        loops = [Loop(ArmParameters().replace(**longrun.PLANTS[c.plant]),
+                      longrun.controller_params(c.base, c.settings), ref, noise_seed=c.noise_seed) for c in group]
+        batch = Batch(loops, step)
+        state = [([], None, None) for _ in group]
+        n_windows = int(round(horizon / win))
+        per_chunk = max(1, int(longrun.CHUNK // win))
+        t, w = 0.0, 0
+        while w < n_windows and any(s[1] is None for s in state):
+            count = min(per_chunk, n_windows - w)
+            t1 = (w + count) * win
+            steps = int(round((t1 - t) / step))
+            record = batch.run(steps, t0=t)
+            times = t + step * np.arange(steps + 1)
+            qd = ref.sample(times)[0]
+            stopped, causes = batch.stopped, batch.causes()
+            for c, (windows, diverged_at, cause) in enumerate(state):
+                if diverged_at is not None:
+                    continue
+                end = steps + 1 if stopped[c] < 0 else int(stopped[c]) + 1
+                if stopped[c] >= 0:
+                    diverged_at, cause = float(times[end - 1]), causes[c]
+                rec = record[c, :end]
+                more, diverged_at, cause = longrun.chunk_windows(
+                    times[:end], qd[:end] - rec[:, :2], rec[:, 2:4], rec[:, 4], rec[:, 5], t, win, w, count,
+                    diverged_at, cause)
+                state[c] = (windows + more, diverged_at, cause)
+                if diverged_at is not None:
+                    batch.stop(c)
+            w += count
+            t = t1
+        share = (time.perf_counter() - started) * used / len(group)
+        for case, (windows, diverged_at, cause) in zip(group, state):
+            row = longrun.case_row(case, win, windows, n_windows, diverged_at, cause, share)
+            rows[case.key] = row
+            if callback is not None:
+                callback(row)
+    return [rows[c.key] for c in cases]
+
+
+def inprocess(loop: Loop, stop_time: float, step: float = 1e-3, q_bound: float = 100.0):
+    """The same loop through :func:`cosim.engine.loop.run_inprocess` and the model objects: the reference.
+
+    Returns
+    -------
+    q : (N + 1, 2) array
+        The true link angles at the recorded points.
+    record : cosim.engine.loop.LoopRecord
+        The in-process loop's record (``ctrl.tau[i]`` and the law's norms).
+    """
+    from controller_fmu.aim import AdaptiveManifoldController, AdaptiveManifoldParams
+    from controller_fmu.composite import CompositeNNController
+    from plant_fmu.model import FlexibleJointArm
+
+    from ..engine.loop import run_inprocess
+    from .longrun import NoisyMeasurement, ReferencedController
+
+    q0 = loop.q0
+    if q0 is None:
+        q0 = tuple(loop.reference.evaluate(0.0)[0]) if loop.reference is not None else (0.0, 0.0)
+    arm = FlexibleJointArm(loop.arm, internal_step=loop.internal_step, q0=q0, qf0=loop.qf0)
+    plant = NoisyMeasurement(arm, loop.noise_seed, loop.sigma)
+    aim = isinstance(loop.controller, AdaptiveManifoldParams)
+    law = AdaptiveManifoldController(loop.controller) if aim else CompositeNNController(loop.controller)
+    ctrl = law
+    if loop.reference is not None:
+        ctrl = ReferencedController(law, loop.reference, step)
+        ctrl.prepare(0.0, stop_time)
+    plant.true_q = [arm.q]
+    norms = ["ctrl.theta_norm"] if aim else ["ctrl.W0_norm", "ctrl.W1_norm"]
+    rec = run_inprocess(plant, ctrl, stop_time, step, record=["ctrl.tau[1]", "ctrl.tau[2]"] + norms,
+                        q_bound=q_bound)
+    return np.array(plant.true_q[:len(rec)]), rec
 
 
 def controller_block(params):
@@ -301,3 +421,68 @@ def set_threads(threads: Optional[int]) -> int:
     most = numba.config.NUMBA_NUM_THREADS
     numba.set_num_threads(most if not threads else max(1, min(int(threads), most)))
     return numba.get_num_threads()
+
+
+class NotCovered(ValueError):
+    """A loop the study simulator does not run (another arm, a load torque, an unknown law)."""
+
+
+def _fields(values: Mapping[str, object], vectors: Sequence[str], scalars: Sequence[str],
+            longs: Mapping[str, int], sizes: Mapping[str, int], defaults) -> Dict[str, object]:
+    """Dataclass fields from FMU variable values (``K[1]``, ``k``, ``theta0[3]``), the rest from ``defaults``."""
+    fields: Dict[str, object] = {}
+    used = set()
+    for name in vectors:
+        size = longs.get(name, sizes.get(name, 2))
+        keys = [f"{name}[{i}]" for i in range(1, size + 1)]
+        if any(key in values for key in keys):
+            old = tuple(getattr(defaults, name)) or (0.0,) * size
+            fields[name] = tuple(float(values[key]) if key in values else float(old[i]) for i, key in enumerate(keys))
+            used.update(keys)
+    for name in scalars:
+        if name in values:
+            # typed as the field is: a sweep may give an integer setting as a float
+            kind = int if isinstance(getattr(defaults, name), int) else float
+            fields[name] = kind(values[name])
+            used.add(name)
+    unknown = sorted(set(values) - used)
+    if unknown:
+        raise NotCovered(f"the study simulator does not take {', '.join(unknown)}")
+    return fields
+
+
+def loop_from_parameters(model: str, values: Mapping[str, object], reference=None, noise_seed: int = -1) -> Loop:
+    """The :class:`Loop` of the two-link FMUs with these parameter values (``{"plant.K[1]": 300, "ctrl.k": 0.01}``).
+
+    ``model`` is the controller FMU's model identifier (:data:`controller_fmu.laws.LAWS`); the
+    plant is ``FlexibleJointRobot``. A value of neither (or of a variable the simulator has no
+    counterpart for, such as a load torque) is :class:`NotCovered`.
+    """
+    import importlib
+
+    from controller_fmu.laws import LAWS
+    from plant_fmu.dynamics import ArmParameters
+
+    law = LAWS.get(model)
+    if law is None or not law.paper:
+        raise NotCovered(f"no two-link law {model!r}")
+    adapter = getattr(importlib.import_module(law.paper), model)
+    plant = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("plant.")}
+    ctrl = {k.split(".", 1)[1]: v for k, v in values.items() if k.startswith("ctrl.")}
+    other = sorted(k for k in values if not k.startswith(("plant.", "ctrl.")))
+    if other:
+        raise NotCovered(f"the study simulator does not take {', '.join(other)}")
+    arm_fields = ("l", "m", "K", "J", "B", "alpha0", "alpha1", "beta1", "alpha2", "beta2")
+    start = {k: plant.pop(k) for k in list(plant) if k.startswith(("q0[", "qf0[")) or k == "internal_step"}
+    arm = ArmParameters().replace(**_fields(plant, arm_fields, ("g0",), {}, {}, ArmParameters()))
+    q0 = (float(start.get("q0[1]", 0.0)), float(start.get("q0[2]", 0.0)))
+    qf0 = (float(start.get("qf0[1]", 0.0)), float(start.get("qf0[2]", 0.0)))
+    external = bool(ctrl.pop("external_reference", reference is not None))
+    if external != (reference is not None):
+        raise NotCovered("an external reference needs its table (reference=...)")
+    defaults = adapter.PARAMS()
+    fields = _fields(ctrl, adapter.JOINT_PARAMETERS + tuple(adapter.LONG_PARAMETERS), adapter.SCALAR_PARAMETERS,
+                     adapter.LONG_PARAMETERS, {}, defaults)
+    params = defaults.replace(reference="external" if external else "internal", **fields).validate()
+    return Loop(arm, params, reference, q0=q0, qf0=qf0, internal_step=float(start.get("internal_step", 1e-3)),
+                noise_seed=noise_seed)
