@@ -7,6 +7,7 @@ and a run must stop where the in-process loop stops.
 """
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -126,7 +127,7 @@ def _fmu_agreement(fmu_dir, controller, scenario, stop_time):
     return max(float(np.max(np.abs(got[:, i] - fmu[f"plant.q[{i + 1}]"]))) for i in (0, 1))
 
 
-@pytest.mark.parametrize("controller, scenario", [("composite-tuned", "nominal"), ("pd", "soft"),
+@pytest.mark.parametrize("controller, scenario", [("composite-tuned", "nominal"), ("pd", "stiff"),
                                                   ("aim", "robustness")])
 def test_the_fmu_loop_agrees(fmu_dir, controller, scenario):
     diff = _fmu_agreement(fmu_dir, controller, scenario, 10.0)
@@ -150,3 +151,34 @@ def test_100_seconds_agree_with_the_fmu_loop(fmu_dir, controller, scenario):
     diff = _fmu_agreement(fmu_dir, controller, scenario, 100.0)
     print(f"{controller} on {scenario}: max |q difference| over 100 s = {diff:.3g} rad")
     assert diff <= BOUND, diff
+
+
+def _same_rows(a, b):
+    """Rows of two engines: the same keys and values, numbers to the agreement of the trajectories."""
+    assert [r["sample"] for r in a] == [r["sample"] for r in b]
+    for x, y in zip(a, b):
+        assert x.keys() == y.keys()
+        for key, v in x.items():
+            if isinstance(v, float) and isinstance(y[key], float):
+                assert (math.isnan(v) and math.isnan(y[key])) or math.isclose(v, y[key], rel_tol=1e-7, abs_tol=1e-9), \
+                    (x["sample"], key, v, y[key])
+            elif key != "period_rows":
+                assert v == y[key], (x["sample"], key, v, y[key])
+
+
+def test_the_gains_study_and_learn_give_the_fmu_rows_on_the_compiled_engine(fmu_dir, tmp_path):
+    from cosim.experiments.learning import learning_curves
+    from cosim.experiments.sweep import sweep
+
+    rows = {}
+    for engine in ("fmu", "compiled"):
+        info = sweep("gains", tmp_path / f"gains-{engine}", fmu_dir, workers=0, samples=2, periods=1, seed=3,
+                     progress=False, engine=engine)
+        rows[engine] = [json.loads(line) for line in (tmp_path / f"gains-{engine}" / "rows.jsonl").read_text()
+                        .splitlines() if '"sample"' in line]
+        assert info["samples"] == len(rows[engine]) > 2
+    _same_rows(rows["fmu"], rows["compiled"])
+    curves = {engine: learning_curves(tmp_path / f"learn-{engine}", fmu_dir, ["nominal"], ["composite-tuned", "aim"],
+                                      periods=1, workers=0, progress=False, engine=engine)["rows"]
+              for engine in ("fmu", "compiled")}
+    _same_rows(curves["fmu"], curves["compiled"])

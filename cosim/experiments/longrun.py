@@ -388,12 +388,14 @@ def case_key(row: Mapping[str, object]) -> Optional[str]:
     return row.get("key")
 
 
-def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True
-              ) -> List[Dict[str, object]]:
+def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True,
+              engine: str = "compiled") -> List[Dict[str, object]]:
     """The rows of ``cases``: those of the journal ``rows_file``, the others run and appended to it.
 
-    The missing cases run on a local cluster of ``workers`` dask processes (0, or a single
-    case: here, serially).
+    With ``engine="compiled"`` (and numba) the missing cases run in this process on the study
+    simulator (:func:`cosim.experiments.studysim.run_cases`, on ``workers`` threads, at least
+    one); else (``"inprocess"``) each is :func:`run_case`, on a local cluster of ``workers``
+    dask processes (0, or a single case: here, serially).
     """
     journal = Journal(rows_file, case_key)
     done = journal.rows(cases)
@@ -403,6 +405,12 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
             done[row["key"]] = row
             write(row)
 
+        if engine == "compiled" and todo:
+            from . import studysim
+
+            if studysim.available():
+                studysim.run_cases(todo, threads=max(1, workers), callback=keep)
+                todo = []
         run_tasks(run_case, todo, workers=0 if len(todo) <= 1 else workers, progress=progress,
                   desc="long runs", retries=0, callback=keep)
     return [done[c.key] for c in cases]
@@ -495,8 +503,11 @@ def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> 
     return save_figure(fig, path)
 
 
-def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True) -> Dict[str, object]:
+def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True,
+          engine: str = "compiled") -> Dict[str, object]:
     """Rank ``plan``'s configurations, hold out its other members for the finalists, write the tables.
+
+    ``engine``: where the runs go (:func:`run_cases`).
 
     Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
@@ -510,14 +521,15 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     alive = list(plan.configs)
     ranking_rows: List[Dict[str, object]] = []
     for member in plan.members():
-        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress)
+        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, engine)
         ranking_rows += rows
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
-    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress)
+    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, engine)
     held = rank(held_rows)
-    claim_rows = run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress) if plan.claim_plants else []
+    claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, engine)
+                  if plan.claim_plants else [])
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
     head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "
             f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")

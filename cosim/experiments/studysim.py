@@ -343,6 +343,111 @@ def run_cases(cases, step: float = 1e-3, window: Optional[float] = None, threads
     return [rows[c.key] for c in cases]
 
 
+#: Samples of a sweep run in one batch at most (bounds the memory of the records).
+BATCH = 16
+
+
+def sample_loop(sample) -> Loop:
+    """The :class:`Loop` of a sweep's sample (:class:`cosim.experiments.tasks.Sample`), or :class:`NotCovered`.
+
+    Covered: the paper's two-link arm with its FMUs' sine or a user's reference, no time series
+    asked for (:attr:`~cosim.experiments.tasks.Sample.recording`).
+    """
+    from . import lookup
+    from .runs import CTRL, PLANT, reference_parameters
+    from .tasks import NOMINAL
+
+    if sample.joints != 2 or sample.arm_kind != lookup.PAPER or sample.sine is not None:
+        raise NotCovered(f"sample {sample.id}: not the paper's two-link arm")
+    if sample.recording is not None:
+        raise NotCovered(f"sample {sample.id}: its time series are recorded through the FMUs")
+    model, preset = lookup.preset(sample.controller, sample.arm_kind)
+    values = {f"{CTRL}.{k}": v for k, v in preset.items()}
+    nominal = NOMINAL if sample.nominal is None else sample.nominal
+    values.update({f"{PLANT}.{k}": v for k, v in {**nominal, **sample.plant}.items()})
+    values.update({f"{CTRL}.{k}": v for k, v in sample.settings.items()})
+    reference = None
+    if sample.reference is not None:
+        from .references import parse_reference
+
+        reference = parse_reference(sample.reference, sample.joints)
+        values.update(reference_parameters(reference, sample.joints))
+    return loop_from_parameters(model, values, reference)
+
+
+def run_samples(samples, stop_time: float, step: float, bound: float, threads: Optional[int] = None,
+                callback: Optional[Callable[[Dict[str, object]], None]] = None) -> Dict[int, Dict[str, object]]:
+    """The rows of the sweep samples this simulator covers (:func:`sample_loop`) and that stay bounded.
+
+    A row is :func:`cosim.experiments.tasks.sample_row` of the run, so it has the columns of
+    :func:`~cosim.experiments.tasks.run_sample`'s. A run that leaves ``bound`` or turns NaN
+    gets no row here: its row is the FMU loop's (its divergence time and message are the
+    master's). Returns ``{sample id: row}``; ``callback`` gets each row as its batch ends.
+    """
+    from ..engine.master import step_count
+    from .tasks import sample_row
+
+    set_threads(threads)
+    covered = []
+    for sample in samples:
+        try:
+            covered.append((sample, sample_loop(sample)))
+        except NotCovered:
+            continue
+    steps = step_count(0.0, stop_time, step)
+    times = step * np.arange(steps + 1)
+    times[-1] = stop_time
+    rows: Dict[int, Dict[str, object]] = {}
+    for first in range(0, len(covered), BATCH):
+        part = covered[first:first + BATCH]
+        batch = Batch([loop for _, loop in part], step, q_bound=bound)
+        record = batch.run(steps)
+        stopped = batch.stopped
+        for c, (sample, loop) in enumerate(part):
+            if stopped[c] >= 0:
+                continue
+            result = sweep_result(record[c], times, loop)
+            row = sample_row(sample, result, "ok", None, "", loop.reference, stop_time, step)
+            rows[sample.id] = row
+            if callback is not None:
+                callback(row)
+    return rows
+
+
+def sweep_outcome(samples, stop_time: float, step: float, bound: float, through_fmus, callback=None):
+    """A sweep's :class:`~cosim.experiments.execution.Outcome`: the covered samples here, the rest ``through_fmus(rest)``.
+
+    Rows in the order of ``samples``; a compiled row's task time is its batch's wall time shared
+    evenly by the batch's samples.
+    """
+    from .execution import Outcome
+
+    if not available():
+        return through_fmus(samples)
+    started = time.perf_counter()
+    done = run_samples(samples, stop_time, step, bound, callback=callback)
+    compiled = time.perf_counter() - started
+    rest = through_fmus([s for s in samples if s.id not in done])
+    by_id = {**done, **{row["sample"]: row for row in rest.rows}}
+    times = {**{i: compiled / len(done) for i in done}, **rest.task_times}
+    pids = {**{i: os.getpid() for i in done}, **rest.pids}
+    return Outcome([by_id[s.id] for s in samples], compiled + rest.wall_time, times, rest.workers,
+                   rest.startup_time, pids)
+
+
+def sweep_result(record: np.ndarray, times: np.ndarray, loop: Loop) -> np.ndarray:
+    """A loop's record (:meth:`Batch.run`) as the master's result: ``time``, ``plant.q[i]``, ``ctrl.tau[i]``, norms."""
+    from controller_fmu.aim import AdaptiveManifoldParams
+
+    norms = ["theta_norm"] if isinstance(loop.controller, AdaptiveManifoldParams) else ["W0_norm", "W1_norm"]
+    names = ["time", "plant.q[1]", "plant.q[2]", "ctrl.tau[1]", "ctrl.tau[2]"] + [f"ctrl.{n}" for n in norms]
+    out = np.empty(len(times), dtype=[(n, np.float64) for n in names])
+    out["time"] = times
+    for j, name in enumerate(names[1:]):
+        out[name] = record[:, j]
+    return out
+
+
 def inprocess(loop: Loop, stop_time: float, step: float = 1e-3, q_bound: float = 100.0):
     """The same loop through :func:`cosim.engine.loop.run_inprocess` and the model objects: the reference.
 

@@ -273,7 +273,6 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         :attr:`Sample.learning` says; the time series as :attr:`Sample.recording` says.
     """
     from ..engine import CosimulationError, DivergenceError
-    from ..engine.master import step_count
 
     key, master = _master(Path(fmu_dir), sample.controller, sample.joints, sample.arm_kind)
     # every swept plant parameter is set on every run, so a sample never
@@ -308,6 +307,18 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         _MASTERS.pop(key, None)
         master.close()
         raise
+    return sample_row(sample, result, status, at, cause, parsed, stop_time, step)
+
+
+def sample_row(sample: Sample, result: Optional[np.ndarray], status: str, at: Optional[float], cause: str,
+               parsed, stop_time: float, step: float) -> Dict[str, object]:
+    """The row of a sample from its run's ``result`` (``time``, ``plant.q[i]``, ``ctrl.tau[i]``, the
+    law's norms; None or empty when nothing was recorded), its ``status``, time ``at`` and
+    ``cause``, and its parsed reference (None: the FMU's sine); see :func:`run_sample`."""
+    from ..engine.master import step_count
+
+    joints = range(1, sample.joints + 1)
+    recording = sample.recording
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
                               **sample.values, "status": status, "diverged_at": at, "cause": cause}
     if result is None or len(result) == 0:
@@ -394,8 +405,8 @@ def _empty_row(row: Dict[str, object], sample: Sample) -> Dict[str, object]:
 def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
               step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
               client=None, bound: float = DIVERGENCE_BOUND, progress: bool = True,
-              retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None
-              ) -> Outcome:
+              retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None,
+              engine: str = "fmu") -> Outcome:
     """Run every sample, serially or on dask.distributed.
 
     Parameters
@@ -413,6 +424,9 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
         of status ``error``.
     bound : float
         Divergence bound on |q| [rad].
+    engine : {"fmu", "compiled"}
+        ``"compiled"`` with ``workers=0``: the samples the study simulator covers run on it, here
+        (:func:`cosim.experiments.studysim.sweep_outcome`), the others through the FMUs.
 
     Returns
     -------
@@ -430,6 +444,13 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
     for name in needed:
         if not (Path(fmu_dir) / name).exists():
             raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")
-    return run_tasks(run_sample, samples, (fmu_dir, stop_time, step, bound), workers=workers,
-                     scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
-                     callback=callback, lost=lost_row, teardown=release_cache)
+
+    def through_fmus(todo):
+        return run_tasks(run_sample, todo, (fmu_dir, stop_time, step, bound), workers=workers,
+                         scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
+                         callback=callback, lost=lost_row, teardown=release_cache)
+    if engine == "compiled" and workers == 0 and scheduler is None and client is None:
+        from .studysim import sweep_outcome
+
+        return sweep_outcome(samples, stop_time, step, bound, through_fmus, callback)
+    return through_fmus(samples)

@@ -109,7 +109,7 @@ def _cmd_sweep(args) -> int:
     info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
                  workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
                  overrides=overrides, resume=args.resume, reference=None if reference is None else args.reference,
-                 **options)
+                 engine=args.engine, **options)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -139,7 +139,7 @@ def _cmd_learn(args) -> int:
         done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                                args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
                                progress=progress(args), overrides=overrides, reference=args.reference,
-                               **recording)
+                               engine=args.engine, **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     table = (out / "ablation.md").read_text()
@@ -164,7 +164,7 @@ def _cmd_longrun(args) -> int:
     plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
     out = Path(args.out)
     check_output(out, "--out")
-    info = study(out, plan, workers=args.workers, progress=progress(args))
+    info = study(out, plan, workers=args.workers, progress=progress(args), engine=args.engine)
     print((out / "ranking.md").read_text())
     print((out / "heldout.md").read_text().split("\n\n")[2])
     print(f"{info['runs']} runs, {info['task_seconds']:.0f} s of task time "
@@ -179,6 +179,14 @@ def _outputs(p, out: str) -> None:
     p.add_argument("--out", default=None, help=out)
     set_option(p)
     reference_option(p)
+
+
+def _engine_option(p, which: str) -> None:
+    """``--engine``: the study simulator or the FMUs for ``which``."""
+    p.add_argument("--engine", choices=("compiled", "fmu"), default="compiled",
+                   help=f"compiled: {which} run on the study simulator where it covers them (the two-link arm; "
+                        "needs numba), the rest through the FMUs; fmu: every run through the FMUs "
+                        "(default: %(default)s)")
 
 
 def add_study_commands(sub) -> None:
@@ -207,6 +215,7 @@ def add_study_commands(sub) -> None:
                         "(default: %(default)s; 50 is the long-run check, 1000 s)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     dask_options(p)
+    _engine_option(p, "the runs at --workers 0 that record no time series")
     fmu_dir_option(p, robot=False)
     build_option(p)
     p.add_argument("--readme", default=None,
@@ -258,6 +267,7 @@ def add_study_commands(sub) -> None:
                             f"default: {', '.join(STUDY_SELECT)})")
     study.add_argument("--periods", type=int, default=None,
                        help=f"periods of the reference per run (default: {STUDY_PERIODS})")
+    _engine_option(study, "the gains study's runs at --workers 0")
     p.add_argument("--speedup", action="store_true",
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
     p.add_argument("--resume", action="store_true",
@@ -270,6 +280,9 @@ def add_study_commands(sub) -> None:
     p.add_argument("--horizon", type=float, default=1000.0, help="simulated seconds per run (default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="dask worker processes (0: serially here; "
                                                           "default: %(default)s)")
+    p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
+                   help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
+                        "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
     p.add_argument("--finalists", type=int, default=2, help="configurations run on the held-out family "
                                                             "(default: %(default)s)")
     p.add_argument("--out", default="results/longrun",
