@@ -101,6 +101,39 @@ def two_link_holds(c, tl1, tl2, s1, s2, fr1, fr2, q1, q2, v1, v2, x1, x2):
     return r1, r2
 
 
+def illinois_trial(lo, hi, g_lo, g_hi):
+    """The next trial step length of the Illinois regula falsi on the bracket ``[lo, hi]``.
+
+    The secant through ``(lo, g_lo)``, ``(hi, g_hi)`` where it falls inside, else the midpoint
+    (:func:`plant_fmu.integrator.locate_event`).
+    """
+    if g_lo > g_hi:
+        t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
+        if not (lo < t < hi):
+            t = 0.5 * (lo + hi)
+    else:
+        t = 0.5 * (lo + hi)
+    return t
+
+
+def illinois_update(lo, hi, g_lo, g_hi, side, t, gt):
+    """The bracket after the trial ``t`` with value ``gt``: ``(lo, hi, g_lo, g_hi, side)``.
+
+    The end kept twice in a row has its value halved (the Illinois modification).
+    """
+    if gt > 0.0:
+        lo, g_lo = t, gt
+        if side == -1:
+            g_hi *= 0.5
+        side = -1
+    else:
+        hi, g_hi = t, gt
+        if side == 1:
+            g_lo *= 0.5
+        side = 1
+    return lo, hi, g_lo, g_hi, side
+
+
 def two_link_field(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x, out):
     """:func:`two_link_rates` at the state ``x`` (8,), into ``out`` (8,)."""
     rates = two_link_rates(c, tau1, tau2, tl1, tl2, s1, s2, fr1, fr2, x[0], x[1], x[2], x[3], x[4], x[5],

@@ -73,6 +73,8 @@ from typing import List, Optional, Sequence, Tuple
 # only while the FMU's module loads (in a host whose Python lacks the project)
 from cosim.fmi.jit import load_kernels, use_numba
 
+from ._plant_kernels import illinois_trial, illinois_update
+
 #: Default bound on the sub-step [s]: see :class:`plant_fmu.model.FlexibleJointArm`.
 DEFAULT_INTERNAL_STEP = 1e-3
 #: Largest local error per sub-step of the arm's fastest mode, relative to its
@@ -201,23 +203,8 @@ def locate_event(g, g_lo: float, g_hi: float, h: float) -> float:
     for _ in range(_LOCATE_MAXITER):
         if hi - lo <= _LOCATE_RTOL * h:
             break
-        if g_lo > g_hi:
-            t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
-            if not (lo < t < hi):
-                t = 0.5 * (lo + hi)
-        else:
-            t = 0.5 * (lo + hi)
-        gt = g(t)
-        if gt > 0.0:
-            lo, g_lo = t, gt
-            if side == -1:
-                g_hi *= 0.5
-            side = -1
-        else:
-            hi, g_hi = t, gt
-            if side == 1:
-                g_lo *= 0.5
-            side = 1
+        t = illinois_trial(lo, hi, g_lo, g_hi)
+        lo, hi, g_lo, g_hi, side = illinois_update(lo, hi, g_lo, g_hi, side, t, g(t))
     return hi
 
 

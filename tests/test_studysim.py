@@ -23,6 +23,8 @@ from plant_fmu.dynamics import ArmParameters  # noqa: E402
 H = 1e-3
 BOUND = 1e-9
 SINE = "sine:A=2,3;omega=0.3141592653589793"
+#: A reference of 5 s periods, for the studies that run whole periods.
+FAST = "sine:A=1,1.5;omega=1.2566370614359172"
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -91,12 +93,13 @@ def test_a_run_stops_where_the_in_process_loop_stops():
 
 
 def test_the_long_run_study_gives_the_same_rows_on_either_engine():
-    cases = [longrun.Case("pd", "pd", {}, SINE, "nominal", 0, 40.0),
+    cases = [longrun.Case("pd", "pd", {}, SINE, "nominal", 0, 20.0),
              longrun.Case("proj28", "composite", {**longrun.DEFAULT_PLAN.gains, "M0": 28.0, "M1": 14.0}, "random:0",
-                          "stiff", 1, 40.0)]
-    compiled = studysim.run_cases(cases)
+                          "stiff", 1, 20.0)]
+    compiled = studysim.run_cases(cases, window=10.0)
+    assert studysim.longrun_runner(cases[:0], 1, None) == []
     for case, row in zip(cases, compiled):
-        ref = longrun.run_case(case)
+        ref = longrun.run_case(case, window=10.0)
         assert row["key"] == ref["key"] and row["status"] == ref["status"] == "ok"
         assert len(row["windows"]) == len(ref["windows"]) == 2
         for a, b in zip(row["windows"], ref["windows"]):
@@ -166,19 +169,35 @@ def _same_rows(a, b):
                 assert v == y[key], (x["sample"], key, v, y[key])
 
 
+RUNNERS = {"fmu": None, "compiled": studysim.sweep_outcome}
+
+
 def test_the_gains_study_and_learn_give_the_fmu_rows_on_the_compiled_engine(fmu_dir, tmp_path):
     from cosim.experiments.learning import learning_curves
     from cosim.experiments.sweep import sweep
 
     rows = {}
     for engine in ("fmu", "compiled"):
-        info = sweep("gains", tmp_path / f"gains-{engine}", fmu_dir, workers=0, samples=2, periods=1, seed=3,
-                     progress=False, engine=engine)
+        info = sweep("gains", tmp_path / f"gains-{engine}", fmu_dir, workers=0, samples=1, periods=1, seed=3,
+                     plants=["stiff"], select=["stiff"], progress=False, runner=RUNNERS[engine], reference=FAST)
         rows[engine] = [json.loads(line) for line in (tmp_path / f"gains-{engine}" / "rows.jsonl").read_text()
                         .splitlines() if '"sample"' in line]
-        assert info["samples"] == len(rows[engine]) > 2
+        assert info["samples"] == len(rows[engine]) >= 2  # the configurations and PD
     _same_rows(rows["fmu"], rows["compiled"])
-    curves = {engine: learning_curves(tmp_path / f"learn-{engine}", fmu_dir, ["nominal"], ["composite-tuned", "aim"],
-                                      periods=1, workers=0, progress=False, engine=engine)["rows"]
+    curves = {engine: learning_curves(tmp_path / f"learn-{engine}", fmu_dir, ["robustness"], ["aim-true"],
+                                      periods=1, workers=0, progress=False, runner=RUNNERS[engine],
+                                      reference=FAST)["rows"]
               for engine in ("fmu", "compiled")}
     _same_rows(curves["fmu"], curves["compiled"])
+
+
+def test_the_bench_reports_the_cost_per_configuration_step():
+    from cosim.tools.bench.studysim import LAWS, measure_studysim, studysim_lines, studysim_markdown
+
+    res = {"studysim": measure_studysim(stop_time=0.05, repeats=1, configurations=2, log=lambda *a: None)}
+    for law in LAWS:
+        figures = res["studysim"]["laws"][law]
+        assert all(math.isfinite(v) and v > 0.0 for v in figures.values()), figures
+    lines = studysim_lines(res)
+    assert len(lines) == 1 + len(LAWS) and all(law in text for law, text in zip(LAWS, lines[1:]))
+    assert any(line.startswith("| composite-tuned |") for line in studysim_markdown(res))

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 # bound by cosim.experiments.studysim.kernels() to the models' compiled kernels
-two_link_rk6 = two_link_rates = two_link_holds = two_link_substeps = None
+two_link_rk6 = two_link_rates = two_link_holds = two_link_substeps = illinois_trial = illinois_update = None
 sample_buffer = advance_buffer = layout = None
 aim_sample = aim_advance = None
 #: numba's ``prange`` in the parallel build of :func:`run_many`
@@ -136,24 +136,10 @@ def _locate(f, k, a, b, x0, u, s1, s2, i, g_lo, g_hi, h, stages, xt):
     for _ in range(_LOCATE_MAXITER):
         if hi - lo <= _LOCATE_RTOL * h:
             break
-        if g_lo > g_hi:
-            t = hi - g_hi * (hi - lo) / (g_hi - g_lo)
-            if not (lo < t < hi):
-                t = 0.5 * (lo + hi)
-        else:
-            t = 0.5 * (lo + hi)
+        t = illinois_trial(lo, hi, g_lo, g_hi)
         _rk6(f, a, b, x0, t, u, s1, s2, k, stages, xt)
-        gt = _event_value(f, k, xt, u, s1, s2, i)
-        if gt > 0.0:
-            lo, g_lo = t, gt
-            if side == -1:
-                g_hi *= 0.5
-            side = -1
-        else:
-            hi, g_hi = t, gt
-            if side == 1:
-                g_lo *= 0.5
-            side = 1
+        lo, hi, g_lo, g_hi, side = illinois_update(lo, hi, g_lo, g_hi, side, t,
+                                                   _event_value(f, k, xt, u, s1, s2, i))
     return hi
 
 

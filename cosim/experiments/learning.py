@@ -192,7 +192,7 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                     step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
                     progress: bool = True, overrides: Optional[Mapping[str, object]] = None,
                     reference: Optional[str] = None, output: Optional[Sequence[str]] = None,
-                    output_interval: Optional[float] = None, results: Optional[str] = None, engine: str = "compiled") -> Dict[str, object]:
+                    output_interval: Optional[float] = None, results: Optional[str] = None, runner=None) -> Dict[str, object]:
     """Run scenarios x controllers for ``periods`` periods; write tables and figures to ``out``.
 
     Parameters
@@ -211,10 +211,10 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
         Communication step [s].
     workers, scheduler
         Where the runs go: :func:`cosim.experiments.execution.run_tasks` (0: serially in this process).
-    engine : {"compiled", "fmu"}
-        With ``workers=0``, ``"compiled"`` runs the loops the study simulator covers on it
-        (:func:`cosim.experiments.tasks.run_sweep`); the others, and every run that records its
-        time series, go through the FMUs.
+    runner : callable, optional
+        With ``workers=0``, what runs the loops it covers (:func:`cosim.experiments.tasks.run_sweep`;
+        the study simulator's covers no run that records its time series); the rest go through
+        the FMUs.
     progress : bool
     overrides : dict, optional
         ``{"plant.K[1]": 300, "ctrl.k": 0.01}``: parameter values applied to every run.
@@ -277,7 +277,7 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
     out.mkdir(parents=True, exist_ok=True)
     stop = horizon(periods) * period / PERIOD
     result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
-                       progress=progress, callback=write, engine=engine)
+                       progress=progress, callback=write, runner=runner)
     rows = result.rows
     files = write_table(long_rows(rows), out, "learning")
     count = f"{periods} period{'s' if periods != 1 else ''}"

@@ -389,13 +389,13 @@ def case_key(row: Mapping[str, object]) -> Optional[str]:
 
 
 def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True,
-              engine: str = "compiled") -> List[Dict[str, object]]:
+              runner=None) -> List[Dict[str, object]]:
     """The rows of ``cases``: those of the journal ``rows_file``, the others run and appended to it.
 
-    With ``engine="compiled"`` (and numba) the missing cases run in this process on the study
-    simulator (:func:`cosim.experiments.studysim.run_cases`, on ``workers`` threads, at least
-    one); else (``"inprocess"``) each is :func:`run_case`, on a local cluster of ``workers``
-    dask processes (0, or a single case: here, serially).
+    ``runner(cases, workers, callback)`` first runs the missing cases it covers and returns the
+    others (:func:`cosim.experiments.studysim.longrun_runner`, the study simulator); the rest
+    are each :func:`run_case`, on a local cluster of ``workers`` dask processes (0, or a
+    single case: here, serially).
     """
     journal = Journal(rows_file, case_key)
     done = journal.rows(cases)
@@ -405,12 +405,8 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
             done[row["key"]] = row
             write(row)
 
-        if engine == "compiled" and todo:
-            from . import studysim
-
-            if studysim.available():
-                studysim.run_cases(todo, threads=max(1, workers), callback=keep)
-                todo = []
+        if runner is not None and todo:
+            todo = runner(todo, workers, keep)
         run_tasks(run_case, todo, workers=0 if len(todo) <= 1 else workers, progress=progress,
                   desc="long runs", retries=0, callback=keep)
     return [done[c.key] for c in cases]
@@ -504,10 +500,10 @@ def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> 
 
 
 def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True,
-          engine: str = "compiled") -> Dict[str, object]:
+          runner=None) -> Dict[str, object]:
     """Rank ``plan``'s configurations, hold out its other members for the finalists, write the tables.
 
-    ``engine``: where the runs go (:func:`run_cases`).
+    ``runner``: what runs the cases it covers (:func:`run_cases`; None: :func:`run_case` for all).
 
     Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
@@ -521,14 +517,14 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     alive = list(plan.configs)
     ranking_rows: List[Dict[str, object]] = []
     for member in plan.members():
-        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, engine)
+        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, runner)
         ranking_rows += rows
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
-    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, engine)
+    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner)
     held = rank(held_rows)
-    claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, engine)
+    claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, runner)
                   if plan.claim_plants else [])
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
     head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "

@@ -73,7 +73,8 @@ def kernels():
     import numba
 
     plant, composite, aim = parts["plant"], parts["composite"], parts["aim"]
-    for name in ("two_link_rk6", "two_link_rates", "two_link_holds", "two_link_substeps"):
+    for name in ("two_link_rk6", "two_link_rates", "two_link_holds", "two_link_substeps", "illinois_trial",
+                 "illinois_update"):
         setattr(module, name, getattr(plant, name))
     for name in ("sample_buffer", "advance_buffer", "layout"):
         setattr(module, name, getattr(composite, name))
@@ -278,6 +279,15 @@ class Batch:
                    self._which_noise, records, self.q_bound)
         self.time = t0 + count * self.step
         return records
+
+
+def longrun_runner(cases, workers: int, callback) -> list:
+    """The long-run study's runner (:func:`cosim.experiments.longrun.run_cases`): every case here,
+    on ``workers`` threads (at least one); returns the cases it left (all of them without numba)."""
+    if not available():
+        return list(cases)
+    run_cases(cases, threads=max(1, workers), callback=callback)
+    return []
 
 
 def run_cases(cases, step: float = 1e-3, window: Optional[float] = None, threads: Optional[int] = None,

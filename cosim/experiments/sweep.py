@@ -79,7 +79,7 @@ def sweep_kind(kind: str, **options) -> SweepKind:
 def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: float = STEP,
           workers: Optional[int] = None, scheduler: Optional[str] = None, speedup: bool = False,
           progress: bool = True, overrides: Optional[Mapping[str, object]] = None, resume: bool = False,
-          reference: Optional[str] = None, engine: str = "compiled", **options) -> Dict[str, object]:
+          reference: Optional[str] = None, runner=None, **options) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
@@ -114,10 +114,9 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         A user's reference for every run (:attr:`Sample.reference
         <cosim.experiments.tasks.Sample>`); the gains study's periods are then
         that reference's (20 s if it has none).
-    engine : {"compiled", "fmu"}
-        For the gains study with ``workers=0``: ``"compiled"`` runs the samples the study
-        simulator covers on it (:func:`cosim.experiments.tasks.run_sweep`). The other kinds run
-        through the FMUs.
+    runner : callable, optional
+        For the gains study with ``workers=0``: what runs the samples it covers
+        (:func:`cosim.experiments.tasks.run_sweep`). The other kinds run through the FMUs.
     **options
         The kind's own (:data:`KIND_OPTIONS`): ``samples``, ``seed``,
         ``controllers`` (:class:`~cosim.experiments.robustness.RobustnessSweep`);
@@ -177,7 +176,7 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         missing = [s for s in todo if s.id not in done]
         if missing:
             result = run_sweep(missing, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
-                               progress=progress, callback=keep, engine=engine if kind == "gains" else "fmu")
+                               progress=progress, callback=keep, runner=runner if kind == "gains" else None)
         else:
             result = Outcome([], 0.0)
     if done:

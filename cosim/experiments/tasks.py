@@ -406,7 +406,7 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
               step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
               client=None, bound: float = DIVERGENCE_BOUND, progress: bool = True,
               retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None,
-              engine: str = "fmu") -> Outcome:
+              runner=None) -> Outcome:
     """Run every sample, serially or on dask.distributed.
 
     Parameters
@@ -424,9 +424,10 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
         of status ``error``.
     bound : float
         Divergence bound on |q| [rad].
-    engine : {"fmu", "compiled"}
-        ``"compiled"`` with ``workers=0``: the samples the study simulator covers run on it, here
-        (:func:`cosim.experiments.studysim.sweep_outcome`), the others through the FMUs.
+    runner : callable, optional
+        With ``workers=0``: ``runner(samples, stop_time, step, bound, through_fmus, callback)``
+        runs the samples it covers and the rest ``through_fmus(rest)``, returning the Outcome
+        (:func:`cosim.experiments.studysim.sweep_outcome`, the study simulator).
 
     Returns
     -------
@@ -449,8 +450,6 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
         return run_tasks(run_sample, todo, (fmu_dir, stop_time, step, bound), workers=workers,
                          scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
                          callback=callback, lost=lost_row, teardown=release_cache)
-    if engine == "compiled" and workers == 0 and scheduler is None and client is None:
-        from .studysim import sweep_outcome
-
-        return sweep_outcome(samples, stop_time, step, bound, through_fmus, callback)
+    if runner is not None and workers == 0 and scheduler is None and client is None:
+        return runner(samples, stop_time, step, bound, through_fmus, callback)
     return through_fmus(samples)

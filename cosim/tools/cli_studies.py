@@ -109,7 +109,7 @@ def _cmd_sweep(args) -> int:
     info = sweep(args.kind, out, Path(args.fmu_dir), stop_time=args.stop_time, step=args.step,
                  workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
                  overrides=overrides, resume=args.resume, reference=None if reference is None else args.reference,
-                 engine=args.engine, **options)
+                 runner=_runner(args, "sweep"), **options)
     print(format_summary(info))
     print(f"table, figures and summary in {out}/")
     return 0
@@ -139,7 +139,7 @@ def _cmd_learn(args) -> int:
         done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                                args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
                                progress=progress(args), overrides=overrides, reference=args.reference,
-                               engine=args.engine, **recording)
+                               runner=_runner(args, "sweep"), **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     table = (out / "ablation.md").read_text()
@@ -164,7 +164,7 @@ def _cmd_longrun(args) -> int:
     plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
     out = Path(args.out)
     check_output(out, "--out")
-    info = study(out, plan, workers=args.workers, progress=progress(args), engine=args.engine)
+    info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"))
     print((out / "ranking.md").read_text())
     print((out / "heldout.md").read_text().split("\n\n")[2])
     print(f"{info['runs']} runs, {info['task_seconds']:.0f} s of task time "
@@ -179,6 +179,15 @@ def _outputs(p, out: str) -> None:
     p.add_argument("--out", default=None, help=out)
     set_option(p)
     reference_option(p)
+
+
+def _runner(args, kind: str):
+    """The study simulator's runner of a ``longrun`` or a ``sweep`` (and learn) with ``--engine compiled``, else None."""
+    if args.engine != "compiled":
+        return None
+    from ..experiments import studysim
+
+    return studysim.longrun_runner if kind == "longrun" else studysim.sweep_outcome
 
 
 def _engine_option(p, which: str) -> None:

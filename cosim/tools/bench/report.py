@@ -12,6 +12,7 @@ import sys
 from typing import Dict, List
 
 from .peers import LABELS
+from .studysim import studysim_lines, studysim_markdown
 from .timing import H
 
 #: The markers between which ``--readme`` writes the table.
@@ -65,6 +66,7 @@ def markdown(res: Dict[str, object]) -> str:
     if res.get("ecos_skipped"):
         lines.append(f"Ecos not timed: {res['ecos_skipped']}.")
     lines += peer_markdown(res)
+    lines += studysim_markdown(res)
     mem = res.get("memory")
     if mem:
         lines.append(f"Memory over {mem['steps']:,} steps (recording every {mem['record_every']}th): "
@@ -169,7 +171,7 @@ def print_report(res: Dict[str, object], out=None) -> None:
         w(f"memory: {m['steps']} steps, every {m['record_every']}th recorded ({m['rows']} rows): "
           f"RSS {m['rss_start_mb']:.1f} -> {m['rss_end_mb']:.1f} MB ({m['rss_growth_mb']:+.1f} MB), "
           f"{m['wall_s']:.1f} s\n")
-    for line in peer_lines(res):
+    for line in peer_lines(res) + studysim_lines(res):
         w(line + "\n")
     pe = res["plant_error"]
     w(f"plant vs solve_ivp ({pe['horizon_s']:g} s, friction off): "

@@ -22,6 +22,7 @@ from .loop import fmi3_folder, loop_cases
 from .peers import ecos_unavailable, measure_ecos_cli, measure_ecospy, measure_instantiation, measure_peers
 from .report import BEGIN, END, KEYS, format_robot_bench, markdown, print_report
 from .robots import run_robot_bench
+from .studysim import measure_studysim
 from .timing import CTRL_ID, PLANT_ID, H, MasterCase, close_all, interleaved, median, peak_rss_mb, ratio_figures
 
 
@@ -175,6 +176,7 @@ def run_bench(fmu_dir: Optional[Path] = None, stop_time: float = 2.0, repeats: i
             res["instantiation"] = measure_instantiation(fmu_dir / f"{CTRL_ID}.fmu", workdir)
         if robots:
             res["robots"] = _robot_figures(robots, robot_stop_time, repeats, log)
+        res["studysim"] = measure_studysim(stop_time=stop_time, repeats=repeats, log=log)
         log("accuracy: plant against solve_ivp (friction off), nominal tracking metrics")
         res["plant_error"] = plant_reference_error(plant_check_time)
         res["tracking"] = tracking_check(fmu_dir, accuracy_stop_time)

@@ -102,3 +102,20 @@ def studysim_lines(res: Dict[str, object]) -> List[str]:
                      f"{f['compiled_all_us']:6.2f}; in process {f['inprocess_us']:7.1f} "
                      f"({f['ratio_1']:.0f}x, {f['ratio_all']:.0f}x)")
     return lines
+
+
+def studysim_markdown(res: Dict[str, object]) -> List[str]:
+    """The same figures as a Markdown table (none if absent), after an empty line."""
+    sim: Optional[Dict[str, object]] = res.get("studysim")
+    if not sim:
+        return []
+    if "skipped" in sim:
+        return ["", f"Study simulator not timed: {sim['skipped']}."]
+    lines = ["", f"Study simulator (`cosim.experiments.studysim`), {sim['configurations']} configurations per "
+                 f"batch, us per configuration-step (target <= {sim['target_us']:g} on one core):", "",
+             f"| law | 1 thread | {sim['threads']} threads | in-process loop | x faster (1 thread) |",
+             "|---|---:|---:|---:|---:|"]
+    for law, f in sim["laws"].items():
+        lines.append(f"| {law} | {f['compiled_1_us']:.2f} | {f['compiled_all_us']:.2f} | {f['inprocess_us']:.1f} "
+                     f"| {f['ratio_1']:.0f} |")
+    return lines
