@@ -121,8 +121,8 @@ _PINOCCHIO_MODULES = {"test_chain_plant", "test_robot_cli"}
 #: Fixtures that bring Pinocchio in (the test is skipped without it).
 _PINOCCHIO_FIXTURES = {"pin", "pinocchio", "aim_chain", "ur5_fmu"}
 #: Modules with long closed-loop runs, or that compile C or start other hosts: never ``fast``.
-_HEAVY_MODULES = {"test_long_run", "test_studysim", "test_sweep", "test_learning", "test_closed_loop", "test_bench", "test_fuzz",
-                  "test_native", "test_ssp_hosts", "test_check"}
+_HEAVY_MODULES = {"test_long_run", "test_sweep", "test_learning", "test_closed_loop", "test_bench", "test_fuzz",
+                  "test_native", "test_ssp_hosts", "test_check", "test_studysim"}
 
 
 def pytest_collection_modifyitems(config, items):

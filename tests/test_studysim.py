@@ -126,7 +126,7 @@ def _fmu_agreement(fmu_dir, controller, scenario, stop_time):
 
     fmu = simulate(loop_system(scenario, controller, Path(fmu_dir)), stop_time, H, progress=False)
     loop = studysim.loop_from_parameters(model(controller), loop_parameters(scenario, controller))
-    got = studysim.Batch([loop], H).run(int(round(stop_time / H)))[0]
+    got = studysim.Batch([loop], H, clock="fmu").run(int(round(stop_time / H)))[0]
     return max(float(np.max(np.abs(got[:, i] - fmu[f"plant.q[{i + 1}]"]))) for i in (0, 1))
 
 
@@ -140,10 +140,11 @@ def test_the_fmu_loop_agrees(fmu_dir, controller, scenario):
 @pytest.mark.slow
 def test_100_seconds_agree_with_the_in_process_loop():
     loops = [composite("composite-tuned", "nominal", 0), composite("composite-tuned", "nominal", -1),
-             composite("rigid-tuned", "stiff", 3), composite("pd", "K50", 0), composite("composite", "soft", -1),
+             composite("rigid-tuned", "stiff", 3), composite("pd", "K50", 0),
+             composite("composite", "nominal", -1, "random:0"),
              aim("aim", "nominal", -1), aim("aim", "nominal", 6, SINE), aim("aim-true", "heavy", 2, SINE)]
     diffs = agreement(loops, 100.0, pieces=1)
-    print("max |q difference| [rad] per loop over 100 s:", diffs)
+    print("max |q difference| [rad] per loop over 100 s:", ", ".join(f"{d:.3g}" for d in diffs))
     assert max(diffs) <= BOUND, diffs
 
 

@@ -10,6 +10,7 @@ The arms and what runs on them:
 * ``references``: a user's reference (``--reference``);
 * ``overrides``: the ``--set`` values, checked against the FMUs;
 * ``metrics``: the tracking figures; ``periods``: the same per period of the reference;
+* ``studysim``: the study simulator, many two-link loops in one compiled call (``--engine compiled``);
 * ``runs``: one scenario x controller through our master, and the reports of all;
 * ``container``: the loop as one FMU; ``demo``: the ``flexcosim demo`` run.
 

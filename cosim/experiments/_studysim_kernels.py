@@ -43,9 +43,9 @@ P_OMEGA, P_SUBSTEP, P_INTERNAL, P_SPEED, P_BREAK, P_ACCURACY, P_GROWTH, P_GROWTH
 P_X = 32
 P_SIGMA = 40
 F_CTRL = 42
-K_FRICTIONAL, K_SLIDING, K_MODES, K_LAW, K_SIZES, K_NOISE, K_INTERNAL, K_DIVERGED, K_CAUSE = (
-    0, 2, 4, 6, 7, 10, 11, 12, 13)
-K_SIZE = 14
+K_FRICTIONAL, K_SLIDING, K_MODES, K_LAW, K_SIZES, K_NOISE, K_INTERNAL, K_DIVERGED, K_CAUSE, K_CLOCK = (
+    0, 2, 4, 6, 7, 10, 11, 12, 13, 14)
+K_SIZE = 15
 #: ``k[K_CAUSE]`` of a stopped run: a value not finite, a read-out |q| above the bound, stopped by the caller.
 NOT_FINITE, Q_BOUND, STOPPED = 1, 2, 3
 LAW_COMPOSITE, LAW_AIM = 0, 1
@@ -247,7 +247,8 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
         The configuration (module docstring), its state updated in place;
         ``k[K_DIVERGED]`` becomes the row at which the run stopped (the
         offending row, the last written), -1 while it runs on, and
-        ``k[K_CAUSE]`` why (:data:`NOT_FINITE`, :data:`Q_BOUND`).
+        ``k[K_CAUSE]`` why (:data:`NOT_FINITE`, :data:`Q_BOUND`). With ``k[K_CLOCK]``
+        the controller samples at the FMUs' times (row ``n`` at ``(t0 + (n - 1) h) + h``).
     a, b : (7, 7), (7,) arrays
         The plant's Runge-Kutta tableau.
     t0, h : float
@@ -281,7 +282,8 @@ def run_one(f, k, a, b, t0, h, count, ref, noise, record, q_bound):
     inp = buf[o[2]:o[2] + 8 * n]
     out = buf[o[7]:o[7] + 10 * n + 3]
     for step in range(count + 1):
-        t = t0 + step * h
+        # the in-process loop's clock counts the points from t0; an FMU's is the last point plus h
+        t = t0 + step * h if k[K_CLOCK] == 0 or step == 0 else (t0 + (step - 1) * h) + h
         if k[K_NOISE] != 0:
             sq, sd = f[P_SIGMA], f[P_SIGMA + 1]
             for j in range(8):

@@ -144,6 +144,11 @@ class Batch:
     q_bound : float
         A run stops at the first read-out with ``|q_i|`` above this [rad] or a value that is not
         finite (:func:`cosim.engine.loop.run_inprocess`'s check).
+    clock : {"loop", "fmu"}
+        The times the controllers sample at (what their internal reference reads): ``"loop"``
+        as the in-process loop, ``t0 + n h``; ``"fmu"`` as a controller FMU under our master,
+        which takes its time from the step before, ``(t0 + (n - 1) h) + h``, equal to the last
+        bit only where the two agree. Use ``"fmu"`` for one :meth:`run` from the start.
 
     Attributes
     ----------
@@ -154,13 +159,15 @@ class Batch:
         that stopped it.
     """
 
-    def __init__(self, loops: Sequence[Loop], step: float = 1e-3, q_bound: float = 100.0):
+    def __init__(self, loops: Sequence[Loop], step: float = 1e-3, q_bound: float = 100.0, clock: str = "loop"):
         self.kernels = kernels()
         if self.kernels is None:
             raise RuntimeError("the study simulator needs numba (pip install 'flexjoint-cosim[fast]') "
                                "and FLEXCOSIM_NUMBA unset or 1")
         if not (math.isfinite(step) and step > 0.0):
             raise ValueError(f"step = {step!r} must be finite and > 0")
+        if clock not in ("loop", "fmu"):
+            raise ValueError(f"clock = {clock!r}: choose loop or fmu")
         self.loops = list(loops)
         self.step = float(step)
         self.q_bound = float(q_bound)
@@ -176,6 +183,7 @@ class Batch:
         for c, (f, k) in enumerate(rows):
             self.f[c, :len(f)] = f
             self.k[c] = k
+        self.k[:, self.kernels.K_CLOCK] = clock == "fmu"
         # the distinct external references, and the generators of the noisy loops
         self._refs: List[object] = []
         self._which_ref = np.zeros(len(rows), np.int64)
@@ -292,7 +300,8 @@ def longrun_runner(cases, workers: int, callback) -> list:
 
 def run_cases(cases, step: float = 1e-3, window: Optional[float] = None, threads: Optional[int] = None,
               callback: Optional[Callable[[Dict[str, object]], None]] = None) -> List[Dict[str, object]]:
-    """The rows of long-run cases (:class:`cosim.experiments.longrun.Case`), as :func:`~cosim.experiments.longrun.run_case` makes them.
+    """The rows of long-run cases (:class:`cosim.experiments.longrun.Case`), as
+    :func:`~cosim.experiments.longrun.run_case` makes them.
 
     The cases of one reference and horizon run as one :class:`Batch`, in the chunks and windows
     of ``run_case`` (the reference sampled per chunk as there, so the rows agree with its rows to
@@ -410,7 +419,7 @@ def run_samples(samples, stop_time: float, step: float, bound: float, threads: O
     rows: Dict[int, Dict[str, object]] = {}
     for first in range(0, len(covered), BATCH):
         part = covered[first:first + BATCH]
-        batch = Batch([loop for _, loop in part], step, q_bound=bound)
+        batch = Batch([loop for _, loop in part], step, q_bound=bound, clock="fmu")
         record = batch.run(steps)
         stopped = batch.stopped
         for c, (sample, loop) in enumerate(part):
@@ -425,7 +434,8 @@ def run_samples(samples, stop_time: float, step: float, bound: float, threads: O
 
 
 def sweep_outcome(samples, stop_time: float, step: float, bound: float, through_fmus, callback=None):
-    """A sweep's :class:`~cosim.experiments.execution.Outcome`: the covered samples here, the rest ``through_fmus(rest)``.
+    """A sweep's :class:`~cosim.experiments.execution.Outcome`: the covered samples here, the rest
+    ``through_fmus(rest)``.
 
     Rows in the order of ``samples``; a compiled row's task time is its batch's wall time shared
     evenly by the batch's samples.

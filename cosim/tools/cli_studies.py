@@ -182,7 +182,7 @@ def _outputs(p, out: str) -> None:
 
 
 def _runner(args, kind: str):
-    """The study simulator's runner of a ``longrun`` or a ``sweep`` (and learn) with ``--engine compiled``, else None."""
+    """The study simulator's runner of a ``longrun`` or a ``sweep`` (and learn) at ``--engine compiled``, else None."""
     if args.engine != "compiled":
         return None
     from ..experiments import studysim
