@@ -57,11 +57,14 @@ def agreement(loops, stop_time, pieces=1):
     out = []
     for c, loop in enumerate(loops):
         q, rec = studysim.inprocess(loop, stop_time, H)
-        assert rec.divergence is None and len(q) == steps + 1
-        # the loop really moved, and the torques and norms are the same signals
+        n = len(q)
+        # a loop that leaves its bound stops at the same row on both
+        assert (rec.divergence is None) == (n == steps + 1)
+        assert np.isnan(got[c, n:]).all() and not np.isnan(got[c, :n]).any()
+        # the loop really moved, and the torques are the same signals
         assert np.max(np.abs(rec["ctrl.tau[1]"])) > 1.0
-        np.testing.assert_allclose(got[c, :, 2], rec["ctrl.tau[1]"], rtol=0, atol=1e-6)
-        out.append(float(np.max(np.abs(got[c, :, :2] - q))))
+        np.testing.assert_allclose(got[c, :n, 2], rec["ctrl.tau[1]"], rtol=0, atol=1e-6)
+        out.append(float(np.max(np.abs(got[c, :n, :2] - q))))
     return out
 
 
