@@ -20,8 +20,12 @@ rigid and PD, :mod:`controller_fmu._aim_kernels` for AIM). A loop's parameters c
 model objects themselves (a :class:`plant_fmu.model.FlexibleJointArm`, a controller on its
 compiled path), so nothing is configured twice.
 
-Agreement and cost are in docs/guide/studies.md ("The study simulator"). It needs numba
-(the ``fast`` extra); :func:`available` says whether it can run.
+A controller samples at the in-process loop's times ``t0 + n h`` or, to reproduce a run through
+the FMUs to the bit, at a controller FMU's (:class:`Batch`'s ``clock``). The studies take the
+simulator as their runner: :func:`longrun_runner` (``flexcosim longrun``), :func:`sweep_outcome`
+(``sweep gains`` and ``learn`` at ``--workers 0``). Agreement, coverage and cost are in
+docs/guide/learning.md ("The study simulator"). It needs numba (the ``fast`` extra);
+:func:`available` says whether it can run.
 """
 from __future__ import annotations
 
