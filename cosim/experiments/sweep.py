@@ -79,7 +79,8 @@ def sweep_kind(kind: str, **options) -> SweepKind:
 def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: float = STEP,
           workers: Optional[int] = None, scheduler: Optional[str] = None, speedup: bool = False,
           progress: bool = True, overrides: Optional[Mapping[str, object]] = None, resume: bool = False,
-          reference: Optional[str] = None, task_timeout: Optional[float] = None, **options) -> Dict[str, object]:
+          reference: Optional[str] = None, task_timeout: Optional[float] = None, runner=None,
+          **options) -> Dict[str, object]:
     """A whole sweep: samples, runs, table, figures and ``summary.json`` in ``out``.
 
     Parameters
@@ -118,6 +119,9 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         A user's reference for every run (:attr:`Sample.reference
         <cosim.experiments.tasks.Sample>`); the gains study's periods are then
         that reference's (20 s if it has none).
+    runner : callable, optional
+        For the gains study with ``workers=0``: what runs the samples it covers
+        (:func:`cosim.experiments.tasks.run_sweep`). The other kinds run through the FMUs.
     **options
         The kind's own (:data:`KIND_OPTIONS`): ``samples``, ``seed``,
         ``controllers`` (:class:`~cosim.experiments.robustness.RobustnessSweep`);
@@ -186,7 +190,8 @@ def sweep(kind: str, out, fmu_dir, *, stop_time: Optional[float] = None, step: f
         missing = [s for s in todo if s.id not in done]
         if missing:
             result = run_sweep(missing, fmu_dir, stop_time, step, workers=workers, scheduler=scheduler,
-                               progress=progress, callback=keep, task_timeout=task_timeout)
+                               progress=progress, callback=keep, task_timeout=task_timeout,
+                               runner=runner if kind == "gains" else None)
         else:
             result = Outcome([], 0.0)
     if done:

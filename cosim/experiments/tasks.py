@@ -274,7 +274,6 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         :attr:`Sample.learning` says; the time series as :attr:`Sample.recording` says.
     """
     from ..engine import CosimulationError, DivergenceError
-    from ..engine.master import step_count
 
     key, master = _master(Path(fmu_dir), sample.controller, sample.joints, sample.arm_kind)
     # every swept plant parameter is set on every run, so a sample never
@@ -309,6 +308,18 @@ def run_sample(sample: Sample, fmu_dir, stop_time: float = STOP_TIME, step: floa
         _MASTERS.pop(key, None)
         master.close()
         raise
+    return sample_row(sample, result, status, at, cause, parsed, stop_time, step)
+
+
+def sample_row(sample: Sample, result: Optional[np.ndarray], status: str, at: Optional[float], cause: str,
+               parsed, stop_time: float, step: float) -> Dict[str, object]:
+    """The row of a sample from its run's ``result`` (``time``, ``plant.q[i]``, ``ctrl.tau[i]``, the
+    law's norms; None or empty when nothing was recorded), its ``status``, time ``at`` and
+    ``cause``, and its parsed reference (None: the FMU's sine); see :func:`run_sample`."""
+    from ..engine.master import step_count
+
+    joints = range(1, sample.joints + 1)
+    recording = sample.recording
     row: Dict[str, object] = {"sample": sample.id, "kind": sample.kind, "controller": sample.controller,
                               **sample.values, "status": status, "diverged_at": at, "cause": cause}
     if result is None or len(result) == 0:
@@ -397,7 +408,7 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
               step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
               client=None, bound: float = DIVERGENCE_BOUND, progress: bool = True,
               retries: int = 2, callback: Optional[Callable[[Dict[str, object]], None]] = None,
-              task_timeout: Optional[float] = None) -> Outcome:
+              task_timeout: Optional[float] = None, runner=None) -> Outcome:
     """Run every sample, serially or on dask.distributed.
 
     Parameters
@@ -419,6 +430,10 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
         the workers that ran it) or ``timed out`` (past ``task_timeout`` s).
     bound : float
         Divergence bound on |q| [rad].
+    runner : callable, optional
+        With ``workers=0``: ``runner(samples, stop_time, step, bound, through_fmus, callback)``
+        runs the samples it covers and the rest ``through_fmus(rest)``, returning the Outcome
+        (:func:`cosim.experiments.studysim.sweep_outcome`, the study simulator).
 
     Returns
     -------
@@ -436,13 +451,18 @@ def run_sweep(samples: Sequence[Sample], fmu_dir, stop_time: float = STOP_TIME,
     for name in needed:
         if not (Path(fmu_dir) / name).exists():
             raise FileNotFoundError(f"{Path(fmu_dir) / name} not found: run `flexcosim build` first")
-    plugins, where = (), fmu_dir
-    if not (workers == 0 and scheduler is None and client is None):
-        from .workerplugins import Shipment
 
-        shipment = Shipment(fmu_dir, needed)
-        plugins, where = (shipment,), shipment.folder
-    return run_tasks(run_sample, samples, (where, stop_time, step, bound), workers=workers,
-                     scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
-                     callback=callback, lost=lost_row, teardown=release_cache, plugins=plugins,
-                     task_timeout=task_timeout)
+    def through_fmus(todo):
+        plugins, where = (), fmu_dir
+        if not (workers == 0 and scheduler is None and client is None):
+            from .workerplugins import Shipment
+
+            shipment = Shipment(fmu_dir, needed)
+            plugins, where = (shipment,), shipment.folder
+        return run_tasks(run_sample, todo, (where, stop_time, step, bound), workers=workers,
+                         scheduler=scheduler, client=client, progress=progress, desc="sweep", retries=retries,
+                         callback=callback, lost=lost_row, teardown=release_cache, plugins=plugins,
+                         task_timeout=task_timeout)
+    if runner is not None and workers == 0 and scheduler is None and client is None:
+        return runner(samples, stop_time, step, bound, through_fmus, callback)
+    return through_fmus(samples)

@@ -116,7 +116,7 @@ def _cmd_sweep(args) -> int:
                      workers=args.workers, scheduler=args.scheduler, speedup=args.speedup, progress=progress(args),
                      overrides=overrides, resume=args.resume,
                      reference=None if reference is None else args.reference,
-                     task_timeout=args.task_timeout, **options)
+                     task_timeout=args.task_timeout, runner=_runner(args, "sweep"), **options)
     except KeyboardInterrupt as exc:
         # the journal in --out keeps every finished row: --resume runs only the rest
         raise mark(exc, out, command_line(args.argv, ["--resume"]))
@@ -149,7 +149,7 @@ def _cmd_learn(args) -> int:
         done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                                args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
                                progress=progress(args), overrides=overrides, reference=args.reference,
-                               **recording)
+                               runner=_runner(args, "sweep"), **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     except KeyboardInterrupt as exc:
@@ -177,7 +177,7 @@ def _cmd_longrun(args) -> int:
     out = Path(args.out)
     check_output(out, "--out")
     try:
-        info = study(out, plan, workers=args.workers, progress=progress(args))
+        info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"))
     except KeyboardInterrupt as exc:
         # the study's journal in --out keeps every finished run: the same command resumes it
         raise mark(exc, out, command_line(args.argv))
@@ -195,6 +195,23 @@ def _outputs(p, out: str) -> None:
     p.add_argument("--out", default=None, help=out)
     set_option(p)
     reference_option(p)
+
+
+def _runner(args, kind: str):
+    """The study simulator's runner of a ``longrun`` or a ``sweep`` (and learn) at ``--engine compiled``, else None."""
+    if args.engine != "compiled":
+        return None
+    from ..experiments import studysim
+
+    return studysim.longrun_runner if kind == "longrun" else studysim.sweep_outcome
+
+
+def _engine_option(p, which: str) -> None:
+    """``--engine``: the study simulator or the FMUs for ``which``."""
+    p.add_argument("--engine", choices=("compiled", "fmu"), default="compiled",
+                   help=f"compiled: {which} run on the study simulator where it covers them (the two-link arm; "
+                        "needs numba), the rest through the FMUs; fmu: every run through the FMUs "
+                        "(default: %(default)s)")
 
 
 def add_study_commands(sub) -> None:
@@ -223,6 +240,7 @@ def add_study_commands(sub) -> None:
                         "(default: %(default)s; 50 is the long-run check, 1000 s)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     dask_options(p)
+    _engine_option(p, "the runs at --workers 0 that record no time series")
     fmu_dir_option(p, robot=False)
     build_option(p)
     p.add_argument("--readme", default=None,
@@ -274,6 +292,7 @@ def add_study_commands(sub) -> None:
                             f"default: {', '.join(STUDY_SELECT)})")
     study.add_argument("--periods", type=int, default=None,
                        help=f"periods of the reference per run (default: {STUDY_PERIODS})")
+    _engine_option(study, "the gains study's runs at --workers 0")
     p.add_argument("--speedup", action="store_true",
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
     p.add_argument("--resume", action="store_true",
@@ -289,6 +308,9 @@ def add_study_commands(sub) -> None:
     p.add_argument("--horizon", type=float, default=1000.0, help="simulated seconds per run (default: %(default)s)")
     p.add_argument("--workers", type=int, default=2, help="dask worker processes (0: serially here; "
                                                           "default: %(default)s)")
+    p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
+                   help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
+                        "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
     p.add_argument("--finalists", type=int, default=2, help="configurations run on the held-out family "
                                                             "(default: %(default)s)")
     p.add_argument("--out", default="results/longrun",
