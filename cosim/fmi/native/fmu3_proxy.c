@@ -345,6 +345,7 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(
         return NULL;
     }
     char why[2 * PATH_MAX + 1024];
+    long path_before = path_length(); /* the import below may add the folder too */
     if (!import_slave_module(resourcePath, why, sizeof why)) {
         /* a module the FMU's code imports is missing: say which, where, and what to do */
         if (!explain_failed_instantiation(resourcePath, why, sizeof why))
@@ -362,7 +363,7 @@ EXPORT fmi3Instance fmi3InstantiateCoSimulation(
                                             eventModeUsed, earlyReturnAllowed, requiredIntermediateVariables,
                                             nRequiredIntermediateVariables, p, proxy_logger, NULL);
     calling = outer;
-    return instantiated(p, resourcePath);
+    return instantiated(p, resourcePath, path_before);
 }
 
 EXPORT fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,

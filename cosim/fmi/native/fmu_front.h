@@ -158,6 +158,10 @@ typedef struct {
      * failure we can explain replaces them with one message. */
     int holding;
     Held *held, **held_end;
+    /* repr() of the list of sys.path entries the instantiation added (see
+     * path_length), taken out again when the instance is freed; NULL if none
+     * could be noted */
+    char *path_added;
 } Proxy;
 
 /* Pass a message of `p` to the host's logger (the core's instance name
@@ -191,8 +195,102 @@ static Proxy *new_proxy(const char *name, int logging_on)
 
 static void drop_proxy(Proxy *p)
 {
+    free(p->path_added);
     free(p->instance_name);
     free(p);
+}
+
+/* ----------------------------------------------------------- sys.path */
+
+/* pythonfmu's constructor puts the FMU's resources folder at the front of
+ * sys.path on every instantiation and never takes it out (pythonfmu3's does
+ * too, and so does fmu3_proxy.c's import check, once per folder): a process
+ * that makes and frees instances grew sys.path by an entry per instance, and
+ * kept an importer for every folder, long after the folder was deleted (about
+ * 3 kB per instance in a host that reuses one extraction, more in one that
+ * extracts the FMU anew each time). So the length of sys.path is read before
+ * an instantiation (path_length), the entries of this FMU's resources folder
+ * that came in front of it are noted after it (note_path_added), and those are
+ * taken out when the instance is freed (take_path_out): every entry lives as
+ * long as the instance that added it, and the FMU's lazy imports still find
+ * its folder while any of its instances is alive. */
+static const char PATH_LENGTH_PY[] = "import sys\nn = str(len(sys.path))\n";
+
+/* The first line is a format: the length of sys.path before the instantiation. */
+static const char NOTE_ADDED_PY[] =
+    "before = %ld\n"
+    "import os, sys, urllib.parse\n"
+    "folder = location\n"
+    "if folder.startswith('file:'):\n"
+    "    folder = urllib.parse.unquote(urllib.parse.urlparse(folder).path)\n"
+    "folder = os.path.normpath(folder)\n"
+    "front = sys.path[:max(len(sys.path) - before, 0)]\n"
+    "added = repr([e for e in front if isinstance(e, str) and os.path.normpath(e) == folder])\n";
+
+/* Run with `location` the repr() that NOTE_ADDED_PY left. */
+static const char TAKE_OUT_PY[] =
+    "import ast, sys\n"
+    "for entry in ast.literal_eval(location):\n"
+    "    if entry in sys.path:\n"
+    "        sys.path.remove(entry)\n"
+    "    if entry not in sys.path:\n"
+    "        sys.path_importer_cache.pop(entry, None)\n";
+
+static int read_length(const PyRunApi *py, void *scope, void *context)
+{
+    void *n = py->get_item(scope, "n");
+    const char *text = n != NULL ? py->as_utf8(n) : NULL;
+    if (text == NULL)
+        return 0;
+    *(long *)context = strtol(text, NULL, 10);
+    return 1;
+}
+
+static int read_added(const PyRunApi *py, void *scope, void *context)
+{
+    void *added = py->get_item(scope, "added");
+    const char *text = added != NULL ? py->as_utf8(added) : NULL;
+    if (text == NULL)
+        return 0;
+    *(char **)context = strdup(text);
+    return *(char **)context != NULL;
+}
+
+static int read_nothing(const PyRunApi *py, void *scope, void *context)
+{
+    (void)py, (void)scope, (void)context;
+    return 1;
+}
+
+/* The length of sys.path now; -1 if it cannot be read. */
+static long path_length(void)
+{
+    PyRunApi py;
+    long n = -1;
+    if (!py_run_api(&py) || !run_in_scope(&py, PATH_LENGTH_PY, "", read_length, &n))
+        return -1;
+    return n;
+}
+
+/* Note in `p` the entries of its resources folder (`location`, a URI or a
+ * path) that came in front of sys.path since it was `before` long. */
+static void note_path_added(Proxy *p, const char *location, long before)
+{
+    PyRunApi py;
+    char code[sizeof NOTE_ADDED_PY + 32];
+    if (before < 0 || location == NULL || !py_run_api(&py))
+        return;
+    snprintf(code, sizeof code, NOTE_ADDED_PY, before);
+    run_in_scope(&py, code, location, read_added, &p->path_added);
+}
+
+/* Take out of sys.path what the instantiation of `p` put in. */
+static void take_path_out(Proxy *p)
+{
+    PyRunApi py;
+    if (p->path_added == NULL || !py_run_api(&py))
+        return;
+    run_in_scope(&py, TAKE_OUT_PY, p->path_added, read_nothing, NULL);
 }
 
 static void hold(Proxy *p, Status status, const char *category, const char *message)
@@ -261,7 +359,7 @@ static Status finish(const Proxy *p, Status status)
  * NULL with p freed if the core made no instance. pythonfmu reports a missing
  * module as a Python traceback in a Fatal message; say instead what is
  * missing where and what to do. */
-static Proxy *instantiated(Proxy *p, const char *location)
+static Proxy *instantiated(Proxy *p, const char *location, long path_before)
 {
     if (p->inner == NULL) {
         char why[2 * PATH_MAX + 1024];
@@ -274,6 +372,7 @@ static Proxy *instantiated(Proxy *p, const char *location)
         return NULL;
     }
     release_held(p, 1);
+    note_path_added(p, location, path_before);
     return p;
 }
 
@@ -284,8 +383,10 @@ static void free_instance(Proxy *p)
     memset(&p->window, 0, sizeof p->window); /* its memory goes with the Python object */
     /* At exit, after the host's Python was finalised, the core would call
      * into a dead interpreter; the process is ending, so leave it be. */
-    if (!process_exiting || python_alive())
+    if (!process_exiting || python_alive()) {
         core.FreeInstance(p->inner);
+        take_path_out(p);
+    }
     drop_proxy(p);
     release_core();
 }

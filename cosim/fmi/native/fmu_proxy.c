@@ -273,13 +273,14 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
     p->host.for_core.logger = proxy_logger;
     p->host.for_core.componentEnvironment = p;
     p->holding = 1;
+    long path_before = path_length();
     /* Logging stays on inside so that error messages always reach us. */
     Proxy *outer = calling;
     calling = p;
     p->inner = core.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &p->host.for_core,
                                 visible, fmi2True);
     calling = outer;
-    return instantiated(p, fmuResourceLocation);
+    return instantiated(p, fmuResourceLocation, path_before);
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c) { free_instance((Proxy *)c); }
