@@ -111,6 +111,13 @@ def fmu_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def fmu3_dir(fmu_dir):
+    """The FMI 3.0 FMUs of the project, built once per session beside the FMI 2.0 ones."""
+    build_all(fmu_dir, fmi=(3,))
+    return fmu_dir / "fmi3"
+
+
+@pytest.fixture(scope="session")
 def plant_fmu(fmu_dir):
     return fmu_dir / "FlexibleJointRobot.fmu"
 

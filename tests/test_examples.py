@@ -2,10 +2,13 @@
 
 Horizons are 6 s (the error is measured over t >= 5 s). Over that window the
 composite controller's RMS error on the nominal arm is about 0.024 rad per
-joint (0.03 rad over the 40 s of the paper's runs, the PD case 0.04 rad): the
-bound of 0.05 rad catches a loop that is wired wrongly or not controlled. The
-plain fmpy loop makes the exchange cosim's master makes with Gauss-Seidel, so
-the two must print the same numbers.
+joint (0.0238 and 0.0241 printed; 0.03 rad over the 40 s of the paper's runs,
+the PD case 0.04 rad): the nominal runs must print 0.024 rad within 5 %
+(``NOMINAL_RMS``, ``MARGIN``), which a loop wired wrongly, not controlled or
+fallen back to PD fails. The parameter changes of ``parameter_change.py``
+must stay below 0.05 rad (``BOUND``), where the error of the stiff plant lies
+(0.031 and 0.034 rad). The plain fmpy loop makes the exchange cosim's master
+makes with Gauss-Seidel, so the two must print the same numbers.
 """
 from __future__ import annotations
 
@@ -26,7 +29,9 @@ EXAMPLES = ROOT / "examples"
 SCRIPTS = ("plain_fmpy_loop.py", "master_loop.py", "parameter_change.py", "read_results.py")
 PROJECT_PACKAGES = ("cosim", "plant_fmu", "controller_fmu")
 STOP = "6"
-BOUND = 0.05  # rad, see the module docstring
+BOUND = 0.05  # rad, the parameter changes (module docstring)
+#: The documented RMS |e| of the nominal runs [rad] and the margin allowed around it (relative).
+NOMINAL_RMS, MARGIN = 0.024, 0.05
 RMS = re.compile(r"^joint (\d): RMS \|e\| \(t >= 5 s\) = (\S+) rad", re.M)
 FINAL_Q = re.compile(r"^final q = \[(\S+), (\S+)\] rad", re.M)
 
@@ -98,7 +103,7 @@ def test_plain_fmpy_loop_tracks_the_reference(plain):
     rms = rms_of(done.stdout)
     assert sorted(rms) == [1, 2]
     for value in rms.values():
-        assert math.isfinite(value) and 0.005 < value < BOUND
+        assert math.isfinite(value) and abs(value - NOMINAL_RMS) <= MARGIN * NOMINAL_RMS, value
     assert "6001 rows of 11 columns" in done.stdout
     result = read_csv(str(cwd / "out" / "results.csv"))
     assert result.dtype.names[0] == "time"
@@ -149,7 +154,7 @@ def test_master_loop_tracks_and_equals_plain_fmpy(master, plain):
     reference = rms_of(plain[0].stdout)
     assert sorted(rms) == [1, 2]
     for joint, value in rms.items():
-        assert 0.005 < value < BOUND
+        assert abs(value - NOMINAL_RMS) <= MARGIN * NOMINAL_RMS, value
         assert abs(value - reference[joint]) <= 1e-9
     final = [float(v) for v in FINAL_Q.search(done.stdout).groups()]
     final_plain = [float(v) for v in FINAL_Q.search(plain[0].stdout).groups()]

@@ -25,18 +25,10 @@ from cosim.engine import System
 from cosim.engine.master import Master, simulate
 from cosim.experiments.runs import loop_system
 from cosim.fmi.naming import layout
-from cosim.fmi.export import build_all
 from cosim.fmi.specs import FMUS
 from cosim.tools.cli import main
 
 MODELS = [spec.model_identifier for spec in FMUS]
-
-
-@pytest.fixture(scope="session")
-def fmu3_dir(fmu_dir):
-    """The FMI 3.0 FMUs of the project, built once per session beside the FMI 2.0 ones."""
-    build_all(fmu_dir, fmi=(3,))
-    return fmu_dir / "fmi3"
 
 
 def _open(path, cls, name, messages=None):

@@ -294,10 +294,12 @@ class Fmi3Adapter(Fmi3Slave):
 
     # ------------------------------------------------------- FMI entry points
     def enter_initialization_mode(self):
-        # pythonfmu3's binary passes no start time; our front binary leaves it in the window
+        # pythonfmu3's binary passes no start time; our front binary leaves it in the window. A start
+        # time the core refuses (not finite) fails the call and leaves the instance instantiated.
         self._core.setup_experiment(self._window.start_time[0] if self._window is not None else 0.0)
-        self._core.enter_initialization_mode()
-        self._drain()
+        if not self._drain():
+            self._core.enter_initialization_mode()
+            self._drain()
 
     def exit_initialization_mode(self):
         self._core.exit_initialization_mode()
