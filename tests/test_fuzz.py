@@ -15,11 +15,19 @@ and calls out of order. It keeps a model of what the FMU must do:
   make the model diverge, where fmi2Error is allowed if a message says why;
 * after fmi2Reset the FMU runs a normal simulation again, bit-identical to a
   fresh instance's.
+
+The machine runs on every FMU of the project, on a robot's plant FMU (the UR5's,
+six joints, Pinocchio), and, in a machine of FMI 3.0 calls (life cycle, doStep,
+get/set of Float64 values, FMU state), on the FMI 3.0 FMUs. Each run draws a new
+seed and prints it (``fuzz seed: N``); ``FLEXCOSIM_FUZZ_SEED=N pytest
+tests/test_fuzz.py`` replays that run's examples.
 """
 from __future__ import annotations
 
 import json
 import math
+import os
+import random
 import struct
 from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p, create_string_buffer
 
@@ -27,6 +35,9 @@ import pytest
 
 from childproc import run_body
 from cosim.fmi.specs import FMUS, adapter_class
+
+#: The seed of this session's examples: FLEXCOSIM_FUZZ_SEED, or a new one each session.
+SEED_VARIABLE = "FLEXCOSIM_FUZZ_SEED"
 
 OK, WARNING, ERROR, FATAL = 0, 1, 3, 4
 NAN, INF = float("nan"), float("inf")
@@ -42,6 +53,20 @@ INTEGERS = (0, 1, -1, 2, 7, 2 ** 31 - 1, -2 ** 31)
 STEP_SIZES = (1e-3, 1e-3, 2e-3, 0.05, 0.0, -0.0, -1e-3, NAN, INF, -INF, 1e6, 1e300, 5e-324)
 #: Magnitudes beyond which a legal input may make the model diverge.
 SANE = 1e3
+
+def fuzz_seed() -> int:
+    """The seed of this run's examples: ``FLEXCOSIM_FUZZ_SEED`` if set, else a fresh one."""
+    given = os.environ.get(SEED_VARIABLE)
+    if given is not None:
+        try:
+            return int(given)
+        except ValueError:
+            raise ValueError(f"{SEED_VARIABLE}={given!r} is not an integer") from None
+    return random.SystemRandom().randrange(2 ** 32)
+
+
+SEED = fuzz_seed()
+
 
 def in_child(body: str, *args, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; return its last stdout line as JSON."""
@@ -295,9 +320,7 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
 
         def _strict(self, var):
             # Variables with a strict minimum are those the adapter declares strict_min.
-            spec_cls = harness.adapter
-            declared = next((v for v in spec_cls.VARIABLES if v.name == var.name), None)
-            return declared is not None and declared.strict_min
+            return var.name in harness.strict
 
         @rule(kind=st.sampled_from(("Real", "Integer", "Boolean", "String")),
               vrs=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=4))
@@ -413,40 +436,91 @@ def normal_run(harness: Harness, c, steps=10):
     return rows
 
 
-def _fuzz(fmu_path: str, model_identifier: str, examples: int, steps: int):
-    """Child body: run the state machine; print the call statistics as JSON."""
+def _run_machine(machine, examples: int, steps: int, seed: int) -> None:
+    """Run the state machine ``machine`` for ``examples`` examples drawn from ``seed``."""
     from hypothesis import HealthCheck, settings
-    from hypothesis.stateful import run_state_machine_as_test
+    from hypothesis import seed as start_from
+    from hypothesis.stateful import get_state_machine_test
 
-    spec = next(s for s in FMUS if s.model_identifier == model_identifier)
+    test = get_state_machine_test(machine, settings=settings(
+        max_examples=examples, stateful_step_count=steps, deadline=None, database=None,
+        suppress_health_check=list(HealthCheck), print_blob=False))
+    start_from(seed)(test)()
+
+
+def _fuzz(fmu_path: str, max_step: float, strict: list, examples: int, steps: int, seed: int):
+    """Child body: run the FMI 2.0 state machine; print the call statistics as JSON.
+
+    ``max_step`` is the FMU's largest communication step, ``strict`` the names of its variables
+    with a strict minimum (from its adapter class, which the parent imports).
+    """
     harness = Harness(fmu_path)
-    harness.adapter = adapter_class(spec)
-    max_step = getattr(harness.adapter, "MAX_STEP_SIZE", math.inf)
+    harness.strict = set(strict)
     c = harness.instantiate()
     reference_rows = normal_run(harness, c)
     harness.free(c)
-    machine = make_machine(harness, max_step, reference_rows)
-    run_state_machine_as_test(machine, settings=settings(
-        max_examples=examples, stateful_step_count=steps, deadline=None, database=None, derandomize=True,
-        suppress_health_check=list(HealthCheck), print_blob=False))
+    _run_machine(make_machine(harness, max_step, reference_rows), examples, steps, seed)
     print(json.dumps({"calls": harness.calls, "statuses": harness.statuses}))
+
+
+def _adapter_facts(spec):
+    """``(largest step, names of the strict-minimum variables)`` of ``spec``'s adapter class."""
+    adapter = adapter_class(spec)
+    return (getattr(adapter, "MAX_STEP_SIZE", math.inf),
+            [v.name for v in getattr(adapter, "VARIABLES", ()) if getattr(v, "strict_min", False)])
+
+
+def _check_stats(name: str, stats) -> None:
+    by_status = {}
+    for key, n in stats["statuses"].items():
+        status = int(key.rsplit(":", 1)[1])
+        by_status[status] = by_status.get(status, 0) + n
+    print(f"{name}: {stats['calls']} FMI calls (fuzz seed: {SEED}; {SEED_VARIABLE}={SEED} replays them); "
+          f"by status {dict(sorted(by_status.items()))}")
+    print("  " + ", ".join(f"{k} x{n}" for k, n in sorted(stats["statuses"].items())))
+    assert stats["calls"] >= MIN_CALLS
+    assert FATAL not in by_status
+    # Both outcomes were exercised: legal calls and rejected ones.
+    assert by_status.get(OK, 0) > 100 and by_status.get(ERROR, 0) > 50
+
+
+def test_fuzz_seed_comes_from_the_environment(monkeypatch):
+    monkeypatch.setenv(SEED_VARIABLE, "1234")
+    assert fuzz_seed() == 1234
+    monkeypatch.setenv(SEED_VARIABLE, "abc")
+    with pytest.raises(ValueError, match="FLEXCOSIM_FUZZ_SEED='abc'"):
+        fuzz_seed()
 
 
 @pytest.mark.parametrize("spec", FMUS, ids=[s.model_identifier for s in FMUS])
 def test_fuzz_fmi_interface(spec, fmu_dir):
     fmu = fmu_dir / f"{spec.model_identifier}.fmu"
     assert fmu.exists(), f"{fmu.name} was not built"
-    stats = in_child("_fuzz", str(fmu), spec.model_identifier, EXAMPLES, STEPS_PER_EXAMPLE)
-    by_status = {}
-    for key, n in stats["statuses"].items():
-        status = int(key.rsplit(":", 1)[1])
-        by_status[status] = by_status.get(status, 0) + n
-    print(f"{spec.model_identifier}: {stats['calls']} FMI calls; by status {dict(sorted(by_status.items()))}")
-    print("  " + ", ".join(f"{k} x{n}" for k, n in sorted(stats["statuses"].items())))
-    assert stats["calls"] >= MIN_CALLS
-    assert FATAL not in by_status
-    # Both outcomes were exercised: legal calls and rejected ones.
-    assert by_status.get(OK, 0) > 100 and by_status.get(ERROR, 0) > 50
+    max_step, strict = _adapter_facts(spec)
+    print(f"fuzz seed: {SEED}")   # before the child runs: a crash must still say how to replay it
+    stats = in_child("_fuzz", str(fmu), max_step, strict, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
+    _check_stats(spec.model_identifier, stats)
+
+
+@pytest.fixture(scope="module")
+def ur5_fmu(tmp_path_factory):
+    """The UR5's plant FMU (FMI 2.0), its spec."""
+    from cosim.fmi.export import build_all
+    from cosim.fmi.specs import robot_fmus
+    from cosim.robots import robot_spec, urdf_path
+
+    spec, text = robot_spec("ur5")
+    plant = robot_fmus(spec, text, str(urdf_path("ur5")))[0]
+    (path,) = build_all(tmp_path_factory.mktemp("ur5_fuzz"), specs=[plant])
+    return path, plant
+
+
+def test_fuzz_a_robots_plant_fmu(ur5_fmu):
+    path, spec = ur5_fmu
+    max_step, strict = _adapter_facts(spec)
+    print(f"fuzz seed: {SEED}")
+    stats = in_child("_fuzz", str(path), max_step, strict, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
+    _check_stats(f"ur5 {spec.model_identifier}", stats)
 
 
 # ------------------------------------------- regressions the fuzzer found
