@@ -145,10 +145,87 @@ def _vr_array(vrs):
     return (c_uint * len(vrs))(*vrs)
 
 
+#: The FMU-state functions of FMI 2.0 (their names differ from FMI 3.0's in case only).
+FMI2_STATE_CALLS = {"get": "fmi2GetFMUstate", "set": "fmi2SetFMUstate", "free": "fmi2FreeFMUstate",
+                    "size": "fmi2SerializedFMUstateSize", "serialize": "fmi2SerializeFMUstate",
+                    "deserialize": "fmi2DeSerializeFMUstate"}
+
+
+def state_rules(harness, calls, buffer):
+    """A state machine of the FMU-state rules, for a machine to extend (built in the child).
+
+    ``calls`` names the C functions (:data:`FMI2_STATE_CALLS` or FMI 3.0's; ``"null state": False``
+    leaves out setting a NULL state), ``buffer(n)`` or
+    ``buffer(data, n)`` makes the byte buffer they take. The extending machine has ``c`` (its
+    instance), ``states`` (``(handle, snapshot)``, snapshot None for a state made from garbage),
+    ``expect``, ``snapshot()`` and ``restore(snapshot)``.
+    """
+    from hypothesis import strategies as st
+    from hypothesis.stateful import RuleBasedStateMachine, precondition, rule
+
+    class StateRules(RuleBasedStateMachine):
+        @rule()
+        def get_state(self):
+            handle = c_void_p()
+            status, msgs = harness.call(calls["get"], self.c, byref(handle))
+            if self.expect(f"{calls['get']} in {self.mode}", status, msgs, True):
+                self.states.append((handle, self.snapshot()))
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def set_state(self, i):
+            handle, snap = self.states[i % len(self.states)]
+            status, msgs = harness.call(calls["set"], self.c, handle)
+            # A state deserialized from garbage must be refused here.
+            if self.expect(f"{calls['set']} in {self.mode}", status, msgs, snap is not None) and snap is not None:
+                self.restore(snap)
+
+        if calls.get("null state", True):
+            @rule()
+            def set_null_state(self):
+                status, msgs = harness.call(calls["set"], self.c, c_void_p())
+                self.expect(f"{calls['set']}(NULL)", status, msgs, False)
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def free_state(self, i):
+            handle, _ = self.states.pop(i % len(self.states))
+            status, msgs = harness.call(calls["free"], self.c, byref(handle))
+            self.expect(calls["free"], status, msgs, True)
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def serialize_round_trip(self, i):
+            handle, snap = self.states[i % len(self.states)]
+            size = c_size_t()
+            status, msgs = harness.call(calls["size"], self.c, handle, byref(size))
+            if not self.expect(calls["size"], status, msgs, snap is not None or None):
+                return
+            data = buffer(size.value)
+            status, msgs = harness.call(calls["serialize"], self.c, handle, data, size)
+            if not self.expect(calls["serialize"], status, msgs, snap is not None or None):
+                return
+            copy = c_void_p()
+            status, msgs = harness.call(calls["deserialize"], self.c, data, size, byref(copy))
+            if self.expect(calls["deserialize"], status, msgs, snap is not None or None):
+                self.states.append((copy, snap))
+
+        @rule(data=st.binary(min_size=0, max_size=40))
+        def deserialize_garbage(self, data):
+            buf = buffer(data, len(data)) if data else buffer(1)
+            handle = c_void_p()
+            status, msgs = harness.call(calls["deserialize"], self.c, buf, c_size_t(len(data)), byref(handle))
+            # Bytes that are not a state may be refused now or when set (snapshot None).
+            if self.expect(f"{calls['deserialize']}(garbage)", status, msgs, None) and handle.value:
+                self.states.append((handle, None))
+
+    return StateRules
+
+
 def make_machine(harness: Harness, max_step: float, reference_rows):
     """The hypothesis state machine for one FMU (built in the child)."""
     from hypothesis import strategies as st
-    from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+    from hypothesis.stateful import invariant, rule
 
     info = harness.info
     variables = info.variables
@@ -167,7 +244,7 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
         # The adapter's strict minimum is declared as min and checked as ">" (masses, stiffness).
         return True
 
-    class FmiMachine(RuleBasedStateMachine):
+    class FmiMachine(state_rules(harness, FMI2_STATE_CALLS, create_string_buffer)):
         def __init__(self):
             super().__init__()
             self.c = harness.instantiate()
@@ -340,61 +417,9 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
                             assert int(got) == int(want), f"{by_vr[vr].name} reads {got!r}, set {want!r}"
 
         # ------------------------------------------------------- FMU state
-        @rule()
-        def get_state(self):
-            handle = c_void_p()
-            status, msgs = harness.call("fmi2GetFMUstate", self.c, byref(handle))
-            if self.expect(f"fmi2GetFMUstate in {self.mode}", status, msgs, True):
-                self.states.append((handle, self.snapshot()))
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def set_state(self, i):
-            handle, snap = self.states[i % len(self.states)]
-            status, msgs = harness.call("fmi2SetFMUstate", self.c, handle)
-            # A state deserialized from garbage must be refused here.
-            if self.expect(f"fmi2SetFMUstate in {self.mode}", status, msgs, snap is not None):
-                if snap is not None:
-                    self.mode, self.t, self.risky, values = snap
-                    self.values = dict(values)
-
-        @rule()
-        def set_null_state(self):
-            status, msgs = harness.call("fmi2SetFMUstate", self.c, c_void_p())
-            self.expect("fmi2SetFMUstate(NULL)", status, msgs, False)
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def free_state(self, i):
-            handle, _ = self.states.pop(i % len(self.states))
-            status, msgs = harness.call("fmi2FreeFMUstate", self.c, byref(handle))
-            self.expect("fmi2FreeFMUstate", status, msgs, True)
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def serialize_round_trip(self, i):
-            handle, snap = self.states[i % len(self.states)]
-            size = c_size_t()
-            status, msgs = harness.call("fmi2SerializedFMUstateSize", self.c, handle, byref(size))
-            if not self.expect("fmi2SerializedFMUstateSize", status, msgs, snap is not None or None):
-                return
-            data = create_string_buffer(size.value)
-            status, msgs = harness.call("fmi2SerializeFMUstate", self.c, handle, data, size)
-            if not self.expect("fmi2SerializeFMUstate", status, msgs, snap is not None or None):
-                return
-            copy = c_void_p()
-            status, msgs = harness.call("fmi2DeSerializeFMUstate", self.c, data, size, byref(copy))
-            if self.expect("fmi2DeSerializeFMUstate", status, msgs, snap is not None or None):
-                self.states.append((copy, snap))
-
-        @rule(data=st.binary(min_size=0, max_size=40))
-        def deserialize_garbage(self, data):
-            buf = create_string_buffer(data, len(data)) if data else create_string_buffer(1)
-            handle = c_void_p()
-            status, msgs = harness.call("fmi2DeSerializeFMUstate", self.c, buf, len(data), byref(handle))
-            # Bytes that are not a state may be refused now or when set (snapshot None).
-            if self.expect("fmi2DeSerializeFMUstate(garbage)", status, msgs, None) and handle.value:
-                self.states.append((handle, None))
+        def restore(self, snap):
+            self.mode, self.t, self.risky, values = snap
+            self.values = dict(values)
 
         @invariant()
         def never_fatal(self):

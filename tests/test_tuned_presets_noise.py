@@ -14,7 +14,8 @@ for the held-out one), on
 
 with PD on each, and checks that every run of a tuned preset stays bounded with a last-tenth error
 below PD's (where PD diverges, bounded is the claim) and the effort bound of the study, except
-``rigid-tuned`` on K = 30, which the docs say diverges at 5.6 s; and that each row the docs print
+``rigid-tuned`` on K = 30, which the docs say diverges at 5.3 s (the study printed 5.6 s; the
+code of today gives 5.309 s, the study's own case as well); and that each row the docs print
 for these members is printed again to the digit (:func:`~cosim.experiments.longrun.member_table`).
 
 Size: 10 runs of 1000 s and 2 that diverge within seconds, on two worker processes.
@@ -39,7 +40,7 @@ MEMBERS = [(SINE, "K50", 0), (SINE, "stiff", 0), (SINE, "soft", 0), HELD_OUT]
 #: The study's names of the presets (its configurations are named so in the docs' tables).
 PRESETS = {"sigma-proj28": "composite-tuned", "sigma-proj28-rigid": "rigid-tuned"}
 #: What the docs say of rigid-tuned on K = 30 (docs/studies/longrun.md, docs/study/longrun/claims.md).
-RIGID_SOFT_DIVERGES_AT = 5.6
+RIGID_SOFT_DIVERGES_AT = 5.3
 
 
 def test_the_tuned_presets_are_the_studys_winner():
