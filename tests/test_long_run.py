@@ -97,6 +97,7 @@ def test_the_paper_presets_bound_is_what_its_law_guarantees():
 
 # ------------------------------------------------------------------------ the 1000 s check
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_tuned_presets_over_1000_s_meet_the_long_run_criteria(fmu_dir, tmp_path):
     """Nominal, 50 periods, through our master and the FMUs: bounded; periods 46-50 at most 0.5x
     PD's error; |W0|, |W1| grow less than 2 % over periods 40-50; effort at most 1.1x PD's."""
