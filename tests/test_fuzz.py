@@ -15,11 +15,19 @@ and calls out of order. It keeps a model of what the FMU must do:
   make the model diverge, where fmi2Error is allowed if a message says why;
 * after fmi2Reset the FMU runs a normal simulation again, bit-identical to a
   fresh instance's.
+
+The machine runs on every FMU of the project, on a robot's plant FMU (the UR5's,
+six joints, Pinocchio), and, in a machine of FMI 3.0 calls (life cycle, doStep,
+get/set of Float64 values, FMU state), on the FMI 3.0 FMUs. Each run draws a new
+seed and prints it (``fuzz seed: N``); ``FLEXCOSIM_FUZZ_SEED=N pytest
+tests/test_fuzz.py`` replays that run's examples.
 """
 from __future__ import annotations
 
 import json
 import math
+import os
+import random
 import struct
 from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p, create_string_buffer
 
@@ -27,6 +35,9 @@ import pytest
 
 from childproc import run_body
 from cosim.fmi.specs import FMUS, adapter_class
+
+#: The seed of this session's examples: FLEXCOSIM_FUZZ_SEED, or a new one each session.
+SEED_VARIABLE = "FLEXCOSIM_FUZZ_SEED"
 
 OK, WARNING, ERROR, FATAL = 0, 1, 3, 4
 NAN, INF = float("nan"), float("inf")
@@ -42,6 +53,20 @@ INTEGERS = (0, 1, -1, 2, 7, 2 ** 31 - 1, -2 ** 31)
 STEP_SIZES = (1e-3, 1e-3, 2e-3, 0.05, 0.0, -0.0, -1e-3, NAN, INF, -INF, 1e6, 1e300, 5e-324)
 #: Magnitudes beyond which a legal input may make the model diverge.
 SANE = 1e3
+
+def fuzz_seed() -> int:
+    """The seed of this run's examples: ``FLEXCOSIM_FUZZ_SEED`` if set, else a fresh one."""
+    given = os.environ.get(SEED_VARIABLE)
+    if given is not None:
+        try:
+            return int(given)
+        except ValueError:
+            raise ValueError(f"{SEED_VARIABLE}={given!r} is not an integer") from None
+    return random.SystemRandom().randrange(2 ** 32)
+
+
+SEED = fuzz_seed()
+
 
 def in_child(body: str, *args, timeout=300):
     """Run ``body(*args)`` of this module in a new interpreter; return its last stdout line as JSON."""
@@ -120,10 +145,87 @@ def _vr_array(vrs):
     return (c_uint * len(vrs))(*vrs)
 
 
+#: The FMU-state functions of FMI 2.0 (their names differ from FMI 3.0's in case only).
+FMI2_STATE_CALLS = {"get": "fmi2GetFMUstate", "set": "fmi2SetFMUstate", "free": "fmi2FreeFMUstate",
+                    "size": "fmi2SerializedFMUstateSize", "serialize": "fmi2SerializeFMUstate",
+                    "deserialize": "fmi2DeSerializeFMUstate"}
+
+
+def state_rules(harness, calls, buffer):
+    """A state machine of the FMU-state rules, for a machine to extend (built in the child).
+
+    ``calls`` names the C functions (:data:`FMI2_STATE_CALLS` or FMI 3.0's; ``"null state": False``
+    leaves out setting a NULL state), ``buffer(n)`` or
+    ``buffer(data, n)`` makes the byte buffer they take. The extending machine has ``c`` (its
+    instance), ``states`` (``(handle, snapshot)``, snapshot None for a state made from garbage),
+    ``expect``, ``snapshot()`` and ``restore(snapshot)``.
+    """
+    from hypothesis import strategies as st
+    from hypothesis.stateful import RuleBasedStateMachine, precondition, rule
+
+    class StateRules(RuleBasedStateMachine):
+        @rule()
+        def get_state(self):
+            handle = c_void_p()
+            status, msgs = harness.call(calls["get"], self.c, byref(handle))
+            if self.expect(f"{calls['get']} in {self.mode}", status, msgs, True):
+                self.states.append((handle, self.snapshot()))
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def set_state(self, i):
+            handle, snap = self.states[i % len(self.states)]
+            status, msgs = harness.call(calls["set"], self.c, handle)
+            # A state deserialized from garbage must be refused here.
+            if self.expect(f"{calls['set']} in {self.mode}", status, msgs, snap is not None) and snap is not None:
+                self.restore(snap)
+
+        if calls.get("null state", True):
+            @rule()
+            def set_null_state(self):
+                status, msgs = harness.call(calls["set"], self.c, c_void_p())
+                self.expect(f"{calls['set']}(NULL)", status, msgs, False)
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def free_state(self, i):
+            handle, _ = self.states.pop(i % len(self.states))
+            status, msgs = harness.call(calls["free"], self.c, byref(handle))
+            self.expect(calls["free"], status, msgs, True)
+
+        @precondition(lambda self: self.states)
+        @rule(i=st.integers(0, 10))
+        def serialize_round_trip(self, i):
+            handle, snap = self.states[i % len(self.states)]
+            size = c_size_t()
+            status, msgs = harness.call(calls["size"], self.c, handle, byref(size))
+            if not self.expect(calls["size"], status, msgs, snap is not None or None):
+                return
+            data = buffer(size.value)
+            status, msgs = harness.call(calls["serialize"], self.c, handle, data, size)
+            if not self.expect(calls["serialize"], status, msgs, snap is not None or None):
+                return
+            copy = c_void_p()
+            status, msgs = harness.call(calls["deserialize"], self.c, data, size, byref(copy))
+            if self.expect(calls["deserialize"], status, msgs, snap is not None or None):
+                self.states.append((copy, snap))
+
+        @rule(data=st.binary(min_size=0, max_size=40))
+        def deserialize_garbage(self, data):
+            buf = buffer(data, len(data)) if data else buffer(1)
+            handle = c_void_p()
+            status, msgs = harness.call(calls["deserialize"], self.c, buf, c_size_t(len(data)), byref(handle))
+            # Bytes that are not a state may be refused now or when set (snapshot None).
+            if self.expect(f"{calls['deserialize']}(garbage)", status, msgs, None) and handle.value:
+                self.states.append((handle, None))
+
+    return StateRules
+
+
 def make_machine(harness: Harness, max_step: float, reference_rows):
     """The hypothesis state machine for one FMU (built in the child)."""
     from hypothesis import strategies as st
-    from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+    from hypothesis.stateful import invariant, rule
 
     info = harness.info
     variables = info.variables
@@ -142,7 +244,7 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
         # The adapter's strict minimum is declared as min and checked as ">" (masses, stiffness).
         return True
 
-    class FmiMachine(RuleBasedStateMachine):
+    class FmiMachine(state_rules(harness, FMI2_STATE_CALLS, create_string_buffer)):
         def __init__(self):
             super().__init__()
             self.c = harness.instantiate()
@@ -295,9 +397,7 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
 
         def _strict(self, var):
             # Variables with a strict minimum are those the adapter declares strict_min.
-            spec_cls = harness.adapter
-            declared = next((v for v in spec_cls.VARIABLES if v.name == var.name), None)
-            return declared is not None and declared.strict_min
+            return var.name in harness.strict
 
         @rule(kind=st.sampled_from(("Real", "Integer", "Boolean", "String")),
               vrs=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=4))
@@ -317,61 +417,9 @@ def make_machine(harness: Harness, max_step: float, reference_rows):
                             assert int(got) == int(want), f"{by_vr[vr].name} reads {got!r}, set {want!r}"
 
         # ------------------------------------------------------- FMU state
-        @rule()
-        def get_state(self):
-            handle = c_void_p()
-            status, msgs = harness.call("fmi2GetFMUstate", self.c, byref(handle))
-            if self.expect(f"fmi2GetFMUstate in {self.mode}", status, msgs, True):
-                self.states.append((handle, self.snapshot()))
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def set_state(self, i):
-            handle, snap = self.states[i % len(self.states)]
-            status, msgs = harness.call("fmi2SetFMUstate", self.c, handle)
-            # A state deserialized from garbage must be refused here.
-            if self.expect(f"fmi2SetFMUstate in {self.mode}", status, msgs, snap is not None):
-                if snap is not None:
-                    self.mode, self.t, self.risky, values = snap
-                    self.values = dict(values)
-
-        @rule()
-        def set_null_state(self):
-            status, msgs = harness.call("fmi2SetFMUstate", self.c, c_void_p())
-            self.expect("fmi2SetFMUstate(NULL)", status, msgs, False)
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def free_state(self, i):
-            handle, _ = self.states.pop(i % len(self.states))
-            status, msgs = harness.call("fmi2FreeFMUstate", self.c, byref(handle))
-            self.expect("fmi2FreeFMUstate", status, msgs, True)
-
-        @precondition(lambda self: self.states)
-        @rule(i=st.integers(0, 10))
-        def serialize_round_trip(self, i):
-            handle, snap = self.states[i % len(self.states)]
-            size = c_size_t()
-            status, msgs = harness.call("fmi2SerializedFMUstateSize", self.c, handle, byref(size))
-            if not self.expect("fmi2SerializedFMUstateSize", status, msgs, snap is not None or None):
-                return
-            data = create_string_buffer(size.value)
-            status, msgs = harness.call("fmi2SerializeFMUstate", self.c, handle, data, size)
-            if not self.expect("fmi2SerializeFMUstate", status, msgs, snap is not None or None):
-                return
-            copy = c_void_p()
-            status, msgs = harness.call("fmi2DeSerializeFMUstate", self.c, data, size, byref(copy))
-            if self.expect("fmi2DeSerializeFMUstate", status, msgs, snap is not None or None):
-                self.states.append((copy, snap))
-
-        @rule(data=st.binary(min_size=0, max_size=40))
-        def deserialize_garbage(self, data):
-            buf = create_string_buffer(data, len(data)) if data else create_string_buffer(1)
-            handle = c_void_p()
-            status, msgs = harness.call("fmi2DeSerializeFMUstate", self.c, buf, len(data), byref(handle))
-            # Bytes that are not a state may be refused now or when set (snapshot None).
-            if self.expect("fmi2DeSerializeFMUstate(garbage)", status, msgs, None) and handle.value:
-                self.states.append((handle, None))
+        def restore(self, snap):
+            self.mode, self.t, self.risky, values = snap
+            self.values = dict(values)
 
         @invariant()
         def never_fatal(self):
@@ -413,40 +461,91 @@ def normal_run(harness: Harness, c, steps=10):
     return rows
 
 
-def _fuzz(fmu_path: str, model_identifier: str, examples: int, steps: int):
-    """Child body: run the state machine; print the call statistics as JSON."""
+def _run_machine(machine, examples: int, steps: int, seed: int) -> None:
+    """Run the state machine ``machine`` for ``examples`` examples drawn from ``seed``."""
     from hypothesis import HealthCheck, settings
-    from hypothesis.stateful import run_state_machine_as_test
+    from hypothesis import seed as start_from
+    from hypothesis.stateful import get_state_machine_test
 
-    spec = next(s for s in FMUS if s.model_identifier == model_identifier)
+    test = get_state_machine_test(machine, settings=settings(
+        max_examples=examples, stateful_step_count=steps, deadline=None, database=None,
+        suppress_health_check=list(HealthCheck), print_blob=False))
+    start_from(seed)(test)()
+
+
+def _fuzz(fmu_path: str, max_step: float, strict: list, examples: int, steps: int, seed: int):
+    """Child body: run the FMI 2.0 state machine; print the call statistics as JSON.
+
+    ``max_step`` is the FMU's largest communication step, ``strict`` the names of its variables
+    with a strict minimum (from its adapter class, which the parent imports).
+    """
     harness = Harness(fmu_path)
-    harness.adapter = adapter_class(spec)
-    max_step = getattr(harness.adapter, "MAX_STEP_SIZE", math.inf)
+    harness.strict = set(strict)
     c = harness.instantiate()
     reference_rows = normal_run(harness, c)
     harness.free(c)
-    machine = make_machine(harness, max_step, reference_rows)
-    run_state_machine_as_test(machine, settings=settings(
-        max_examples=examples, stateful_step_count=steps, deadline=None, database=None, derandomize=True,
-        suppress_health_check=list(HealthCheck), print_blob=False))
+    _run_machine(make_machine(harness, max_step, reference_rows), examples, steps, seed)
     print(json.dumps({"calls": harness.calls, "statuses": harness.statuses}))
+
+
+def _adapter_facts(spec):
+    """``(largest step, names of the strict-minimum variables)`` of ``spec``'s adapter class."""
+    adapter = adapter_class(spec)
+    return (getattr(adapter, "MAX_STEP_SIZE", math.inf),
+            [v.name for v in getattr(adapter, "VARIABLES", ()) if getattr(v, "strict_min", False)])
+
+
+def _check_stats(name: str, stats) -> None:
+    by_status = {}
+    for key, n in stats["statuses"].items():
+        status = int(key.rsplit(":", 1)[1])
+        by_status[status] = by_status.get(status, 0) + n
+    print(f"{name}: {stats['calls']} FMI calls (fuzz seed: {SEED}; {SEED_VARIABLE}={SEED} replays them); "
+          f"by status {dict(sorted(by_status.items()))}")
+    print("  " + ", ".join(f"{k} x{n}" for k, n in sorted(stats["statuses"].items())))
+    assert stats["calls"] >= MIN_CALLS
+    assert FATAL not in by_status
+    # Both outcomes were exercised: legal calls and rejected ones.
+    assert by_status.get(OK, 0) > 100 and by_status.get(ERROR, 0) > 50
+
+
+def test_fuzz_seed_comes_from_the_environment(monkeypatch):
+    monkeypatch.setenv(SEED_VARIABLE, "1234")
+    assert fuzz_seed() == 1234
+    monkeypatch.setenv(SEED_VARIABLE, "abc")
+    with pytest.raises(ValueError, match="FLEXCOSIM_FUZZ_SEED='abc'"):
+        fuzz_seed()
 
 
 @pytest.mark.parametrize("spec", FMUS, ids=[s.model_identifier for s in FMUS])
 def test_fuzz_fmi_interface(spec, fmu_dir):
     fmu = fmu_dir / f"{spec.model_identifier}.fmu"
     assert fmu.exists(), f"{fmu.name} was not built"
-    stats = in_child("_fuzz", str(fmu), spec.model_identifier, EXAMPLES, STEPS_PER_EXAMPLE)
-    by_status = {}
-    for key, n in stats["statuses"].items():
-        status = int(key.rsplit(":", 1)[1])
-        by_status[status] = by_status.get(status, 0) + n
-    print(f"{spec.model_identifier}: {stats['calls']} FMI calls; by status {dict(sorted(by_status.items()))}")
-    print("  " + ", ".join(f"{k} x{n}" for k, n in sorted(stats["statuses"].items())))
-    assert stats["calls"] >= MIN_CALLS
-    assert FATAL not in by_status
-    # Both outcomes were exercised: legal calls and rejected ones.
-    assert by_status.get(OK, 0) > 100 and by_status.get(ERROR, 0) > 50
+    max_step, strict = _adapter_facts(spec)
+    print(f"fuzz seed: {SEED}")   # before the child runs: a crash must still say how to replay it
+    stats = in_child("_fuzz", str(fmu), max_step, strict, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
+    _check_stats(spec.model_identifier, stats)
+
+
+@pytest.fixture(scope="module")
+def ur5_fmu(tmp_path_factory):
+    """The UR5's plant FMU (FMI 2.0), its spec."""
+    from cosim.fmi.export import build_all
+    from cosim.fmi.specs import robot_fmus
+    from cosim.robots import robot_spec, urdf_path
+
+    spec, text = robot_spec("ur5")
+    plant = robot_fmus(spec, text, str(urdf_path("ur5")))[0]
+    (path,) = build_all(tmp_path_factory.mktemp("ur5_fuzz"), specs=[plant])
+    return path, plant
+
+
+def test_fuzz_a_robots_plant_fmu(ur5_fmu):
+    path, spec = ur5_fmu
+    max_step, strict = _adapter_facts(spec)
+    print(f"fuzz seed: {SEED}")
+    stats = in_child("_fuzz", str(path), max_step, strict, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
+    _check_stats(f"ur5 {spec.model_identifier}", stats)
 
 
 # ------------------------------------------- regressions the fuzzer found
