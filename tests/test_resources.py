@@ -330,7 +330,8 @@ def test_rss_is_read_from_the_kernel():
     # the figure the tests above compare: the process's resident set, which a big array moves
     import numpy as np
 
+    # 64 MiB, written: far more than the allocator's free pages can hold, so the kernel must add them
     before = _rss()
-    block = np.ones(8 * 2 ** 20 // 8)
-    assert _rss() - before > 4 * 2 ** 20
+    block = np.ones(64 * 2 ** 20 // 8)
+    assert _rss() - before > 32 * 2 ** 20
     del block
