@@ -3,8 +3,10 @@
 The presets ``composite-tuned`` and ``rigid-tuned`` are the long-run study's winner
 ``sigma-proj28`` and that winner at gamma = 0 (``sigma-proj28-rigid``), the same parameters to the
 bit (checked here, fast). So the rows the study printed in docs/study/longrun/ are what the
-presets give; the slow test runs them again, as the study does
-(:func:`cosim.experiments.longrun.run_cases`: the in-process loop, white Gaussian noise of
+presets give; the slow test runs them again, as ``flexcosim longrun`` does
+(:func:`cosim.experiments.longrun.run_cases` on the study simulator,
+:func:`cosim.experiments.studysim.longrun_runner`, which tests/test_studysim.py holds to the
+in-process loop bit for bit; the in-process loop itself without numba), white Gaussian noise of
 :data:`~cosim.experiments.longrun.NOISE` on every measurement, seed 0 for the ranking family and 7
 for the held-out one), on
 
@@ -18,7 +20,7 @@ below PD's (where PD diverges, bounded is the claim) and the effort bound of the
 code of today gives 5.309 s, the study's own case as well); and that each row the docs print
 for these members is printed again to the digit (:func:`~cosim.experiments.longrun.member_table`).
 
-Size: 10 runs of 1000 s and 2 that diverge within seconds, on two worker processes.
+Size: 10 runs of 1000 s and 2 that diverge within seconds, on two threads of the simulator.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ import pytest
 
 from cosim.experiments.longrun import (DEFAULT_PLAN, EFFORT_BOUND, Case, controller_params, member_table,
                                        ratios, run_cases)
+from cosim.experiments.studysim import longrun_runner
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY_PAGES = [ROOT / "docs" / "study" / "longrun" / name for name in ("members.md", "claims.md", "heldout.md")]
@@ -68,7 +71,7 @@ def _documented_rows() -> set:
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_tuned_presets_with_noise_over_1000_s(tmp_path):
-    rows = run_cases(_cases(), tmp_path / "rows.jsonl", workers=2, progress=False)
+    rows = run_cases(_cases(), tmp_path / "rows.jsonl", workers=2, progress=False, runner=longrun_runner)
     by = {(r["config"], r["plant"]): r for r in rows}
     with_ratios = {(r["config"], r["plant"]): r for r in ratios(rows)}
     print(member_table(rows))
