@@ -486,12 +486,18 @@ def glibc_floor(folder: Path, binaries: Sequence[Path] = ()) -> dict:
 
 # ------------------------------------------------------------ the FMUs
 def portable_runtime(fmu: Path) -> Optional[dict]:
-    """The manifest of the runtime a portable FMU carries; None for an ordinary FMU (or not an FMU of ours)."""
-    with zipfile.ZipFile(fmu) as z:
-        for name in z.namelist():
-            parts = name.split("/")
-            if len(parts) == 4 and parts[0] == "binaries" and parts[2] == RUNTIME and parts[3] == MANIFEST:
-                return json.loads(z.read(name))
+    """The manifest of the runtime a portable FMU carries; None for an ordinary FMU (or not an FMU of ours).
+
+    A file that is no zip is no portable FMU either: what is wrong with it is the checks' to say.
+    """
+    try:
+        with zipfile.ZipFile(fmu) as z:
+            for name in z.namelist():
+                parts = name.split("/")
+                if len(parts) == 4 and parts[0] == "binaries" and parts[2] == RUNTIME and parts[3] == MANIFEST:
+                    return json.loads(z.read(name))
+    except zipfile.BadZipFile:
+        return None
     return None
 
 
