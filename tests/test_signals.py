@@ -203,8 +203,9 @@ def test_report(fmu_dir, tmp_path):
 
 @pytest.mark.slow
 def test_learn_serial(fmu_dir, tmp_path):
+    # through the FMUs: the study simulator (the default) finishes a period before a bar shows
     cmd = Command(["learn", "nominal", "--controller", "pd", "--controller", "composite", "--periods", 1,
-                   "--workers", 0, "--fmu-dir", fmu_dir, "--out", "l"], tmp_path)
+                   "--engine", "fmu", "--workers", 0, "--fmu-dir", fmu_dir, "--out", "l"], tmp_path)
     cmd.wait_for(lambda c: re.search(r"\|\s*1/2 \[", c.err) is not None)
     code, (name, signame, at, where, _) = cmd.stop(signal.SIGTERM, True)
     assert code == 143 and name == "learn" and Path(where) == Path("l")
