@@ -164,8 +164,6 @@ def _quiet(stderr: str) -> None:
 @pytest.mark.slow  # a command's start, its cluster's and a first row: half a minute on a loaded machine
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_to_the_group_mid_sweep_leaves_no_process_and_no_traceback(fmu_dir, tmp_path, signum, code):
-    if signum == signal.SIGTERM:
-        pytest.importorskip("cosim.engine.interrupt", reason="the command line's SIGTERM handling")
     status, stderr, left = _interrupt_mid_sweep(fmu_dir, tmp_path / "out", signum)
     assert status == code, stderr
     assert left == []
