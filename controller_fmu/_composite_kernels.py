@@ -147,14 +147,15 @@ def _layer_update(wt, sigma, v, rate, gamma_gain, h, bound, before):
                     wt[i, j] *= s
 
 
-def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kappa, m0, m1, gamma,
+def advance(out, v0, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kappa, m0, m1, gamma,
             before0, before1):
-    """Move W0 (56) and, unless ``gamma == 0``, W1 (57) over ``h`` with the sample ``out`` held."""
+    """Move W0 (56) along ``v0`` (r, or the composite signal) and, unless ``gamma == 0``, W1 (57)
+    over ``h`` with the sample ``out`` held."""
     if kappa <= 0.0:
         return
     n = w0t.shape[0]
     step = h if kappa == 1.0 else kappa * h
-    _layer_update(w0t, sigma0, out[2 * n:3 * n], leak0, gamma0, step, m0, before0)
+    _layer_update(w0t, sigma0, v0, leak0, gamma0, step, m0, before0)
     if gamma != 0.0:
         _layer_update(w1t, sigma1, out[8 * n:9 * n], leak1, gamma1, step, m1, before1)
 
@@ -163,7 +164,7 @@ def advance(out, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, kapp
 # A call's cost is mostly numba's check of each argument, so the law keeps all
 # its arrays as views of one buffer and each call passes that buffer and the sizes.
 #: Scalars at the head of the buffer, in this order.
-SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset")
+SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset", "k_pred")
 
 
 def layout(n, s0, s1):
@@ -172,7 +173,7 @@ def layout(n, s0, s1):
     m0, m1 = 5 * n + 1, 3 * n + s1 * n + 1
     sizes = (5 * n, 2 * n, 8 * n, m0, m1, s0, s1, 10 * n + 3, n * s0, n * s0, n * s1, s0 * m0, s1 * m1)
     offsets = np.empty(14, np.int64)
-    at = 10
+    at = 11
     for i in range(13):
         offsets[i] = at
         at += sizes[i]
@@ -211,7 +212,21 @@ def advance_buffer(buf, n, s0, s1, h):
             r2 += out[2 * n + i] * out[2 * n + i]
         kappa = min(1.0, max(0.0, math.sqrt(r2) / r_dead - 1.0)) if r_dead > 0.0 else 1.0
     y = buf[o[4]:o[4] + 3 * n + s1 * n + 1]
-    advance(out, buf[o[8]:o[8] + n * s0].reshape(n, s0), buf[o[5]:o[5] + s0],
-            y[3 * n:3 * n + s1 * n].reshape(n, s1), buf[o[6]:o[6] + s1], leak0, leak1, gamma0, gamma1, h,
-            kappa, buf[6], buf[7], buf[1], buf[o[9]:o[9] + n * s0].reshape(n, s0),
-            buf[o[10]:o[10] + n * s1].reshape(n, s1))
+    w0t = buf[o[8]:o[8] + n * s0].reshape(n, s0)
+    w1t = y[3 * n:3 * n + s1 * n].reshape(n, s1)
+    before0 = buf[o[9]:o[9] + n * s0].reshape(n, s0)
+    before1 = buf[o[10]:o[10] + n * s1].reshape(n, s1)
+    k_pred = buf[10]
+    if k_pred == 0.0:
+        advance(out, out[2 * n:3 * n], w0t, buf[o[5]:o[5] + s0], w1t, buf[o[6]:o[6] + s1], leak0, leak1, gamma0,
+                gamma1, h, kappa, buf[6], buf[7], buf[1], before0, before1)
+        return
+    # composite adaptation: W0's signal is r less k_pred times the torque prediction error
+    # W0^T sigma0 - K_nom z, which is phi' - Kv r (controller_fmu.composite.composite_signal)
+    gains = buf[o[0]:o[0] + 5 * n].reshape(5, n)
+    v0 = np.empty(n)
+    for i in range(n):
+        r = out[2 * n + i]
+        v0[i] = r - k_pred * (out[7 * n + i] - gains[1, i] * r)
+    advance(out, v0, w0t, buf[o[5]:o[5] + s0], w1t, buf[o[6]:o[6] + s1], leak0, leak1, gamma0, gamma1, h, kappa,
+            buf[6], buf[7], buf[1], before0, before1)

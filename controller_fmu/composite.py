@@ -94,8 +94,9 @@ def compiled_kernels():
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
-#: Settings of the robust adaptation laws (docs/model.md, section 3.7); 0 switches each off.
-ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead")
+#: Settings of the robust adaptation laws (docs/model.md, section 3.7) and of the composite
+#: adaptation of W0 (section 3.8); 0 switches each off.
+ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead", "k_pred")
 #: The open settings chosen by ``flexcosim sweep gains`` (docs/studies/gains.md): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
 TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
@@ -134,6 +135,10 @@ class CompositeParams(ReferenceSettings):
     r_dead : float
         Width of the dead-zone on ``|r|`` [rad/s], >= 0: no adaptation below it,
         full adaptation from twice it; 0 means none.
+    k_pred : float
+        Weight of the torque prediction error in W0's law [rad/(N.m.s)], >= 0: W0
+        adapts along ``r - k_pred eps`` instead of ``r`` (:func:`composite_signal`,
+        docs/model.md, section 3.8); 0 is the paper's law.
     gamma : float
         Weight of the corrective torque in (55), >= 0 (``1/sqrt(K)`` of (5)).
     K_nom : (n,) tuple of float
@@ -166,6 +171,7 @@ class CompositeParams(ReferenceSettings):
     M0: float = 0.0
     M1: float = 0.0
     r_dead: float = 0.0
+    k_pred: float = 0.0
     gamma: float = PAPER_GAMMA
     K_nom: Vec = PAPER_K_NOM
     hidden0: int = 10
@@ -273,6 +279,18 @@ def total_torque(tau0: Sequence[float], tau1: Sequence[float], gamma: float,
     if gamma == 0.0:
         return tuple([a + c for a, c in zip(tau0, tauf)])
     return tuple([a + gamma * b + c for a, b, c in zip(tau0, tau1, tauf)])
+
+
+def composite_signal(r: Sequence[float], phi_rate: Sequence[float], Kv: Sequence[float],
+                     k_pred: float) -> Vec:
+    """W0's adaptation signal of the composite law (docs/model.md, section 3.8), (n,).
+
+    ``v0 = r - k_pred eps`` with ``eps = W0^T sigma(V0^T x) - K_nom z``, the rigid network's
+    error as a prediction of the torque the springs apply to the links (the right-hand side
+    of the link equation (2)). By (35) and (50), ``eps = phi' - Kv r``, so it needs no
+    signal beyond the sample's.
+    """
+    return tuple([ri - k_pred * (pr - kv * ri) for ri, pr, kv in zip(r, phi_rate, Kv)])
 
 
 def xi_norm(r: Sequence[float], phi: Sequence[float], gamma: float) -> float:
@@ -551,7 +569,8 @@ class CompositeNNController(SampledController):
             c = k Gamma |xi|
             W <- exp(-c h) W + (1 - exp(-c h)) / c * Gamma sigma v^T
 
-        with ``v = r`` for W0 and ``v = phi + r`` for W1 (W1 is held at
+        with ``v = r`` for W0 (``r - k_pred eps`` with the composite adaptation,
+        :func:`composite_signal`) and ``v = phi + r`` for W1 (W1 is held at
         gamma = 0, see the module docstring). The robust laws change this as
         :func:`controller_fmu.nn.robust_layer_update` says: ``c`` gains
         ``Gamma sigma_mod``, the step runs over ``kappa(|r|) h`` (dead-zone)
@@ -576,7 +595,8 @@ class CompositeNNController(SampledController):
             leak0 += p.Gamma0 * p.sigma_mod
             leak1 += p.Gamma1 * p.sigma_mod
         kappa = deadzone_scale(math.sqrt(sum([v * v for v in s["r"]])), p.r_dead) if p.r_dead else 1.0
-        robust_layer_update(self._W0T, self._layer0.sigma, s["r"], leak0, p.Gamma0, h, self._scratch,
+        v0 = s["r"] if p.k_pred == 0.0 else composite_signal(s["r"], s["phi_rate"], self._Kv, p.k_pred)
+        robust_layer_update(self._W0T, self._layer0.sigma, v0, leak0, p.Gamma0, h, self._scratch,
                             self._work0, p.M0, kappa, self._before0)
         if p.gamma != 0.0:
             robust_layer_update(self._W1T, self._layer1.sigma, s["v1"], leak1, p.Gamma1, h, self._scratch,

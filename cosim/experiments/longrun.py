@@ -501,10 +501,12 @@ def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> 
 
 
 def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True,
-          runner=None) -> Dict[str, object]:
+          runner=None, report=None) -> Dict[str, object]:
     """Rank ``plan``'s configurations, hold out its other members for the finalists, write the tables.
 
     ``runner``: what runs the cases it covers (:func:`run_cases`; None: :func:`run_case` for all).
+    ``report(out, rows, plan)``: more tables from the ranking rows (the frontier study's,
+    :func:`cosim.experiments.frontier.write_frontier`), returning the paths it wrote.
 
     Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
@@ -549,6 +551,8 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     files = [out / n for n in ("rows.jsonl", "ranking.md", "members.md", "heldout.md", "claims.md")]
     files.append(plot_norms(ranking_rows, out / "norms.png", "weight norms, ranking family"))
     files.append(plot_norms(held_rows, out / "heldout_norms.png", "weight norms, held-out family"))
+    if report is not None:
+        files += report(out, ranking_rows, plan)
     every = list(ranking_rows) + list(held_rows) + list(claim_rows)
     simulated = sum(r["window"] * len(r["windows"]) for r in every)
     busy = sum(r["wall_time_s"] for r in every)

@@ -7,6 +7,9 @@ on their external reference inputs ``qd[i], dqd[i], ddqd[i]`` (docs/model.md, se
   those of :class:`controller_fmu.reference.SineReference`, bit for bit);
 * :class:`MultiSine`: ``q_d,i = offset_i + sum_k A_ik sin(omega_k t + phase_ik)``, with
   derivatives in closed form; :func:`random_multisine` draws one within joint and rate limits;
+* :class:`PointToPoint`: moves between ``offset - A`` and ``offset + A`` along quintic
+  (minimum-jerk) profiles, with rests at both ends: the pick-and-place motion of a real arm,
+  where the joints stop and friction sticks;
 * :class:`TableReference`: a CSV of ``time, qd[1], ..., qd[n]`` and, optionally, ``dqd[i]`` and
   ``ddqd[i]``. Derivatives a file does not give are the exact derivatives of a cubic smoothing
   spline through its samples (:func:`scipy.interpolate.make_smoothing_spline`, smoothing chosen
@@ -188,6 +191,72 @@ class MultiSine(Reference):
         period = f", period {self.period:g} s" if self.period else ""
         return (f"multi-sine: omega {[round(float(w), 6) for w in self.omega]} rad/s, "
                 f"A {[[round(float(a), 4) for a in r] for r in self.A]} rad{period}")
+
+
+@dataclass(frozen=True)
+class PointToPoint(Reference):
+    """Moves between ``offset - A`` and ``offset + A`` with rests at both ends, periodic.
+
+    One period of ``2 (move + dwell)`` seconds: from ``offset - A`` up to ``offset + A`` in
+    ``move`` seconds, rest ``dwell`` seconds, back down in ``move`` seconds, rest ``dwell``.
+    Each move is the minimum-jerk quintic ``s(u) = 10 u^3 - 15 u^4 + 6 u^5`` of ``u`` in
+    [0, 1], so ``q_d, q_d', q_d''`` are continuous and the moves start and end at rest with
+    zero acceleration; the largest rate is ``1.875 * 2 A / move``.
+
+    Parameters
+    ----------
+    A : (n,) tuple of float
+        Half the stroke per joint [rad].
+    move, dwell : float
+        Duration of each move and each rest [s]; ``move > 0``, ``dwell >= 0``.
+    offset : (n,) tuple of float
+        Centre of the strokes [rad]; empty: zero.
+    """
+
+    A: Vec = (1.0, 1.5)
+    move: float = 4.0
+    dwell: float = 6.0
+    offset: Vec = ()
+
+    def __post_init__(self):
+        _check_finite("A", self.A)
+        _check_finite("offset", self.offset)
+        if self.offset and len(self.offset) != len(self.A):
+            raise ReferenceError(f"offset = {list(self.offset)} needs one value per joint ({len(self.A)})")
+        if not (math.isfinite(self.move) and self.move > 0.0):
+            raise ReferenceError(f"move = {self.move!r} must be a finite number > 0 [s]")
+        if not (math.isfinite(self.dwell) and self.dwell >= 0.0):
+            raise ReferenceError(f"dwell = {self.dwell!r} must be a finite number >= 0 [s]")
+
+    @property
+    def n(self) -> int:
+        return len(self.A)
+
+    @property
+    def period(self) -> float:
+        return 2.0 * (self.move + self.dwell)
+
+    def sample(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        half = self.move + self.dwell
+        phase = np.mod(t, 2.0 * half)
+        down = phase >= half                      # the second half: from +A back to -A
+        u = np.clip(np.where(down, phase - half, phase) / self.move, 0.0, 1.0)
+        moving = u < 1.0
+        s = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+        ds = np.where(moving, 30.0 * u * u * (1.0 - u) ** 2, 0.0) / self.move
+        dds = np.where(moving, 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u), 0.0) / self.move ** 2
+        sign = np.where(down, -1.0, 1.0)
+        A = np.asarray(self.A)
+        c = np.asarray(self.offset) if self.offset else np.zeros(self.n)
+        # up: -A + 2 A s(u); down: +A - 2 A s(u)
+        q = c + A * (sign * (2.0 * s - 1.0))[:, None]
+        return np.stack([q, A * (2.0 * sign * ds)[:, None], A * (2.0 * sign * dds)[:, None]])
+
+    def describe(self) -> str:
+        centres = f", offset {list(self.offset)}" if self.offset and any(self.offset) else ""
+        return (f"point to point: +-A {list(self.A)} rad, moves of {self.move:g} s, rests of {self.dwell:g} s"
+                f"{centres}")
 
 
 def random_multisine(seed: int, n: int = 2, harmonics: Sequence[int] = (1, 2, 3), base_period: float = 20.0,
@@ -375,6 +444,7 @@ def parse_reference(text: str, n: int = 2) -> Reference:
     * ``sine:A=1,1.5;omega=0.628;offset=0,0`` (any field may be left out: the FMUs' defaults);
     * ``multisine:omega=0.314,0.942;A1=1,0.3;A2=1.5,0.2;phase1=0,1;phase2=0,0.5;offset=0,0``
       (``A<i>`` and ``phase<i>``: joint i's amplitude and phase per frequency; phases default to 0);
+    * ``p2p:A=1,1.5;move=4;dwell=6;offset=0,0`` (:class:`PointToPoint`; fields may be left out);
     * ``random:SEED`` or ``random:SEED;period=P`` (:func:`random_multisine` with that seed and
       base period, 20 s by default);
     * ``FILE.csv`` or ``csv:FILE`` (:meth:`TableReference.from_csv`).
@@ -385,10 +455,11 @@ def parse_reference(text: str, n: int = 2) -> Reference:
     """
     text = text.strip()
     kind, sep, body = text.partition(":")
-    if not sep or kind not in ("sine", "multisine", "random", "csv"):
+    if not sep or kind not in ("sine", "multisine", "random", "csv", "p2p"):
         if text.lower().endswith(".csv"):
             return TableReference.from_csv(text, n)
-        raise ReferenceError(f"--reference {text!r}: give sine:..., multisine:..., random:SEED or a .csv file")
+        raise ReferenceError(f"--reference {text!r}: give sine:..., multisine:..., p2p:..., random:SEED "
+                             "or a .csv file")
     if kind == "csv":
         return TableReference.from_csv(body, n)
     if kind == "random":
@@ -402,6 +473,13 @@ def parse_reference(text: str, n: int = 2) -> Reference:
         if not (math.isfinite(period) and period > 0.0):
             raise ReferenceError(f"random:{body}: period = {period!r} must be > 0 [s]")
         return random_multisine(seed, n, base_period=period)
+    if kind == "p2p":
+        f = _fields(kind, body, ("A", "move", "dwell", "offset"))
+        A = _numbers("A", f["A"]) if "A" in f else PointToPoint.A
+        if len(A) != n:
+            raise ReferenceError(f"p2p: A={f.get('A', ','.join(map(str, A)))} needs {n} values, one per joint")
+        timing = {k: _numbers(k, f[k])[0] for k in ("move", "dwell") if k in f}
+        return PointToPoint(A, offset=_numbers("offset", f["offset"]) if "offset" in f else (), **timing)
     if kind == "sine":
         f = _fields(kind, body, ("A", "omega", "offset"))
         A = _numbers("A", f["A"]) if "A" in f else DEFAULT_AMPLITUDE

@@ -167,21 +167,26 @@ def _cmd_learn(args) -> int:
 def _cmd_longrun(args) -> int:
     import dataclasses
 
+    from ..experiments.frontier import FRONTIER_PLAN, write_frontier
     from ..experiments.longrun import DEFAULT_PLAN, study
 
     if not (math.isfinite(args.horizon) and args.horizon > 0.0):
         raise UsageError(f"--horizon {args.horizon!r}: must be a finite number of seconds > 0")
     if args.workers < 0:
         raise UsageError(f"--workers {args.workers}: must be >= 0")
-    plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
-    out = Path(args.out)
+    frontier = args.plan == "frontier"
+    base = FRONTIER_PLAN if frontier else DEFAULT_PLAN
+    plan = dataclasses.replace(base, horizon=args.horizon,
+                               finalists=base.finalists if args.finalists is None else args.finalists)
+    out = Path(args.out or f"results/{args.plan}")
     check_output(out, "--out")
     try:
-        info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"))
+        info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"),
+                     report=write_frontier if frontier else None)
     except KeyboardInterrupt as exc:
         # the study's journal in --out keeps every finished run: the same command resumes it
         raise mark(exc, out, command_line(args.argv))
-    print((out / "ranking.md").read_text())
+    print((out / "frontier.md" if frontier else out / "ranking.md").read_text())
     print((out / "heldout.md").read_text().split("\n\n")[2])
     print(f"{info['runs']} runs, {info['task_seconds']:.0f} s of task time "
           f"({info['task_seconds_per_simulated_second'] * 1e3:.0f} ms per simulated second); "
@@ -311,9 +316,13 @@ def add_study_commands(sub) -> None:
     p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
                    help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
                         "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
-    p.add_argument("--finalists", type=int, default=2, help="configurations run on the held-out family "
-                                                            "(default: %(default)s)")
-    p.add_argument("--out", default="results/longrun",
-                   help="output folder; a study found there is resumed (default: %(default)s)")
+    p.add_argument("--plan", choices=("longrun", "frontier"), default="longrun",
+                   help="longrun: the robust laws of the long-run study (2 references x 3 plants); frontier: "
+                        "hidden sizes, rates, bounds, leaks and the composite adaptation on 24 members, held "
+                        "out on 12 (default: %(default)s)")
+    p.add_argument("--finalists", type=int, default=None, help="configurations run on the held-out family "
+                                                               "(default: the plan's, 2 or 3)")
+    p.add_argument("--out", default=None,
+                   help="output folder; a study found there is resumed (default: results/PLAN)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_longrun)

@@ -1,0 +1,162 @@
+"""The frontier study: what the long-run study could not afford, on the study simulator.
+
+`flexcosim longrun --plan frontier` runs :data:`FRONTIER_PLAN` through
+:func:`cosim.experiments.longrun.study` (the same ranking, admissibility, held-out family and
+journal) and adds the frontier (:func:`frontier`): per configuration, the final error against
+the effort, the bursts and the margin to divergence, over the ranking family.
+
+The family: 4 kinds of reference (the paper's sine, a random multi-sine, a point-to-point
+motion that rests, the faster sine of period 10 s) x 3 plants (nominal, K = 300, K = 50) x 2
+noise seeds = 24 members, 1000 s each, with the long-run study's measurement noise; held out:
+another multi-sine and another point-to-point motion (other strokes, timings and centres) x the
++-20 % link plants and the soft arm (K = 30) x 2 other noise seeds = 12 members. The
+configurations explore the hidden size of the rigid network (up to 200), the first-layer range
+(``v_scale``), the per-network rates, the fast damping ``Kf`` (which the stiff arm needs once
+the network is larger), the projection bounds, the leaks (none, e-modification,
+sigma-modification) and the composite adaptation of W0 by the torque prediction error
+(``k_pred``, docs/model.md, section 3.8), each as a change of the gains the gains study chose
+(pinned here, so that the study means the same whatever the presets become).
+
+Bursts: the largest ``max |e|`` of a window after the first, over the configuration's members
+(the first window is the transient from zero weights); the margin to divergence is
+:data:`~cosim.experiments.longrun.DIVERGED_ERROR` over it (how far the worst burst is from the
+study's divergence threshold).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Dict, List, Mapping, Sequence
+
+from ..fmi.atomic import write_text
+from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, ratios
+from .sweepkind import pyplot, save_figure
+
+#: The gains of the gains study (docs/studies/gains.md), which every configuration starts from.
+GAINS: Dict[str, object] = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
+                            "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
+#: The long-run study's law (the presets before this study), on which most configurations build.
+_LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
+_H200 = {**_LAW, "hidden0": 200, "Gamma0": 2.0, "Kf": (3.0, 3.0)}
+
+FRONTIER_PLAN = StudyPlan(
+    configs={
+        "longrun": dict(_LAW),                                  # the presets of the long-run study
+        "h200-G4.84": {**_LAW, "hidden0": 200},                 # the larger network at the gains study's rate
+        "h80-Kf3": {**_LAW, "Kf": (3.0, 3.0)},
+        "h80-pred003": {**_LAW, "k_pred": 0.003},
+        "h80-Kf3-pred003": {**_LAW, "Kf": (3.0, 3.0), "k_pred": 0.003},
+        "h120-G3.2-Kf3": {**_LAW, "hidden0": 120, "Gamma0": 3.2, "Kf": (3.0, 3.0)},
+        "h200-G4.84-Kf3": {**_H200, "Gamma0": 4.84},
+        "h200-Kf1.67": {**_H200, "Kf": (1.67, 1.67)},
+        "h200-Kf2.2": {**_H200, "Kf": (2.2, 2.2)},
+        "h200": dict(_H200),
+        "h200-pred003": {**_H200, "k_pred": 0.003},
+        "h200-pred01": {**_H200, "k_pred": 0.01},
+        "h200-M40": {**_H200, "M0": 40.0, "M1": 20.0},
+        "h200-sigma002": {**_H200, "sigma_mod": 0.002},
+        "h200-noleak": {**_H200, "sigma_mod": 0.0, "k": 0.0},   # projection alone
+        "h200-emod": {**_H200, "sigma_mod": 0.0, "k": 1e-3},    # e-modification, no constant leak
+        "h200-v03": {**_H200, "v_scale": 0.3},
+        "h200-G1-1": {**_H200, "Gamma1": 1.0},
+    },
+    # hardest first: a configuration that diverges on a member is not run on the members after
+    references=["sine:A=1,1.5;omega=0.6283185307179586", "p2p:A=1,1.5;move=4;dwell=6", "random:0",
+                "sine:A=2,3;omega=0.3141592653589793"],
+    plants=["stiff", "K50", "nominal"],
+    noise_seeds=(0, 1),
+    heldout_references=["random:1;period=12", "p2p:A=1.5,1;move=3;dwell=2;offset=0.3,-0.2"],
+    heldout_plants=["heavy", "light", "soft"],
+    heldout_noise_seeds=(7, 8),
+    gains=dict(GAINS),
+    finalists=3,
+    claim_plants=(),
+)
+
+
+def bursts(row: Mapping[str, object]) -> float:
+    """The largest ``max |e|`` [rad] of a run's windows after the first (NaN with none)."""
+    peaks = [max(w["max_e_1"], w["max_e_2"]) for w in row["windows"][1:]]
+    return max(peaks) if peaks else math.nan
+
+
+def frontier(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
+    """Per configuration, over its runs in ``rows``: the worst error and effort ratios to PD,
+    the worst burst and the margin to divergence; the members it diverged on. Best error first."""
+    by_config: Dict[str, List[Mapping[str, object]]] = {}
+    for r in ratios(rows):
+        by_config.setdefault(r["config"], []).append(r)
+    table = []
+    for name, mine in by_config.items():
+        ok = [r for r in mine if r["status"] == "ok"]
+        bounded = len(ok) == len(mine)
+        burst = max((bursts(r) for r in ok), default=math.nan)
+        table.append({
+            "config": name, "members": len(mine), "bounded": bounded,
+            "worst_error_ratio": max((r["error_ratio"] for r in ok), default=math.nan) if bounded else math.inf,
+            "median_error_ratio": _median([r["error_ratio"] for r in ok]),
+            "worst_effort_ratio": max((r["effort_ratio"] for r in ok), default=math.nan) if bounded else math.inf,
+            "worst_growth": max((r["growth"] for r in ok), default=math.nan),
+            "burst": burst, "margin": DIVERGED_ERROR / burst if burst and burst > 0 else math.nan,
+            "diverged": len(mine) - len(ok),
+        })
+    table.sort(key=lambda r: (not r["bounded"], r["worst_error_ratio"]))
+    return table
+
+
+def _median(values: Sequence[float]) -> float:
+    v = sorted(x for x in values if math.isfinite(x))
+    if not v:
+        return math.nan
+    m = len(v) // 2
+    return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
+
+
+def _value(v) -> str:
+    """A setting as the tables show it: a gain equal on every joint as one number."""
+    if isinstance(v, (tuple, list)):
+        return f"{v[0]:g}" if len(set(v)) == 1 else ", ".join(f"{x:g}" for x in v)
+    return f"{v:g}"
+
+
+def frontier_table(table: Sequence[Mapping[str, object]], configs: Mapping[str, Mapping[str, object]]) -> str:
+    """Markdown of :func:`frontier` with each configuration's changes of the gains."""
+    lines = ["| configuration | settings | bounded | worst error / PD | median error / PD | worst effort / PD "
+             "| worst growth, last tenth | worst burst [rad] | margin to divergence | diverged on |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in table:
+        settings = ", ".join(f"{a} = {_value(b)}" for a, b in configs.get(r["config"], {}).items()) or "-"
+        lines.append(f"| {r['config']} | {settings} | {'yes' if r['bounded'] else 'no'} "
+                     f"| {_fmt(r['worst_error_ratio'])} | {_fmt(r['median_error_ratio'])} "
+                     f"| {_fmt(r['worst_effort_ratio'])} | {_fmt(r['worst_growth'], '{:+.2%}')} "
+                     f"| {_fmt(r['burst'], '{:.4f}')} | {_fmt(r['margin'], '{:.1f}')} "
+                     f"| {r['diverged'] or '-'} of {r['members']} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_frontier(table: Sequence[Mapping[str, object]], path: Path) -> Path:
+    """Worst error ratio against worst effort ratio, one point per bounded configuration."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for r in table:
+        if not r["bounded"]:
+            continue
+        ax.plot(r["worst_effort_ratio"], r["worst_error_ratio"], "o", color="C0")
+        ax.annotate(r["config"], (r["worst_effort_ratio"], r["worst_error_ratio"]), fontsize=7,
+                    xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("worst effort / PD (RMS |tau|, last tenth)")
+    ax.set_ylabel("worst error / PD (RMS |e|, last tenth)")
+    ax.set_title("the frontier: bounded configurations over the ranking family")
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def write_frontier(out: Path, rows: Sequence[Mapping[str, object]], plan: StudyPlan = FRONTIER_PLAN) -> List[Path]:
+    """``frontier.md`` and ``frontier.png`` in ``out`` from the ranking rows (a ``report`` of
+    :func:`cosim.experiments.longrun.study`); returns their paths."""
+    table = frontier(rows)
+    head = (f"{plan.horizon:g} s per run, {len(plan.members())} members (ranking family); ratios to PD on the same "
+            f"member over the last tenth, worst joint; bursts: the largest max |e| of a window after the first; "
+            f"margin: {DIVERGED_ERROR} rad over it.\n\n")
+    write_text(out / "frontier.md", head + frontier_table(table, plan.configs))
+    return [out / "frontier.md", plot_frontier(table, out / "frontier.png")]
