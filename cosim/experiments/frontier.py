@@ -71,6 +71,10 @@ FRONTIER_PLAN = StudyPlan(
     gains=dict(GAINS),
     finalists=3,
     claim_plants=(),
+    # the 18 on the hardest member (the faster sine on the stiff arm), then the best 8 and the
+    # long-run study's law on the 23 others: what 2 cores afford in about an hour
+    screen=8,
+    keep=("longrun",),
 )
 
 
@@ -82,25 +86,29 @@ def bursts(row: Mapping[str, object]) -> float:
 
 def frontier(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     """Per configuration, over its runs in ``rows``: the worst error and effort ratios to PD,
-    the worst burst and the margin to divergence; the members it diverged on. Best error first."""
+    the worst burst and the margin to divergence; the members it diverged on. Best error first;
+    a configuration screened out or diverged (fewer bounded members than the most) counts as not
+    bounded, its ratios those of the members it ran on."""
     by_config: Dict[str, List[Mapping[str, object]]] = {}
     for r in ratios(rows):
         by_config.setdefault(r["config"], []).append(r)
+    most = max((len(mine) for mine in by_config.values()), default=0)
     table = []
     for name, mine in by_config.items():
         ok = [r for r in mine if r["status"] == "ok"]
-        bounded = len(ok) == len(mine)
+        bounded = len(ok) == len(mine) == most
         burst = max((bursts(r) for r in ok), default=math.nan)
         table.append({
             "config": name, "members": len(mine), "bounded": bounded,
-            "worst_error_ratio": max((r["error_ratio"] for r in ok), default=math.nan) if bounded else math.inf,
+            "screened_out": len(ok) == len(mine) < most,
+            "worst_error_ratio": max((r["error_ratio"] for r in ok), default=math.nan),
             "median_error_ratio": _median([r["error_ratio"] for r in ok]),
-            "worst_effort_ratio": max((r["effort_ratio"] for r in ok), default=math.nan) if bounded else math.inf,
+            "worst_effort_ratio": max((r["effort_ratio"] for r in ok), default=math.nan),
             "worst_growth": max((r["growth"] for r in ok), default=math.nan),
             "burst": burst, "margin": DIVERGED_ERROR / burst if burst and burst > 0 else math.nan,
             "diverged": len(mine) - len(ok),
         })
-    table.sort(key=lambda r: (not r["bounded"], r["worst_error_ratio"]))
+    table.sort(key=lambda r: (not r["bounded"], -r["members"], r["worst_error_ratio"]))
     return table
 
 
@@ -121,12 +129,13 @@ def _value(v) -> str:
 
 def frontier_table(table: Sequence[Mapping[str, object]], configs: Mapping[str, Mapping[str, object]]) -> str:
     """Markdown of :func:`frontier` with each configuration's changes of the gains."""
-    lines = ["| configuration | settings | bounded | worst error / PD | median error / PD | worst effort / PD "
+    lines = ["| configuration | settings | bounded on all | worst error / PD | median error / PD | worst effort / PD "
              "| worst growth, last tenth | worst burst [rad] | margin to divergence | diverged on |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in table:
         settings = ", ".join(f"{a} = {_value(b)}" for a, b in configs.get(r["config"], {}).items()) or "-"
-        lines.append(f"| {r['config']} | {settings} | {'yes' if r['bounded'] else 'no'} "
+        status = "yes" if r["bounded"] else ("screened out" if r["screened_out"] else "no")
+        lines.append(f"| {r['config']} | {settings} | {status} "
                      f"| {_fmt(r['worst_error_ratio'])} | {_fmt(r['median_error_ratio'])} "
                      f"| {_fmt(r['worst_effort_ratio'])} | {_fmt(r['worst_growth'], '{:+.2%}')} "
                      f"| {_fmt(r['burst'], '{:.4f}')} | {_fmt(r['margin'], '{:.1f}')} "

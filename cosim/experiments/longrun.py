@@ -302,6 +302,18 @@ class StudyPlan:
     #: Plants of the paper's claims outside the family (the soft arm, K = 30), run for the winner,
     #: the winner without the corrective torque and PD on the first reference; reported apart.
     claim_plants: Sequence[str] = ("soft",)
+    #: A screen on the first member: when > 0, only the ``screen`` configurations with the lowest
+    #: error ratio to PD there, among those bounded within the effort bound, and those of
+    #: :attr:`keep`, run on the other members (0: every configuration that stays bounded).
+    screen: int = 0
+    keep: Sequence[str] = ()
+
+    def screened(self, rows: Sequence[Mapping[str, object]]) -> List[str]:
+        """The configurations that pass the screen (:attr:`screen`) on the first member's ``rows``."""
+        fit = sorted((r["error_ratio"], r["config"]) for r in ratios(rows)
+                     if r["status"] == "ok" and r["effort_ratio"] <= EFFORT_BOUND)
+        chosen = {name for _, name in fit[:self.screen]} | set(self.keep)
+        return [n for n in self.configs if n in chosen]
 
     def members(self) -> List[tuple]:
         """The ranking family: ``(reference, plant, noise seed)``, reference-major."""
@@ -363,23 +375,30 @@ def ratios(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
 
 
 def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
-    """Configurations, best first: admissible before not, then by score (module docstring)."""
+    """Configurations, best first: admissible before not, then by score (module docstring).
+
+    A configuration bounded on fewer members than the most any ran on was screened out
+    (:attr:`StudyPlan.screen`): not admissible, its ``diverged`` says so.
+    """
     by_config: Dict[str, List[Mapping[str, object]]] = {}
     for r in ratios(rows):
         by_config.setdefault(r["config"], []).append(r)
+    most = max((len(mine) for mine in by_config.values()), default=0)
     table = []
     for name, mine in by_config.items():
         bounded = all(r["status"] == "ok" for r in mine)
+        screened_out = bounded and len(mine) < most
         worst_e = max((r["error_ratio"] for r in mine), default=math.nan) if bounded else math.inf
         worst_t = max((r["effort_ratio"] for r in mine), default=math.nan) if bounded else math.inf
         growth = max((r["growth"] for r in mine), default=math.nan) if bounded else math.inf
-        admissible = bounded and worst_t <= EFFORT_BOUND
+        admissible = bounded and not screened_out and worst_t <= EFFORT_BOUND
         score = worst_e + GROWTH_PENALTY * max(0.0, growth) if bounded else math.inf
         table.append({"config": name, "members": len(mine), "bounded": bounded, "admissible": admissible,
                       "worst_error_ratio": worst_e, "worst_effort_ratio": worst_t, "worst_growth": growth,
                       "score": score,
                       "diverged": [f"{r['reference']} / {r['plant']} at {r['diverged_at']:.1f} s"
-                                   for r in mine if r["status"] != "ok"]})
+                                   for r in mine if r["status"] != "ok"]
+                      + ([f"screened out after {len(mine)} of {most} members"] if screened_out else [])})
     table.sort(key=lambda r: (not r["admissible"], r["score"]))
     return table
 
@@ -525,10 +544,12 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     # (it cannot become admissible), which keeps the study's cost on the ones that may be
     alive = list(plan.configs)
     ranking_rows: List[Dict[str, object]] = []
-    for member in plan.members():
+    for k, member in enumerate(plan.members()):
         rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, runner)
         ranking_rows += rows
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
+        if k == 0 and plan.screen:
+            alive = [n for n in plan.screened(rows) if n in alive]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
     held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner)
