@@ -5,14 +5,16 @@
 journal) and adds the frontier (:func:`frontier`): per configuration, the final error against
 the effort, the bursts and the margin to divergence, over the ranking family.
 
-The family: 4 kinds of reference (the paper's sine, a random multi-sine, a point-to-point
-motion that rests, the faster sine of period 10 s) x 3 plants (nominal, K = 300, K = 50) x 2
-noise seeds = 24 members, 1000 s each, with the long-run study's measurement noise; held out:
-another multi-sine and another point-to-point motion (other strokes, timings and centres) x the
-+-20 % link plants and the soft arm (K = 30) x 2 other noise seeds = 12 members. The
+The family: 3 kinds of reference (the faster sine of period 10 s, a point-to-point motion that
+rests, a random multi-sine) x 4 plants (K = 300, the soft arm K = 30, K = 50, nominal) x 2 noise
+seeds = 24 members, 1000 s each, with the long-run study's measurement noise; held out: the
+paper's sine, another multi-sine and another point-to-point motion (other strokes, timings and
+centres) x the +-20 % link plants x 2 other noise seeds = 12 members. The paper's sine on the
+nominal arm is the claims' case (run through the FMUs, without noise), so the ranking never sees
+it either. The
 configurations explore the hidden size of the rigid network (up to 200), the first-layer range
-(``v_scale``), the per-network rates, the fast damping ``Kf`` (which the stiff arm needs once
-the network is larger), the projection bounds, the leaks (none, e-modification,
+(``v_scale``), the per-network rates, the fast damping ``Kf`` (the stiff arm needs more of it
+once the network is larger, the soft arm less), the projection bounds, the leaks (none, e-modification,
 sigma-modification) and the composite adaptation of W0 by the torque prediction error
 (``k_pred``, docs/model.md, section 3.8), each as a change of the gains the gains study chose
 (pinned here, so that the study means the same whatever the presets become).
@@ -37,19 +39,17 @@ GAINS: Dict[str, object] = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidde
                             "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
 #: The long-run study's law (the presets before this study), on which most configurations build.
 _LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
-_H200 = {**_LAW, "hidden0": 200, "Gamma0": 2.0, "Kf": (3.0, 3.0)}
+_H200 = {**_LAW, "hidden0": 200, "Gamma0": 2.0, "Kf": (2.2, 2.2)}
 
 FRONTIER_PLAN = StudyPlan(
     configs={
         "longrun": dict(_LAW),                                  # the presets of the long-run study
-        "h200-G4.84": {**_LAW, "hidden0": 200},                 # the larger network at the gains study's rate
-        "h80-Kf3": {**_LAW, "Kf": (3.0, 3.0)},
+        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},
         "h80-pred003": {**_LAW, "k_pred": 0.003},
-        "h80-Kf3-pred003": {**_LAW, "Kf": (3.0, 3.0), "k_pred": 0.003},
-        "h120-G3.2-Kf3": {**_LAW, "hidden0": 120, "Gamma0": 3.2, "Kf": (3.0, 3.0)},
-        "h200-G4.84-Kf3": {**_H200, "Gamma0": 4.84},
+        "h120-G3.2": {**_LAW, "hidden0": 120, "Gamma0": 3.2, "Kf": (2.2, 2.2)},
+        "h200-G4.84": {**_H200, "Gamma0": 4.84},                # the larger network at the gains study's rate
         "h200-Kf1.67": {**_H200, "Kf": (1.67, 1.67)},
-        "h200-Kf2.2": {**_H200, "Kf": (2.2, 2.2)},
+        "h200-Kf3": {**_H200, "Kf": (3.0, 3.0)},
         "h200": dict(_H200),
         "h200-pred003": {**_H200, "k_pred": 0.003},
         "h200-pred01": {**_H200, "k_pred": 0.01},
@@ -59,21 +59,24 @@ FRONTIER_PLAN = StudyPlan(
         "h200-emod": {**_H200, "sigma_mod": 0.0, "k": 1e-3},    # e-modification, no constant leak
         "h200-v03": {**_H200, "v_scale": 0.3},
         "h200-G1-1": {**_H200, "Gamma1": 1.0},
+        "h200-s1-20": {**_H200, "hidden1": 20},
     },
-    # hardest first: a configuration that diverges on a member is not run on the members after
-    references=["sine:A=1,1.5;omega=0.6283185307179586", "p2p:A=1,1.5;move=4;dwell=6", "random:0",
-                "sine:A=2,3;omega=0.3141592653589793"],
-    plants=["stiff", "K50", "nominal"],
+    # hardest first (the faster sine on the stiff and on the soft arm): a configuration that
+    # diverges on a member is not run on the members after, and the screen comes after these two
+    references=["sine:A=1,1.5;omega=0.6283185307179586", "p2p:A=1,1.5;move=4;dwell=6", "random:0"],
+    plants=["stiff", "soft", "K50", "nominal"],
     noise_seeds=(0, 1),
-    heldout_references=["random:1;period=12", "p2p:A=1.5,1;move=3;dwell=2;offset=0.3,-0.2"],
-    heldout_plants=["heavy", "light", "soft"],
+    heldout_references=["sine:A=2,3;omega=0.3141592653589793", "random:1;period=12",
+                        "p2p:A=1.5,1;move=3;dwell=2;offset=0.3,-0.2"],
+    heldout_plants=["heavy", "light"],
     heldout_noise_seeds=(7, 8),
     gains=dict(GAINS),
     finalists=3,
     claim_plants=(),
-    # the 18 on the hardest member (the faster sine on the stiff arm), then the best 8 and the
-    # long-run study's law on the 23 others: what 2 cores afford in about an hour
+    # the 17 on the two hardest members, then the best 8 and the long-run study's law on the
+    # 22 others: what 2 cores afford in well under an hour
     screen=8,
+    screen_members=2,
     keep=("longrun",),
 )
 

@@ -302,16 +302,24 @@ class StudyPlan:
     #: Plants of the paper's claims outside the family (the soft arm, K = 30), run for the winner,
     #: the winner without the corrective torque and PD on the first reference; reported apart.
     claim_plants: Sequence[str] = ("soft",)
-    #: A screen on the first member: when > 0, only the ``screen`` configurations with the lowest
-    #: error ratio to PD there, among those bounded within the effort bound, and those of
-    #: :attr:`keep`, run on the other members (0: every configuration that stays bounded).
+    #: A screen on the first :attr:`screen_members` members: when > 0, only the ``screen``
+    #: configurations bounded there within the effort bound, with the lowest worst error ratio to
+    #: PD (members where PD diverged count for boundedness only), and those of :attr:`keep`, run
+    #: on the other members (0: every configuration that stays bounded).
     screen: int = 0
+    screen_members: int = 1
     keep: Sequence[str] = ()
 
     def screened(self, rows: Sequence[Mapping[str, object]]) -> List[str]:
-        """The configurations that pass the screen (:attr:`screen`) on the first member's ``rows``."""
-        fit = sorted((r["error_ratio"], r["config"]) for r in ratios(rows)
-                     if r["status"] == "ok" and r["effort_ratio"] <= EFFORT_BOUND)
+        """The configurations that pass the screen (:attr:`screen`) on the screening members' ``rows``."""
+        worst: Dict[str, float] = {}
+        out = set()
+        for r in ratios(rows):
+            if r["status"] != "ok" or r["effort_ratio"] > EFFORT_BOUND:
+                out.add(r["config"])
+            elif math.isfinite(r["error_ratio"]):
+                worst[r["config"]] = max(worst.get(r["config"], 0.0), r["error_ratio"])
+        fit = sorted((e, name) for name, e in worst.items() if name not in out)
         chosen = {name for _, name in fit[:self.screen]} | set(self.keep)
         return [n for n in self.configs if n in chosen]
 
@@ -548,8 +556,8 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
         rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, runner)
         ranking_rows += rows
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
-        if k == 0 and plan.screen:
-            alive = [n for n in plan.screened(rows) if n in alive]
+        if plan.screen and k + 1 == plan.screen_members:
+            alive = [n for n in plan.screened(ranking_rows) if n in alive]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
     held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner)
