@@ -2,12 +2,14 @@
 
 The FMI 3.0 counterpart of tests/test_fuzz.py, on the calls an FMI 3.0 host makes: enter/exit
 initialization mode, doStep from any point with any step size, get/set of Float64 values (array
-variables whole, with NaN, Inf and huge values, unknown value references; value counts that do
-not match are left out, see ``Harness3``), terminate, reset, get/set/free and (de)serialize of
-the FMU state. The model it keeps is that of tests/test_fuzz.py: never fmi3Fatal; an illegal call returns fmi3Error with a
-message and changes nothing read back; a legal one returns fmi3OK unless an input made the model
-risky; after fmi3Reset a normal run equals a fresh instance's, bit for bit. Seeded as there
-(``FLEXCOSIM_FUZZ_SEED``, printed).
+variables whole, with NaN, Inf and huge values, unknown value references, the independent variable
+``time``, value counts that do not match the references), terminate, reset, get/set (a NULL state
+included)/free and (de)serialize of the FMU state. The model it keeps is that of
+tests/test_fuzz.py: never fmi3Fatal; an illegal call returns fmi3Error with a message and changes
+nothing read back; a legal one returns fmi3OK unless an input made the model risky; after
+fmi3Reset a normal run equals a fresh instance's, bit for bit. Besides: a value count that is not
+the references' is fmi3Error with a message naming it, whatever else the call is; a get of ``time``
+alone is fmi3OK and reads the FMU's time. Seeded as there (``FLEXCOSIM_FUZZ_SEED``, printed).
 """
 from __future__ import annotations
 
@@ -53,15 +55,10 @@ class Harness3:
         self.calls = 0
         self.statuses = {}
         self.sizes = {v.valueReference: _size(self.md, v) for v in self.md.modelVariables}
-        # Left out of the calls, as defects this machine found that are still open: a value count
-        # that does not match the references (fmi3GetFloat64 / fmi3SetFloat64 with too few or too
-        # many values) is not refused when the call goes past the front binary's window to
-        # pythonfmu3's binary, which copies as many values as the variables have: OK for too few,
-        # a Python TypeError leaked into the host for too many, and a crash of the host (SIGSEGV)
-        # seen once; and the independent variable (time), which the FMU declares, is refused.
-        self.floats = {v.valueReference: v for v in self.md.modelVariables
-                       if v.type == "Float64" and v.causality != "independent"}
+        self.floats = {v.valueReference: v for v in self.md.modelVariables if v.type == "Float64"}
         self.time_vrs = {v.valueReference for v in self.md.modelVariables if v.causality == "independent"}
+        # how often the calls that once went wrong were made: the parent asserts each was tried
+        self.tried = {"count mismatch": 0, "time": 0, "null state": 0}
 
     def instantiate(self):
         inst = self.f["fmi3InstantiateCoSimulation"](
@@ -79,6 +76,8 @@ class Harness3:
         seen = len(self.messages)
         status = self.f[name](*args)
         self.calls += 1
+        if name == "fmi3SetFMUState" and not args[1]:
+            self.tried["null state"] += 1
         key = f"{name}:{status}"
         self.statuses[key] = self.statuses.get(key, 0) + 1
         return status, self.messages[seen:]
@@ -100,17 +99,20 @@ class Harness3:
                          (c_double * len(values))(*values), c_size_t(len(values)))
 
     def get_floats(self, inst, vrs, n):
+        """fmi3GetFloat64 of ``vrs`` into ``n`` values; (status, messages, the values)."""
         out = (c_double * max(n, 1))()
         status, msgs = self.call("fmi3GetFloat64", inst, (c_uint32 * len(vrs))(*vrs), c_size_t(len(vrs)), out,
                                  c_size_t(n))
         return status, msgs, list(out)[:n]
 
 
-#: The FMU-state functions of FMI 3.0. fmi3SetFMUState(NULL) is left out: it returns fmi3Fatal
-#: (FMI 2.0's returns fmi2Error), a defect of the FMI 3.0 layer this machine found, still open.
+#: The FMU-state functions of FMI 3.0 (fmi3SetFMUState(NULL) included: fmi3Error, as in FMI 2.0).
 FMI3_STATE_CALLS = {"get": "fmi3GetFMUState", "set": "fmi3SetFMUState", "free": "fmi3FreeFMUState",
                     "size": "fmi3SerializedFMUStateSize", "serialize": "fmi3SerializeFMUState",
-                    "deserialize": "fmi3DeserializeFMUState", "null state": False}
+                    "deserialize": "fmi3DeserializeFMUState"}
+
+#: What is added to the right number of values of a get or set: mostly nothing, else too few or too many.
+COUNT_ERRORS = (0, 0, 0, 0, -1, 1, 2)
 
 
 def _bytes(size_or_data, size=None):
@@ -162,8 +164,9 @@ def make_machine3(harness: Harness3, max_step: float, reference_rows):
     from hypothesis.stateful import invariant, rule
 
     inputs = _inputs(harness)
-    invalid_vrs = [vr for vr in (max(harness.sizes) + 7, 2 ** 31) if vr not in harness.time_vrs]
-    vr_choices = list(harness.floats) + [v.valueReference for v in inputs] * 3 + invalid_vrs
+    invalid_vrs = [max(harness.sizes) + 7, 2 ** 31]
+    vr_choices = list(harness.floats) + [v.valueReference for v in inputs] * 3 + sorted(harness.time_vrs) * 2 \
+        + invalid_vrs
 
     class Fmi3Machine(state_rules(harness, FMI3_STATE_CALLS, _bytes)):
         def __init__(self):
@@ -174,8 +177,13 @@ def make_machine3(harness: Harness3, max_step: float, reference_rows):
             self.values = {}   # value reference -> the values set (inputs)
             self.states = []   # (handle, snapshot)
 
-        def expect(self, what, status, messages, legal):
+        def expect(self, what, status, messages, legal, miscount=0):
             assert status != FATAL, f"{what} returned fmi3Fatal: {messages}"
+            if miscount:
+                assert status == ERROR and any(s >= ERROR and "nValues" in m for s, m in messages), \
+                    f"{what}: a count {miscount:+d} off the references' returned {status}: {messages}"
+                harness.tried["count mismatch"] += 1
+                return False
             assert status in (OK, WARNING, ERROR), f"{what} returned status {status}"
             if status == ERROR:
                 assert any(s >= ERROR for s, _ in messages), f"{what} returned fmi3Error without logging why"
@@ -246,11 +254,12 @@ def make_machine3(harness: Harness3, max_step: float, reference_rows):
                 self.values[vr] = values[k:k + n]
                 k += n
 
-        @rule(picks=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=3), value=st.integers(0, 100))
-        def set_floats(self, picks, value):
+        @rule(picks=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=3), value=st.integers(0, 100),
+              miscount=st.sampled_from(COUNT_ERRORS))
+        def set_floats(self, picks, value, miscount):
             known = all(vr in harness.floats for vr in picks)
             n = sum(harness.sizes.get(vr, 1) for vr in picks)
-            values = [REALS[(value + i) % len(REALS)] for i in range(n)]
+            values = [REALS[(value + i) % len(REALS)] for i in range(n + miscount)]
             kinds = {harness.floats[vr].causality for vr in picks} if known else set()
             if not known or self.mode not in ("instantiated", "init", "step") or kinds - {
                     "input", "parameter"}:
@@ -261,20 +270,27 @@ def make_machine3(harness: Harness3, max_step: float, reference_rows):
             else:
                 legal = None      # parameters, bounded inputs: the model's call, not judged here
             status, msgs = harness.set_floats(self.c, picks, values)
-            if self.expect(f"fmi3SetFloat64({picks}, {values}) in {self.mode}", status, msgs, legal):
+            if self.expect(f"fmi3SetFloat64({picks}, {values}) in {self.mode}", status, msgs, legal, miscount):
                 self._note(picks, values)
                 self.risky |= legal is None or any(abs(x) > SANE for x in values)
 
-        @rule(picks=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=4))
-        def get_floats(self, picks):
+        @rule(picks=st.lists(st.sampled_from(vr_choices), min_size=1, max_size=4),
+              miscount=st.sampled_from(COUNT_ERRORS))
+        def get_floats(self, picks, miscount):
             known = all(vr in harness.floats for vr in picks)
-            n = sum(harness.sizes.get(vr, 1) for vr in picks)
+            n = sum(harness.sizes.get(vr, 1) for vr in picks) + miscount
             status, msgs, got = harness.get_floats(self.c, picks, n)
-            if self.expect(f"fmi3GetFloat64({picks}, {n} values) in {self.mode}", status, msgs, known):
+            what = f"fmi3GetFloat64({picks}, {n} values) in {self.mode}"
+            if not miscount and set(picks) <= harness.time_vrs:
+                assert status == OK, f"{what} returned {status}: {msgs}"   # time, whatever the inputs did
+            if self.expect(what, status, msgs, known, miscount):
                 k = 0
                 for vr in picks:
                     size = harness.sizes[vr]
-                    if vr in self.values and harness.floats[vr].causality == "input":
+                    if vr in harness.time_vrs:
+                        harness.tried["time"] += 1
+                        assert _bits(got[k]) == _bits(self.t), f"time reads {got[k]!r} at t = {self.t!r}"
+                    elif vr in self.values and harness.floats[vr].causality == "input":
                         want = self.values[vr]
                         assert [_bits(x) for x in got[k:k + size]] == [_bits(x) for x in want], \
                             f"{harness.floats[vr].name} reads {got[k:k + size]}, set {want}"
@@ -311,7 +327,7 @@ def _fuzz3(fmu_path: str, max_step: float, examples: int, steps: int, seed: int)
     reference_rows = normal_run3(harness, inst)
     harness.free(inst)
     _run_machine(make_machine3(harness, max_step, reference_rows), examples, steps, seed)
-    print(json.dumps({"calls": harness.calls, "statuses": harness.statuses}))
+    print(json.dumps({"calls": harness.calls, "statuses": harness.statuses, "tried": harness.tried}))
 
 
 @pytest.mark.parametrize("spec", FMUS, ids=[s.model_identifier for s in FMUS])
@@ -322,3 +338,6 @@ def test_fuzz_fmi3_interface(spec, fmu3_dir):
     print(f"fuzz seed: {SEED}")   # before the child runs: a crash must still say how to replay it
     stats = in_child("_fuzz3", str(fmu), max_step, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
     _check_stats(f"{spec.model_identifier} (FMI 3.0)", stats)
+    print(f"  tried: {stats['tried']}")
+    # the calls that once went wrong were made (and each met the expectations above)
+    assert all(n > 0 for n in stats["tried"].values()), stats["tried"]

@@ -232,8 +232,13 @@ class Fmi3Adapter(Fmi3Slave):
     def _flat(self, vrs, kind: str) -> Optional[List[int]]:
         ports, flat = self._ports, []
         for vr in vrs:
+            if vr == 0:
+                # a get of Float64 takes time out before it comes here
+                self._error("time (valueReference 0) is the independent variable: it cannot be set" if kind
+                            == "Float64" else f"time (valueReference 0) is a Float64, not a {kind}")
+                return None
             if not 0 < vr < len(ports):
-                self._error(f"no variable with valueReference {vr}" + (" (time is read-only)" if vr == 0 else ""))
+                self._error(f"no variable with valueReference {vr}")
                 return None
             port = ports[vr]
             if port.type != kind:
@@ -259,13 +264,25 @@ class Fmi3Adapter(Fmi3Slave):
         return flat
 
     def _get(self, vrs, kind: str, getter, zero):
-        if len(vrs) == 1 and vrs[0] == 0 and kind == "Float64":
-            return [float(self._core._time)]
+        if kind == "Float64" and 0 in vrs:
+            return self._get_with_time(vrs, getter)
         flat = self._flat_of(vrs, kind)
         if flat is None:
             return [zero] * self._sizes(vrs)
         values = getter(flat)
         self._drain()
+        return values
+
+    def _get_with_time(self, vrs, getter) -> list:
+        """The Float64 values of ``vrs`` among which is time (0, FMI 3.0 lets a host get it): the FMU's time there."""
+        others = [vr for vr in vrs if vr != 0]
+        got = iter(self._get(others, "Float64", getter, 0.0) if others else ())
+        now, values = float(self._core._time), []
+        for vr in vrs:
+            if vr == 0:
+                values.append(now)
+            else:
+                values.extend(next(got) for _ in range(self._sizes((vr,))))
         return values
 
     def _set(self, vrs, values, kind: str, setter):

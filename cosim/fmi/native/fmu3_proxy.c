@@ -255,7 +255,9 @@ static fmi3Status direct_step(Proxy *p, fmi3Float64 t, fmi3Float64 h, fmi3Boolea
     return status;
 }
 
-/* The number of values of `vr`, if every one has `flag`; 0 otherwise. */
+/* The number of values of `vr`, if every one has `flag`; 0 otherwise (the
+ * window serves no call of no values: one naming a variable that has values
+ * must fail). */
 static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t nvr, int flag)
 {
     size_t n = 0;
@@ -270,7 +272,8 @@ static size_t fast_size(const Window *w, const fmi3ValueReference vr[], size_t n
 static int fast_set(Proxy *p, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[], size_t nv)
 {
     Window *w = &p->window;
-    if (w->values == NULL || !w->control[WINDOW_ON] || nvr == 0 || fast_size(w, vr, nvr, FAST_SET) != nv)
+    if (w->values == NULL || !w->control[WINDOW_ON] || nvr == 0 || nv == 0
+        || fast_size(w, vr, nvr, FAST_SET) != nv)
         return 0;
     for (size_t j = 0; j < nv; j++)
         if (!isfinite(v[j]))
@@ -286,7 +289,7 @@ static int fast_set(Proxy *p, const fmi3ValueReference vr[], size_t nvr, const f
 static int fast_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv)
 {
     Window *w = &p->window;
-    if (w->values == NULL || !w->control[WINDOW_ON] || !w->control[WINDOW_OUTPUTS_VALID] || nvr == 0
+    if (w->values == NULL || !w->control[WINDOW_ON] || !w->control[WINDOW_OUTPUTS_VALID] || nvr == 0 || nv == 0
         || fast_size(w, vr, nvr, FAST_GET) != nv)
         return 0;
     for (size_t i = 0, k = 0; i < nvr; k += w->count[vr[i]], i++)
@@ -301,7 +304,8 @@ static int refreshed_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fm
                          fmi3Status *out)
 {
     Window *w = &p->window;
-    if (w->refresh == NULL || !w->control[WINDOW_ON] || nvr == 0 || fast_size(w, vr, nvr, FAST_GET) != nv)
+    if (w->refresh == NULL || !w->control[WINDOW_ON] || nvr == 0 || nv == 0
+        || fast_size(w, vr, nvr, FAST_GET) != nv)
         return 0;
     fmi3Status status = call_python(p, w->refresh, "fmi3GetFloat64", 0, 0.0, 0.0);
     if (status >= fmi3Error) {
@@ -311,6 +315,71 @@ static int refreshed_get(Proxy *p, const fmi3ValueReference vr[], size_t nvr, fm
     if (!fast_get(p, vr, nvr, v, nv))
         return 0; /* not numbers, say: Python serves them */
     *out = status;
+    return 1;
+}
+
+/* The number of values the `nvr` value references `vr` stand for, counted as
+ * the Python side counts them: an array its elements; the independent
+ * variable (time, listed in the window without elements) and a reference the
+ * FMU does not have one each (a call naming such a reference fails in
+ * Python, with a message naming it). */
+static size_t values_of(const Window *w, const fmi3ValueReference vr[], size_t nvr)
+{
+    size_t n = 0;
+    for (size_t i = 0; i < nvr; i++)
+        n += vr[i] != 0 && vr[i] < w->nvr ? w->count[vr[i]] : 1;
+    return n;
+}
+
+/* Whether fmi3Get<Type> or fmi3Set<Type> (`function`) of `nValues` values
+ * for the `nvr` value references `vr` may go to the core; if not, the reason
+ * is logged. pythonfmu3's binary takes nValues on trust: a get copies
+ * nValues values out of the list Python returns, which is as long as the
+ * variables are (too many: a Python exception left set in the host, or a
+ * crash; too few: fmi3OK with values missing), and a set hands Python
+ * nValues values. So a count that is not the variables' never reaches it.
+ * Without a window (no sizes known) the call goes on as it is. */
+static int counts_agree(Proxy *p, const char *function, const fmi3ValueReference vr[], size_t nvr,
+                        const void *values, size_t nValues)
+{
+    char text[320];
+    if ((vr == NULL && nvr > 0) || (values == NULL && nValues > 0)) {
+        snprintf(text, sizeof text, "%s: %s is NULL", function, vr == NULL && nvr > 0 ? "valueReferences" : "values");
+        log_error(p, text);
+        return 0;
+    }
+    const Window *w = &p->window;
+    if (w->count == NULL)
+        return 1;
+    size_t want = values_of(w, vr, nvr);
+    if (want == nValues)
+        return 1;
+    int k = snprintf(text, sizeof text, "%s: nValues = %zu, but the valueReferences [", function, nValues);
+    size_t i = 0;
+    for (; i < nvr && k < (int)sizeof text - 96; i++)
+        k += snprintf(text + k, sizeof text - k, i > 0 ? ", %u" : "%u", (unsigned)vr[i]);
+    snprintf(text + k, sizeof text - k, "%s] have %zu value%s (an array counts its elements)",
+             i < nvr ? ", ..." : "", want, want == 1 ? "" : "s");
+    log_error(p, text);
+    return 0;
+}
+
+/* Return fmi3Error from the calling get or set of `Type` unless its counts agree. */
+#define COUNTS_AGREE(Type)                                                                             \
+    if (instance != NULL && !counts_agree((Proxy *)instance, "fmi3" #Type, valueReferences, nValueReferences, \
+                                          values, nValues))                                          \
+        return fmi3Error;
+
+/* 1, with an error logged, when the argument `what` of `function`, which it
+ * needs, is NULL (pythonfmu3's binary would pass it to Python, which makes
+ * that fmi3Fatal, or write through it). */
+static int missing(fmi3Instance instance, const char *function, const char *what, const void *pointer)
+{
+    if (instance == NULL || pointer != NULL)
+        return 0;
+    char text[160];
+    snprintf(text, sizeof text, "%s: %s is NULL", function, what);
+    log_error((Proxy *)instance, text);
     return 1;
 }
 
@@ -419,6 +488,7 @@ EXPORT fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference
     if (instance != NULL && refreshed_get((Proxy *)instance, valueReferences, nValueReferences, values, nValues,
                                           &refreshed))
         return refreshed;
+    COUNTS_AGREE(GetFloat64)
     FORWARD(GetFloat64, (p->inner, valueReferences, nValueReferences, values, nValues))
 }
 
@@ -427,6 +497,7 @@ EXPORT fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference
 {
     if (instance != NULL && fast_set((Proxy *)instance, valueReferences, nValueReferences, values, nValues))
         return fmi3OK;
+    COUNTS_AGREE(SetFloat64)
     FORWARD(SetFloat64, (p->inner, valueReferences, nValueReferences, values, nValues))
 }
 
@@ -449,11 +520,13 @@ EXPORT fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunica
     EXPORT fmi3Status fmi3Get##Type(fmi3Instance instance, const fmi3ValueReference valueReferences[], \
                                     size_t nValueReferences, fmi3##Type values[], size_t nValues)      \
     {                                                                                           \
+        COUNTS_AGREE(Get##Type)                                                                 \
         FORWARD(Get##Type, (p->inner, valueReferences, nValueReferences, values, nValues))      \
     }                                                                                           \
     EXPORT fmi3Status fmi3Set##Type(fmi3Instance instance, const fmi3ValueReference valueReferences[], \
                                     size_t nValueReferences, const fmi3##Type values[], size_t nValues) \
     {                                                                                           \
+        COUNTS_AGREE(Set##Type)                                                                 \
         FORWARD(Set##Type, (p->inner, valueReferences, nValueReferences, values, nValues))      \
     }
 PLAIN_TYPES(GET_AND_SET)
@@ -469,10 +542,19 @@ INSTANCE_CALLS(INSTANCE_CALL)
 #define PARAMETERS(...) __VA_ARGS__
 #define ARGUMENTS(...) __VA_ARGS__
 
-FORWARDED(GetBinary, (const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[], fmi3Binary values[],
-                      size_t nValues), (vr, nvr, valueSizes, values, nValues))
-FORWARDED(SetBinary, (const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
-                      const fmi3Binary values[], size_t nValues), (vr, nvr, valueSizes, values, nValues))
+EXPORT fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                size_t nValueReferences, size_t valueSizes[], fmi3Binary values[], size_t nValues)
+{
+    COUNTS_AGREE(GetBinary)
+    FORWARD(GetBinary, (p->inner, valueReferences, nValueReferences, valueSizes, values, nValues))
+}
+EXPORT fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference valueReferences[],
+                                size_t nValueReferences, const size_t valueSizes[], const fmi3Binary values[],
+                                size_t nValues)
+{
+    COUNTS_AGREE(SetBinary)
+    FORWARD(SetBinary, (p->inner, valueReferences, nValueReferences, valueSizes, values, nValues))
+}
 FORWARDED(GetClock, (const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[]), (vr, nvr, values))
 FORWARDED(SetClock, (const fmi3ValueReference vr[], size_t nvr, const fmi3Clock values[]), (vr, nvr, values))
 FORWARDED(GetNumberOfVariableDependencies, (fmi3ValueReference valueReference, size_t *nDependencies),
@@ -482,14 +564,60 @@ FORWARDED(GetVariableDependencies,
            size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[], size_t nDependencies),
           (dependent, elementIndicesOfDependent, independents, elementIndicesOfIndependents, dependencyKinds,
            nDependencies))
-FORWARDED(GetFMUState, (fmi3FMUState *FMUState), (FMUState))
-FORWARDED(SetFMUState, (fmi3FMUState FMUState), (FMUState))
-FORWARDED(FreeFMUState, (fmi3FMUState *FMUState), (FMUState))
-FORWARDED(SerializedFMUStateSize, (fmi3FMUState FMUState, size_t *size), (FMUState, size))
-FORWARDED(SerializeFMUState, (fmi3FMUState FMUState, fmi3Byte serializedState[], size_t size),
-          (FMUState, serializedState, size))
-FORWARDED(DeserializeFMUState, (const fmi3Byte serializedState[], size_t size, fmi3FMUState *FMUState),
-          (serializedState, size, FMUState))
+/* The FMU-state calls refuse a NULL state, or a NULL place for their
+ * result, with fmi3Error and a message, as the FMI 2.0 front binary does:
+ * pythonfmu3's binary would hand Python a NULL object (fmi3Fatal) or write
+ * through the NULL pointer. */
+EXPORT fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    if (missing(instance, "fmi3GetFMUState", "the place for the FMU state (FMUState)", FMUState))
+        return fmi3Error;
+    FORWARD(GetFMUState, (p->inner, FMUState))
+}
+EXPORT fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
+{
+    if (missing(instance, "fmi3SetFMUState", "the FMU state", FMUState))
+        return fmi3Error;
+    FORWARD(SetFMUState, (p->inner, FMUState))
+}
+/* Freeing no state does nothing, as FMI 3.0 says; a freed state's handle is
+ * set to NULL, so that freeing it again does nothing too. */
+static fmi3Status free_in_core(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    FORWARD(FreeFMUState, (p->inner, FMUState))
+}
+EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    if (instance != NULL && (FMUState == NULL || *FMUState == NULL))
+        return fmi3OK;
+    fmi3Status freed = free_in_core(instance, FMUState);
+    if (freed <= fmi3Warning)
+        *FMUState = NULL;
+    return freed;
+}
+EXPORT fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
+{
+    if (missing(instance, "fmi3SerializedFMUStateSize", "the FMU state", FMUState)
+        || missing(instance, "fmi3SerializedFMUStateSize", "the place for the size (size)", size))
+        return fmi3Error;
+    FORWARD(SerializedFMUStateSize, (p->inner, FMUState, size))
+}
+EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
+                                        size_t size)
+{
+    if (missing(instance, "fmi3SerializeFMUState", "the FMU state", FMUState)
+        || (size > 0 && missing(instance, "fmi3SerializeFMUState", "serializedState", serializedState)))
+        return fmi3Error;
+    FORWARD(SerializeFMUState, (p->inner, FMUState, serializedState, size))
+}
+EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
+                                          fmi3FMUState *FMUState)
+{
+    if (missing(instance, "fmi3DeserializeFMUState", "the place for the FMU state (FMUState)", FMUState)
+        || (size > 0 && missing(instance, "fmi3DeserializeFMUState", "serializedState", serializedState)))
+        return fmi3Error;
+    FORWARD(DeserializeFMUState, (p->inner, serializedState, size, FMUState))
+}
 FORWARDED(GetDirectionalDerivative,
           (const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns,
            const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity),
