@@ -61,9 +61,12 @@ class _Window3:
     core keeps up to date itself around every entry point, as it does behind
     the FMI 2.0 front binary; this object only adds what the FMI
     3.0 front binary reads per FMI 3.0 value reference: ``first`` and
-    ``count`` (where its elements are) and ``flags`` (whether it may serve
-    sets of it, plain Float64 inputs, or gets, Float64 outputs), and the
-    slot for fmi3EnterInitializationMode's start time.
+    ``count`` (where its elements are, and how many: by the counts the front
+    binary refuses a get or set of any type whose ``nValues`` is not its
+    references', which pythonfmu3's binary would take on trust) and
+    ``flags`` (whether it may serve sets of it, plain Float64 inputs, or
+    gets, Float64 outputs), and the slot for fmi3EnterInitializationMode's
+    start time.
     """
 
     def __init__(self, adapter: "Fmi3Adapter"):

@@ -37,7 +37,10 @@
  * fmi3GetFloat64 of outputs that are up to date are served here, without
  * Python. Anything else takes the full path, with the same behaviour. The
  * window also carries fmi3EnterInitializationMode's startTime, which
- * pythonfmu3's binary does not pass on to Python.
+ * pythonfmu3's binary does not pass on to Python, and the number of values
+ * of every value reference, by which a get or set whose nValues is not its
+ * references' is refused here (counts_agree): pythonfmu3's binary takes
+ * nValues on trust. FMU-state calls given a NULL state fail here too.
  *
  * Direct calls: pythonfmu3's C++ path around a call into Python (a method
  * looked up by name, the result's attributes by name, its log buffer read
