@@ -136,12 +136,12 @@ def _miscounts(fmu: str, mode: str):
     for names, right in (([out], n_out), ([inp], n_in), ([out, inp], n_out + n_in), (["time", out], 1 + n_out)):
         for n in (right - 1, right + 1, right + 5, 0):
             status, msgs, got = front.get(names, n)
-            rows.append({"call": f"get {names} {n} of {right}", "status": status, "messages": msgs,
+            rows.append({"call": f"get {names}", "n": n, "right": right, "status": status, "messages": msgs,
                          "untouched": all(x == SENTINEL for x in got)})
     for names, right in (([inp], n_in), ([inp, inp], 2 * n_in)):
         for n in (right - 1, right + 1, 0):
             status, msgs, _ = front.set(names, [9.0] * n)
-            rows.append({"call": f"set {names} {n} of {right}", "status": status, "messages": msgs})
+            rows.append({"call": f"set {names}", "n": n, "right": right, "status": status, "messages": msgs})
     # the right counts still work, and no refused set changed the input
     status, msgs, back = front.get([inp], n_in)
     print(json.dumps({"rows": rows, "right": [status, _all_bits(back) == _all_bits(good), msgs]}))
@@ -153,8 +153,8 @@ def test_a_value_count_that_is_not_the_references_is_an_error_naming_it(fmu3_dir
     out = in_child("_miscounts", str(fmu3_dir / f"{model}.fmu"), mode)
     for row in out["rows"]:
         assert row["status"] == ERROR, row
-        n, right = row["call"].rsplit(" of ", 1)[0].rsplit(" ", 1)[1], row["call"].rsplit(" of ", 1)[1]
-        assert any(s == ERROR and f"nValues = {n}," in m and f"have {right} value" in m for s, m in row["messages"]), row
+        named = f"nValues = {row['n']},", f"have {row['right']} value"
+        assert any(s == ERROR and all(w in m for w in named) for s, m in row["messages"]), row
         assert row.get("untouched", True), f"{row['call']} wrote into the host's buffer"
     status, unchanged, msgs = out["right"]
     assert status == OK and unchanged, out["right"]
@@ -164,25 +164,24 @@ def _other_types(fmu: str):
     """Child: Int32 and Boolean gets and sets with wrong counts, and with the right ones."""
     front = Front(fmu)
     rows = []
-    for type_name, ctype, name, value in (("Int32", c_int32, "hidden0", 0), ("Boolean", c_bool, "external_reference",
-                                                                              False)):
+    cases = (("Int32", c_int32, "hidden0", 0), ("Boolean", c_bool, "external_reference", False))
+    for type_name, ctype, name, value in cases:
         for n in (0, 2, 3):
             status, msgs, _ = front.access("Get", ctype, type_name, [name], n)
-            rows.append([f"fmi3Get{type_name} {n}", status, msgs])
+            rows.append([f"fmi3Get{type_name}", n, status, msgs])
             status, msgs, _ = front.access("Set", ctype, type_name, [name], [value] * n)
-            rows.append([f"fmi3Set{type_name} {n}", status, msgs])
-        status, msgs, got = front.access("Get", ctype, type_name, [name], 1)
-        rows.append([f"fmi3Get{type_name} 1", status, msgs])
+            rows.append([f"fmi3Set{type_name}", n, status, msgs])
+        status, msgs, _ = front.access("Get", ctype, type_name, [name], 1)
+        rows.append([f"fmi3Get{type_name}", 1, status, msgs])
     print(json.dumps(rows))
 
 
 def test_other_types_refuse_a_wrong_count_too(fmu3_dir):
-    for call, status, msgs in in_child("_other_types", str(fmu3_dir / "CompositeNNController.fmu")):
-        if call.endswith(" 1"):
+    for call, n, status, msgs in in_child("_other_types", str(fmu3_dir / "CompositeNNController.fmu")):
+        if n == 1:   # the right count
             assert status == OK, (call, msgs)
         else:
-            assert status == ERROR and any(f"{call.split()[0]}: nValues = {call.split()[1]}," in m for _, m in msgs), \
-                (call, status, msgs)
+            assert status == ERROR and any(f"{call}: nValues = {n}," in m for _, m in msgs), (call, n, status, msgs)
 
 
 def _time(fmu: str):

@@ -347,7 +347,8 @@ static int counts_agree(Proxy *p, const char *function, const fmi3ValueReference
 {
     char text[320];
     if ((vr == NULL && nvr > 0) || (values == NULL && nValues > 0)) {
-        snprintf(text, sizeof text, "%s: %s is NULL", function, vr == NULL && nvr > 0 ? "valueReferences" : "values");
+        snprintf(text, sizeof text, "%s: %s is NULL", function,
+                 vr == NULL && nvr > 0 ? "valueReferences" : "values");
         log_error(p, text);
         return 0;
     }
