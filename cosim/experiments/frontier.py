@@ -61,8 +61,8 @@ FRONTIER_PLAN = StudyPlan(
         "h200-G1-1": {**_H200, "Gamma1": 1.0},
         "h200-s1-20": {**_H200, "hidden1": 20},
     },
-    # hardest first (the faster sine on the stiff and on the soft arm): a configuration that
-    # diverges on a member is not run on the members after, and the screen comes after these two
+    # hardest first (the faster sine on the stiff and on the soft arm, both seeds): a configuration
+    # that diverges on a member is not run on the members after, and the screen comes after these four
     references=["sine:A=1,1.5;omega=0.6283185307179586", "p2p:A=1,1.5;move=4;dwell=6", "random:0"],
     plants=["stiff", "soft", "K50", "nominal"],
     noise_seeds=(0, 1),
@@ -73,10 +73,10 @@ FRONTIER_PLAN = StudyPlan(
     gains=dict(GAINS),
     finalists=3,
     claim_plants=(),
-    # the 17 on the two hardest members, then the best 8 and the long-run study's law on the
-    # 22 others: what 2 cores afford in well under an hour
+    # the 17 on the four hardest members, then the best 8 and the long-run study's law on the
+    # 20 others: what 2 cores afford in well under an hour
     screen=8,
-    screen_members=2,
+    screen_members=4,
     keep=("longrun",),
 )
 
