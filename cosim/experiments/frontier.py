@@ -46,6 +46,11 @@ FRONTIER_PLAN = StudyPlan(
         "longrun": dict(_LAW),                                  # the presets of the long-run study
         "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},
         "h80-pred003": {**_LAW, "k_pred": 0.003},
+        "h80-pred01": {**_LAW, "k_pred": 0.01},
+        "h80-pred03": {**_LAW, "k_pred": 0.03},
+        "h80-pred01-Kf2": {**_LAW, "k_pred": 0.01, "Kf": (2.0, 2.0)},
+        "h80-pred01-M40": {**_LAW, "k_pred": 0.01, "M0": 40.0, "M1": 20.0},
+        "h120-pred01": {**_LAW, "hidden0": 120, "Gamma0": 3.2, "k_pred": 0.01},
         "h120-G3.2": {**_LAW, "hidden0": 120, "Gamma0": 3.2, "Kf": (2.2, 2.2)},
         "h200-G4.84": {**_H200, "Gamma0": 4.84},                # the larger network at the gains study's rate
         "h200-Kf1.67": {**_H200, "Kf": (1.67, 1.67)},
@@ -61,8 +66,9 @@ FRONTIER_PLAN = StudyPlan(
         "h200-G1-1": {**_H200, "Gamma1": 1.0},
         "h200-s1-20": {**_H200, "hidden1": 20},
     },
-    # hardest first (the faster sine on the stiff and on the soft arm, both seeds): a configuration
-    # that diverges on a member is not run on the members after, and the screen comes after these four
+    # hardest first (the faster sine on the stiff, the soft and the K = 50 arm, both seeds): a
+    # configuration that diverges on a member is not run on the members after, and the screen
+    # comes after these six
     references=["sine:A=1,1.5;omega=0.6283185307179586", "p2p:A=1,1.5;move=4;dwell=6", "random:0"],
     plants=["stiff", "soft", "K50", "nominal"],
     noise_seeds=(0, 1),
@@ -73,10 +79,10 @@ FRONTIER_PLAN = StudyPlan(
     gains=dict(GAINS),
     finalists=3,
     claim_plants=(),
-    # the 17 on the four hardest members, then the best 8 and the long-run study's law on the
-    # 20 others: what 2 cores afford in well under an hour
+    # the 22 on the six hardest members, then the best 8 and the long-run study's law on the
+    # 18 others: what 2 cores afford in about an hour
     screen=8,
-    screen_members=4,
+    screen_members=6,
     keep=("longrun",),
 )
 
