@@ -309,13 +309,15 @@ class StudyPlan:
     screen: int = 0
     screen_members: int = 1
     keep: Sequence[str] = ()
+    #: Admissible effort: RMS |tau| of the last tenth at most this times PD's on every member.
+    effort_bound: float = EFFORT_BOUND
 
     def screened(self, rows: Sequence[Mapping[str, object]]) -> List[str]:
         """The configurations that pass the screen (:attr:`screen`) on the screening members' ``rows``."""
         worst: Dict[str, float] = {}
         out = set()
         for r in ratios(rows):
-            if r["status"] != "ok" or r["effort_ratio"] > EFFORT_BOUND:
+            if r["status"] != "ok" or r["effort_ratio"] > self.effort_bound:
                 out.add(r["config"])
             elif math.isfinite(r["error_ratio"]):
                 worst[r["config"]] = max(worst.get(r["config"], 0.0), r["error_ratio"])
@@ -382,8 +384,9 @@ def ratios(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     return out
 
 
-def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
-    """Configurations, best first: admissible before not, then by score (module docstring).
+def rank(rows: Sequence[Mapping[str, object]], effort_bound: float = EFFORT_BOUND) -> List[Dict[str, object]]:
+    """Configurations, best first: admissible before not, then by score (module docstring);
+    admissible: bounded everywhere with an effort ratio at most ``effort_bound``.
 
     A configuration bounded on fewer members than the most any ran on was screened out
     (:attr:`StudyPlan.screen`): not admissible, its ``diverged`` says so.
@@ -399,7 +402,7 @@ def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
         worst_e = max((r["error_ratio"] for r in mine), default=math.nan) if bounded else math.inf
         worst_t = max((r["effort_ratio"] for r in mine), default=math.nan) if bounded else math.inf
         growth = max((r["growth"] for r in mine), default=math.nan) if bounded else math.inf
-        admissible = bounded and not screened_out and worst_t <= EFFORT_BOUND
+        admissible = bounded and not screened_out and worst_t <= effort_bound
         score = worst_e + GROWTH_PENALTY * max(0.0, growth) if bounded else math.inf
         table.append({"config": name, "members": len(mine), "bounded": bounded, "admissible": admissible,
                       "worst_error_ratio": worst_e, "worst_effort_ratio": worst_t, "worst_growth": growth,
@@ -558,10 +561,10 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
         if plan.screen and k + 1 == plan.screen_members:
             alive = [n for n in plan.screened(ranking_rows) if n in alive]
-    ranked = rank(ranking_rows)
+    ranked = rank(ranking_rows, plan.effort_bound)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
     held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner)
-    held = rank(held_rows)
+    held = rank(held_rows, plan.effort_bound)
     claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, runner)
                   if plan.claim_plants else [])
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
