@@ -106,7 +106,12 @@ TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hid
 #: diverges after 100-490 s; a sigma-modification of 0.005 /s with the projection onto
 #: |W0| <= 28, |W1| <= 14 kept every run of the study bounded over 1000 s.
 TUNED_LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
-TUNED = {**TUNED_GAINS, **TUNED_LAW}
+#: The change the frontier study chose (docs/studies/frontier.md): with that law and gains, a
+#: point-to-point motion on the stiff arm (K = 300) diverged at 22 s from zero weights; more fast
+#: damping, Kf = 2.2, kept all 24 members of its ranking family and 12 held out bounded over
+#: 1000 s, with noise, the soft arm included.
+TUNED_DAMPING = {"Kf": (2.2, 2.2)}
+TUNED = {**TUNED_GAINS, **TUNED_LAW, **TUNED_DAMPING}
 #: Lower bounds of the gains (:meth:`~controller_fmu.params.ControllerParams.bound_problems`).
 _BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""),
            **{name: (0, False, "") for name in _VECTOR_GAINS[1:] + _SCALAR_GAINS + ROBUST_SETTINGS}}
@@ -181,9 +186,9 @@ class CompositeParams(ReferenceSettings):
 
     #: Named variants; every one is the same law with some gains changed.
     #: ``composite-tuned`` holds the open settings chosen by the gains study
-    #: (docs/studies/gains.md; Kv and Lambda stay the paper's) and the norm bounds
-    #: chosen by the long-run study, ``rigid-tuned`` the same without the
-    #: corrective torque.
+    #: (docs/studies/gains.md; Kv and Lambda stay the paper's), the norm bounds
+    #: chosen by the long-run study and the fast damping chosen by the frontier
+    #: study, ``rigid-tuned`` the same without the corrective torque.
     PRESETS = {
         "composite": {},
         "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping

@@ -166,3 +166,28 @@ def test_the_frontier_plan_has_the_family_the_issue_names():
     assert not set(plan.references) & set(plan.heldout_references)
     assert not set(plan.plants) & set(plan.heldout_plants) and not set(plan.noise_seeds) & set(plan.heldout_noise_seeds)
     assert math.isclose(plan.horizon, 1000.0)
+
+
+def test_a_screened_study_writes_the_frontier_and_runs_the_screened_only(tmp_path):
+    """A plan of 2 s periods: three configurations on the first member, the best one after it."""
+    from cosim.experiments.studysim import available, longrun_runner
+
+    if not available():
+        pytest.skip("the study simulator's kernels do not compile here")
+    fast = "sine:A=0.1,0.1;omega=3.141592653589793"
+    plan = longrun.StudyPlan(
+        configs={"proj": {"M0": 5.0, "M1": 3.0}, "pred": {"M0": 5.0, "M1": 3.0, "k_pred": 0.003},
+                 "wild": {"Gamma0": 400.0, "k": 0.0}},
+        references=[fast], plants=["nominal", "K50"], heldout_references=["p2p:A=0.05,0.05;move=1;dwell=1"],
+        heldout_plants=["heavy"], horizon=4.0, finalists=1, claim_plants=(), screen=1, effort_bound=1.3)
+    info = longrun.study(tmp_path, plan, workers=1, progress=False, runner=longrun_runner,
+                         report=frontier.write_frontier)
+    rows = [r for r in longrun.Journal(tmp_path / "rows.jsonl", longrun.case_key).rows(plan.ranking_cases()).values()]
+    on_second = {r["config"] for r in rows if r["plant"] == "K50"}
+    assert len(on_second - {"pd"}) == 1                       # the screen let one configuration through
+    ranked = {r["config"]: r for r in info["ranking"]}
+    assert sum(r["admissible"] for r in ranked.values()) <= 1
+    assert any("screened out after 1 of 2 members" in d for r in ranked.values() for d in r["diverged"])
+    text = (tmp_path / "frontier.md").read_text()
+    assert "screened out" in text and (tmp_path / "frontier.png").stat().st_size > 1000
+    assert "frontier.md" in info["files"] and "frontier.png" in info["files"]

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Sequence
 
 from ..fmi.atomic import write_text
-from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, ratios
+from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, ratios, setting_text
 from .sweepkind import pyplot, save_figure
 
 #: The gains of the gains study (docs/studies/gains.md), which every configuration starts from.
@@ -132,20 +132,13 @@ def _median(values: Sequence[float]) -> float:
     return v[m] if len(v) % 2 else 0.5 * (v[m - 1] + v[m])
 
 
-def _value(v) -> str:
-    """A setting as the tables show it: a gain equal on every joint as one number."""
-    if isinstance(v, (tuple, list)):
-        return f"{v[0]:g}" if len(set(v)) == 1 else ", ".join(f"{x:g}" for x in v)
-    return f"{v:g}"
-
-
 def frontier_table(table: Sequence[Mapping[str, object]], configs: Mapping[str, Mapping[str, object]]) -> str:
     """Markdown of :func:`frontier` with each configuration's changes of the gains."""
     lines = ["| configuration | settings | bounded on all | worst error / PD | median error / PD | worst effort / PD "
              "| worst growth, last tenth | worst burst [rad] | margin to divergence | diverged on |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in table:
-        settings = ", ".join(f"{a} = {_value(b)}" for a, b in configs.get(r["config"], {}).items()) or "-"
+        settings = ", ".join(f"{a} = {setting_text(b)}" for a, b in configs.get(r["config"], {}).items()) or "-"
         status = "yes" if r["bounded"] else ("screened out" if r["screened_out"] else "no")
         lines.append(f"| {r['config']} | {settings} | {status} "
                      f"| {_fmt(r['worst_error_ratio'])} | {_fmt(r['median_error_ratio'])} "

@@ -495,11 +495,19 @@ def member_table(rows: Sequence[Mapping[str, object]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def setting_text(v) -> str:
+    """A setting as the tables show it: a gain equal on every joint as one number."""
+    if isinstance(v, (tuple, list)):
+        return f"{v[0]:g}" if len(set(v)) == 1 else ", ".join(f"{x:g}" for x in v)
+    return f"{v:g}"
+
+
 def ranking_table(ranked: Sequence[Mapping[str, object]], configs: Mapping[str, Mapping[str, object]]) -> str:
     lines = ["| rank | configuration | settings | bounded | admissible | worst error / PD | worst effort / PD "
              "| worst growth | score | diverged |", "|---:|---|---|---|---|---|---|---|---|---|"]
     for k, r in enumerate(ranked, start=1):
-        settings = ", ".join(f"{a} = {b:g}" for a, b in configs.get(r["config"], {}).items()) or "(the gains only)"
+        settings = ", ".join(f"{a} = {setting_text(b)}" for a, b in configs.get(r["config"], {}).items()) \
+            or "(the gains only)"
         lines.append(f"| {k} | {r['config']} | {settings} | {'yes' if r['bounded'] else 'no'} "
                      f"| {'yes' if r['admissible'] else 'no'} | {_fmt(r['worst_error_ratio'])} "
                      f"| {_fmt(r['worst_effort_ratio'])} | {_fmt(r['worst_growth'], '{:+.2%}')} "
