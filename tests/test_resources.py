@@ -120,6 +120,33 @@ def _cycles(fmu_dir: str, cycles: int, warmup: int, fresh: bool):
                       "path_after": path_after, "tenths": marks}))
 
 
+def _masters_from_files(fmu_dir: str, masters: int, warmup: int):
+    """``masters`` masters made from the ``.fmu`` files (not folders), run and closed, after ``warmup``."""
+    import gc
+    import os
+    import tempfile
+
+    from cosim.engine import Master
+    from cosim.experiments.runs import loop_system
+
+    system = loop_system("nominal", "composite", fmu_dir)
+
+    def cycle():
+        with Master(system) as m:
+            return _bits(m.run(*RUN))
+
+    first = cycle()
+    for _ in range(warmup - 1):
+        cycle()
+    gc.collect()
+    before, same = _rss(), True
+    for _ in range(masters):
+        same &= cycle() == first
+    gc.collect()
+    print(json.dumps({"before": before, "after": _rss(), "same": same,
+                      "left": os.listdir(tempfile.gettempdir())}))
+
+
 def _many_instances(fmu_dir: str, robots: int, seed: int):
     """``robots`` closed loops in one master, freed in an order drawn with ``seed``."""
     import shutil
@@ -287,6 +314,26 @@ def test_1000_masters_made_and_freed_in_constant_memory(fmus):
           f"cycle; allowed {allowed:.1f} MB)")
     assert got["same"], "a fresh master's run differs from the first"
     assert got["path_after"] == got["path_before"], "sys.path grew with the instances made"
+    assert growth < allowed
+
+
+#: Measured before the extractions were shared (cosim.engine.fmufile): a master made from the .fmu
+#: files kept about 97 kB (pythonfmu's core library, loaded anew from each new folder), 18.7 MB over
+#: 200 masters on FMI 2.0; since, 0.7 MB (3.6 kB per master: pythonfmu's own, above).
+FILE_MASTERS = 200
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_masters_made_from_fmu_files_share_the_extraction(fmus):
+    folder, version = fmus
+    got = in_child("_masters_from_files", str(folder), FILE_MASTERS, 10)
+    growth = _growth_mb(got)
+    allowed = MAX_GROWTH_MB + (2 * FILE_MASTERS * PYTHONFMU2_PER_INSTANCE / 2 ** 20 if version == 2 else 0.0)
+    print(f"FMI {version}: {FILE_MASTERS} masters made from the .fmu files: RSS {growth:+.2f} MB "
+          f"({growth * 2 ** 20 / FILE_MASTERS / 1e3:.2f} kB per master; allowed {allowed:.1f} MB)")
+    assert got["same"], "a master's run differs from the first"
+    assert got["left"] == [], "the closed masters left their extractions"
     assert growth < allowed
 
 

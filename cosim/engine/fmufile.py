@@ -15,15 +15,28 @@ traceback) or, for a Python FMU (pythonfmu's ``resources/slavemodule.txt``),
 its Python code missing (the FMU's instantiation fails with no reason given).
 :func:`why_not_runnable` finds both by looking into the archive or folder,
 before anything is loaded; :func:`check_fmu_file` raises for them with ``runnable``.
+
+Instances made from one FMU file share its extraction (:func:`acquire_extraction`,
+:func:`release_extraction`): one folder per file and process, named after the file's identity
+(path, device, inode, size, modification time) and the process id, removed when its last user
+releases it (or at exit) and unpacked to the same name when the file is used again. The name is
+what matters: a Python FMU's core library (pythonfmu's binary) cannot be unloaded (it has
+``STB_GNU_UNIQUE`` symbols), so every new folder loads it anew, about 97 kB that stay in the
+process per master, whereas the dynamic loader finds a library it already holds by its path.
+A rebuilt file has another identity, hence another folder and a fresh extraction.
 """
 from __future__ import annotations
 
+import atexit
+import hashlib
 import os
 import shutil
+import stat
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
-from typing import List, Optional, Union
+from typing import Dict, List, Optional, Union
 
 from .errors import UnsupportedFMUError
 
@@ -133,10 +146,14 @@ def extract_fmu(path: PathLike, component: Optional[str] = None, prefix: str = "
     UnsupportedFMUError
         Not an FMU, or an archive fmpy refuses to unpack; the folder is removed.
     """
+    check_fmu_file(path, component)
+    return _unpack(path, component, tempfile.mkdtemp(prefix=prefix, dir=None if folder is None else str(folder)))
+
+
+def _unpack(path: PathLike, component: Optional[str], unzipdir: str) -> str:
+    """Unpack the FMU at ``path`` into the existing empty folder ``unzipdir``, removed if that fails."""
     from fmpy import extract
 
-    check_fmu_file(path, component)
-    unzipdir = tempfile.mkdtemp(prefix=prefix, dir=None if folder is None else str(folder))
     try:
         return str(extract(str(path), unzipdir=unzipdir))
     except BaseException as exc:
@@ -144,6 +161,109 @@ def extract_fmu(path: PathLike, component: Optional[str] = None, prefix: str = "
         if isinstance(exc, Exception) and not isinstance(exc, OSError):
             raise UnsupportedFMUError(f"{label(path, component)} cannot be unpacked: {exc}") from None
         raise
+
+
+# ------------------------------------------------------ shared extractions
+#: This process's extractions in use: the file's identity -> [folder, users].
+_SHARED: Dict[tuple, list] = {}
+_SHARED_LOCK = threading.Lock()
+_SHARED_PREFIX = "flexcosim_fmu_"
+
+
+def file_identity(path: PathLike) -> tuple:
+    """``(real path, device, inode, size, mtime in ns)`` of a file: a rebuilt or replaced FMU differs."""
+    st = os.stat(path)
+    return os.path.realpath(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _shared_folder(key: tuple) -> str:
+    """The folder this process unpacks the file of identity ``key`` into: the same name every time."""
+    digest = hashlib.sha256(repr(key).encode()).hexdigest()[:20]
+    return os.path.join(tempfile.gettempdir(), f"{_SHARED_PREFIX}{os.getpid()}_{digest}")
+
+
+def _make_folder(path: PathLike, component: Optional[str], key: tuple) -> str:
+    """Unpack into :func:`_shared_folder`; into a new folder of another name if that name is not ours."""
+    folder = _shared_folder(key)
+    try:
+        st = os.lstat(folder)
+    except FileNotFoundError:
+        pass
+    else:
+        if not (stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid()):
+            return extract_fmu(path, component, prefix=_SHARED_PREFIX)
+        # left by a killed process that had this process's id
+        shutil.rmtree(folder)
+    os.mkdir(folder, 0o700)
+    return _unpack(path, component, folder)
+
+
+def acquire_extraction(path: PathLike, component: Optional[str] = None) -> str:
+    """The folder the FMU file at ``path`` is unpacked in, for one more user; see the module docstring.
+
+    Thread-safe. Each call must be matched by one :func:`release_extraction` of the folder.
+
+    Raises
+    ------
+    UnsupportedFMUError
+        As :func:`extract_fmu`.
+    """
+    check_fmu_file(path, component)
+    key = file_identity(path)
+    with _SHARED_LOCK:
+        entry = _SHARED.get(key)
+        if entry is None or not os.path.isdir(entry[0]):
+            entry = _SHARED[key] = [_make_folder(path, component, key), entry[1] if entry else 0]
+        entry[1] += 1
+        return entry[0]
+
+
+def release_extraction(folder: str) -> None:
+    """One user fewer of ``folder`` (from :func:`acquire_extraction`); the last one removes it."""
+    with _SHARED_LOCK:
+        for key, entry in _SHARED.items():
+            if entry[0] == folder:
+                entry[1] -= 1
+                if entry[1] > 0:
+                    return
+                del _SHARED[key]
+                break
+        else:
+            return
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def shared_extractions() -> Dict[str, int]:
+    """Folder -> users of the extractions this process holds."""
+    with _SHARED_LOCK:
+        return {folder: users for folder, users in _SHARED.values()}
+
+
+_OWNER = os.getpid()
+
+
+def _remove_shared() -> None:
+    """At exit: remove the extractions still in use (a master never closed), in their own process only."""
+    if os.getpid() != _OWNER:
+        return
+    with _SHARED_LOCK:
+        folders = [folder for folder, _ in _SHARED.values()]
+        _SHARED.clear()
+    for folder in folders:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _forget_in_child() -> None:
+    """A forked child owns none of its parent's extractions (their names carry the parent's id)."""
+    global _OWNER, _SHARED_LOCK
+    _OWNER = os.getpid()
+    _SHARED_LOCK = threading.Lock()
+    _SHARED.clear()
+
+
+atexit.register(_remove_shared)
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_in_child)
 
 
 def _members(path: Path) -> List[str]:

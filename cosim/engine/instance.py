@@ -26,14 +26,13 @@ import difflib
 import gc
 import logging
 import os
-import shutil
 from pathlib import Path
 
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 
 from .errors import UnknownVariableError, UnsupportedFMUError
-from .fmufile import extract_fmu, label, one_line, why_not_runnable
+from .fmufile import acquire_extraction, label, one_line, release_extraction, why_not_runnable
 
 logger = logging.getLogger(__name__)
 #: the logger of the FMUs' own messages (the master's, where users look for them)
@@ -132,7 +131,8 @@ class Instance:
         if self.path.is_dir():
             self.unzip_dir = str(self.path)
         else:
-            self.unzip_dir = extract_fmu(self.path, name)
+            # shared with the process's other instances of the file (see cosim.engine.fmufile)
+            self.unzip_dir = acquire_extraction(self.path, name)
             self.owned_dir = self.unzip_dir
         try:
             self._read(validate)
@@ -298,7 +298,7 @@ class Instance:
         self.state = "freed"
 
     def remove_files(self) -> None:
-        """Delete the extraction folder if this instance created it."""
+        """Release the extraction of the FMU file (the last instance using it deletes it)."""
         if self.owned_dir is not None:
-            shutil.rmtree(self.owned_dir, ignore_errors=True)
+            release_extraction(self.owned_dir)
             self.owned_dir = None
