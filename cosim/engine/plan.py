@@ -287,6 +287,10 @@ def _build_plan(instances: Mapping[str, Instance], connections: Sequence[Connect
     record_ops = tuple(get_op(inst, group, names) for (inst, group), names in record_only.items())
     step_ops = tuple(instances[n].step_call() + ((rank[n], DO_STEP),) for n in instances)
     record_copies = _record_copies(columns, instances, position, bus, group_of)
+    # ops_of and loop_op call each other, a reference cycle through their cells that holds the bus
+    # and every value captured here: without this, each run's plan would wait for Python's full
+    # collection, which a master reused for thousands of runs may not see (its memory grows meanwhile)
+    del ops_of, loop_op
     return _Plan(init_ops, pre_ops, record_ops, post_ops, step_ops, record_copies,
                  [(name, group_of(*split_name(name, instances))) for name in columns],
                  bus, keep, tuple(solvers))

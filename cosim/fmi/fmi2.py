@@ -16,6 +16,7 @@ Python has nothing else installed.
 from __future__ import annotations
 
 import ctypes
+import weakref
 from typing import Optional
 
 from pythonfmu import Fmi2Slave
@@ -61,14 +62,21 @@ def _share_calls(window: Window, model: FmuAdapter) -> bool:
     fmi2GetReal of outputs that the window then serves (what a get of any of
     them computes).
     """
-    do_step, get_real = model.do_step, model.get_real
+    # The model holds the window, which holds these functions: were they to hold the model (a bound
+    # method), the model would be in a reference cycle, and the one fmi2Reset drops (pythonfmu
+    # makes a new model) would wait for Python's full garbage collection, which a long-lived host
+    # may not run for thousands of resets, its memory held meanwhile. Through a weak reference the
+    # old model goes as pythonfmu lets go of it.
+    this = weakref.ref(model)
+    cls = type(model)
+    do_step, get_real = cls.do_step, cls.get_real
     outputs = [vr for vr in model._outputs if model._vars[vr].type == "Real"]
 
     def step(current_time, step_size):
-        return 0 if do_step(current_time, step_size) else 2
+        return 0 if do_step(this(), current_time, step_size) else 2
 
     def refresh():
-        get_real(outputs)  # inputs taken in, outputs computed and published to the window
+        get_real(this(), outputs)  # inputs taken in, outputs computed and published to the window
         return 0
     return share_direct_calls(window, window.library, ("flexcosim_window_direct", "flexcosim_window_log"),
                               model.log_queue, step, refresh)

@@ -76,6 +76,22 @@ class Window:
         self.library = ""
 
 
+#: The front binaries opened here, by file. ctypes never unloads a library it opened, so one handle
+#: per binary serves all its instances; a handle per instance would add, at every instantiation and
+#: reset, a new class of function pointers: garbage in reference cycles, which only Python's full
+#: collection frees (rarely, in a long-lived host).
+_OPENED: dict = {}
+
+
+def _opened(library: str) -> ctypes.CDLL:
+    """The handle of the front binary ``library``, which must be loaded already (NOLOAD: never a
+    fresh load of a file that merely sits there); raises OSError if it is not."""
+    handle = _OPENED.get(library)
+    if handle is None:
+        handle = _OPENED[library] = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+    return handle
+
+
 def front_binary(resources: Optional[str], fmi: int, model_identifier: str, symbol: str):
     """The function ``symbol`` of the front binary that is calling us, or None.
 
@@ -103,9 +119,7 @@ def front_binary(resources: Optional[str], fmi: int, model_identifier: str, symb
     if not os.path.isfile(library):
         return None
     try:
-        # NOLOAD: only the binary that is calling us, never a fresh load
-        # of a file that merely sits there
-        return library, getattr(ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW), symbol)
+        return library, getattr(_opened(library), symbol)
     except (OSError, AttributeError):
         return None
 
@@ -129,7 +143,7 @@ def share_direct_calls(owner, library: str, names: Tuple[str, str], queue: list,
         ``step(t, h)`` and ``refresh()``, each returning an FMI status.
     """
     try:
-        lib = ctypes.CDLL(library, mode=os.RTLD_NOLOAD | os.RTLD_NOW)
+        lib = _opened(library)
         register, log = getattr(lib, names[0]), getattr(lib, names[1])
     except (OSError, AttributeError):
         return False
