@@ -3,11 +3,16 @@
 * ``slow``: a master reused for 1000 short runs (each run after the first resets every instance,
   fmi2Reset / fmi3Reset) grows the resident set (``VmRSS`` of /proc/self/status, what the kernel
   charges the process, not Python's own allocations) by less than 2 MB after a warm-up, and
-  gives the same rows every time (FMI 3.0; FMI 2.0 is marked as failing: see
-  ``_FMI2_RESET_GROWTH``). 1000 masters made and closed one after another (instantiate, run,
-  free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 1.7 kB per
+  gives the same rows every time. (Before a fix of December 2026 an FMI 2.0 master grew by 2.3 MB
+  here: each fmi2Reset drops the model, which pythonfmu makes anew, and the model, the front
+  binary's handles and each run's plan were in reference cycles that only Python's full
+  collection frees; now +0.4 MB.) 1000 masters made and closed one after another (instantiate,
+  run, free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 1.7 kB per
   instantiation (its class lookup never releases the class's ``__mro__`` list nor the texts it
   reads from it), which the bound of that test allows and names.
+* ``slow``: 200 masters made from the ``.fmu`` files (not extracted folders) share one extraction
+  per file (:func:`cosim.engine.fmufile.acquire_extraction`), so they grow the resident set no
+  more than masters over folders do, and leave no extraction behind.
 * Instances leave ``sys.path`` as they found it: the FMU binaries take the entry of an
   instance's resources folder out again when it is freed (pythonfmu adds one per instance).
 * ``slow``: 50 instances alive in one process (25 closed loops), freed in random order (the seed
@@ -278,19 +283,10 @@ def _growth_mb(got) -> float:
     return (got["after"] - got["before"]) / 2 ** 20
 
 
-#: Measured in December 2026: past about 400 runs, the resident set of a reused FMI 2.0 master grows
-#: by 2.5 to 3.3 kB per run (+2.3 MB over 1000 runs, linearly, in four tries), in native memory
-#: (Python's own allocations grow by 0.34 kB per run); FMI 3.0 stays flat. An open defect, which
-#: this test tracks until it is fixed.
-_FMI2_RESET_GROWTH = pytest.mark.xfail(reason="FMI 2.0: about 2.4 MB of native memory per 1000 reset-and-run "
-                                              "cycles after the warm-up (open)", strict=False)
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-@pytest.mark.parametrize("version", [pytest.param(2, id="fmi2", marks=_FMI2_RESET_GROWTH), pytest.param(3, id="fmi3")])
-def test_a_reused_master_runs_1000_times_in_constant_memory(version, fmu_dir, request):
-    folder = fmu_dir if version == 2 else request.getfixturevalue("fmu3_dir")
+def test_a_reused_master_runs_1000_times_in_constant_memory(fmus):
+    folder, version = fmus
     got = in_child("_cycles", str(folder), CYCLES, WARMUP_RUNS, False)
     growth = _growth_mb(got)
     print(f"FMI {version}: a master reused for {CYCLES} runs (reset each time): RSS "
