@@ -193,7 +193,8 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
                     step: float = STEP, workers: Optional[int] = None, scheduler: Optional[str] = None,
                     progress: bool = True, overrides: Optional[Mapping[str, object]] = None,
                     reference: Optional[str] = None, output: Optional[Sequence[str]] = None,
-                    output_interval: Optional[float] = None, results: Optional[str] = None, runner=None) -> Dict[str, object]:
+                    output_interval: Optional[float] = None, results: Optional[str] = None, runner=None,
+                    task_timeout: Optional[float] = None) -> Dict[str, object]:
     """Run scenarios x controllers for ``periods`` periods; write tables and figures to ``out``.
 
     Parameters
@@ -212,6 +213,9 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
         Communication step [s].
     workers, scheduler
         Where the runs go: :func:`cosim.experiments.execution.run_tasks` (0: serially in this process).
+    task_timeout : float, optional
+        Seconds [s] a run may take on a worker; a run still going then is stopped and its row
+        says ``timed out`` (:func:`cosim.experiments.tasks.run_sweep`; needs workers).
     runner : callable, optional
         With ``workers=0``, what runs the loops it covers (:func:`cosim.experiments.tasks.run_sweep`;
         the study simulator's covers no run that records its time series); the rest go through
@@ -289,7 +293,7 @@ def learning_curves(out, fmu_dir, scenarios: Sequence[str] = ("nominal",),
         finished.append(row)
     try:
         result = run_sweep(samples, fmu_dir, stop, step, workers=workers, scheduler=scheduler,
-                           progress=progress, callback=arrived, runner=runner)
+                           progress=progress, callback=arrived, runner=runner, task_timeout=task_timeout)
     except KeyboardInterrupt as exc:
         # the runs that finished are kept; the tables need every run, so they wait for a new one
         write_json(out / "learning.json", {"status": "interrupted", "periods": periods, "period": period,

@@ -64,6 +64,20 @@ def _refuse_varied_sets(texts, study) -> None:
         raise UsageError(clash)
 
 
+def _check_task_timeout(args) -> None:
+    """``--task-timeout``: a positive number of seconds, and workers to stop."""
+    if args.task_timeout is not None and not args.task_timeout > 0:
+        raise UsageError(f"--task-timeout {args.task_timeout:g}: must be > 0 seconds")
+    if args.task_timeout is not None and args.workers == 0:
+        raise UsageError("--task-timeout needs workers: a run that hangs cannot be stopped in this process")
+
+
+def _task_timeout_option(p) -> None:
+    p.add_argument("--task-timeout", type=float, default=None, metavar="SECONDS",
+                   help="stop a run still going after SECONDS on a worker: its row says 'timed out' and the "
+                        "worker is restarted (default: no limit; needs workers)")
+
+
 def _cmd_sweep(args) -> int:
     from ..experiments import gains as gs
     from ..experiments.learning import horizon
@@ -82,10 +96,7 @@ def _cmd_sweep(args) -> int:
     if args.speedup and (args.scheduler is not None or (args.workers is not None and args.workers < 2)):
         raise UsageError("--speedup compares 1 worker with a local cluster: give --workers 2 or more "
                          "(and no --scheduler)")
-    if args.task_timeout is not None and not args.task_timeout > 0:
-        raise UsageError(f"--task-timeout {args.task_timeout:g}: must be > 0 seconds")
-    if args.task_timeout is not None and args.workers == 0:
-        raise UsageError("--task-timeout needs workers: a run that hangs cannot be stopped in this process")
+    _check_task_timeout(args)
     grid = _sweep_grid_and_plants(args, gs)
     if args.kind == "gains":
         periods = gs.DEFAULT_PERIODS if args.periods is None else args.periods
@@ -142,6 +153,7 @@ def _cmd_learn(args) -> int:
     controllers = unique(args.controller) if args.controller else list(DEFAULT_CONTROLLERS)
     out = Path(args.out or f"results/learn-{'-'.join(scenarios) if len(scenarios) < 3 else 'all'}")
     check_output(out, "--out")
+    _check_task_timeout(args)
     ensure_fmus(args, loop_fmus(args, controllers))
     overrides = overrides_of(args, controllers)
     recording = recording_of(args, args.step, optional=True)
@@ -149,7 +161,7 @@ def _cmd_learn(args) -> int:
         done = learning_curves(out, Path(args.fmu_dir), scenarios, controllers,
                                args.periods, args.step, workers=args.workers, scheduler=args.scheduler,
                                progress=progress(args), overrides=overrides, reference=args.reference,
-                               runner=_runner(args, "sweep"), **recording)
+                               task_timeout=args.task_timeout, runner=_runner(args, "sweep"), **recording)
     except RunSpecError as exc:
         raise UsageError(one_line(exc)) from None
     except KeyboardInterrupt as exc:
@@ -240,6 +252,7 @@ def add_study_commands(sub) -> None:
                         "(default: %(default)s; 50 is the long-run check, 1000 s)")
     p.add_argument("--step", type=float, default=STEP, help="communication step [s] (default: %(default)s)")
     dask_options(p)
+    _task_timeout_option(p)
     _engine_option(p, "the runs at --workers 0 that record no time series")
     fmu_dir_option(p, robot=False)
     build_option(p)
@@ -297,9 +310,7 @@ def add_study_commands(sub) -> None:
                    help="run the sweep on 1 worker first and report the speed-up of --workers")
     p.add_argument("--resume", action="store_true",
                    help="keep the rows an interrupted run of this sweep left in --out and run only the rest")
-    p.add_argument("--task-timeout", type=float, default=None, metavar="SECONDS",
-                   help="stop a run still going after SECONDS on a worker: its row says 'timed out' and the "
-                        "worker is restarted (default: no limit; needs workers)")
+    _task_timeout_option(p)
     _outputs(p, "output folder (default: results/sweep-KIND)")
     p.set_defaults(func=_cmd_sweep)
 

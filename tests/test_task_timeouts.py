@@ -1,0 +1,66 @@
+"""``--task-timeout`` beyond ``flexcosim sweep``: the learning curves on dask workers.
+
+* ``slow``: ``flexcosim learn`` on two workers, one run of which hangs (a copy of the plant FMU
+  whose doStep never returns on the soft arm, tests/poisonfmus.py): its row says ``timed out``,
+  the other run's is the run's own, the command writes its tables and exits 0.
+* ``--task-timeout`` without workers, or not a positive number: one line, exit 2.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from childproc import scratch_env
+from poisonfmus import FAULTS_VARIABLE, poisoned_fmus
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Seconds a run may take: far more than a 20 s PD run at a 2 ms step needs, even on a loaded machine.
+TIMEOUT = 30.0
+#: Two runs of one period: the stiff arm (K = 300) and the soft one (K = 30), whose run hangs.
+LEARN = ["stiff", "soft", "--controller", "pd", "--periods", "1", "--step", "0.002", "--no-progress"]
+
+
+def _learn(*args, env=None) -> subprocess.CompletedProcess:
+    argv = [sys.executable, "-m", "cosim.tools.cli", "learn", *map(str, args)]
+    with scratch_env(dict(os.environ, PYTHONPATH=str(ROOT), **(env or {}))) as child:
+        return subprocess.run(argv, capture_output=True, text=True, timeout=600, env=child)
+
+
+@pytest.mark.slow  # the hanging run costs the timeout
+@pytest.mark.timeout(900)
+def test_learn_stops_a_run_past_the_task_timeout(fmu_dir, tmp_path):
+    pytest.importorskip("distributed")
+    poisoned = poisoned_fmus(fmu_dir, tmp_path / "poisoned")
+    out = tmp_path / "out"
+    done = _learn(*LEARN, "--workers", 2, "--task-timeout", f"{TIMEOUT:g}", "--fmu-dir", poisoned, "--out", out,
+                  env={FAULTS_VARIABLE: json.dumps({"K[1]=30.0": "hang"})})
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = {r["scenario"]: r for r in json.loads((out / "learning.json").read_text())["runs"]}
+    assert runs["stiff"]["status"] == "ok" and len(runs["stiff"]["period_rows"]) == 1
+    assert runs["soft"]["status"] == "timed out"
+    assert runs["soft"]["cause"] == (f"TaskTimedOut: no row within the task timeout of {TIMEOUT:g} s; the worker "
+                                     f"running it was stopped")
+    assert "| soft | pd | - | - | - | - | - / - | - | timed out |" in done.stdout.splitlines()
+    # the run that finished is the run of the real FMUs, to the bit
+    alone = _learn("stiff", *LEARN[2:], "--workers", 0, "--engine", "fmu", "--fmu-dir", fmu_dir,
+                   "--out", tmp_path / "alone")
+    assert alone.returncode == 0, alone.stderr[-3000:]
+    reference = json.loads((tmp_path / "alone" / "learning.json").read_text())["runs"][0]
+    assert runs["stiff"]["period_rows"] == reference["period_rows"]
+
+
+@pytest.mark.parametrize("given, message", [
+    (["--workers", "0", "--task-timeout", "5"],
+     "--task-timeout needs workers: a run that hangs cannot be stopped in this process"),
+    (["--workers", "2", "--task-timeout", "0"], "--task-timeout 0: must be > 0 seconds"),
+])
+def test_learn_refuses_a_task_timeout_it_cannot_keep(tmp_path, given, message):
+    done = _learn(*LEARN, *given, "--fmu-dir", tmp_path / "fmus", "--out", tmp_path / "out")
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [f"flexcosim learn: error: {message}"]
+    assert not (tmp_path / "out").exists()
