@@ -1,8 +1,11 @@
-"""``--task-timeout`` beyond ``flexcosim sweep``: the learning curves on dask workers.
+"""``--task-timeout`` beyond ``flexcosim sweep``: the learning curves and the long-run study on dask workers.
 
 * ``slow``: ``flexcosim learn`` on two workers, one run of which hangs (a copy of the plant FMU
   whose doStep never returns on the soft arm, tests/poisonfmus.py): its row says ``timed out``,
   the other run's is the run's own, the command writes its tables and exits 0.
+* ``slow``: a case of the long-run study (``longrun --engine inprocess``: one dask task per run)
+  still going at its timeout is stopped; its row, in the journal too, says ``timed out``, and the
+  ranking counts its configuration as not bounded.
 * ``--task-timeout`` without workers, or not a positive number: one line, exit 2.
 """
 from __future__ import annotations
@@ -63,4 +66,34 @@ def test_learn_refuses_a_task_timeout_it_cannot_keep(tmp_path, given, message):
     done = _learn(*LEARN, *given, "--fmu-dir", tmp_path / "fmus", "--out", tmp_path / "out")
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [f"flexcosim learn: error: {message}"]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow  # a worker stopped at the timeout, and the study's 1000 s run
+@pytest.mark.timeout(900)
+def test_a_long_run_past_the_task_timeout_is_timed_out(tmp_path):
+    """One case of the long-run study, far longer than its timeout: its row says so, in the journal too."""
+    pytest.importorskip("distributed")
+    from cosim.experiments import longrun as lr
+    from cosim.experiments.journal import Journal
+
+    [case] = lr.DEFAULT_PLAN.member_cases(lr.DEFAULT_PLAN.members()[0], [])  # PD on the first member
+    rows_file = tmp_path / "rows.jsonl"
+    [row] = lr.run_cases([case], rows_file, workers=1, progress=False, task_timeout=3.0)
+    assert row["status"] == "timed out" and row["windows"] == [] and row["diverged_at"] is None
+    assert row["cause"] == "TaskTimedOut: no row within the task timeout of 3 s; the worker running it was stopped"
+    assert Journal(rows_file, lr.case_key).rows([case]) == {case.key: row}
+    # a configuration with such a row is not bounded, and the ranking says why
+    [ranked] = lr.rank([{**row, "config": "some-law"}])
+    assert not ranked["bounded"] and ranked["diverged"] == [f"{case.reference} / {case.plant} timed out"]
+
+
+def test_longrun_refuses_a_task_timeout_without_workers(tmp_path):
+    argv = [sys.executable, "-m", "cosim.tools.cli", "longrun", "--workers", "0", "--task-timeout", "60",
+            "--out", str(tmp_path / "out"), "--no-progress"]
+    with scratch_env(dict(os.environ, PYTHONPATH=str(ROOT))) as env:
+        done = subprocess.run(argv, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        "flexcosim longrun: error: --task-timeout needs workers: a run that hangs cannot be stopped in this process"]
     assert not (tmp_path / "out").exists()

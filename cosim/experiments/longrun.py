@@ -379,9 +379,22 @@ def rank(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
                       "worst_error_ratio": worst_e, "worst_effort_ratio": worst_t, "worst_growth": growth,
                       "score": score,
                       "diverged": [f"{r['reference']} / {r['plant']} at {r['diverged_at']:.1f} s"
+                                   if r["diverged_at"] is not None else f"{r['reference']} / {r['plant']} {r['status']}"
                                    for r in mine if r["status"] != "ok"]})
     table.sort(key=lambda r: (not r["admissible"], r["score"]))
     return table
+
+
+def lost_case_row(case: Case, error: BaseException) -> Dict[str, object]:
+    """The row of a case whose task made none: status ``timed out`` or ``crashed`` (``error``'s
+    own, :data:`cosim.experiments.execution.LOST_STATUSES`), its cause, no windows, NaN metrics
+    and no task time (none came back)."""
+    from .references import parse_reference
+
+    win = parse_reference(case.reference).period or 20.0
+    row = case_row(case, win, [], int(round(case.horizon / win)), None, f"{type(error).__name__}: {error}"[:300], 0.0)
+    row["status"] = getattr(error, "status", "error")
+    return row
 
 
 def case_key(row: Mapping[str, object]) -> Optional[str]:
@@ -390,13 +403,15 @@ def case_key(row: Mapping[str, object]) -> Optional[str]:
 
 
 def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress: bool = True,
-              runner=None) -> List[Dict[str, object]]:
+              runner=None, task_timeout: Optional[float] = None) -> List[Dict[str, object]]:
     """The rows of ``cases``: those of the journal ``rows_file``, the others run and appended to it.
 
     ``runner(cases, workers, callback)`` first runs the missing cases it covers and returns the
     others (:func:`cosim.experiments.studysim.longrun_runner`, the study simulator); the rest
     are each :func:`run_case`, on a local cluster of ``workers`` dask processes (0, or a
-    single case: here, serially).
+    single case without ``task_timeout``: here, serially). With ``task_timeout``, a case still
+    running on a worker after that many seconds is stopped, and its row (as that of a case whose
+    workers died under it) is :func:`lost_case_row`'s; without, such a case raises here.
     """
     journal = Journal(rows_file, case_key)
     done = journal.rows(cases)
@@ -408,8 +423,10 @@ def run_cases(cases: Sequence[Case], rows_file: Path, workers: int = 2, progress
 
         if runner is not None and todo:
             todo = runner(todo, workers, keep)
-        run_tasks(run_case, todo, workers=0 if len(todo) <= 1 else workers, progress=progress,
-                  desc="long runs", retries=0, callback=keep)
+        serial = len(todo) <= 1 and task_timeout is None
+        run_tasks(run_case, todo, workers=0 if serial else workers, progress=progress, desc="long runs", retries=0,
+                  callback=keep, task_timeout=task_timeout,
+                  lost=None if task_timeout is None else lost_case_row)
     return [done[c.key] for c in cases]
 
 
@@ -501,10 +518,11 @@ def plot_norms(rows: Sequence[Mapping[str, object]], path: Path, title: str) -> 
 
 
 def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool = True,
-          runner=None) -> Dict[str, object]:
+          runner=None, task_timeout: Optional[float] = None) -> Dict[str, object]:
     """Rank ``plan``'s configurations, hold out its other members for the finalists, write the tables.
 
     ``runner``: what runs the cases it covers (:func:`run_cases`; None: :func:`run_case` for all).
+    ``task_timeout``: seconds a case may run on a worker (:func:`run_cases`).
 
     Files in ``out``: ``rows.jsonl`` (every run, appended as it ends; rerunning resumes),
     ``ranking.md``, ``members.md``, ``heldout.md``, ``norms.png``, ``heldout_norms.png`` and
@@ -524,14 +542,14 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
     alive = list(plan.configs)
     ranking_rows: List[Dict[str, object]] = []
     for member in plan.members():
-        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, runner)
+        rows = run_cases(plan.member_cases(member, alive), rows_file, workers, progress, runner, task_timeout)
         ranking_rows += rows
         alive = [n for n in alive if all(r["status"] == "ok" for r in rows if r["config"] == n)]
     ranked = rank(ranking_rows)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
-    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner)
+    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner, task_timeout)
     held = rank(held_rows)
-    claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, runner)
+    claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, runner, task_timeout)
                   if plan.claim_plants else [])
     noise = f"measurement noise sigma_q = {NOISE['q']:g} rad, sigma_dq = {NOISE['dq']:g} rad/s"
     head = (f"{plan.horizon:g} s per run at a 1 ms step, {noise}; ratios to PD on the same member over "

@@ -185,11 +185,13 @@ def _cmd_longrun(args) -> int:
         raise UsageError(f"--horizon {args.horizon!r}: must be a finite number of seconds > 0")
     if args.workers < 0:
         raise UsageError(f"--workers {args.workers}: must be >= 0")
+    _check_task_timeout(args)
     plan = dataclasses.replace(DEFAULT_PLAN, horizon=args.horizon, finalists=args.finalists)
     out = Path(args.out)
     check_output(out, "--out")
     try:
-        info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"))
+        info = study(out, plan, workers=args.workers, progress=progress(args), runner=_runner(args, "longrun"),
+                     task_timeout=args.task_timeout)
     except KeyboardInterrupt as exc:
         # the study's journal in --out keeps every finished run: the same command resumes it
         raise mark(exc, out, command_line(args.argv))
@@ -322,6 +324,7 @@ def add_study_commands(sub) -> None:
     p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
                    help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
                         "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
+    _task_timeout_option(p)
     p.add_argument("--finalists", type=int, default=2, help="configurations run on the held-out family "
                                                             "(default: %(default)s)")
     p.add_argument("--out", default="results/longrun",
