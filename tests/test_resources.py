@@ -45,7 +45,11 @@ CYCLES = 1000
 WARMUP_RUNS = 400
 WARMUP_MASTERS = 50
 #: pythonfmu 0.7's FMI 2.0 binary: bytes it keeps per instantiation (module docstring), measured
-#: 1.7 kB per instance; 2 kB per instance, two instances per cycle.
+#: 1.7 kB per instance; 2 kB per instance, two instances per cycle. Each instantiation leaves one
+#: list that nothing owns, the slave class's ``mro()`` (seven classes for our FMUs), and the
+#: texts read from it: 19 blocks of Python's allocator, about 1.3 kB of resident memory, per
+#: instantiation of the plant alone (December 2026). fmi2Reset does not look the class up again,
+#: hence a reused master's constant memory.
 PYTHONFMU2_PER_INSTANCE = 2048
 #: Short runs: 10 communication steps of 1 ms.
 RUN = (0.01, 1e-3)
