@@ -6,7 +6,7 @@
   gives the same rows every time. (Before a fix of December 2026 an FMI 2.0 master grew by 2.3 MB
   here: each fmi2Reset drops the model, which pythonfmu makes anew, and the model, the front
   binary's handles and each run's plan were in reference cycles that only Python's full
-  collection frees; now +0.4 MB.) 1000 masters made and closed one after another (instantiate,
+  collection frees; now +0.4 MB, and +0.7 MB on FMI 3.0.) 1000 masters made and closed one after another (instantiate,
   run, free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 1.7 kB per
   instantiation (its class lookup never releases the class's ``__mro__`` list nor the texts it
   reads from it), which the bound of that test allows and names.
