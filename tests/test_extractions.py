@@ -127,3 +127,28 @@ def test_a_process_removes_the_extractions_it_still_holds_at_exit(tmp_path):
     # it was made in the child's temporary folder, and is gone with the child
     assert existed == "True" and folder.parent == temp and folder.name.startswith("flexcosim_fmu_")
     assert not folder.exists() and list(temp.iterdir()) == []
+
+
+def test_threads_releasing_and_acquiring_at_once_keep_a_whole_folder(tmp_path, empty_tempdir):
+    # the last release of one thread and the next acquisition of another, over and over: every
+    # acquisition must find the archive's files in the folder it gets
+    path = _fmu(tmp_path / "a.fmu", "churn")
+    errors = []
+
+    def churn():
+        try:
+            for _ in range(100):
+                folder = fmufile.acquire_extraction(path)
+                if _guid(folder) != "churn" or not (Path(folder) / "resources" / "data.txt").is_file():
+                    errors.append(f"incomplete {folder}")
+                fmufile.release_extraction(folder)
+        except BaseException as exc:  # reported by the assertion below
+            errors.append(repr(exc))
+
+    threads = [threading.Thread(target=churn) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert list(empty_tempdir.iterdir()) == [] and fmufile.shared_extractions() == {}

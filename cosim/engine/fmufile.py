@@ -224,13 +224,11 @@ def release_extraction(folder: str) -> None:
         for key, entry in _SHARED.items():
             if entry[0] == folder:
                 entry[1] -= 1
-                if entry[1] > 0:
-                    return
-                del _SHARED[key]
-                break
-        else:
-            return
-    shutil.rmtree(folder, ignore_errors=True)
+                if entry[1] <= 0:
+                    del _SHARED[key]
+                    # under the lock: a thread acquiring the file again unpacks it under this name
+                    shutil.rmtree(folder, ignore_errors=True)
+                return
 
 
 def shared_extractions() -> Dict[str, int]:
