@@ -5,7 +5,8 @@ The master, one idea per module, each importing only those listed before it:
 * ``interrupt``: SIGINT and SIGTERM noted while a run steps, acted on
   between communication points (:class:`~cosim.engine.interrupt.Interrupted`);
 * ``errors``: what a failed run, a bad system or an unusable FMU raises;
-* ``fmufile``: opening an FMU file, its ``fmiVersion``;
+* ``fmufile``: opening an FMU file, its ``fmiVersion``, the process's shared
+  extraction of each file;
 * ``instance``: one FMU instance on fmpy (model description, library, life
   cycle), the operations the plan calls; ``instance2`` and ``instance3`` bind
   them to the C functions of FMI 2.0 and FMI 3.0, ``factory`` picks one;
