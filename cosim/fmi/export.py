@@ -175,10 +175,22 @@ _ENTRY2_TAIL = '''
 # takes one reference that nothing owns: an owned one (say, in a list) would be
 # released again when the interpreter shuts down, after pythonfmu had already
 # spent it, and free the dict twice. The re-run must not load the bundle again.
+#
+# From that run pythonfmu takes the class's name only (the class itself it takes
+# from the module), and keeps, never released, a list of the bases of each class
+# the run defines and a text per base: about 1.2 kB per fmi2Instantiate for our
+# classes. So the run defines a stand-in of the same name with the fewest bases
+# (0.5 kB), made at the first such run and kept in a list: an import, such as
+# pythonfmu's builder's search for the model class, sees the real class only.
 if locals() is not globals():
     import ctypes
     ctypes.pythonapi.Py_IncRef(ctypes.py_object(globals()))
-{mid} = globals().get("{mid}") or _load()
+    _named = globals().setdefault("_named", [])
+    if not _named:
+        _named.append(type("{mid}", (__import__("pythonfmu").Fmi2Slave,), dict(__module__="_")))
+    {mid} = _named[0]
+else:
+    {mid} = globals().get("{mid}") or _load()
 '''
 
 # FMI 3.0: pythonfmu3 imports the file as a module once per process and finds
