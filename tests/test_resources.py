@@ -7,9 +7,10 @@
   here: each fmi2Reset drops the model, which pythonfmu makes anew, and the model, the front
   binary's handles and each run's plan were in reference cycles that only Python's full
   collection frees; now +0.4 MB, and +0.7 MB on FMI 3.0.) 1000 masters made and closed one after another (instantiate,
-  run, free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 1.7 kB per
-  instantiation (its class lookup never releases the class's ``__mro__`` list nor the texts it
-  reads from it), which the bound of that test allows and names.
+  run, free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 0.5 kB per
+  instantiation (its class lookup never releases the list of the class's bases nor the texts it
+  reads from it; 1.2 kB before the FMUs' entry scripts gave it a stand-in with the fewest
+  bases), which the bound of that test allows and names.
 * ``slow``: 200 masters made from the ``.fmu`` files (not extracted folders) share one extraction
   per file (:func:`cosim.engine.fmufile.acquire_extraction`), so they grow the resident set no
   more than masters over folders do, and leave no extraction behind.
@@ -44,13 +45,14 @@ CYCLES = 1000
 #: tries of nine and +0.02 to 0.05 MB in the others. Hence 400.
 WARMUP_RUNS = 400
 WARMUP_MASTERS = 50
-#: pythonfmu 0.7's FMI 2.0 binary: bytes it keeps per instantiation (module docstring), measured
-#: 1.7 kB per instance; 2 kB per instance, two instances per cycle. Each instantiation leaves one
-#: list that nothing owns, the slave class's ``mro()`` (seven classes for our FMUs), and the
-#: texts read from it: 19 blocks of Python's allocator, about 1.3 kB of resident memory, per
-#: instantiation of the plant alone (December 2026). fmi2Reset does not look the class up again,
+#: pythonfmu 0.7's FMI 2.0 binary: bytes it keeps per instantiation (module docstring); 1 kB per
+#: instance, two instances per cycle. Each instantiation re-runs the FMU's entry script and leaves,
+#: owned by nothing, a list of the bases of the class that run defines and a text per base. For our
+#: slave classes (seven bases) that was 19 blocks of Python's allocator, 1.24 kB of resident memory
+#: per instantiation of the plant alone (December 2026); with the entry script's stand-in (four
+#: bases, cosim/fmi/export.py) 12.8 blocks, 0.55 kB. fmi2Reset does not look the class up again,
 #: hence a reused master's constant memory.
-PYTHONFMU2_PER_INSTANCE = 2048
+PYTHONFMU2_PER_INSTANCE = 1024
 #: Short runs: 10 communication steps of 1 ms.
 RUN = (0.01, 1e-3)
 #: The runs of the many-instances test: long enough for the payloads to move the arms apart.
