@@ -37,6 +37,24 @@ def _guid(folder: str) -> str:
     return text.split('guid="', 1)[1].split('"', 1)[0]
 
 
+def _in_threads(work, n: int) -> list:
+    """Run ``work()`` in ``n`` threads at once; what each raised, as text."""
+    errors = []
+
+    def run():
+        try:
+            work()
+        except BaseException as exc:  # returned, for the test's assertion
+            errors.append(repr(exc))
+
+    threads = [threading.Thread(target=run) for _ in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return errors
+
+
 def test_users_share_a_folder_that_the_last_release_removes(tmp_path, empty_tempdir):
     path = _fmu(tmp_path / "a.fmu", "one")
     first = fmufile.acquire_extraction(path)
@@ -75,20 +93,13 @@ def test_a_changed_file_is_unpacked_afresh(tmp_path, empty_tempdir):
 def test_threads_acquiring_at_once_get_one_folder(tmp_path, empty_tempdir):
     path = _fmu(tmp_path / "a.fmu", "threads")
     start = threading.Barrier(8)
-    got, errors = [], []
+    got = []
 
     def acquire():
-        try:
-            start.wait()
-            got.append(fmufile.acquire_extraction(path))
-        except BaseException as exc:  # reported by the assertion below
-            errors.append(repr(exc))
+        start.wait()
+        got.append(fmufile.acquire_extraction(path))
 
-    threads = [threading.Thread(target=acquire) for _ in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    errors = _in_threads(acquire, 8)
     assert errors == [] and len(set(got)) == 1
     assert fmufile.shared_extractions() == {got[0]: 8}
     for folder in got:
@@ -133,22 +144,12 @@ def test_threads_releasing_and_acquiring_at_once_keep_a_whole_folder(tmp_path, e
     # the last release of one thread and the next acquisition of another, over and over: every
     # acquisition must find the archive's files in the folder it gets
     path = _fmu(tmp_path / "a.fmu", "churn")
-    errors = []
 
     def churn():
-        try:
-            for _ in range(100):
-                folder = fmufile.acquire_extraction(path)
-                if _guid(folder) != "churn" or not (Path(folder) / "resources" / "data.txt").is_file():
-                    errors.append(f"incomplete {folder}")
-                fmufile.release_extraction(folder)
-        except BaseException as exc:  # reported by the assertion below
-            errors.append(repr(exc))
+        for _ in range(100):
+            folder = fmufile.acquire_extraction(path)
+            assert _guid(folder) == "churn" and (Path(folder) / "resources" / "data.txt").is_file(), folder
+            fmufile.release_extraction(folder)
 
-    threads = [threading.Thread(target=churn) for _ in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert errors == []
+    assert _in_threads(churn, 4) == []
     assert list(empty_tempdir.iterdir()) == [] and fmufile.shared_extractions() == {}
