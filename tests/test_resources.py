@@ -3,11 +3,17 @@
 * ``slow``: a master reused for 1000 short runs (each run after the first resets every instance,
   fmi2Reset / fmi3Reset) grows the resident set (``VmRSS`` of /proc/self/status, what the kernel
   charges the process, not Python's own allocations) by less than 2 MB after a warm-up, and
-  gives the same rows every time (FMI 3.0; FMI 2.0 is marked as failing: see
-  ``_FMI2_RESET_GROWTH``). 1000 masters made and closed one after another (instantiate, run,
-  free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 1.7 kB per
-  instantiation (its class lookup never releases the class's ``__mro__`` list nor the texts it
-  reads from it), which the bound of that test allows and names.
+  gives the same rows every time. (Before a fix of December 2026 an FMI 2.0 master grew by 2.3 MB
+  here: each fmi2Reset drops the model, which pythonfmu makes anew, and the model, the front
+  binary's handles and each run's plan were in reference cycles that only Python's full
+  collection frees; now +0.4 MB, and +0.7 MB on FMI 3.0.) 1000 masters made and closed one after another (instantiate,
+  run, free) do too on FMI 3.0; on FMI 2.0 pythonfmu 0.7's binary keeps about 0.5 kB per
+  instantiation (its class lookup never releases the list of the class's bases nor the texts it
+  reads from it; 1.2 kB before the FMUs' entry scripts gave it a stand-in with the fewest
+  bases), which the bound of that test allows and names.
+* ``slow``: 200 masters made from the ``.fmu`` files (not extracted folders) share one extraction
+  per file (:func:`cosim.engine.fmufile.acquire_extraction`), so they grow the resident set no
+  more than masters over folders do, and leave no extraction behind.
 * Instances leave ``sys.path`` as they found it: the FMU binaries take the entry of an
   instance's resources folder out again when it is freed (pythonfmu adds one per instance).
 * ``slow``: 50 instances alive in one process (25 closed loops), freed in random order (the seed
@@ -39,9 +45,14 @@ CYCLES = 1000
 #: tries of nine and +0.02 to 0.05 MB in the others. Hence 400.
 WARMUP_RUNS = 400
 WARMUP_MASTERS = 50
-#: pythonfmu 0.7's FMI 2.0 binary: bytes it keeps per instantiation (module docstring), measured
-#: 1.7 kB per instance; 2 kB per instance, two instances per cycle.
-PYTHONFMU2_PER_INSTANCE = 2048
+#: pythonfmu 0.7's FMI 2.0 binary: bytes it keeps per instantiation (module docstring); 1 kB per
+#: instance, two instances per cycle. Each instantiation re-runs the FMU's entry script and leaves,
+#: owned by nothing, a list of the bases of the class that run defines and a text per base. For our
+#: slave classes (seven bases) that was 19 blocks of Python's allocator, 1.24 kB of resident memory
+#: per instantiation of the plant alone (December 2026); with the entry script's stand-in (four
+#: bases, cosim/fmi/export.py) 12.8 blocks, 0.55 kB. fmi2Reset does not look the class up again,
+#: hence a reused master's constant memory.
+PYTHONFMU2_PER_INSTANCE = 1024
 #: Short runs: 10 communication steps of 1 ms.
 RUN = (0.01, 1e-3)
 #: The runs of the many-instances test: long enough for the payloads to move the arms apart.
@@ -118,6 +129,33 @@ def _cycles(fmu_dir: str, cycles: int, warmup: int, fresh: bool):
         shutil.rmtree(folder, ignore_errors=True)
     print(json.dumps({"before": before, "after": after, "same": same, "path_before": path_before,
                       "path_after": path_after, "tenths": marks}))
+
+
+def _masters_from_files(fmu_dir: str, masters: int, warmup: int):
+    """``masters`` masters made from the ``.fmu`` files (not folders), run and closed, after ``warmup``."""
+    import gc
+    import os
+    import tempfile
+
+    from cosim.engine import Master
+    from cosim.experiments.runs import loop_system
+
+    system = loop_system("nominal", "composite", fmu_dir)
+
+    def cycle():
+        with Master(system) as m:
+            return _bits(m.run(*RUN))
+
+    first = cycle()
+    for _ in range(warmup - 1):
+        cycle()
+    gc.collect()
+    before, same = _rss(), True
+    for _ in range(masters):
+        same &= cycle() == first
+    gc.collect()
+    print(json.dumps({"before": before, "after": _rss(), "same": same,
+                      "left": os.listdir(tempfile.gettempdir())}))
 
 
 def _many_instances(fmu_dir: str, robots: int, seed: int):
@@ -251,19 +289,10 @@ def _growth_mb(got) -> float:
     return (got["after"] - got["before"]) / 2 ** 20
 
 
-#: Measured in December 2026: past about 400 runs, the resident set of a reused FMI 2.0 master grows
-#: by 2.5 to 3.3 kB per run (+2.3 MB over 1000 runs, linearly, in four tries), in native memory
-#: (Python's own allocations grow by 0.34 kB per run); FMI 3.0 stays flat. An open defect, which
-#: this test tracks until it is fixed.
-_FMI2_RESET_GROWTH = pytest.mark.xfail(reason="FMI 2.0: about 2.4 MB of native memory per 1000 reset-and-run "
-                                              "cycles after the warm-up (open)", strict=False)
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-@pytest.mark.parametrize("version", [pytest.param(2, id="fmi2", marks=_FMI2_RESET_GROWTH), pytest.param(3, id="fmi3")])
-def test_a_reused_master_runs_1000_times_in_constant_memory(version, fmu_dir, request):
-    folder = fmu_dir if version == 2 else request.getfixturevalue("fmu3_dir")
+def test_a_reused_master_runs_1000_times_in_constant_memory(fmus):
+    folder, version = fmus
     got = in_child("_cycles", str(folder), CYCLES, WARMUP_RUNS, False)
     growth = _growth_mb(got)
     print(f"FMI {version}: a master reused for {CYCLES} runs (reset each time): RSS "
@@ -287,6 +316,26 @@ def test_1000_masters_made_and_freed_in_constant_memory(fmus):
           f"cycle; allowed {allowed:.1f} MB)")
     assert got["same"], "a fresh master's run differs from the first"
     assert got["path_after"] == got["path_before"], "sys.path grew with the instances made"
+    assert growth < allowed
+
+
+#: Measured before the extractions were shared (cosim.engine.fmufile): a master made from the .fmu
+#: files kept about 97 kB (pythonfmu's core library, loaded anew from each new folder), 18.7 MB over
+#: 200 masters on FMI 2.0; since, 0.7 MB (3.6 kB per master: pythonfmu's own, above).
+FILE_MASTERS = 200
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_masters_made_from_fmu_files_share_the_extraction(fmus):
+    folder, version = fmus
+    got = in_child("_masters_from_files", str(folder), FILE_MASTERS, 10)
+    growth = _growth_mb(got)
+    allowed = MAX_GROWTH_MB + (2 * FILE_MASTERS * PYTHONFMU2_PER_INSTANCE / 2 ** 20 if version == 2 else 0.0)
+    print(f"FMI {version}: {FILE_MASTERS} masters made from the .fmu files: RSS {growth:+.2f} MB "
+          f"({growth * 2 ** 20 / FILE_MASTERS / 1e3:.2f} kB per master; allowed {allowed:.1f} MB)")
+    assert got["same"], "a master's run differs from the first"
+    assert got["left"] == [], "the closed masters left their extractions"
     assert growth < allowed
 
 
