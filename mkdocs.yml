@@ -85,6 +85,7 @@ nav:
       - The paper's claims: studies/claims.md
       - Learning (ablation): studies/learning.md
       - Adaptation that stays bounded: studies/longrun.md
+      - The frontier: studies/frontier.md
       - The gains study: studies/gains.md
       - Bursts: studies/bursts.md
       - Sweeps: studies/sweeps.md

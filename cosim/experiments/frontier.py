@@ -83,8 +83,8 @@ FRONTIER_PLAN = StudyPlan(
     # 18 others: what 2 cores afford in about an hour
     screen=8,
     screen_members=6,
-    # the issue's 1.1 x PD is a goal of the nominal arm; on K = 50 every configuration with the
-    # fast damping the stiff arm needs spends 12-24 % more than PD (docs/studies/frontier.md)
+    # 1.1 x PD is the presets' goal on the nominal arm; on K = 50 the configurations with the fast
+    # damping the stiff arm needs spend up to 24 % more than PD (docs/studies/frontier.md)
     effort_bound=1.3,
     keep=("longrun",),
 )
