@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Sequence
 
 from ..fmi.atomic import write_text
-from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, ratios, setting_text
+from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, runs_by_config, setting_text
 from .sweepkind import pyplot, save_figure
 
 #: The gains of the gains study (docs/studies/gains.md), which every configuration starts from.
@@ -101,12 +101,9 @@ def frontier(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     the worst burst and the margin to divergence; the members it diverged on. Best error first;
     a configuration screened out or diverged (fewer bounded members than the most) counts as not
     bounded, its ratios those of the members it ran on."""
-    by_config: Dict[str, List[Mapping[str, object]]] = {}
-    for r in ratios(rows):
-        by_config.setdefault(r["config"], []).append(r)
-    most = max((len(mine) for mine in by_config.values()), default=0)
+    grouped, most = runs_by_config(rows)
     table = []
-    for name, mine in by_config.items():
+    for name, mine in grouped.items():
         ok = [r for r in mine if r["status"] == "ok"]
         bounded = len(ok) == len(mine) == most
         burst = max((bursts(r) for r in ok), default=math.nan)

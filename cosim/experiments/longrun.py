@@ -384,6 +384,14 @@ def ratios(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     return out
 
 
+def runs_by_config(rows: Sequence[Mapping[str, object]]) -> Tuple[Dict[str, List[Dict[str, object]]], int]:
+    """The non-PD rows with their ratios (:func:`ratios`) per configuration, and the most runs any has."""
+    grouped: Dict[str, List[Dict[str, object]]] = {}
+    for r in ratios(rows):
+        grouped.setdefault(r["config"], []).append(r)
+    return grouped, max((len(mine) for mine in grouped.values()), default=0)
+
+
 def rank(rows: Sequence[Mapping[str, object]], effort_bound: float = EFFORT_BOUND) -> List[Dict[str, object]]:
     """Configurations, best first: admissible before not, then by score (module docstring);
     admissible: bounded everywhere with an effort ratio at most ``effort_bound``.
@@ -391,12 +399,9 @@ def rank(rows: Sequence[Mapping[str, object]], effort_bound: float = EFFORT_BOUN
     A configuration bounded on fewer members than the most any ran on was screened out
     (:attr:`StudyPlan.screen`): not admissible, its ``diverged`` says so.
     """
-    by_config: Dict[str, List[Mapping[str, object]]] = {}
-    for r in ratios(rows):
-        by_config.setdefault(r["config"], []).append(r)
-    most = max((len(mine) for mine in by_config.values()), default=0)
+    grouped, most = runs_by_config(rows)
     table = []
-    for name, mine in by_config.items():
+    for name, mine in grouped.items():
         bounded = all(r["status"] == "ok" for r in mine)
         screened_out = bounded and len(mine) < most
         worst_e = max((r["error_ratio"] for r in mine), default=math.nan) if bounded else math.inf

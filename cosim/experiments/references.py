@@ -111,10 +111,7 @@ class Sine(Reference):
     offset: Vec = ()
 
     def __post_init__(self):
-        _check_finite("A", self.A)
-        _check_finite("offset", self.offset)
-        if self.offset and len(self.offset) != len(self.A):
-            raise ReferenceError(f"offset = {list(self.offset)} needs one value per joint ({len(self.A)})")
+        _check_strokes(self.A, self.offset)
         if not (math.isfinite(self.omega) and self.omega > 0.0):
             raise ReferenceError(f"omega = {self.omega!r} must be a finite number > 0 [rad/s]")
 
@@ -219,10 +216,7 @@ class PointToPoint(Reference):
     offset: Vec = ()
 
     def __post_init__(self):
-        _check_finite("A", self.A)
-        _check_finite("offset", self.offset)
-        if self.offset and len(self.offset) != len(self.A):
-            raise ReferenceError(f"offset = {list(self.offset)} needs one value per joint ({len(self.A)})")
+        _check_strokes(self.A, self.offset)
         if not (math.isfinite(self.move) and self.move > 0.0):
             raise ReferenceError(f"move = {self.move!r} must be a finite number > 0 [s]")
         if not (math.isfinite(self.dwell) and self.dwell >= 0.0):
@@ -413,6 +407,14 @@ class TableReference(Reference):
                "q_d'' from a spline through q_d'" if self.dqd is not None else
                "q_d', q_d'' by differentiating a smoothing spline")
         return f"table {self.source}: {self.time.size} rows on [{self.time[0]:g}, {self.time[-1]:g}] s, {how}"
+
+
+def _check_strokes(A, offset) -> None:
+    """Amplitudes and (optional) centres finite, one centre per joint when given."""
+    _check_finite("A", A)
+    _check_finite("offset", offset)
+    if offset and len(offset) != len(A):
+        raise ReferenceError(f"offset = {list(offset)} needs one value per joint ({len(A)})")
 
 
 def _check_finite(name: str, values) -> None:
