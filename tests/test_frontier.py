@@ -191,3 +191,16 @@ def test_a_screened_study_writes_the_frontier_and_runs_the_screened_only(tmp_pat
     text = (tmp_path / "frontier.md").read_text()
     assert "screened out" in text and (tmp_path / "frontier.png").stat().st_size > 1000
     assert "frontier.md" in info["files"] and "frontier.png" in info["files"]
+
+
+def test_a_member_where_pd_diverged_counts_for_boundedness_only():
+    """The soft arm first: PD diverges there, so the configuration has no ratio on it; its worst
+    ratios are those of the other members, in whatever order the members come."""
+    soft, nominal = ("r", "soft", 0), ("r", "nominal", 0)
+    rows = [_row("pd", soft, 0.0, status="diverged"), _row("a", soft, 0.05), _row("pd", nominal, 0.04),
+            _row("a", nominal, 0.02, tau=44.0)]
+    (ranked,) = longrun.rank(rows, effort_bound=1.3)
+    assert ranked["admissible"] and ranked["worst_error_ratio"] == pytest.approx(0.5)
+    assert ranked["worst_effort_ratio"] == pytest.approx(1.1)
+    (row,) = frontier.frontier(rows)
+    assert row["bounded"] and row["worst_error_ratio"] == pytest.approx(0.5)

@@ -11,11 +11,10 @@ seeds = 24 members, 1000 s each, with the long-run study's measurement noise; he
 paper's sine, another multi-sine and another point-to-point motion (other strokes, timings and
 centres) x the +-20 % link plants x 2 other noise seeds = 12 members. The paper's sine on the
 nominal arm is the claims' case (run through the FMUs, without noise), so the ranking never sees
-it either. The
-configurations explore the hidden size of the rigid network (up to 200), the first-layer range
-(``v_scale``), the per-network rates, the fast damping ``Kf`` (the stiff arm needs more of it
-once the network is larger, the soft arm less), the projection bounds, the leaks (none, e-modification,
-sigma-modification) and the composite adaptation of W0 by the torque prediction error
+it either. The configurations explore the hidden size of the rigid network (up to 200), the
+first-layer range (``v_scale``), the per-network rates, the fast damping ``Kf`` (the stiff arm
+needs more of it once the network is larger, the soft arm less), the projection bounds, the
+leaks (none, e-modification, sigma-modification) and the composite adaptation of W0 by the torque prediction error
 (``k_pred``, docs/model.md, section 3.8), each as a change of the gains the gains study chose
 (pinned here, so that the study means the same whatever the presets become).
 
@@ -31,7 +30,7 @@ from pathlib import Path
 from typing import Dict, List, Mapping, Sequence
 
 from ..fmi.atomic import write_text
-from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, runs_by_config, setting_text
+from .longrun import DIVERGED_ERROR, StudyPlan, _fmt, runs_by_config, setting_text, worst
 from .sweepkind import pyplot, save_figure
 
 #: The gains of the gains study (docs/studies/gains.md), which every configuration starts from.
@@ -80,7 +79,7 @@ FRONTIER_PLAN = StudyPlan(
     finalists=3,
     claim_plants=(),
     # the 22 on the six hardest members, then the best 8 and the long-run study's law on the
-    # 18 others: what 2 cores afford in about an hour
+    # 18 others: what 2 cores afford in under an hour
     screen=8,
     screen_members=6,
     # 1.1 x PD is the presets' goal on the nominal arm; on K = 50 the configurations with the fast
@@ -110,10 +109,10 @@ def frontier(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
         table.append({
             "config": name, "members": len(mine), "bounded": bounded,
             "screened_out": len(ok) == len(mine) < most,
-            "worst_error_ratio": max((r["error_ratio"] for r in ok), default=math.nan),
+            "worst_error_ratio": worst(r["error_ratio"] for r in ok),
             "median_error_ratio": _median([r["error_ratio"] for r in ok]),
-            "worst_effort_ratio": max((r["effort_ratio"] for r in ok), default=math.nan),
-            "worst_growth": max((r["growth"] for r in ok), default=math.nan),
+            "worst_effort_ratio": worst(r["effort_ratio"] for r in ok),
+            "worst_growth": worst(r["growth"] for r in ok),
             "burst": burst, "margin": DIVERGED_ERROR / burst if burst and burst > 0 else math.nan,
             "diverged": len(mine) - len(ok),
         })

@@ -314,14 +314,14 @@ class StudyPlan:
 
     def screened(self, rows: Sequence[Mapping[str, object]]) -> List[str]:
         """The configurations that pass the screen (:attr:`screen`) on the screening members' ``rows``."""
-        worst: Dict[str, float] = {}
+        worst_error: Dict[str, float] = {}
         out = set()
         for r in ratios(rows):
             if r["status"] != "ok" or r["effort_ratio"] > self.effort_bound:
                 out.add(r["config"])
             elif math.isfinite(r["error_ratio"]):
-                worst[r["config"]] = max(worst.get(r["config"], 0.0), r["error_ratio"])
-        fit = sorted((e, name) for name, e in worst.items() if name not in out)
+                worst_error[r["config"]] = max(worst_error.get(r["config"], 0.0), r["error_ratio"])
+        fit = sorted((e, name) for name, e in worst_error.items() if name not in out)
         chosen = {name for _, name in fit[:self.screen]} | set(self.keep)
         return [n for n in self.configs if n in chosen]
 
@@ -384,6 +384,11 @@ def ratios(rows: Sequence[Mapping[str, object]]) -> List[Dict[str, object]]:
     return out
 
 
+def worst(values) -> float:
+    """The largest of the finite ``values`` (NaN if none): a member where PD diverged has no ratio."""
+    return max((v for v in values if math.isfinite(v)), default=math.nan)
+
+
 def runs_by_config(rows: Sequence[Mapping[str, object]]) -> Tuple[Dict[str, List[Dict[str, object]]], int]:
     """The non-PD rows with their ratios (:func:`ratios`) per configuration, and the most runs any has."""
     grouped: Dict[str, List[Dict[str, object]]] = {}
@@ -404,9 +409,9 @@ def rank(rows: Sequence[Mapping[str, object]], effort_bound: float = EFFORT_BOUN
     for name, mine in grouped.items():
         bounded = all(r["status"] == "ok" for r in mine)
         screened_out = bounded and len(mine) < most
-        worst_e = max((r["error_ratio"] for r in mine), default=math.nan) if bounded else math.inf
-        worst_t = max((r["effort_ratio"] for r in mine), default=math.nan) if bounded else math.inf
-        growth = max((r["growth"] for r in mine), default=math.nan) if bounded else math.inf
+        worst_e = worst(r["error_ratio"] for r in mine) if bounded else math.inf
+        worst_t = worst(r["effort_ratio"] for r in mine) if bounded else math.inf
+        growth = worst(r["growth"] for r in mine) if bounded else math.inf
         admissible = bounded and not screened_out and worst_t <= effort_bound
         score = worst_e + GROWTH_PENALTY * max(0.0, growth) if bounded else math.inf
         table.append({"config": name, "members": len(mine), "bounded": bounded, "admissible": admissible,
