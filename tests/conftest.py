@@ -14,6 +14,7 @@ import contextlib
 import gc
 import os
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 
@@ -34,6 +35,12 @@ def pytest_configure(config):
     config.stash[_SESSION_TMP] = folder
     os.environ["TMPDIR"] = str(folder)
     tempfile.tempdir = None  # read TMPDIR again
+    # A shell without job control starts a background job (`.ci/run &`, nohup) with SIGINT
+    # ignored, and every process it starts inherits that: the tests that send a real SIGINT to a
+    # command or to this process would see it ignored. A handler set here is reset to the default
+    # in the children, where an ignored signal would stay ignored.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _size(path: Path) -> int:

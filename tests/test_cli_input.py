@@ -767,8 +767,8 @@ def test_the_robots_hint_says_how_to_install_from_a_clone(monkeypatch):
     (("longrun", "--finalists", "0"), "--finalists 0 must be >= 1"),
     (("bench", "--stop-time", "0.0005"), "--stop-time 0.0005 must be a whole number of the bench's 1 ms steps"),
     (("bench", "--build"), "--build builds the FMUs into --fmu-dir: give the folder too"),
-    (("run", "nominal", "--reference", "foo"), "--reference 'foo': give sine:..., multisine:..., random:SEED "
-                                               "or a .csv file"),
+    (("run", "nominal", "--reference", "foo"), "--reference 'foo': give sine:..., multisine:..., p2p:..., "
+                                               "random:SEED or a .csv file"),
 ])
 def test_a_bad_value_names_its_option(tmp_path, capsys, args, message):
     out = () if args[0] == "bench" else ("--out", tmp_path / "out")  # bench writes --json, --markdown
