@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 from pathlib import Path
 
 import pytest
@@ -61,12 +60,15 @@ def _cases():
     return cases
 
 
-def _documented_rows() -> set:
-    rows = set()
-    for page in STUDY_PAGES:
-        rows |= {line for line in page.read_text(encoding="utf-8").splitlines()
-                 if re.match(rf"^\| (pd|{re.escape(WINNER)}) \|", line)}
-    return rows
+def _study_rows(cases) -> list:
+    """The frontier study's own rows (its journal, docs/study/frontier/rows.jsonl) of the cases it ran."""
+    journal = {}
+    for line in (STUDY / "rows.jsonl").read_text(encoding="utf-8").splitlines():
+        if line.strip():
+            row = json.loads(line)
+            journal[(row["config"], row["reference"], row["plant"], row["noise_seed"])] = row
+    keys = [(c.config, c.reference, c.plant, c.noise_seed) for c in cases]
+    return [journal[k] for k in keys if k in journal]
 
 
 @pytest.mark.slow
@@ -93,10 +95,12 @@ def test_tuned_presets_with_noise_over_1000_s(tmp_path):
                 assert x["effort_ratio"] <= FRONTIER_PLAN.effort_bound, (name, plant, x["effort_ratio"])
             else:
                 assert plant == "soft"  # PD diverges on K = 30; bounded is the claim
-    # the rows the docs print for these members, to the digit
-    ours = set(member_table(rows).splitlines()[2:])
-    documented = {line for line in _documented_rows()
-                  if any(f"| `{ref}` | {plant} |" in line for ref, plant, _ in MEMBERS)}
-    assert len(documented) >= 6, sorted(documented)
-    missing = sorted(documented - ours)
-    assert not missing, "rows of the docs the presets no longer give:\n" + "\n".join(missing)
+    # the rows the study printed for these members (docs/study/frontier/members.md, heldout.md), to the digit
+    studied = _study_rows(_cases())
+    assert len(studied) >= 9, [r["config"] for r in studied]
+    theirs = set(member_table(studied).splitlines()[2:])
+    ours = {line for line in member_table(rows).splitlines()[2:]}
+    missing = sorted(theirs - ours)
+    assert not missing, "rows of the study the presets no longer give:\n" + "\n".join(missing)
+    pages = "".join(page.read_text(encoding="utf-8") for page in STUDY_PAGES)
+    assert all(line in pages for line in theirs)
