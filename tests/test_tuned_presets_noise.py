@@ -19,7 +19,7 @@ error below PD's (where PD diverges, bounded is the claim) within the study's ef
 the docs print for these members is printed again to the digit
 (:func:`~cosim.experiments.longrun.member_table`).
 
-Size: 8 runs of 1000 s and 4 that diverge within a minute, on two threads of the simulator.
+Size: 10 runs of 1000 s and 2 that diverge within a minute, on two threads of the simulator.
 """
 from __future__ import annotations
 
