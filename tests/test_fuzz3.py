@@ -339,5 +339,7 @@ def test_fuzz_fmi3_interface(spec, fmu3_dir):
     stats = in_child("_fuzz3", str(fmu), max_step, EXAMPLES, STEPS_PER_EXAMPLE, SEED)
     _check_stats(f"{spec.model_identifier} (FMI 3.0)", stats)
     print(f"  tried: {stats['tried']}")
-    # the calls that once went wrong were made (and each met the expectations above)
-    assert all(n > 0 for n in stats["tried"].values()), stats["tried"]
+    # the calls that once went wrong were made (and each met the expectations above); a get of the
+    # time succeeds only with the right count among up to four of the FMU's many variables, which a
+    # seed may never draw on a controller: tests/test_fmi3_front.py reads it on every FMU
+    assert stats["tried"]["count mismatch"] > 0 and stats["tried"]["null state"] > 0, stats["tried"]
