@@ -164,7 +164,7 @@ def advance(out, v0, w0t, sigma0, w1t, sigma1, leak0, leak1, gamma0, gamma1, h, 
 # A call's cost is mostly numba's check of each argument, so the law keeps all
 # its arrays as views of one buffer and each call passes that buffer and the sizes.
 #: Scalars at the head of the buffer, in this order.
-SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset", "k_pred")
+SCALARS = ("omega", "gamma", "Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "offset", "k_pred", "tau_lag")
 
 
 def layout(n, s0, s1):
@@ -173,7 +173,7 @@ def layout(n, s0, s1):
     m0, m1 = 5 * n + 1, 3 * n + s1 * n + 1
     sizes = (5 * n, 2 * n, 8 * n, m0, m1, s0, s1, 10 * n + 3, n * s0, n * s0, n * s1, s0 * m0, s1 * m1)
     offsets = np.empty(14, np.int64)
-    at = 11
+    at = len(SCALARS)
     for i in range(13):
         offsets[i] = at
         at += sizes[i]
@@ -211,6 +211,13 @@ def advance_buffer(buf, n, s0, s1, h):
         for i in range(n):
             r2 += out[2 * n + i] * out[2 * n + i]
         kappa = min(1.0, max(0.0, math.sqrt(r2) / r_dead - 1.0)) if r_dead > 0.0 else 1.0
+    tau_lag = buf[11]
+    if tau_lag != 0.0:
+        # the lag normalisation (controller_fmu.composite.lag_scale) on phi' = tau0 - K_nom z
+        lag2 = 0.0
+        for i in range(n):
+            lag2 += out[7 * n + i] * out[7 * n + i]
+        kappa = kappa * (1.0 / (1.0 + lag2 / (tau_lag * tau_lag)))
     y = buf[o[4]:o[4] + 3 * n + s1 * n + 1]
     w0t = buf[o[8]:o[8] + n * s0].reshape(n, s0)
     w1t = y[3 * n:3 * n + s1 * n].reshape(n, s1)

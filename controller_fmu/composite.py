@@ -94,9 +94,9 @@ def compiled_kernels():
 # --------------------------------------------------------------------------- parameters
 _VECTOR_GAINS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 _SCALAR_GAINS = ("Gamma0", "Gamma1", "k", "gamma")
-#: Settings of the robust adaptation laws (docs/model.md, section 3.7) and of the composite
-#: adaptation of W0 (section 3.8); 0 switches each off.
-ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead", "k_pred")
+#: Settings of the robust adaptation laws (docs/model.md, section 3.7), of the composite
+#: adaptation of W0 (section 3.8) and of the lag normalisation (section 3.9); 0 switches each off.
+ROBUST_SETTINGS = ("sigma_mod", "M0", "M1", "r_dead", "k_pred", "tau_lag")
 #: The open settings chosen by ``flexcosim sweep gains`` (docs/studies/gains.md): the best of 30
 #: random configurations on the nominal and stiff plants, to three significant digits.
 TUNED_GAINS = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidden0": 80, "hidden1": 10,
@@ -144,6 +144,10 @@ class CompositeParams(ReferenceSettings):
         Weight of the torque prediction error in W0's law [rad/(N.m.s)], >= 0: W0
         adapts along ``r - k_pred eps`` instead of ``r`` (:func:`composite_signal`,
         docs/model.md, section 3.8); 0 is the paper's law.
+    tau_lag : float
+        Torque lag [N.m], >= 0, at which the adaptation of both networks runs at half
+        speed: its rate is scaled by ``1 / (1 + |tau0 - K_nom z|^2 / tau_lag^2)``
+        (:func:`lag_scale`, docs/model.md, section 3.9); 0 is the paper's law.
     gamma : float
         Weight of the corrective torque in (55), >= 0 (``1/sqrt(K)`` of (5)).
     K_nom : (n,) tuple of float
@@ -177,6 +181,7 @@ class CompositeParams(ReferenceSettings):
     M1: float = 0.0
     r_dead: float = 0.0
     k_pred: float = 0.0
+    tau_lag: float = 0.0
     gamma: float = PAPER_GAMMA
     K_nom: Vec = PAPER_K_NOM
     hidden0: int = 10
@@ -296,6 +301,22 @@ def composite_signal(r: Sequence[float], phi_rate: Sequence[float], Kv: Sequence
     signal beyond the sample's.
     """
     return tuple([ri - k_pred * (pr - kv * ri) for ri, pr, kv in zip(r, phi_rate, Kv)])
+
+
+def lag_scale(phi_rate: Sequence[float], tau_lag: float) -> float:
+    """The factor of the lag normalisation on both networks' laws (docs/model.md, section 3.9).
+
+    ``1 / (1 + |phi'|^2 / tau_lag^2)`` with ``phi' = tau0 - K_nom z`` (50), (n,): how far the
+    spring torque lags the rigid law's demand. The rigid network's law (56) presumes the
+    springs deliver tau0; while they lag, its gradient is not the rigid model's, so both laws
+    run on a slower clock. In (0, 1]; 1 with ``tau_lag = 0`` (off).
+    """
+    if tau_lag == 0.0:
+        return 1.0
+    lag2 = 0.0
+    for rate in phi_rate:
+        lag2 += rate * rate
+    return 1.0 / (1.0 + lag2 / (tau_lag * tau_lag))
 
 
 def xi_norm(r: Sequence[float], phi: Sequence[float], gamma: float) -> float:
@@ -578,7 +599,8 @@ class CompositeNNController(SampledController):
         :func:`composite_signal`) and ``v = phi + r`` for W1 (W1 is held at
         gamma = 0, see the module docstring). The robust laws change this as
         :func:`controller_fmu.nn.robust_layer_update` says: ``c`` gains
-        ``Gamma sigma_mod``, the step runs over ``kappa(|r|) h`` (dead-zone)
+        ``Gamma sigma_mod``, the step runs over ``kappa(|r|) h`` (dead-zone, times
+        :func:`lag_scale` with the lag normalisation)
         and is projected onto ``|W0| <= M0``, ``|W1| <= M1``. If no output() was
         computed at the current time (two advances in a row), it is computed
         first from the held inputs, as an FMU does when its inputs are not set.
@@ -600,6 +622,8 @@ class CompositeNNController(SampledController):
             leak0 += p.Gamma0 * p.sigma_mod
             leak1 += p.Gamma1 * p.sigma_mod
         kappa = deadzone_scale(math.sqrt(sum([v * v for v in s["r"]])), p.r_dead) if p.r_dead else 1.0
+        if p.tau_lag != 0.0:
+            kappa = kappa * lag_scale(s["phi_rate"], p.tau_lag)
         v0 = s["r"] if p.k_pred == 0.0 else composite_signal(s["r"], s["phi_rate"], self._Kv, p.k_pred)
         robust_layer_update(self._W0T, self._layer0.sigma, v0, leak0, p.Gamma0, h, self._scratch,
                             self._work0, p.M0, kappa, self._before0)

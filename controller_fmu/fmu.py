@@ -180,6 +180,9 @@ def composite_variables(defaults, joints=TWO_JOINTS, offset=False):
                     "Dead-zone on |r|: no adaptation below r_dead, full from 2 r_dead; 0: off", min=0.0),
            Variable("k_pred", "parameter", defaults.k_pred, "rad/(N.m.s)",
                     "Composite adaptation: W0 adapts along r - k_pred (W0^T sigma0 - K_nom z); 0: off", min=0.0),
+           Variable("tau_lag", "parameter", defaults.tau_lag, "N.m",
+                    "Lag normalisation: adaptation rates times 1/(1 + |tau0 - K_nom z|^2/tau_lag^2); 0: off",
+                    min=0.0),
            Variable("gamma", "parameter", defaults.gamma, "1",
                     "Weight of the corrective torque tau1 in (55); 0 gives the rigid controller", min=0.0),
            Variable("hidden0", "parameter", defaults.hidden0, None, "Hidden units s0 of the rigid network",
@@ -343,5 +346,5 @@ class CompositeNNController(ControllerAdapter):
     LAW = composite.CompositeNNController
     PARAMS = CompositeParams
     JOINT_PARAMETERS = ("Lambda", "Kv", "Ku", "Kf", "K_nom", "A")
-    SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "k_pred", "gamma",
-                         "hidden0", "hidden1", "seed", "v_scale", "omega")
+    SCALAR_PARAMETERS = ("Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "k_pred", "tau_lag",
+                         "gamma", "hidden0", "hidden1", "seed", "v_scale", "omega")

@@ -35,8 +35,8 @@ AIM_FMU = "AdaptiveManifoldController"
 #: Settings of the composite controller that take one value for every joint.
 VECTOR_SETTINGS = ("Lambda", "Kv", "Ku", "Kf", "K_nom")
 INTEGER_SETTINGS = ("hidden0", "hidden1", "seed")
-SCALAR_SETTINGS = ("Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "k_pred", "gamma",
-                   "v_scale") + INTEGER_SETTINGS
+SCALAR_SETTINGS = ("Gamma0", "Gamma1", "k", "sigma_mod", "M0", "M1", "r_dead", "k_pred", "tau_lag",
+                   "gamma", "v_scale") + INTEGER_SETTINGS
 #: Every setting a configuration may change.
 SETTINGS = VECTOR_SETTINGS + SCALAR_SETTINGS
 

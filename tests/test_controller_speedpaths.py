@@ -25,6 +25,8 @@ CASES = {
     "robust": CompositeParams().replace(sigma_mod=0.05, M0=0.1, M1=0.05, r_dead=0.02),
     "tuned": CompositeParams().replace(**TUNED),
     "rigid": CompositeParams.preset("rigid"),
+    # the composite adaptation and the lag normalisation, on the dead-zone's slower clock
+    "lag": CompositeParams().replace(tau_lag=20.0, k_pred=0.01, r_dead=0.02, M0=0.1),
 }
 H = 1e-3
 

@@ -71,8 +71,10 @@ def agreement(loops, stop_time, pieces=1):
 def test_composite_rigid_and_pd_agree_with_the_in_process_loop():
     loops = [composite("composite-tuned", "nominal", 0), composite("rigid-tuned", "stiff", 3),
              composite("pd", "K50", -1), composite("composite", "soft", 5, "random:0"),
-             # the composite adaptation, a larger network and a reference that rests (friction sticks)
-             composite("composite-tuned", "K50", 2, "p2p:A=1,1.5;move=4;dwell=6", k_pred=0.003, hidden0=200)]
+             # the composite adaptation, the lag normalisation, a larger network and a reference that
+             # rests (friction sticks)
+             composite("composite-tuned", "K50", 2, "p2p:A=1,1.5;move=4;dwell=6", k_pred=0.003, hidden0=200,
+                       tau_lag=50.0)]
     # in two calls: the noise and the state carry over from one to the next
     diffs = agreement(loops, 12.0, pieces=2)
     assert max(diffs) <= BOUND, diffs

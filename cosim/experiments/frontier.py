@@ -25,6 +25,7 @@ study's divergence threshold).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Dict, List, Mapping, Sequence
@@ -87,6 +88,37 @@ FRONTIER_PLAN = StudyPlan(
     effort_bound=1.3,
     keep=("longrun",),
 )
+
+
+#: The lag normalisation (docs/model.md, section 3.9) with the rates it makes safe: the rigid
+#: network twice as fast as the gains study's, a wider first layer and less fast damping.
+_LAG = {**_LAW, "Gamma0": 10.0, "tau_lag": 100.0, "Kf": (1.9, 1.9), "v_scale": 1.0}
+
+#: The frontier's second round: the lag normalisation and its neighbours, against the presets
+#: the first round chose (``h80-Kf2.2``, kept on every member) and the same rates without it.
+LAG_PLAN = dataclasses.replace(
+    FRONTIER_PLAN,
+    configs={
+        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},                 # the first round's winner
+        "G10-v1": {k: v for k, v in _LAG.items() if k != "tau_lag"},  # the same rates, no normalisation
+        "lag100": dict(_LAG),
+        "lag50": {**_LAG, "tau_lag": 50.0},
+        "lag200": {**_LAG, "tau_lag": 200.0},
+        "lag100-Kf2.2": {**_LAG, "Kf": (2.2, 2.2)},
+        "lag100-v0.574": {**_LAG, "v_scale": 0.574},
+        "lag100-G15": {**_LAG, "Gamma0": 15.0},
+        "lag100-G9": {**_LAG, "Gamma0": 9.0},
+        "lag100-G8": {**_LAG, "Gamma0": 8.0},
+        "lag100-h200": {**_LAG, "hidden0": 200, "Gamma0": 4.0},
+        "lag100-pred003": {**_LAG, "k_pred": 0.003},
+        "lag100-M40": {**_LAG, "M0": 40.0, "M1": 20.0},
+    },
+    # the 13 on the six hardest members, then the best 8 and the first round's winner on the 18 others
+    screen=8,
+    keep=("h80-Kf2.2",),
+)
+#: The plans of ``flexcosim longrun --plan``, by name.
+PLANS = {"frontier": FRONTIER_PLAN, "lag": LAG_PLAN}
 
 
 def bursts(row: Mapping[str, object]) -> float:

@@ -179,7 +179,7 @@ def _cmd_learn(args) -> int:
 def _cmd_longrun(args) -> int:
     import dataclasses
 
-    from ..experiments.frontier import FRONTIER_PLAN, write_frontier
+    from ..experiments.frontier import PLANS, write_frontier
     from ..experiments.longrun import DEFAULT_PLAN, study
 
     if not (math.isfinite(args.horizon) and args.horizon > 0.0):
@@ -187,8 +187,8 @@ def _cmd_longrun(args) -> int:
     if args.workers < 0:
         raise UsageError(f"--workers {args.workers}: must be >= 0")
     _check_task_timeout(args)
-    frontier = args.plan == "frontier"
-    base = FRONTIER_PLAN if frontier else DEFAULT_PLAN
+    frontier = args.plan in PLANS
+    base = PLANS[args.plan] if frontier else DEFAULT_PLAN
     plan = dataclasses.replace(base, horizon=args.horizon,
                                finalists=base.finalists if args.finalists is None else args.finalists)
     out = Path(args.out or f"results/{args.plan}")
@@ -328,10 +328,10 @@ def add_study_commands(sub) -> None:
     p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
                    help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
                         "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
-    p.add_argument("--plan", choices=("longrun", "frontier"), default="longrun",
+    p.add_argument("--plan", choices=("longrun", "frontier", "lag"), default="longrun",
                    help="longrun: the robust laws of the long-run study (2 references x 3 plants); frontier: "
                         "hidden sizes, rates, bounds, leaks and the composite adaptation on 24 members, held "
-                        "out on 12 (default: %(default)s)")
+                        "out on 12; lag: the lag normalisation on the same members (default: %(default)s)")
     _task_timeout_option(p)
     p.add_argument("--finalists", type=int, default=None, help="configurations run on the held-out family "
                                                                "(default: the plan's, 2 or 3)")
