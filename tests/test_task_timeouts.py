@@ -6,6 +6,9 @@
 * ``slow``: a case of the long-run study (``longrun --engine inprocess``: one dask task per run)
   still going at its timeout is stopped; its row, in the journal too, says ``timed out``, and the
   ranking counts its configuration as not bounded.
+* a task whose worker's event loop is busy when its timeout comes (so that nothing that loop
+  would send goes out before the process ends) is still ``timed out``, not ``crashed``: the
+  watchdog's word reaches the scheduler on a connection of its own before the worker exits.
 * ``--task-timeout`` without workers, or not a positive number: one line, exit 2.
 """
 from __future__ import annotations
@@ -14,6 +17,8 @@ import json
 import os
 import subprocess
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -71,9 +76,6 @@ def test_learn_refuses_a_task_timeout_it_cannot_keep(tmp_path, given, message):
 
 @pytest.mark.slow  # a worker stopped at the timeout, and the study's 1000 s run
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(reason="open: the long-run study's case stopped at its task timeout comes back as 'crashed' "
-                          "(its row is kept, and its configuration counts as not bounded either way)",
-                   strict=False)
 def test_a_long_run_past_the_task_timeout_is_timed_out(tmp_path):
     """One case of the long-run study, far longer than its timeout: its row says so, in the journal too."""
     pytest.importorskip("distributed")
@@ -89,6 +91,37 @@ def test_a_long_run_past_the_task_timeout_is_timed_out(tmp_path):
     # a configuration with such a row is not bounded, and the ranking says why
     [ranked] = lr.rank([{**row, "config": "some-law"}])
     assert not ranked["bounded"] and ranked["diverged"] == [f"{case.reference} / {case.plant} timed out"]
+
+
+@dataclass(frozen=True)
+class _Task:
+    key: str
+
+
+def _past_a_busy_loop(task):
+    """Keep this worker's event loop busy for a minute, then never return (as a hung run)."""
+    from distributed import get_worker
+
+    get_worker().loop.add_callback(time.sleep, 60)
+    while True:
+        time.sleep(0.01)
+
+
+def _lost(task, error):
+    return {"key": task.key, "status": error.status, "cause": f"{type(error).__name__}: {error}"}
+
+
+@pytest.mark.timeout(300)
+def test_a_timeout_is_told_while_the_workers_loop_is_busy():
+    """The watchdog's word does not wait for the worker's event loop: one timeout, no re-runs to a crash."""
+    pytest.importorskip("distributed")
+    from cosim.experiments.execution import run_tasks
+
+    done = run_tasks(_past_a_busy_loop, [_Task("busy")], workers=1, progress=False, retries=0, lost=_lost,
+                     task_timeout=2.0)
+    assert done.rows == [{"key": "busy", "status": "timed out", "cause": "TaskTimedOut: no row within the task "
+                          "timeout of 2 s; the worker running it was stopped"}]
+    assert done.pids == {"busy": -1}
 
 
 def test_longrun_refuses_a_task_timeout_without_workers(tmp_path):

@@ -64,8 +64,8 @@ TIMED_OUT = "timed out"
 LOST_STATUSES = (ERROR, CRASHED, TIMED_OUT)
 #: The topic of the scheduler's event log on which a task's watchdog says it timed out.
 TIMEOUT_TOPIC = "flexcosim-task-timeout"
-#: Seconds a timed-out worker waits for its word to reach the scheduler before it exits.
-_TIMEOUT_GRACE = 1.0
+#: Seconds a timed-out worker waits for the scheduler to acknowledge its word before it exits.
+_TIMEOUT_GRACE = 10.0
 #: Exit status of a worker process stopped by a task's watchdog.
 TIMEOUT_EXIT = 75
 
@@ -367,16 +367,43 @@ def _watchdog(timeout: float) -> threading.Timer:
 
     worker = get_worker()
     key = worker.get_current_task()
+    scheduler, connection_args = worker.scheduler.address, worker.connection_args
+    word = {"key": key, "timeout": timeout, "pid": os.getpid(), "worker": worker.address}
 
     def expire():
-        worker.log_event(TIMEOUT_TOPIC, {"key": key, "timeout": timeout, "pid": os.getpid()})
-        time.sleep(_TIMEOUT_GRACE)
+        _tell_scheduler(scheduler, connection_args, word)
         os._exit(TIMEOUT_EXIT)  # no clean-up: the task's thread holds what it holds
 
     timer = threading.Timer(timeout, expire)
     timer.daemon = True
     timer.start()
     return timer
+
+
+def _tell_scheduler(address: str, connection_args: dict, word: dict) -> None:
+    """Log ``word`` on the scheduler at ``address`` under :data:`TIMEOUT_TOPIC`; return once it is recorded.
+
+    The word goes over a connection of the calling thread's own, and this
+    returns only when the scheduler has answered (or after
+    :data:`_TIMEOUT_GRACE` s, or when it cannot be reached): handed to the
+    worker's event loop instead, it would wait behind whatever keeps that
+    loop busy, and the process would end before the word left it. The
+    scheduler would then know only that the worker died, run the task again
+    on a fresh one, and after ``allowed-failures`` such deaths give it up as
+    a crash (``KilledWorker``): a timed-out task reported as ``crashed``.
+    """
+    import asyncio
+
+    from distributed.core import rpc
+
+    async def tell():
+        async with rpc(address, connection_args=connection_args) as scheduler:
+            await scheduler.log_event(topic=TIMEOUT_TOPIC, msg=word)
+
+    try:
+        asyncio.run(asyncio.wait_for(tell(), _TIMEOUT_GRACE))
+    except Exception:  # noqa: BLE001 - no scheduler to tell: the task's row is then a crash's
+        pass
 
 
 def _bar(total: int, progress: bool, desc: str):
@@ -450,9 +477,14 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
                         row, seconds, pid = fut.result()
                     except Exception as exc:  # noqa: BLE001 - a lost task is recorded, never fatal
                         if isinstance(exc, KilledWorker):
-                            exc = TaskCrashed(f"each of the {exc.allowed_failures + 1} workers that ran it "
-                                              "died while running it (a crash in native code, such as an "
-                                              "FMU's, or a killed process)")
+                            # the word of a watchdog can reach us after the last of its
+                            # workers' deaths: those deaths were its timeouts, not crashes
+                            if timeout is not None and fut.key in _timed_out(client, {fut.key: task}):
+                                exc = _timeout_error(timeout)
+                            else:
+                                exc = TaskCrashed(f"each of the {exc.allowed_failures + 1} workers that ran it "
+                                                  "died while running it (a crash in native code, such as an "
+                                                  "FMU's, or a killed process)")
                         if lost is None:
                             raise exc
                         row, seconds, pid = lost(task, exc), float("nan"), -1
@@ -469,8 +501,7 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
                         client.cancel(expired)
                         pending.difference_update(expired)
                     for fut in expired:
-                        error = TaskTimedOut(f"no row within the task timeout of {timeout:g} s; "
-                                             "the worker running it was stopped")
+                        error = _timeout_error(timeout)
                         if lost is None:
                             raise error
                         keep(by_key[fut.key], lost(by_key[fut.key], error), float("nan"), -1)
@@ -483,6 +514,11 @@ def _run_distributed(client, function, tasks, args, progress, desc, retries, cal
     if missing:
         raise RuntimeError(f"tasks without a row: {missing}")
     return Outcome([rows[t.key] for t in tasks], wall, times, workers, 0.0, pids, reruns)
+
+
+def _timeout_error(timeout: float) -> TaskTimedOut:
+    """The error a task past its ``timeout`` [s] is lost with."""
+    return TaskTimedOut(f"no row within the task timeout of {timeout:g} s; the worker running it was stopped")
 
 
 def _timed_out(client, by_key: Mapping[str, object]) -> set:
