@@ -112,6 +112,13 @@ TUNED_LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
 #: 1000 s, with noise, the soft arm included.
 TUNED_DAMPING = {"Kf": (2.2, 2.2)}
 TUNED = {**TUNED_GAINS, **TUNED_LAW, **TUNED_DAMPING}
+#: The lag normalisation (docs/model.md, section 3.9) with the rates it makes safe, the
+#: configuration ``lag100-G9`` of the frontier's second round (docs/studies/frontier.md): the
+#: rigid network at Gamma0 = 9, a first layer on [-1, 1], Kf = 1.9. Chosen on the presets' goals
+#: on the nominal arm (period 50 below AIM's on both joints, the faster reference at most
+#: 0.4 x PD); the second round's ranking, which caps the effort at 1.3 x PD's on every member,
+#: keeps ``composite-tuned`` (this one spends 1.42 x on a point-to-point motion on K = 50).
+LAG_SETTINGS = {"Gamma0": 9.0, "tau_lag": 100.0, "Kf": (1.9, 1.9), "v_scale": 1.0}
 #: Lower bounds of the gains (:meth:`~controller_fmu.params.ControllerParams.bound_problems`).
 _BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""),
            **{name: (0, False, "") for name in _VECTOR_GAINS[1:] + _SCALAR_GAINS + ROBUST_SETTINGS}}
@@ -193,7 +200,8 @@ class CompositeParams(ReferenceSettings):
     #: ``composite-tuned`` holds the open settings chosen by the gains study
     #: (docs/studies/gains.md; Kv and Lambda stay the paper's), the norm bounds
     #: chosen by the long-run study and the fast damping chosen by the frontier
-    #: study, ``rigid-tuned`` the same without the corrective torque.
+    #: study, ``rigid-tuned`` the same without the corrective torque; ``composite-lag``
+    #: adds the lag normalisation and the rates it allows (:data:`LAG_SETTINGS`).
     PRESETS = {
         "composite": {},
         "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping
@@ -201,6 +209,7 @@ class CompositeParams(ReferenceSettings):
         "lambda-literal": {"Lambda": (20.0, 1.0)},  # the paper's Lambda as printed
         "composite-tuned": TUNED,
         "rigid-tuned": {**TUNED, "gamma": 0.0},
+        "composite-lag": {**TUNED_GAINS, **TUNED_LAW, **LAG_SETTINGS},
     }
     SEQUENCES = _VECTOR_GAINS + ("A", "offset")
     LABEL = "composite controller"

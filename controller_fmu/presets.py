@@ -133,6 +133,8 @@ CONTROLLERS: Dict[str, Controller] = {c.name: c for c in (
     _composite("composite-tuned", "the composite controller with the settings of the gains and long-run "
                                   "studies", (PAPER,)),
     _composite("rigid-tuned", "composite-tuned without the corrective torque (gamma = 0)", (PAPER,)),
+    _composite("composite-lag", "composite-tuned's law with the lag normalisation and the faster rigid network "
+                                "it keeps stable (beyond the paper)", (PAPER,)),
 )}
 
 

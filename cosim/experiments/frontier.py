@@ -116,6 +116,9 @@ LAG_PLAN = dataclasses.replace(
     # the 13 on the six hardest members, then the best 8 and the first round's winner on the 18 others
     screen=8,
     keep=("h80-Kf2.2",),
+    # the preset composite-lag (controller_fmu.composite.LAG_SETTINGS), chosen on the presets'
+    # goals on the nominal arm rather than by this ranking (docs/studies/frontier.md)
+    heldout_also=("lag100-G9",),
 )
 #: The plans of ``flexcosim longrun --plan``, by name.
 PLANS = {"frontier": FRONTIER_PLAN, "lag": LAG_PLAN}

@@ -309,6 +309,9 @@ class StudyPlan:
     screen: int = 0
     screen_members: int = 1
     keep: Sequence[str] = ()
+    #: Configurations run on the held-out family besides the finalists, whatever their rank: a
+    #: named preset chosen on goals of its own (the held-out members stay unseen by the choice).
+    heldout_also: Sequence[str] = ()
     #: Admissible effort: RMS |tau| of the last tenth at most this times PD's on every member.
     effort_bound: float = EFFORT_BOUND
 
@@ -599,7 +602,8 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
             alive = [n for n in plan.screened(ranking_rows) if n in alive]
     ranked = rank(ranking_rows, plan.effort_bound)
     finalists = [r["config"] for r in ranked if r["admissible"]][:plan.finalists] or [ranked[0]["config"]]
-    held_rows = run_cases(plan.heldout_cases(finalists), rows_file, workers, progress, runner, task_timeout)
+    also = [n for n in plan.heldout_also if n not in finalists]
+    held_rows = run_cases(plan.heldout_cases(finalists + also), rows_file, workers, progress, runner, task_timeout)
     held = rank(held_rows, plan.effort_bound)
     claim_rows = (run_cases(plan.claim_cases(finalists[0]), rows_file, workers, progress, runner, task_timeout)
                   if plan.claim_plants else [])
