@@ -19,7 +19,12 @@ error below PD's (where PD diverges, bounded is the claim) within the study's ef
 the docs print for these members is printed again to the digit
 (:func:`~cosim.experiments.longrun.member_table`).
 
-Size: 10 runs of 1000 s and 2 that diverge within a minute, on two threads of the simulator.
+The preset ``composite-lag`` is the configuration ``lag100-G9`` of the frontier's second round
+(``flexcosim longrun --plan lag``, docs/study/lag/); the slow test runs it with PD on the soft
+arm, on K = 50 and on the held-out member, and checks that it is bounded, below PD where PD is
+bounded and that the second round's rows are printed again to the digit.
+
+Size: 13 runs of 1000 s and 2 that diverge within a minute, on two threads of the simulator.
 """
 from __future__ import annotations
 
@@ -29,7 +34,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.experiments.frontier import FRONTIER_PLAN
+from cosim.experiments.frontier import FRONTIER_PLAN, LAG_PLAN
 from cosim.experiments.longrun import Case, controller_params, member_table, ratios, run_cases
 from cosim.experiments.studysim import longrun_runner
 
@@ -60,10 +65,10 @@ def _cases():
     return cases
 
 
-def _study_rows(cases) -> list:
-    """The frontier study's own rows (its journal, docs/study/frontier/rows.jsonl) of the cases it ran."""
+def _study_rows(cases, study: Path = STUDY) -> list:
+    """A study's own rows (its journal, ``rows.jsonl`` in ``study``) of the cases it ran."""
     journal = {}
-    for line in (STUDY / "rows.jsonl").read_text(encoding="utf-8").splitlines():
+    for line in (study / "rows.jsonl").read_text(encoding="utf-8").splitlines():
         if line.strip():
             row = json.loads(line)
             journal[(row["config"], row["reference"], row["plant"], row["noise_seed"])] = row
@@ -104,3 +109,36 @@ def test_tuned_presets_with_noise_over_1000_s(tmp_path):
     assert not missing, "rows of the study the presets no longer give:\n" + "\n".join(missing)
     pages = "".join(page.read_text(encoding="utf-8") for page in STUDY_PAGES)
     assert all(line in pages for line in theirs)
+
+
+LAG_STUDY = ROOT / "docs" / "study" / "lag"
+#: The second round's configuration that the preset composite-lag is.
+LAG_CONFIG = "lag100-G9"
+LAG_MEMBERS = [(P2P, "soft", 1), (FASTER, "K50", 0), HELD_OUT]
+
+
+def test_composite_lag_is_the_second_rounds_configuration():
+    assert LAG_CONFIG in LAG_PLAN.heldout_also
+    assert controller_params("composite-lag", {}) == controller_params(LAG_PLAN.base, LAG_PLAN.settings(LAG_CONFIG))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+def test_composite_lag_with_noise_over_1000_s(tmp_path):
+    cases = []
+    for reference, plant, seed in LAG_MEMBERS:
+        cases += [Case("pd", "pd", {}, reference, plant, seed, LAG_PLAN.horizon),
+                  Case(LAG_CONFIG, "composite-lag", {}, reference, plant, seed, LAG_PLAN.horizon)]
+    rows = run_cases(cases, tmp_path / "rows.jsonl", workers=2, progress=False, runner=longrun_runner)
+    by = {(r["config"], r["plant"]): r for r in rows}
+    with_ratios = {(r["config"], r["plant"]): r for r in ratios(rows)}
+    for _, plant, _ in LAG_MEMBERS:
+        row, pd = by[(LAG_CONFIG, plant)], by[("pd", plant)]
+        assert row["status"] == "ok", (plant, row["diverged_at"], row["cause"])
+        if pd["status"] == "ok":
+            assert with_ratios[(LAG_CONFIG, plant)]["error_ratio"] < 1.0, plant
+        else:
+            assert plant == "soft"
+    studied = _study_rows(cases, LAG_STUDY)
+    assert len(studied) == len(cases), [r["config"] for r in studied]
+    assert member_table(studied) == member_table(rows)
