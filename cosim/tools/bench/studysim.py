@@ -16,7 +16,7 @@ from typing import Dict, List, Optional
 from .timing import H
 
 #: The laws timed: (label, how the loop is made); their order is the report's.
-LAWS = ("composite-tuned", "pd", "aim")
+LAWS = ("composite-tuned", "composite-lag", "pd", "aim")
 #: The per-configuration-step cost the simulator is built for [us], on one core.
 TARGET_US = 5.0
 
