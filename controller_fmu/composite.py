@@ -116,8 +116,9 @@ TUNED = {**TUNED_GAINS, **TUNED_LAW, **TUNED_DAMPING}
 #: configuration ``lag100-G9`` of the frontier's second round (docs/studies/frontier.md): the
 #: rigid network at Gamma0 = 9, a first layer on [-1, 1], Kf = 1.9. Chosen on the presets' goals
 #: on the nominal arm (period 50 below AIM's on both joints, the faster reference at most
-#: 0.4 x PD); the second round's ranking, which caps the effort at 1.3 x PD's on every member,
-#: keeps ``composite-tuned`` (this one spends 1.42 x on a point-to-point motion on K = 50).
+#: 0.4 x PD). The second round's ranking keeps ``composite-tuned`` first (its weights grow least
+#: over the last tenth); this one spends up to 1.42 x PD's effort, on a point-to-point motion on
+#: K = 50, above the ranking's admissible 1.3 x.
 LAG_SETTINGS = {"Gamma0": 9.0, "tau_lag": 100.0, "Kf": (1.9, 1.9), "v_scale": 1.0}
 #: Lower bounds of the gains (:meth:`~controller_fmu.params.ControllerParams.bound_problems`).
 _BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""),

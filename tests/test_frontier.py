@@ -179,7 +179,8 @@ def test_a_screened_study_writes_the_frontier_and_runs_the_screened_only(tmp_pat
         configs={"proj": {"M0": 5.0, "M1": 3.0}, "pred": {"M0": 5.0, "M1": 3.0, "k_pred": 0.003},
                  "wild": {"Gamma0": 400.0, "k": 0.0}},
         references=[fast], plants=["nominal", "K50"], heldout_references=["p2p:A=0.05,0.05;move=1;dwell=1"],
-        heldout_plants=["heavy"], horizon=4.0, finalists=1, claim_plants=(), screen=1, effort_bound=1.3)
+        heldout_plants=["heavy"], horizon=4.0, finalists=1, claim_plants=(), screen=1, effort_bound=1.3,
+        heldout_also=("proj", "pred"))
     info = longrun.study(tmp_path, plan, workers=1, progress=False, runner=longrun_runner,
                          report=frontier.write_frontier)
     rows = [r for r in longrun.Journal(tmp_path / "rows.jsonl", longrun.case_key).rows(plan.ranking_cases()).values()]
@@ -191,6 +192,20 @@ def test_a_screened_study_writes_the_frontier_and_runs_the_screened_only(tmp_pat
     text = (tmp_path / "frontier.md").read_text()
     assert "screened out" in text and (tmp_path / "frontier.png").stat().st_size > 1000
     assert "frontier.md" in info["files"] and "frontier.png" in info["files"]
+    # the configurations named to be held out are, whatever the screen and the ranking made of them
+    held = {r["config"] for r in longrun.Journal(tmp_path / "rows.jsonl", longrun.case_key).rows(
+        plan.heldout_cases(["proj", "pred"])).values()}
+    assert {"proj", "pred", "pd"} <= held
+    assert "| proj |" in (tmp_path / "heldout.md").read_text() and "| pred |" in (tmp_path / "heldout.md").read_text()
+
+
+def test_the_second_round_is_the_first_rounds_family_with_the_lag_normalisation():
+    first, second = frontier.FRONTIER_PLAN, frontier.LAG_PLAN
+    assert second.members() == first.members() and second.heldout_references == first.heldout_references
+    assert second.gains == first.gains and frontier.PLANS == {"frontier": first, "lag": second}
+    assert second.configs["h80-Kf2.2"] == first.configs["h80-Kf2.2"] and "h80-Kf2.2" in second.keep
+    assert sum(c.get("tau_lag", 0) > 0 for c in second.configs.values()) >= 8
+    assert set(second.heldout_also) <= set(second.configs)
 
 
 def test_a_member_where_pd_diverged_counts_for_boundedness_only():
