@@ -24,7 +24,8 @@ The preset ``composite-lag`` is the configuration ``lag100-G9`` of the frontier'
 arm, on K = 50 and on the held-out member, and checks that it is bounded, below PD where PD is
 bounded and that the second round's rows are printed again to the digit.
 
-Size: 13 runs of 1000 s and 2 that diverge within a minute, on two threads of the simulator.
+Size: 15 runs of 1000 s and 3 that diverge within a minute on the soft arm (PD twice,
+``rigid-tuned`` once), on two threads of the simulator.
 """
 from __future__ import annotations
 
