@@ -120,6 +120,11 @@ TUNED = {**TUNED_GAINS, **TUNED_LAW, **TUNED_DAMPING}
 #: over the last tenth); this one spends up to 1.42 x PD's effort, on a point-to-point motion on
 #: K = 50, above the ranking's admissible 1.3 x.
 LAG_SETTINGS = {"Gamma0": 9.0, "tau_lag": 100.0, "Kf": (1.9, 1.9), "v_scale": 1.0}
+#: ``rigid-tuned`` with the lag normalisation, the configuration ``rigid-lag50`` that won the
+#: frontier's third round (docs/studies/frontier.md): without it the rigid network alone
+#: diverges on the soft arm (K = 30) within 9 s, sooner than PD; with it every member of the
+#: ranking and held-out families stays bounded over 1000 s with noise.
+RIGID_LAG_SETTINGS = {"gamma": 0.0, "tau_lag": 50.0}
 #: Lower bounds of the gains (:meth:`~controller_fmu.params.ControllerParams.bound_problems`).
 _BOUNDS = {"Lambda": (0, True, " (Lambda > 0 in (12))"), "v_scale": (0, True, ""),
            **{name: (0, False, "") for name in _VECTOR_GAINS[1:] + _SCALAR_GAINS + ROBUST_SETTINGS}}
@@ -202,7 +207,8 @@ class CompositeParams(ReferenceSettings):
     #: (docs/studies/gains.md; Kv and Lambda stay the paper's), the norm bounds
     #: chosen by the long-run study and the fast damping chosen by the frontier
     #: study, ``rigid-tuned`` the same without the corrective torque; ``composite-lag``
-    #: adds the lag normalisation and the rates it allows (:data:`LAG_SETTINGS`).
+    #: adds the lag normalisation and the rates it allows (:data:`LAG_SETTINGS`), ``rigid-lag``
+    #: adds it to ``rigid-tuned`` (:data:`RIGID_LAG_SETTINGS`).
     PRESETS = {
         "composite": {},
         "rigid": {"gamma": 0.0},                  # Theorem 3.1 NN + fast damping
@@ -211,6 +217,7 @@ class CompositeParams(ReferenceSettings):
         "composite-tuned": TUNED,
         "rigid-tuned": {**TUNED, "gamma": 0.0},
         "composite-lag": {**TUNED_GAINS, **TUNED_LAW, **LAG_SETTINGS},
+        "rigid-lag": {**TUNED, **RIGID_LAG_SETTINGS},
     }
     SEQUENCES = _VECTOR_GAINS + ("A", "offset")
     LABEL = "composite controller"

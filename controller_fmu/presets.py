@@ -135,6 +135,8 @@ CONTROLLERS: Dict[str, Controller] = {c.name: c for c in (
     _composite("rigid-tuned", "composite-tuned without the corrective torque (gamma = 0)", (PAPER,)),
     _composite("composite-lag", "composite-tuned's law with the lag normalisation and the faster rigid network "
                                 "it keeps stable (beyond the paper)", (PAPER,)),
+    _composite("rigid-lag", "rigid-tuned with the lag normalisation, which keeps it stable on the soft arm "
+                            "(beyond the paper)", (PAPER,)),
 )}
 
 

@@ -25,7 +25,7 @@ def test_every_controller_names_a_built_fmu_and_a_known_kind_of_arm():
 
 def test_the_lists_each_kind_of_arm_shows():
     assert PaperArm.controllers() == ("composite", "rigid", "pd", "aim", "aim-true", "composite-tuned",
-                                      "rigid-tuned", "composite-lag")
+                                      "rigid-tuned", "composite-lag", "rigid-lag")
     assert RobotArm.controllers() == ("composite", "rigid", "pd", "aim")
     assert PaperArm.scenarios() == tuple(sc.SCENARIOS)
     assert RobotArm.scenarios() == ("nominal", "stiff", "soft", "payload")

@@ -202,10 +202,24 @@ def test_a_screened_study_writes_the_frontier_and_runs_the_screened_only(tmp_pat
 def test_the_second_round_is_the_first_rounds_family_with_the_lag_normalisation():
     first, second = frontier.FRONTIER_PLAN, frontier.LAG_PLAN
     assert second.members() == first.members() and second.heldout_references == first.heldout_references
-    assert second.gains == first.gains and frontier.PLANS == {"frontier": first, "lag": second}
+    assert second.gains == first.gains and frontier.PLANS["lag"] is second and frontier.PLANS["frontier"] is first
     assert second.configs["h80-Kf2.2"] == first.configs["h80-Kf2.2"] and "h80-Kf2.2" in second.keep
     assert sum(c.get("tau_lag", 0) > 0 for c in second.configs.values()) >= 8
     assert set(second.heldout_also) <= set(second.configs)
+
+
+def test_the_third_round_is_the_rigid_law_on_the_same_family():
+    first, third = frontier.FRONTIER_PLAN, frontier.RIGID_PLAN
+    assert frontier.PLANS["rigid"] is third
+    assert third.members() == first.members() and third.heldout_references == first.heldout_references
+    assert third.heldout_plants == first.heldout_plants and third.heldout_noise_seeds == first.heldout_noise_seeds
+    assert third.configs["h80-Kf2.2"] == first.configs["h80-Kf2.2"]
+    # rigid-tuned is the first round's winner at gamma = 0; the others add only the normalisation
+    assert third.configs["rigid"] == {**first.configs["h80-Kf2.2"], "gamma": 0.0}
+    for name, settings in third.configs.items():
+        if name.startswith("rigid-lag"):
+            assert settings == {**third.configs["rigid"], "tau_lag": float(name[len("rigid-lag"):])}
+    assert set(third.heldout_also) <= set(third.configs)
 
 
 def test_a_member_where_pd_diverged_counts_for_boundedness_only():

@@ -24,7 +24,12 @@ The preset ``composite-lag`` is the configuration ``lag100-G9`` of the frontier'
 arm, on K = 50 and on the held-out member, and checks that it is bounded, below PD where PD is
 bounded and that the second round's rows are printed again to the digit.
 
-Size: 15 runs of 1000 s and 3 that diverge within a minute on the soft arm (PD twice,
+The preset ``rigid-lag`` is the configuration ``rigid-lag50`` that won the frontier's third round
+(``flexcosim longrun --plan rigid``, docs/study/rigid/): the slow test runs it on the same three
+members as ``composite-lag`` and checks the same, the soft arm included, where ``rigid-tuned``
+diverges.
+
+Size: 20 runs of 1000 s and 4 that diverge within a minute on the soft arm (PD three times,
 ``rigid-tuned`` once), on two threads of the simulator.
 """
 from __future__ import annotations
@@ -35,7 +40,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.experiments.frontier import FRONTIER_PLAN, LAG_PLAN
+from cosim.experiments.frontier import FRONTIER_PLAN, LAG_PLAN, RIGID_PLAN
 from cosim.experiments.longrun import Case, controller_params, member_table, ratios, run_cases
 from cosim.experiments.studysim import longrun_runner
 
@@ -112,34 +117,38 @@ def test_tuned_presets_with_noise_over_1000_s(tmp_path):
     assert all(line in pages for line in theirs)
 
 
-LAG_STUDY = ROOT / "docs" / "study" / "lag"
-#: The second round's configuration that the preset composite-lag is.
-LAG_CONFIG = "lag100-G9"
-LAG_MEMBERS = [(P2P, "soft", 1), (FASTER, "K50", 0), HELD_OUT]
+#: The named presets beyond the first round: (preset, its study, its plan, its configuration there).
+LATER_PRESETS = [("composite-lag", ROOT / "docs" / "study" / "lag", LAG_PLAN, "lag100-G9"),
+                 ("rigid-lag", ROOT / "docs" / "study" / "rigid", RIGID_PLAN, "rigid-lag50")]
+LATER_MEMBERS = [(P2P, "soft", 1), (FASTER, "K50", 0), HELD_OUT]
 
 
-def test_composite_lag_is_the_second_rounds_configuration():
-    assert LAG_CONFIG in LAG_PLAN.heldout_also
-    assert controller_params("composite-lag", {}) == controller_params(LAG_PLAN.base, LAG_PLAN.settings(LAG_CONFIG))
+@pytest.mark.parametrize("preset, study, plan, config", LATER_PRESETS)
+def test_a_later_preset_is_its_rounds_configuration(preset, study, plan, config):
+    # composite-lag was chosen on goals of its own and held out by name; rigid-lag won its round
+    finalists = json.loads((study / "summary.json").read_text(encoding="utf-8"))["finalists"]
+    assert config in plan.heldout_also or config == finalists[0], finalists
+    assert controller_params(preset, {}) == controller_params(plan.base, plan.settings(config))
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
-def test_composite_lag_with_noise_over_1000_s(tmp_path):
+@pytest.mark.parametrize("preset, study, plan, config", LATER_PRESETS)
+def test_a_later_preset_with_noise_over_1000_s(tmp_path, preset, study, plan, config):
     cases = []
-    for reference, plant, seed in LAG_MEMBERS:
-        cases += [Case("pd", "pd", {}, reference, plant, seed, LAG_PLAN.horizon),
-                  Case(LAG_CONFIG, "composite-lag", {}, reference, plant, seed, LAG_PLAN.horizon)]
+    for reference, plant, seed in LATER_MEMBERS:
+        cases += [Case("pd", "pd", {}, reference, plant, seed, plan.horizon),
+                  Case(config, preset, {}, reference, plant, seed, plan.horizon)]
     rows = run_cases(cases, tmp_path / "rows.jsonl", workers=2, progress=False, runner=longrun_runner)
     by = {(r["config"], r["plant"]): r for r in rows}
     with_ratios = {(r["config"], r["plant"]): r for r in ratios(rows)}
-    for _, plant, _ in LAG_MEMBERS:
-        row, pd = by[(LAG_CONFIG, plant)], by[("pd", plant)]
+    for _, plant, _ in LATER_MEMBERS:
+        row, pd = by[(config, plant)], by[("pd", plant)]
         assert row["status"] == "ok", (plant, row["diverged_at"], row["cause"])
         if pd["status"] == "ok":
-            assert with_ratios[(LAG_CONFIG, plant)]["error_ratio"] < 1.0, plant
+            assert with_ratios[(config, plant)]["error_ratio"] < 1.0, plant
         else:
             assert plant == "soft"
-    studied = _study_rows(cases, LAG_STUDY)
+    studied = _study_rows(cases, study)
     assert len(studied) == len(cases), [r["config"] for r in studied]
     assert member_table(studied) == member_table(rows)

@@ -120,8 +120,29 @@ LAG_PLAN = dataclasses.replace(
     # goals on the nominal arm rather than by this ranking (docs/studies/frontier.md)
     heldout_also=("lag100-G9",),
 )
+#: The rigid law of the first round's winner (``rigid-tuned``: no corrective torque).
+_RIGID = {**_LAW, "Kf": (2.2, 2.2), "gamma": 0.0}
+
+#: The frontier's third round: the rigid network alone with the lag normalisation. The first
+#: round's winner without the corrective torque (``rigid-tuned``) diverges on the soft arm
+#: within 9 s, sooner than PD, so its adaptation, not PD's loop, is what fails there; the same
+#: family ranks it against its lag-normalised variants, with the first round's winner kept.
+RIGID_PLAN = dataclasses.replace(
+    FRONTIER_PLAN,
+    configs={
+        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},                 # composite-tuned
+        "rigid": dict(_RIGID),                                   # rigid-tuned
+        "rigid-lag50": {**_RIGID, "tau_lag": 50.0},
+        "rigid-lag100": {**_RIGID, "tau_lag": 100.0},
+        "rigid-lag200": {**_RIGID, "tau_lag": 200.0},
+    },
+    keep=("h80-Kf2.2",),
+    # the one setting bounded on the soft arm's six members in the runs before the round
+    # (docs/studies/frontier.md); the round's winner, rigid-lag50, is the preset rigid-lag
+    heldout_also=("rigid-lag100",),
+)
 #: The plans of ``flexcosim longrun --plan``, by name.
-PLANS = {"frontier": FRONTIER_PLAN, "lag": LAG_PLAN}
+PLANS = {"frontier": FRONTIER_PLAN, "lag": LAG_PLAN, "rigid": RIGID_PLAN}
 
 
 def bursts(row: Mapping[str, object]) -> float:

@@ -355,12 +355,19 @@ class StudyPlan:
             Case(f"{winner}-rigid", self.base, self.settings(winner, gamma=0.0), ref, plant, seed,
                  self.horizon))]
 
+    def rigid_of(self, names: Sequence[str]) -> Dict[str, Dict[str, object]]:
+        """``{"<first>-rigid": its own settings}``: the first of ``names`` without the corrective
+        torque (gamma = 0, the ``rigid-tuned`` preset's law); empty if it has none already."""
+        if not names or self.configs[names[0]].get("gamma", None) == 0.0:
+            return {}
+        return {f"{names[0]}-rigid": {**self.configs[names[0]], "gamma": 0.0}}
+
     def heldout_cases(self, names: Sequence[str], rigid: bool = True) -> List[Case]:
         """PD and the configurations ``names`` on the held-out family; with ``rigid``, also the
-        first of them without the corrective torque (gamma = 0, the ``rigid-tuned`` preset's law)."""
+        first of them without the corrective torque (:meth:`rigid_of`)."""
         settings = {n: self.settings(n) for n in names}
-        if rigid and names:
-            settings[f"{names[0]}-rigid"] = self.settings(names[0], gamma=0.0)
+        if rigid:
+            settings.update({n: {**self.gains, **c} for n, c in self.rigid_of(names).items()})
         cases = []
         for ref in self.heldout_references:
             for plant in self.heldout_plants:
@@ -612,7 +619,7 @@ def study(out, plan: StudyPlan = DEFAULT_PLAN, workers: int = 2, progress: bool 
             f"the last tenth of the run (worst joint); growth of |W0|, |W1| over the last tenth.\n\n")
     write_text(out / "ranking.md", head + ranking_table(ranked, plan.configs))
     write_text(out / "members.md", head + member_table(ranking_rows))
-    shown = {**plan.configs, **{f"{n}-rigid": {**plan.configs[n], "gamma": 0.0} for n in finalists[:1]}}
+    shown = {**plan.configs, **plan.rigid_of(finalists)}
     write_text(
         out / "heldout.md", head + "Held-out references, plants and noise seed (never seen by the ranking); `-rigid`: the "
         "winner without the corrective torque (gamma = 0):\n\n"

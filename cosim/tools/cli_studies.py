@@ -328,10 +328,11 @@ def add_study_commands(sub) -> None:
     p.add_argument("--engine", choices=("compiled", "inprocess"), default="compiled",
                    help="compiled: the study simulator, --workers threads here (needs numba, else inprocess); "
                         "inprocess: the model objects' loop, one dask task per run (default: %(default)s)")
-    p.add_argument("--plan", choices=("longrun", "frontier", "lag"), default="longrun",
+    p.add_argument("--plan", choices=("longrun", "frontier", "lag", "rigid"), default="longrun",
                    help="longrun: the robust laws of the long-run study (2 references x 3 plants); frontier: "
                         "hidden sizes, rates, bounds, leaks and the composite adaptation on 24 members, held "
-                        "out on 12; lag: the lag normalisation on the same members (default: %(default)s)")
+                        "out on 12; lag: the lag normalisation on the same members; rigid: the rigid network "
+                        "alone with it (default: %(default)s)")
     _task_timeout_option(p)
     p.add_argument("--finalists", type=int, default=None, help="configurations run on the held-out family "
                                                                "(default: the plan's, 2 or 3)")
