@@ -25,8 +25,9 @@ import math
 import numpy as np
 
 
-def _activate(half_vt, m, x, sigma):
-    """sigma = tanh(half_vt x) / 2 + 1/2, with ``half_vt`` (len(sigma), m) flat (row-major)."""
+def _activate(half_vt, x, sigma):
+    """sigma = tanh(half_vt x) / 2 + 1/2, with ``half_vt`` (len(sigma), len(x)) flat (row-major)."""
+    m = x.shape[0]
     for j in range(sigma.shape[0]):
         a = 0.0
         row = j * m
@@ -79,7 +80,7 @@ def sample(t, internal, n, ref, omega, offset, inp, gains, half_vt0, half_vt1, w
         out[n + i] = e
         out[2 * n + i] = (dqd - dq) + gains[i] * e
     x[5 * n] = 1.0
-    _activate(half_vt0, x.shape[0], x, sigma0)
+    _activate(half_vt0, x, sigma0)
     norm0 = 0.0
     for i in range(n):
         f, norm0 = _output(w0t, sigma0, i, norm0)
@@ -88,7 +89,7 @@ def sample(t, internal, n, ref, omega, offset, inp, gains, half_vt0, half_vt1, w
         y[i] = tau0
         y[n + i] = inp[i]
         y[2 * n + i] = inp[n + i]
-    _activate(half_vt1, y.shape[0], y, sigma1)
+    _activate(half_vt1, y, sigma1)
     xi = 0.0
     for i in range(n):
         r = out[2 * n + i]

@@ -222,6 +222,25 @@ def test_the_third_round_is_the_rigid_law_on_the_same_family():
     assert set(third.heldout_also) <= set(third.configs)
 
 
+def test_a_held_out_rigid_twin_only_for_a_law_with_the_corrective_torque():
+    plan = frontier.RIGID_PLAN
+    assert plan.rigid_of(["rigid-lag50", "h80-Kf2.2"]) == {}
+    assert plan.rigid_of(["h80-Kf2.2"]) == {"h80-Kf2.2-rigid": plan.configs["rigid"]}
+    names = {c.config for c in plan.heldout_cases(["rigid-lag50", "h80-Kf2.2"])}
+    assert names == {"pd", "rigid-lag50", "h80-Kf2.2"}
+
+
+def test_the_command_line_offers_every_plan():
+    import argparse
+
+    from cosim.tools.cli import _parser
+
+    commands = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction)).choices
+    plan = next(a for a in commands["longrun"]._actions if a.dest == "plan")
+    assert plan.choices == ("longrun", *frontier.PLANS)
+    assert all(f"{name}:" in plan.help for name in plan.choices)
+
+
 def test_a_member_where_pd_diverged_counts_for_boundedness_only():
     """The soft arm first: PD diverges there, so the configuration has no ratio on it; its worst
     ratios are those of the other members, in whatever order the members come."""

@@ -39,12 +39,14 @@ GAINS: Dict[str, object] = {"k": 1.08e-4, "Gamma0": 4.84, "Gamma1": 3.32, "hidde
                             "v_scale": 0.574, "Ku": (11.1, 11.1), "Kf": (1.67, 1.67), "seed": 1}
 #: The long-run study's law (the presets before this study), on which most configurations build.
 _LAW = {"sigma_mod": 0.005, "M0": 28.0, "M1": 14.0}
+#: The first round's winner (``composite-tuned``), kept on every member of the later rounds.
+_WINNER = {**_LAW, "Kf": (2.2, 2.2)}
 _H200 = {**_LAW, "hidden0": 200, "Gamma0": 2.0, "Kf": (2.2, 2.2)}
 
 FRONTIER_PLAN = StudyPlan(
     configs={
         "longrun": dict(_LAW),                                  # the presets of the long-run study
-        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},
+        "h80-Kf2.2": dict(_WINNER),
         "h80-pred003": {**_LAW, "k_pred": 0.003},
         "h80-pred01": {**_LAW, "k_pred": 0.01},
         "h80-pred03": {**_LAW, "k_pred": 0.03},
@@ -99,7 +101,7 @@ _LAG = {**_LAW, "Gamma0": 10.0, "tau_lag": 100.0, "Kf": (1.9, 1.9), "v_scale": 1
 LAG_PLAN = dataclasses.replace(
     FRONTIER_PLAN,
     configs={
-        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},                 # the first round's winner
+        "h80-Kf2.2": dict(_WINNER),                              # the first round's winner
         "G10-v1": {k: v for k, v in _LAG.items() if k != "tau_lag"},  # the same rates, no normalisation
         "lag100": dict(_LAG),
         "lag50": {**_LAG, "tau_lag": 50.0},
@@ -121,7 +123,7 @@ LAG_PLAN = dataclasses.replace(
     heldout_also=("lag100-G9",),
 )
 #: The rigid law of the first round's winner (``rigid-tuned``: no corrective torque).
-_RIGID = {**_LAW, "Kf": (2.2, 2.2), "gamma": 0.0}
+_RIGID = {**_WINNER, "gamma": 0.0}
 
 #: The frontier's third round: the rigid network alone with the lag normalisation. The first
 #: round's winner without the corrective torque (``rigid-tuned``) diverges on the soft arm
@@ -130,7 +132,7 @@ _RIGID = {**_LAW, "Kf": (2.2, 2.2), "gamma": 0.0}
 RIGID_PLAN = dataclasses.replace(
     FRONTIER_PLAN,
     configs={
-        "h80-Kf2.2": {**_LAW, "Kf": (2.2, 2.2)},                 # composite-tuned
+        "h80-Kf2.2": dict(_WINNER),                              # composite-tuned
         "rigid": dict(_RIGID),                                   # rigid-tuned
         "rigid-lag50": {**_RIGID, "tau_lag": 50.0},
         "rigid-lag100": {**_RIGID, "tau_lag": 100.0},

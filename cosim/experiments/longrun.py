@@ -358,7 +358,7 @@ class StudyPlan:
     def rigid_of(self, names: Sequence[str]) -> Dict[str, Dict[str, object]]:
         """``{"<first>-rigid": its own settings}``: the first of ``names`` without the corrective
         torque (gamma = 0, the ``rigid-tuned`` preset's law); empty if it has none already."""
-        if not names or self.configs[names[0]].get("gamma", None) == 0.0:
+        if not names or self.settings(names[0]).get("gamma", None) == 0.0:
             return {}
         return {f"{names[0]}-rigid": {**self.configs[names[0]], "gamma": 0.0}}
 
